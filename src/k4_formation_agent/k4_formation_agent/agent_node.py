@@ -1,0 +1,167 @@
+"""Agent node: one process per agent, local measurements in, body-frame velocity out.
+
+Run as ``ros2 run k4_formation_agent agent --ros-args -r __ns:=/agent_1 -p agent_id:=1
+--params-file config/paper_example.yaml``.
+
+The agent knows nothing of world coordinates or of its own heading.  It subscribes to its own
+``measurements`` (neighbours' positions relative to itself, in its own frame) and, unless it is
+the virtual agent, to ``/formation/virtual_z``; it publishes ``cmd_vel`` (body frame), stamped
+with the step it answers.
+
+The virtual agent integrates z with the simulator's zero-order hold,
+z(t') = z(t) + (t' - t) * gain * u_z(t), and publishes z for the *next* step as soon as it has
+answered the current one, so the other agents already hold z(k+1) when the measurements of
+step k+1 arrive (one network round trip per lockstep step instead of one and a half).
+"""
+
+from __future__ import annotations
+
+import sys
+from typing import Any
+
+import numpy as np
+from geometry_msgs.msg import PointStamped, PoseArray, TwistStamped
+from k4_formation_msgs_py import conversions as conv
+from k4_formation_msgs_py import qos, topics
+from rclpy.node import Node
+
+from .core.config import ConfigError, parse_agent
+from .core.laws import agent_control
+from .params import declare, declare_formation_parameters
+from .runtime import run_node
+
+__all__ = ['AgentNode', 'main']
+
+_FORMATION_KEYS = ('desired_squared_distances', 'desired_distances', 'alpha', 'control_law',
+                   'gain', 'virtual_agent', 'dt', 'initial_virtual_z', 'lockstep')
+#: How many virtual-z samples an agent keeps for exact lockstep pairing.
+_Z_BUFFER = 64
+
+
+class AgentNode(Node):
+    """One agent of the formation (see the module docstring)."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(topics.AGENT_NODE_NAME, **kwargs)
+        agent_id = declare(self, 'agent_id', None, 'this agent, 1..4 (namespace /agent_<id>)')
+        if isinstance(agent_id, bool) or not isinstance(agent_id, int) or not 1 <= agent_id <= 4:
+            raise ConfigError(f'agent_id: must be an integer 1..4, got {agent_id!r}')
+        expected_ns = topics.agent_namespace(agent_id)
+        if self.get_namespace() != expected_ns:
+            raise ConfigError(
+                f'agent_id: {agent_id} runs in namespace {self.get_namespace()!r}; start it with '
+                f'--ros-args -r __ns:={expected_ns} -p agent_id:={agent_id}')
+        settings = parse_agent(declare_formation_parameters(self, _FORMATION_KEYS))
+        self.agent_id = agent_id
+        self.index = agent_id - 1
+        self.settings = settings
+        self.spec = settings.spec
+        self._target_d2 = self.spec.target_d2
+        self._virtual = self.spec.virtual_index
+        self._is_virtual = self._virtual is not None and self._virtual == self.index
+        self._dt_ns = conv.dt_to_ns(settings.dt)
+        # Non-virtual agents: z samples by stamp, the latest arrival, the pending measurement.
+        self._z_by_stamp: dict[int, float] = {}
+        self._z_latest: float | None = None
+        self._pending: tuple[int, np.ndarray] | None = None
+        self._last_stamp: int | None = None
+        # Virtual agent: z(t) at stamp t and the u_z held since then.
+        self._z = settings.initial_virtual_z
+        self._z_stamp: int | None = None
+        self._uz = 0.0
+        self.rejected = 0
+
+        self._cmd_pub = self.create_publisher(TwistStamped, topics.CMD_VEL, qos.control_qos())
+        self.create_subscription(PoseArray, topics.MEASUREMENTS, self._on_measurement,
+                                 qos.control_qos())
+        self._z_pub = None
+        if self._virtual is not None:
+            if self._is_virtual:
+                self._z_pub = self.create_publisher(PointStamped, topics.VIRTUAL_Z,
+                                                    qos.virtual_z_qos())
+                self._publish_z(self._z, 0)   # z(0), latched for late joiners
+            else:
+                self.create_subscription(PointStamped, topics.VIRTUAL_Z, self._on_z,
+                                         qos.virtual_z_qos())
+        role = ' (virtual agent)' if self._is_virtual else ''
+        self.get_logger().info(
+            f'agent {agent_id}{role}: law={self.spec.law.value} gain={self.spec.gain:g} '
+            f'alpha={self.spec.alpha:g} lockstep={settings.lockstep}')
+
+    # --- callbacks -------------------------------------------------------------------------
+
+    def _reject(self, err: conv.MessageError) -> None:
+        self.rejected += 1
+        self.get_logger().warning(f'ignored message: {err}', throttle_duration_sec=1.0)
+
+    def _on_measurement(self, msg: PoseArray) -> None:
+        try:
+            stamp, rel = conv.measurements_from_msg(msg, self.agent_id)
+        except conv.MessageError as err:
+            self._reject(err)
+            return
+        if self._is_virtual:
+            self._step_virtual(stamp, rel)
+            return
+        if self._last_stamp is not None and stamp < self._last_stamp:
+            # The simulator restarted: forget z samples of the old run's future.
+            self._z_by_stamp = {t: z for t, z in self._z_by_stamp.items() if t <= stamp}
+        self._last_stamp = stamp
+        self._pending = (stamp, rel)
+        self._try_command()
+
+    def _on_z(self, msg: PointStamped) -> None:
+        try:
+            stamp, z = conv.virtual_z_from_msg(msg, self._virtual + 1)
+        except conv.MessageError as err:
+            self._reject(err)
+            return
+        self._z_by_stamp[stamp] = z
+        if len(self._z_by_stamp) > _Z_BUFFER:
+            del self._z_by_stamp[min(self._z_by_stamp)]
+        self._z_latest = z
+        self._try_command()
+
+    # --- control ---------------------------------------------------------------------------
+
+    def _try_command(self) -> None:
+        if self._pending is None:
+            return
+        stamp, rel = self._pending
+        z = None
+        if self._virtual is not None:
+            # Lockstep pairs exactly: z(k) with the measurements of step k.  In real time the
+            # newest z is the zero-order hold of the virtual agent's state.
+            z = self._z_by_stamp.get(stamp) if self.settings.lockstep else self._z_latest
+            if z is None:
+                return            # wait for the virtual agent
+        u, _ = agent_control(self.index, rel, z, self._target_d2, self._virtual)
+        self._pending = None
+        self._cmd_pub.publish(conv.command_to_msg(self.agent_id, self.spec.gain * u, stamp))
+
+    def _step_virtual(self, stamp: int, rel: np.ndarray) -> None:
+        if self._z_stamp is None or stamp < self._z_stamp:
+            z = self.settings.initial_virtual_z           # first step, or simulator restarted
+        elif stamp == self._z_stamp:
+            z = self._z                                   # the same step again (resend)
+        else:
+            elapsed = stamp - self._z_stamp
+            h = self.settings.dt if elapsed == self._dt_ns else elapsed * 1e-9
+            z = self._z + h * self.spec.gain * self._uz
+        u, uz = agent_control(self.index, rel, z, self._target_d2, self._virtual)
+        self._z, self._z_stamp, self._uz = z, stamp, float(uz)
+        z_next = z + self.settings.dt * self.spec.gain * self._uz
+        self._publish_z(z_next, stamp + self._dt_ns)
+        self._cmd_pub.publish(conv.command_to_msg(self.agent_id, self.spec.gain * u, stamp))
+
+    def _publish_z(self, z: float, stamp: int) -> None:
+        self._z_pub.publish(conv.virtual_z_to_msg(self.agent_id, z, stamp))
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point of ``ros2 run k4_formation_agent agent``."""
+    return run_node(AgentNode, 'agent', args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,51 @@
+"""``check_config FILE``: validate a formation YAML and print its key numbers.
+
+Exit status 0 if valid, 2 with one line naming the offending key and value otherwise.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+import numpy as np
+
+from .cli import run_main
+from .core.config import load
+from .core.geometry import EDGE_LABELS
+from .core.model import linearize, stability_warning
+
+PROG = 'check_config'
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point."""
+    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
+    parser.add_argument('config', help='ROS params YAML (keys under /**: ros__parameters:)')
+    parser.add_argument('--node', default='/simulator',
+                        help='fully qualified node whose sections apply (default /simulator)')
+    parser.add_argument('--quiet', action='store_true', help='print nothing when valid')
+    args = parser.parse_args(argv)
+
+    def body() -> int:
+        cfg = load(args.config, (args.node,))
+        warning = stability_warning(cfg.spec, cfg.sim.dt)
+        if warning:
+            print(f'{PROG}: warning: {warning}', file=sys.stderr)
+        if not args.quiet:
+            spec = cfg.spec
+            lin = linearize(spec)
+            print(f'{args.config}: valid')
+            print('  d [m]: ' + ' '.join(f'{lab}={d:.4g}' for lab, d in
+                                          zip(EDGE_LABELS, np.sqrt(spec.d2))))
+            print(f'  law={spec.law.value} gain={spec.gain:g} alpha={spec.alpha:g} '
+                  f'virtual_agent={spec.virtual_agent + 1} dt={cfg.sim.dt:g}')
+            print(f'  lambda_min={lin.lambda_min:.4g} lambda_max={lin.lambda_max:.4g} '
+                  f'kappa={lin.kappa:.4g} dt*gain*lambda_max={cfg.sim.dt * spec.gain * lin.lambda_max:.3g} (< 2 required)')
+        return 0
+
+    return run_main(body, PROG)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

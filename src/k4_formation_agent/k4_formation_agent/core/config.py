@@ -1,0 +1,359 @@
+"""Formation configuration: the ROS params YAML, validated (pure Python + numpy, no ROS).
+
+One YAML per scenario lives in ``config/``.  Its keys sit under ``/**: ros__parameters:`` so
+every node (simulator and the four agents) reads the same file; a node-specific section
+(``/simulator:``, ``/agent_1/agent:``...) may override them.  :func:`load_yaml` merges the
+sections a given node would see and :func:`parse` validates the merged dict.
+
+Every invalid value raises :class:`ConfigError` whose message is a single line naming the key
+and the value; command-line tools print it and exit with status 2.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import Any, Mapping
+
+import numpy as np
+
+from .geometry import (TRIANGLES, RealizabilityError, check_realizable,
+                       triangle_is_degenerate, virtual_squared_distances)
+from .laws import ControlLaw
+
+__all__ = [
+    'ConfigError',
+    'FormationSpec',
+    'SimSettings',
+    'FormationConfig',
+    'AgentSettings',
+    'KEY_DESCRIPTIONS',
+    'KNOWN_KEYS',
+    'RUNTIME_KEYS',
+    'parse_agent',
+    'load',
+    'load_yaml',
+    'parse',
+    'parse_spec',
+]
+
+
+class ConfigError(ValueError):
+    """A configuration value is invalid; ``str(err)`` is one line naming key and value."""
+
+
+#: Every key a formation YAML may hold, with its default (None = required or optional).
+KNOWN_KEYS: dict[str, Any] = {
+    # formation (read by every node)
+    'desired_squared_distances': None,
+    'desired_distances': None,
+    'alpha': 1.0,
+    'control_law': 'virtual',
+    'gain': 1.0,
+    'virtual_agent': 4,
+    'dt': 0.01,
+    'initial_virtual_z': None,          # None: alpha
+    'lockstep': True,
+    # simulator
+    'initial_positions': None,
+    'headings': [0.0, 0.0, 0.0, 0.0],
+    'max_steps': 20000,
+    'convergence_tolerance': 1e-3,
+    'rate_hz': 100.0,
+    'command_timeout': 0.2,
+    'seed': 0,
+}
+
+#: One-line description of each key (used as the ROS parameter descriptors' text).
+KEY_DESCRIPTIONS: dict[str, str] = {
+    'desired_squared_distances': 'd_ij^2 [m^2], 6 values, edges 12 13 14 23 24 34',
+    'desired_distances': 'd_ij [m], 6 values, edges 12 13 14 23 24 34 (instead of squared)',
+    'alpha': 'virtual tetrahedron height [m], > 0',
+    'control_law': "'virtual' (Park et al., default) or 'gradient' (Krick et al.)",
+    'gain': 'scalar gain multiplying the law, > 0',
+    'virtual_agent': 'agent 1..4 carrying the virtual coordinate (paper: 4)',
+    'dt': 'integration step [s], > 0; dt*gain*lambda_max < 2 required',
+    'initial_virtual_z': 'initial virtual coordinate p_4z(0) [m], nonzero (default alpha)',
+    'lockstep': 'true: deterministic lockstep; false: fixed-rate real time',
+    'initial_positions': 'x1 y1 ... x4 y4 [m; world frame], 8 values',
+    'headings': "each agent's local x-axis in the world [rad], 4 values (hidden from agents)",
+    'max_steps': 'step limit, >= 1',
+    'convergence_tolerance': 'stop when max |d_ij(p) - d_ij| <= this [m]; 0 disables',
+    'rate_hz': 'real-time mode: wall-clock step rate [Hz], > 0',
+    'command_timeout': 'real-time mode: commands older than this [s] count as zero',
+    'seed': 'random seed of the simulator (noise, drops), >= 0',
+}
+
+#: Keys a node takes from the command line that are not part of a scenario (allowed in YAML).
+RUNTIME_KEYS: frozenset[str] = frozenset({
+    'agent_id', 'summary_file', 'trajectory_file', 'wall_timeout', 'progress_period',
+    'resend_period', 'start_timeout', 'use_sim_time'})
+
+
+@dataclass(frozen=True)
+class FormationSpec:
+    """What every agent needs to know: the target shape and the law.
+
+    Attributes:
+        d2: ``(6,)`` desired squared distances [m^2] in edge order (12,13,14,23,24,34).
+        alpha: height of the virtual tetrahedron [m], > 0.
+        law: the control law.
+        gain: scalar gain [1/(m^2 s)] multiplying the unit-gain law, > 0.
+        virtual_agent: 0-based index of the agent carrying the virtual coordinate.
+    """
+
+    d2: np.ndarray
+    alpha: float = 1.0
+    law: ControlLaw = ControlLaw.VIRTUAL
+    gain: float = 1.0
+    virtual_agent: int = 3
+
+    @property
+    def virtual_index(self) -> int | None:
+        """0-based virtual agent for the virtual law, None for the gradient law."""
+        return self.virtual_agent if self.law is ControlLaw.VIRTUAL else None
+
+    @property
+    def target_d2(self) -> np.ndarray:
+        """``(6,)`` squared lengths the law drives to [m^2]: D^2 (virtual) or d^2 (gradient)."""
+        if self.law is ControlLaw.VIRTUAL:
+            return virtual_squared_distances(self.d2, self.alpha, self.virtual_agent)
+        return np.array(self.d2, dtype=float)
+
+    @property
+    def scale(self) -> float:
+        """Formation size [m]: root mean square of the desired distances."""
+        return float(np.sqrt(np.mean(self.d2)))
+
+    def with_law(self, law: ControlLaw) -> 'FormationSpec':
+        """The same formation under another law."""
+        return replace(self, law=ControlLaw(law))
+
+
+@dataclass(frozen=True)
+class SimSettings:
+    """What the simulator (and the centralised model) needs beyond :class:`FormationSpec`."""
+
+    initial_positions: np.ndarray            # (4, 2) [m; world frame]
+    headings: np.ndarray = field(default_factory=lambda: np.zeros(4))  # (4,) [rad]
+    initial_virtual_z: float = 1.0           # [m], nonzero
+    dt: float = 0.01                         # [s]
+    max_steps: int = 20000
+    convergence_tolerance: float = 1e-3      # [m] on max |d_ij(p) - d_ij|; 0 disables
+    lockstep: bool = True
+    rate_hz: float = 100.0                   # [Hz] wall-clock rate in real-time mode
+    command_timeout: float = 0.2             # [s wall] older commands count as zero velocity
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class FormationConfig:
+    """A whole validated scenario."""
+
+    spec: FormationSpec
+    sim: SimSettings
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool)
+
+
+def _float(raw: Mapping[str, Any], key: str, *, positive: bool = False,
+           nonneg: bool = False, nonzero: bool = False) -> float:
+    v = raw[key]
+    if not _is_number(v):
+        raise ConfigError(f'{key}: expected a number, got {v!r}')
+    x = float(v)
+    if not math.isfinite(x):
+        raise ConfigError(f'{key}: must be finite, got {v!r}')
+    if positive and x <= 0.0:
+        raise ConfigError(f'{key}: must be > 0, got {v!r}')
+    if nonneg and x < 0.0:
+        raise ConfigError(f'{key}: must be >= 0, got {v!r}')
+    if nonzero and x == 0.0:
+        raise ConfigError(f'{key}: must be nonzero, got {v!r}')
+    return x
+
+
+def _vector(raw: Mapping[str, Any], key: str, n: int, *, positive: bool = False) -> np.ndarray:
+    v = raw[key]
+    if isinstance(v, (str, bytes)) or not hasattr(v, '__len__'):
+        raise ConfigError(f'{key}: expected a list of {n} numbers, got {v!r}')
+    vals = list(v)
+    if len(vals) != n:
+        raise ConfigError(f'{key}: expected {n} values, got {len(vals)}: {vals!r}')
+    for x in vals:
+        if not _is_number(x):
+            raise ConfigError(f'{key}: expected numbers, got {x!r} in {vals!r}')
+        if not math.isfinite(float(x)):
+            raise ConfigError(f'{key}: values must be finite, got {x!r} in {vals!r}')
+        if positive and float(x) <= 0.0:
+            raise ConfigError(f'{key}: values must be > 0, got {x!r} in {vals!r}')
+    return np.array([float(x) for x in vals])
+
+
+def _int(raw: Mapping[str, Any], key: str, lo: int | None = None, hi: int | None = None) -> int:
+    v = raw[key]
+    if isinstance(v, bool) or not (isinstance(v, (int, np.integer))
+                                   or (isinstance(v, float) and v.is_integer())):
+        raise ConfigError(f'{key}: expected an integer, got {v!r}')
+    x = int(v)
+    if (lo is not None and x < lo) or (hi is not None and x > hi):
+        rng = f'{lo}..{hi}' if hi is not None else f'>= {lo}'
+        raise ConfigError(f'{key}: must be in {rng}, got {v!r}')
+    return x
+
+
+def _bool(raw: Mapping[str, Any], key: str) -> bool:
+    v = raw[key]
+    if not isinstance(v, (bool, np.bool_)):
+        raise ConfigError(f'{key}: expected true or false, got {v!r}')
+    return bool(v)
+
+
+def parse_spec(raw: Mapping[str, Any]) -> FormationSpec:
+    """Validate the formation keys of ``raw`` (missing keys take their defaults)."""
+    raw = {**{k: v for k, v in KNOWN_KEYS.items() if v is not None}, **_present(raw)}
+    has_sq = 'desired_squared_distances' in raw
+    has_d = 'desired_distances' in raw
+    if has_sq == has_d:
+        which = 'both' if has_sq else 'neither'
+        raise ConfigError('desired_squared_distances / desired_distances: give exactly one '
+                          f'(six values in edge order 12 13 14 23 24 34), got {which}')
+    if has_sq:
+        key = 'desired_squared_distances'
+        d2 = _vector(raw, key, 6, positive=True)
+    else:
+        key = 'desired_distances'
+        d2 = _vector(raw, key, 6, positive=True) ** 2
+    try:
+        check_realizable(d2, key)
+    except RealizabilityError as err:
+        raise ConfigError(str(err)) from None
+    alpha = _float(raw, 'alpha', positive=True)
+    gain = _float(raw, 'gain', positive=True)
+    law_raw = raw['control_law']
+    try:
+        law = ControlLaw(law_raw)
+    except ValueError:
+        raise ConfigError(
+            f"control_law: expected 'virtual' or 'gradient', got {law_raw!r}") from None
+    virtual_agent = _int(raw, 'virtual_agent', 1, 4) - 1
+    spec = FormationSpec(d2=d2, alpha=alpha, law=law, gain=gain, virtual_agent=virtual_agent)
+    if law is ControlLaw.VIRTUAL:
+        _check_virtual_base(spec, key)
+    return spec
+
+
+def _check_virtual_base(spec: FormationSpec, key: str) -> None:
+    """The virtual tetrahedron needs a non-degenerate base (the three non-virtual agents)."""
+    base = next(t for t in TRIANGLES if spec.virtual_agent not in t)
+    if triangle_is_degenerate(spec.d2, base):
+        labels = ''.join(str(v + 1) for v in base)
+        raise ConfigError(
+            f'{key}: agents {labels} are collinear, so the virtual tetrahedron with apex agent '
+            f'{spec.virtual_agent + 1} is flat (not rigid); choose another virtual_agent')
+
+
+def _present(raw: Mapping[str, Any]) -> dict[str, Any]:
+    """Drop keys whose value is None (ROS reports unset parameters as None)."""
+    return {k: v for k, v in raw.items() if v is not None}
+
+
+def parse(raw: Mapping[str, Any], *, strict: bool = True) -> FormationConfig:
+    """Validate a whole scenario dict (the merged ``ros__parameters`` of one node).
+
+    Args:
+        raw: key -> value, as read from YAML or from ROS parameters.
+        strict: reject keys not in :data:`KNOWN_KEYS` (typos such as ``alfa``).
+    """
+    if strict:
+        for k in raw:
+            if k not in KNOWN_KEYS and k not in RUNTIME_KEYS:
+                raise ConfigError(f'{k}: unknown key (known: {", ".join(sorted(KNOWN_KEYS))})')
+    spec = parse_spec(raw)
+    merged = {**{k: v for k, v in KNOWN_KEYS.items() if v is not None}, **_present(raw)}
+    if 'initial_positions' not in merged:
+        raise ConfigError('initial_positions: required (8 values x1 y1 ... x4 y4, world frame)')
+    p0 = _vector(merged, 'initial_positions', 8).reshape(4, 2)
+    headings = _vector(merged, 'headings', 4)
+    if 'initial_virtual_z' in merged:
+        z0 = _float(merged, 'initial_virtual_z', nonzero=True)
+    else:
+        z0 = spec.alpha
+    sim = SimSettings(
+        initial_positions=p0,
+        headings=headings,
+        initial_virtual_z=z0,
+        dt=_float(merged, 'dt', positive=True),
+        max_steps=_int(merged, 'max_steps', 1),
+        convergence_tolerance=_float(merged, 'convergence_tolerance', nonneg=True),
+        lockstep=_bool(merged, 'lockstep'),
+        rate_hz=_float(merged, 'rate_hz', positive=True),
+        command_timeout=_float(merged, 'command_timeout', positive=True),
+        seed=_int(merged, 'seed', 0),
+    )
+    return FormationConfig(spec=spec, sim=sim)
+
+
+def load_yaml(path: str, node_names: tuple[str, ...] = ('/simulator',)) -> dict[str, Any]:
+    """Read a ROS params YAML and return the merged ``ros__parameters`` a node would see.
+
+    Sections apply in order: ``/**`` first, then each of ``node_names`` (fully qualified,
+    e.g. ``/simulator`` or ``/agent_1/agent``) that is present.  Raises :class:`ConfigError`
+    with a one-line message if the file is unreadable or not a ROS params file.
+    """
+    import yaml  # local import: only file-reading tools need PyYAML
+
+    try:
+        with open(path, encoding='utf-8') as fh:
+            doc = yaml.safe_load(fh)
+    except OSError as err:
+        raise ConfigError(f'config file {path!r}: {err.strerror}') from None
+    except yaml.YAMLError as err:
+        mark = getattr(err, 'problem_mark', None)
+        where = f' at line {mark.line + 1}' if mark is not None else ''
+        raise ConfigError(f'config file {path!r}: invalid YAML{where}') from None
+    if not isinstance(doc, dict) or not doc:
+        raise ConfigError(f"config file {path!r}: expected a mapping like '/**: ros__parameters:'")
+    merged: dict[str, Any] = {}
+    found = False
+    for name in ('/**',) + tuple(node_names):
+        section = doc.get(name)
+        if section is None and name.startswith('/'):
+            section = doc.get(name[1:]) if name != '/**' else None
+        if section is None:
+            continue
+        if not isinstance(section, dict) or not isinstance(section.get('ros__parameters'), dict):
+            raise ConfigError(f"config file {path!r}: section {name!r} needs 'ros__parameters:'")
+        merged.update(section['ros__parameters'])
+        found = True
+    if not found:
+        raise ConfigError(f"config file {path!r}: no '/**' section (nor {', '.join(node_names)})")
+    return merged
+
+
+@dataclass(frozen=True)
+class AgentSettings:
+    """What one agent node needs: the formation, its step and the initial z."""
+
+    spec: FormationSpec
+    dt: float                  # [s], the simulator's step (z is integrated with it)
+    initial_virtual_z: float   # [m], nonzero
+    lockstep: bool
+
+
+def parse_agent(raw: Mapping[str, Any]) -> AgentSettings:
+    """Validate the keys an agent node reads (simulator-only keys are ignored)."""
+    spec = parse_spec(raw)
+    merged = {**{k: v for k, v in KNOWN_KEYS.items() if v is not None}, **_present(raw)}
+    z0 = (_float(merged, 'initial_virtual_z', nonzero=True)
+          if 'initial_virtual_z' in merged else spec.alpha)
+    return AgentSettings(spec, _float(merged, 'dt', positive=True), z0,
+                         _bool(merged, 'lockstep'))
+
+
+def load(path: str, node_names: tuple[str, ...] = ('/simulator',),
+         strict: bool = True) -> FormationConfig:
+    """:func:`load_yaml` then :func:`parse`: the validated scenario of one node."""
+    return parse(load_yaml(path, node_names), strict=strict)

@@ -1,0 +1,217 @@
+"""Formation geometry of the K4 graph in the plane (pure numpy, no ROS).
+
+Conventions used throughout the core:
+
+* Agents are labelled 1..4 in configs and messages and indexed 0..3 in arrays.
+* The six edges are always ordered (1,2) (1,3) (1,4) (2,3) (2,4) (3,4); see :data:`EDGES`.
+* Positions are ``(..., 4, 2)`` arrays [m; world frame] with any leading batch shape.
+* Squared distances are ``(..., 6)`` arrays [m^2] in edge order.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+__all__ = [
+    'EDGES',
+    'EDGE_LABELS',
+    'TRIANGLES',
+    'RealizabilityError',
+    'Realizability',
+    'cayley_menger_determinant',
+    'check_realizable',
+    'classical_mds',
+    'distance_errors',
+    'edge_index',
+    'incidence_matrix',
+    'neighbours',
+    'pairwise_squared_distances',
+    'shape_error',
+    'triangle_is_degenerate',
+    'virtual_squared_distances',
+]
+
+#: The six K4 edges as 0-based index pairs, in the order used by every array and message.
+EDGES: tuple[tuple[int, int], ...] = ((0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3))
+#: Human-readable 1-based labels of :data:`EDGES`, e.g. ``'12'``.
+EDGE_LABELS: tuple[str, ...] = tuple(f'{i + 1}{j + 1}' for i, j in EDGES)
+#: The four triangles of K4 (0-based vertex triples).
+TRIANGLES: tuple[tuple[int, int, int], ...] = ((0, 1, 2), (0, 1, 3), (0, 2, 3), (1, 2, 3))
+
+# Relative tolerance on dimensionless degeneracy measures: inputs typed by hand carry rounding
+# errors around 1e-12 relative; anything within 1e-9 of degenerate is treated as degenerate.
+_DEGENERACY_RTOL = 1e-9
+# Relative tolerance on the normalised Cayley-Menger determinant det(C) / (mean d^2)^3.
+# A tetrahedron whose height is h relative to a base of size L has a normalised
+# determinant of order (h / L)^2, so 1e-8 accepts distances rounded to ~8 significant digits
+# (flatness h/L < 1e-4) and rejects any visibly three-dimensional set.
+_CAYLEY_MENGER_RTOL = 1e-8
+
+
+class RealizabilityError(ValueError):
+    """The desired distances cannot be realised as a rigid planar K4 formation."""
+
+
+class Realizability(NamedTuple):
+    """Diagnostics of a distance set (all dimensionless)."""
+
+    #: det(C) / (mean squared distance)^3: zero for planar shapes, > 0 for 3-D tetrahedra.
+    normalized_cayley_menger: float
+    #: 16 * area^2 / (a^2 + b^2 + c^2)^2 for each triangle in :data:`TRIANGLES`.
+    normalized_triangle_areas: tuple[float, float, float, float]
+
+
+def edge_index(i: int, j: int) -> int:
+    """Return the position of edge {i, j} (0-based agents) in :data:`EDGES`."""
+    a, b = (i, j) if i < j else (j, i)
+    return EDGES.index((a, b))
+
+
+def neighbours(i: int) -> tuple[int, int, int]:
+    """Return the three neighbours of agent ``i`` (0-based) in ascending order."""
+    return tuple(j for j in range(4) if j != i)  # type: ignore[return-value]
+
+
+def incidence_matrix() -> np.ndarray:
+    """Return the (6, 4) oriented incidence matrix: +1 at the edge's first vertex, -1 at its second."""
+    inc = np.zeros((6, 4))
+    for k, (i, j) in enumerate(EDGES):
+        inc[k, i] = 1.0
+        inc[k, j] = -1.0
+    return inc
+
+
+def pairwise_squared_distances(p: np.ndarray) -> np.ndarray:
+    """Squared edge lengths of positions ``p`` ``(..., 4, 2)`` [m] -> ``(..., 6)`` [m^2]."""
+    p = np.asarray(p, dtype=float)
+    i = [e[0] for e in EDGES]
+    j = [e[1] for e in EDGES]
+    diff = p[..., i, :] - p[..., j, :]
+    return np.einsum('...k,...k->...', diff, diff)
+
+
+def distance_errors(p: np.ndarray, d2: np.ndarray) -> np.ndarray:
+    """Signed distance errors ``||p_i - p_j|| - d_ij`` ``(..., 6)`` [m] in edge order."""
+    return np.sqrt(pairwise_squared_distances(p)) - np.sqrt(np.asarray(d2, dtype=float))
+
+
+def virtual_squared_distances(d2: np.ndarray, alpha: float, virtual_agent: int) -> np.ndarray:
+    """Squared distances D_ij^2 of the paper's virtual tetrahedron, ``(6,)`` [m^2].
+
+    D_ij = d_ij on edges not touching the virtual agent and D_ij^2 = d_ij^2 + alpha^2 on the
+    three edges that do.  ``virtual_agent`` is 0-based (the paper's agent 4 is index 3).
+    """
+    out = np.array(d2, dtype=float, copy=True)
+    for k, (i, j) in enumerate(EDGES):
+        if virtual_agent in (i, j):
+            out[k] += alpha * alpha
+    return out
+
+
+def cayley_menger_determinant(d2: np.ndarray) -> float:
+    """Cayley-Menger determinant det(C) of six squared distances [m^6].
+
+    Equals 288 V^2 for a tetrahedron of volume V: zero for planar shapes, positive for
+    tetrahedra, negative for distance sets not realisable in any Euclidean space.
+    """
+    d2 = np.asarray(d2, dtype=float)
+    m = np.zeros((5, 5))
+    for k, (i, j) in enumerate(EDGES):
+        m[i, j] = m[j, i] = d2[k]
+    m[4, :4] = m[:4, 4] = 1.0
+    return float(np.linalg.det(m))
+
+
+def _normalized_triangle_area(a2: float, b2: float, c2: float) -> float:
+    """16 area^2 / (a^2+b^2+c^2)^2 by Heron's formula in squared lengths (dimensionless)."""
+    heron = 2.0 * (a2 * b2 + b2 * c2 + c2 * a2) - (a2 * a2 + b2 * b2 + c2 * c2)
+    return heron / (a2 + b2 + c2) ** 2
+
+
+def triangle_is_degenerate(d2: np.ndarray, triangle: tuple[int, int, int]) -> bool:
+    """True if the triangle (0-based vertex triple) of squared distances ``d2`` is collinear."""
+    a, b, c = (edge_index(triangle[0], triangle[1]), edge_index(triangle[0], triangle[2]),
+               edge_index(triangle[1], triangle[2]))
+    return abs(_normalized_triangle_area(d2[a], d2[b], d2[c])) <= _DEGENERACY_RTOL
+
+
+def check_realizable(d2: np.ndarray, key: str = 'desired_squared_distances') -> Realizability:
+    """Check that six squared distances describe a rigid planar K4 formation.
+
+    Raises :class:`RealizabilityError` with a one-line message naming ``key`` when a triangle
+    inequality fails, a triangle or the whole shape is degenerate (collinear), or the
+    Cayley-Menger determinant says the distances need three dimensions.  All tolerances are
+    relative (the tests scale shapes by 1000), so the verdict does not depend on units.
+    """
+    d2 = np.asarray(d2, dtype=float)
+    areas = []
+    for tri in TRIANGLES:
+        a, b, c = (edge_index(tri[0], tri[1]), edge_index(tri[0], tri[2]),
+                   edge_index(tri[1], tri[2]))
+        areas.append(_normalized_triangle_area(d2[a], d2[b], d2[c]))
+    labels = [''.join(str(v + 1) for v in tri) for tri in TRIANGLES]
+    for lab, area in zip(labels, areas):
+        if area < -_DEGENERACY_RTOL:
+            sides = ', '.join(
+                f'd{lab[x]}{lab[y]}={np.sqrt(d2[edge_index(int(lab[x]) - 1, int(lab[y]) - 1)]):.6g}'
+                for x, y in ((0, 1), (0, 2), (1, 2)))
+            raise RealizabilityError(
+                f'{key}: triangle {lab} violates the triangle inequality ({sides})')
+    if all(abs(a) <= _DEGENERACY_RTOL for a in areas):
+        raise RealizabilityError(
+            f'{key}: degenerate target: all four agents are collinear, the formation is not rigid')
+    scale = float(np.mean(d2)) ** 3
+    cm = cayley_menger_determinant(d2) / scale
+    if cm > _CAYLEY_MENGER_RTOL:
+        raise RealizabilityError(
+            f'{key}: distances are realisable only in 3-D, not in the plane '
+            f'(normalised Cayley-Menger determinant {cm:.3g} > 0)')
+    if cm < -_CAYLEY_MENGER_RTOL:
+        raise RealizabilityError(
+            f'{key}: distances are not realisable in any dimension '
+            f'(normalised Cayley-Menger determinant {cm:.3g} < 0)')
+    return Realizability(cm, tuple(areas))  # type: ignore[arg-type]
+
+
+def classical_mds(d2: np.ndarray) -> np.ndarray:
+    """Reference planar realisation of six squared distances by classical MDS.
+
+    Returns ``(4, 2)`` positions [m] centred on the centroid; unique up to rotation and
+    reflection.  Agent 1 is then moved to the origin and agent 2 onto the positive x-axis, and
+    the result is reflected so that agent 3 has y >= 0, so the output is deterministic.
+    """
+    d2 = np.asarray(d2, dtype=float)
+    sq = np.zeros((4, 4))
+    for k, (i, j) in enumerate(EDGES):
+        sq[i, j] = sq[j, i] = d2[k]
+    centring = np.eye(4) - np.full((4, 4), 0.25)
+    gram = -0.5 * centring @ sq @ centring
+    w, v = np.linalg.eigh(gram)
+    order = np.argsort(w)[::-1][:2]
+    x = v[:, order] * np.sqrt(np.clip(w[order], 0.0, None))
+    x = x - x[0]
+    ang = np.arctan2(x[1, 1], x[1, 0])
+    c, s = np.cos(-ang), np.sin(-ang)
+    x = x @ np.array([[c, s], [-s, c]])
+    if x[2, 1] < 0:
+        x[:, 1] = -x[:, 1]
+    return x
+
+
+def shape_error(p: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """RMS position error [m] between ``p`` ``(..., 4, 2)`` and ``reference`` ``(4, 2)``.
+
+    Measured after the best rigid alignment, reflections included (orthogonal Procrustes), so
+    it is zero exactly when ``p`` is congruent to the reference.  Returns shape ``(...)``.
+    """
+    p = np.asarray(p, dtype=float)
+    ref = np.asarray(reference, dtype=float)
+    a = p - p.mean(axis=-2, keepdims=True)
+    b = ref - ref.mean(axis=-2, keepdims=True)
+    cross = np.einsum('...ki,kj->...ij', a, b)
+    u, _, vt = np.linalg.svd(cross)
+    rot = u @ vt
+    aligned = a @ rot
+    return np.sqrt(np.mean(np.sum((aligned - b) ** 2, axis=-1), axis=-1))

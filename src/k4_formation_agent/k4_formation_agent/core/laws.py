@@ -1,0 +1,140 @@
+"""Control laws of the paper (pure numpy, no ROS).
+
+Two laws share one form.  With e_ij the squared-distance error of edge {i, j},
+
+    u_i = sum_j (p_j - p_i) e_ij,                 (paper, Section IV-A)
+    u_z = -z * sum_{j != v} e_vj                   (virtual law only; v = virtual agent)
+
+* ``gradient`` (Krick et al.): e_ij = ||p_i - p_j||^2 - d_ij^2; u = -grad v(p).
+* ``virtual`` (Park et al.): e_ij = ||p_i - p_j||^2 - D_ij^2 on edges not touching v and
+  e_vj = ||p_v - p_j||^2 + z^2 - D_vj^2 with D_vj^2 = d_vj^2 + alpha^2; (u, u_z) = -grad V(q).
+
+The per-agent form (:func:`agent_control`) uses only what agent i can sense: its neighbours'
+positions relative to itself expressed in its own body frame, and the broadcast virtual
+coordinate z.  Because e_ij depends only on lengths, rotating every measurement by R rotates
+the command by R: the law needs no shared north.  The centralised form
+(:func:`centralized_velocity`) is the same law for all agents at once in the world frame,
+batch-capable over any leading shape.  Gains are not applied here; see :mod:`.model`.
+"""
+
+from __future__ import annotations
+
+from enum import Enum
+
+import numpy as np
+
+from .geometry import EDGES, edge_index, incidence_matrix, neighbours
+
+__all__ = [
+    'ControlLaw',
+    'agent_control',
+    'centralized_velocity',
+    'edge_errors',
+    'potential',
+]
+
+_I = np.array([e[0] for e in EDGES])
+_J = np.array([e[1] for e in EDGES])
+_INC = incidence_matrix()
+
+
+class ControlLaw(str, Enum):
+    """Which law drives the agents."""
+
+    VIRTUAL = 'virtual'
+    GRADIENT = 'gradient'
+
+
+def _virtual_mask(virtual_agent: int) -> np.ndarray:
+    """(6,) array: 1.0 on the three edges touching ``virtual_agent`` (0-based), else 0."""
+    return np.array([1.0 if virtual_agent in e else 0.0 for e in EDGES])
+
+
+def edge_errors(p: np.ndarray, z: np.ndarray | float, target_d2: np.ndarray,
+                virtual_agent: int | None) -> np.ndarray:
+    """Squared-distance errors e_ij ``(..., 6)`` [m^2] of the whole formation.
+
+    Args:
+        p: positions ``(..., 4, 2)`` [m; any common frame].
+        z: virtual coordinate of the virtual agent ``(...)`` [m]; ignored when
+            ``virtual_agent`` is None.
+        target_d2: ``(6,)`` target squared lengths [m^2]: d^2 for the gradient law, the
+            virtual D^2 for the virtual law.
+        virtual_agent: 0-based index of the agent carrying z, or None for the gradient law.
+    """
+    p = np.asarray(p, dtype=float)
+    diff = p[..., _I, :] - p[..., _J, :]
+    e = np.einsum('...k,...k->...', diff, diff) - target_d2
+    if virtual_agent is not None:
+        z = np.asarray(z, dtype=float)
+        e = e + _virtual_mask(virtual_agent) * (z * z)[..., None]
+    return e
+
+
+def potential(p: np.ndarray, z: np.ndarray | float, target_d2: np.ndarray,
+              virtual_agent: int | None) -> np.ndarray:
+    """The paper's potential 1/4 sum e_ij^2 ``(...)`` [m^4] (v(p) or V-bar(q))."""
+    e = edge_errors(p, z, target_d2, virtual_agent)
+    return 0.25 * np.sum(e * e, axis=-1)
+
+
+def centralized_velocity(p: np.ndarray, z: np.ndarray | float, target_d2: np.ndarray,
+                         virtual_agent: int | None) -> tuple[np.ndarray, np.ndarray]:
+    """Unit-gain velocity field of all agents at once, batch-capable.
+
+    Args:
+        p: positions ``(..., 4, 2)`` [m; world frame].
+        z: virtual coordinate ``(...)`` [m] (ignored for the gradient law).
+        target_d2: ``(6,)`` target squared lengths [m^2] (d^2 or D^2, see :func:`edge_errors`).
+        virtual_agent: 0-based index, or None for the gradient law.
+
+    Returns:
+        ``(u, u_z)``: ``u`` ``(..., 4, 2)`` [m^3 per unit gain; world frame] = -dV/dp, and
+        ``u_z`` ``(...)`` = -dV/dz (zeros for the gradient law).
+    """
+    p = np.asarray(p, dtype=float)
+    diff = p[..., _I, :] - p[..., _J, :]              # p_i - p_j, (..., 6, 2)
+    e = np.einsum('...k,...k->...', diff, diff) - target_d2
+    if virtual_agent is not None:
+        zz = np.asarray(z, dtype=float)
+        mask = _virtual_mask(virtual_agent)
+        e = e + mask * (zz * zz)[..., None]
+        u_z = -zz * np.einsum('...k,k->...', e, mask)
+    else:
+        u_z = np.zeros(p.shape[:-2])
+    # u_i = -sum_k inc[k, i] * diff_k * e_k : +1 rows give (p_j - p_i) e, -1 rows (p_i - p_j) e.
+    u = -np.einsum('ki,...kd->...id', _INC, diff * e[..., None])
+    return u, u_z
+
+
+def agent_control(agent: int, relative: np.ndarray, z: float | None, target_d2: np.ndarray,
+                  virtual_agent: int | None) -> tuple[np.ndarray, float | None]:
+    """Unit-gain control input of one agent from its own local measurements.
+
+    Args:
+        agent: 0-based index of the agent computing its input.
+        relative: ``(3, 2)`` [m; this agent's body frame]: positions p_j - p_i of its
+            neighbours j in ascending index order (see :func:`geometry.neighbours`),
+            measured in its own frame (any heading).
+        z: the broadcast virtual coordinate [m], required for the virtual law.
+        target_d2: ``(6,)`` target squared lengths [m^2] (d^2 or D^2).
+        virtual_agent: 0-based index of the agent carrying z, or None for the gradient law.
+
+    Returns:
+        ``(u, u_z)``: ``u`` ``(2,)`` [m^3 per unit gain; body frame], and ``u_z`` (only for
+        the virtual agent itself, else None).
+    """
+    rel = np.asarray(relative, dtype=float).reshape(3, 2)
+    u = np.zeros(2)
+    sum_ez = 0.0
+    for r, j in zip(rel, neighbours(agent)):
+        e = float(r @ r) - float(target_d2[edge_index(agent, j)])
+        if virtual_agent is not None and virtual_agent in (agent, j):
+            if z is None:
+                raise ValueError('the virtual law needs the virtual coordinate z')
+            e += z * z
+            sum_ez += e
+        u += r * e
+    if virtual_agent is not None and agent == virtual_agent:
+        return u, -float(z) * sum_ez  # type: ignore[arg-type]
+    return u, None

@@ -1,0 +1,206 @@
+"""Centralised model of the whole system and its linearisation (pure numpy, no ROS).
+
+State: positions ``p`` ``(..., 4, 2)`` [m; world frame] and the virtual coordinate ``z``
+``(...)`` [m].  The discrete model is the explicit-Euler zero-order-hold step that the
+distributed system runs in lockstep mode:
+
+    p_i(k+1) = p_i(k) + dt * gain * u_i(k),     z(k+1) = z(k) + dt * gain * u_z(k).
+
+Explicit Euler is stable near the target only while dt * gain * lambda_max < 2, where
+lambda_max is the largest eigenvalue of the potential's Hessian at the target; lambda_max grows
+with the square of the formation's size.  :func:`euler_stability` reports the margin.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .config import FormationSpec
+from .geometry import EDGES, classical_mds, distance_errors
+from .laws import centralized_velocity
+
+__all__ = [
+    'Linearization',
+    'SimResult',
+    'STABILITY_WARN_MARGIN',
+    'StabilityError',
+    'stability_warning',
+    'euler_step',
+    'euler_stability',
+    'hessian',
+    'linearize',
+    'simulate',
+    'target_state',
+]
+
+
+#: Margin dt * gain * lambda_max above which a config gets a warning (error at 2).
+STABILITY_WARN_MARGIN = 1.8
+
+
+class StabilityError(ValueError):
+    """The configured dt * gain is beyond the explicit-Euler stability bound."""
+
+
+def euler_step(spec: FormationSpec, p: np.ndarray, z: np.ndarray | float,
+               dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """One explicit-Euler step of the whole system (batch-capable).
+
+    Args:
+        spec: formation and law.
+        p: ``(..., 4, 2)`` positions [m; world frame].
+        z: ``(...)`` virtual coordinate [m] (carried unchanged by the gradient law).
+        dt: step [s].
+
+    Returns:
+        ``(p_next, z_next)`` with the shapes of the inputs.
+    """
+    u, u_z = centralized_velocity(p, z, spec.target_d2, spec.virtual_index)
+    k = dt * spec.gain
+    return p + k * u, np.asarray(z, dtype=float) + k * u_z
+
+
+@dataclass
+class SimResult:
+    """Outcome of :func:`simulate` (single run, not batched)."""
+
+    converged: bool
+    steps: int
+    positions: np.ndarray          # (4, 2) final [m; world frame]
+    virtual_z: float               # final z [m]
+    distance_errors: np.ndarray    # (6,) signed ||p_i - p_j|| - d_ij [m]
+    trajectory: np.ndarray | None  # (steps + 1, 9): p flattened and z, if recorded
+    diverged: bool = False
+
+    @property
+    def max_abs_distance_error(self) -> float:
+        """max_ij |d_ij(p) - d_ij| [m]."""
+        return float(np.max(np.abs(self.distance_errors)))
+
+
+def simulate(spec: FormationSpec, p0: np.ndarray, z0: float, dt: float, max_steps: int,
+             tolerance: float = 0.0, record: bool = False) -> SimResult:
+    """Run the centralised model from ``(p0, z0)`` until converged or ``max_steps``.
+
+    Converged means max |d_ij(p) - d_ij| <= ``tolerance`` (checked before each step; a zero
+    tolerance disables the early stop).  A run whose state turns non-finite or grows beyond
+    1e6 times the formation's size stops with ``diverged=True``.
+    """
+    p = np.array(p0, dtype=float).reshape(4, 2)
+    z = float(z0)
+    traj = [np.append(p.ravel(), z)] if record else None
+    limit = 1e6 * spec.scale
+    steps = 0
+    converged = False
+    diverged = False
+    while True:
+        err = distance_errors(p, spec.d2)
+        if tolerance > 0 and np.max(np.abs(err)) <= tolerance:
+            converged = True
+            break
+        if steps >= max_steps:
+            break
+        p, zn = euler_step(spec, p, z, dt)
+        z = float(zn)
+        steps += 1
+        if traj is not None:
+            traj.append(np.append(p.ravel(), z))
+        if not (np.all(np.isfinite(p)) and np.isfinite(z)) or np.max(np.abs(p)) > limit:
+            diverged = True
+            break
+    return SimResult(converged, steps, p, z, distance_errors(p, spec.d2),
+                     np.array(traj) if traj is not None else None, diverged)
+
+
+def target_state(spec: FormationSpec) -> tuple[np.ndarray, float]:
+    """A point of the target set: the MDS realisation and z = +alpha (0 for gradient)."""
+    return classical_mds(spec.d2), (spec.alpha if spec.virtual_index is not None else 0.0)
+
+
+def hessian(spec: FormationSpec, p: np.ndarray, z: float = 0.0) -> np.ndarray:
+    """Analytic Hessian of the law's potential at ``(p, z)``.
+
+    Returns an ``(8, 8)`` matrix [m^2] for the gradient law (variables p1x p1y ... p4y) and a
+    ``(9, 9)`` matrix for the virtual law (the same followed by z).  The linearisation of the
+    continuous-time closed loop at an equilibrium is ``-gain * H``.
+    """
+    p = np.asarray(p, dtype=float).reshape(4, 2)
+    v = spec.virtual_index
+    n = 8 if v is None else 9
+    target = spec.target_d2
+    h = np.zeros((n, n))
+    for k, (i, j) in enumerate(EDGES):
+        diff = p[i] - p[j]
+        touches = v is not None and v in (i, j)
+        e = float(diff @ diff) - target[k] + (z * z if touches else 0.0)
+        grad = np.zeros(n)          # gradient of e_k
+        grad[2 * i:2 * i + 2] = 2 * diff
+        grad[2 * j:2 * j + 2] = -2 * diff
+        hess = np.zeros((n, n))     # Hessian of e_k
+        for a, b, s in ((i, i, 1.0), (j, j, 1.0), (i, j, -1.0), (j, i, -1.0)):
+            hess[2 * a:2 * a + 2, 2 * b:2 * b + 2] = 2 * s * np.eye(2)
+        if touches:
+            grad[8] = 2 * z
+            hess[8, 8] = 2.0
+        # V = 1/4 sum e^2  ->  H = 1/2 sum (grad grad^T + e hess)
+        h += 0.5 * (np.outer(grad, grad) + e * hess)
+    return h
+
+
+@dataclass(frozen=True)
+class Linearization:
+    """Spectrum of the Hessian at the target (unit gain) [m^2]."""
+
+    lambda_min: float     # smallest nonzero eigenvalue (the three rigid motions are zero)
+    lambda_max: float
+    eigenvalues: np.ndarray
+
+    @property
+    def kappa(self) -> float:
+        """lambda_max / lambda_min: the steps to settle at a fixed Euler margin scale with it."""
+        return self.lambda_max / self.lambda_min
+
+    def max_stable_dt(self, gain: float) -> float:
+        """Largest dt [s] with dt * gain * lambda_max < 2."""
+        return 2.0 / (gain * self.lambda_max)
+
+
+def linearize(spec: FormationSpec) -> Linearization:
+    """Eigenvalues of the Hessian at the target shape (for the spec's law).
+
+    The zero eigenvalues of the plane's rigid motions (two translations and one rotation) are
+    dropped by discarding the three smallest in magnitude; a target is infinitesimally rigid
+    iff what remains is positive.
+    """
+    p, z = target_state(spec)
+    w = np.sort(np.linalg.eigvalsh(hessian(spec, p, z)))
+    nonzero = w[3:]
+    return Linearization(float(nonzero[0]), float(nonzero[-1]), w)
+
+
+def euler_stability(spec: FormationSpec, dt: float) -> tuple[float, Linearization]:
+    """Return ``dt * gain * lambda_max`` at the target and the linearisation.
+
+    Raises :class:`StabilityError` (one line naming dt) when the margin is >= 2: the
+    discrete model then diverges from the target however close it starts.
+    """
+    lin = linearize(spec)
+    margin = dt * spec.gain * lin.lambda_max
+    if margin >= 2.0:
+        raise StabilityError(
+            f'dt: {dt:g} s is beyond the explicit-Euler stability bound for gain {spec.gain:g}: '
+            f'dt*gain*lambda_max = {margin:.3g} >= 2 (lambda_max = {lin.lambda_max:.4g} m^2 '
+            f'grows with the square of the formation size); use dt < {lin.max_stable_dt(spec.gain):.4g}')
+    return margin, lin
+
+
+def stability_warning(spec: FormationSpec, dt: float) -> str | None:
+    """Raise :class:`StabilityError` past the Euler bound; return a warning line near it."""
+    margin, lin = euler_stability(spec, dt)
+    if margin > STABILITY_WARN_MARGIN:
+        return (f'dt*gain*lambda_max = {margin:.3g} is close to the explicit-Euler bound 2 '
+                f'(lambda_max = {lin.lambda_max:.4g}); transients far from the target may '
+                f'diverge: consider dt < {STABILITY_WARN_MARGIN / 2 * lin.max_stable_dt(spec.gain):.4g}')
+    return None

@@ -1,0 +1,76 @@
+"""Run summaries: the JSON record of a run and its human-readable form (pure Python/numpy)."""
+
+from __future__ import annotations
+
+import json
+import os
+from typing import Any
+
+import numpy as np
+
+from .config import FormationSpec
+from .geometry import EDGE_LABELS, distance_errors
+
+__all__ = ['format_summary', 'make_summary', 'write_json']
+
+
+def make_summary(spec: FormationSpec, positions: np.ndarray, virtual_z: float, steps: int,
+                 dt: float, converged: bool, wall_time: float, **extra: Any) -> dict[str, Any]:
+    """The summary every run writes.
+
+    Keys: ``converged`` (bool), ``steps``, ``sim_time`` [s], ``positions`` (8 floats
+    [m; world frame]), ``virtual_z`` [m], ``distance_errors`` (6 signed values
+    ||p_i - p_j|| - d_ij [m] in edge order 12 13 14 23 24 34), ``max_abs_distance_error``
+    [m], ``wall_time`` [s], plus ``extra``.
+    """
+    p = np.asarray(positions, dtype=float).reshape(4, 2)
+    err = distance_errors(p, spec.d2)
+    out: dict[str, Any] = {
+        'converged': bool(converged),
+        'steps': int(steps),
+        'sim_time': float(steps * dt),
+        'positions': [float(x) for x in p.ravel()],
+        'virtual_z': float(virtual_z),
+        'distance_errors': [float(x) for x in err],
+        'edge_order': list(EDGE_LABELS),
+        'max_abs_distance_error': float(np.max(np.abs(err))),
+        'wall_time': float(wall_time),
+        'control_law': spec.law.value,
+        'virtual_agent': spec.virtual_agent + 1,
+        'alpha': spec.alpha,
+        'gain': spec.gain,
+        'dt': float(dt),
+    }
+    out.update(extra)
+    return out
+
+
+def format_summary(s: dict[str, Any]) -> str:
+    """Multi-line human-readable summary."""
+    verdict = 'CONVERGED' if s['converged'] else 'NOT converged'
+    lines = [
+        f"{verdict} after {s['steps']} steps ({s['sim_time']:.3f} s simulated, "
+        f"{s['wall_time']:.2f} s wall), law={s['control_law']}"
+        + (f", virtual agent {s['virtual_agent']}" if s['control_law'] == 'virtual' else ''),
+        f"  max |distance error| = {s['max_abs_distance_error']:.3e} m,"
+        f"  virtual z = {s['virtual_z']:.6f} m",
+        '  positions [m, world]: ' + '  '.join(
+            f'{i + 1}:({s["positions"][2 * i]:.4f}, {s["positions"][2 * i + 1]:.4f})'
+            for i in range(4)),
+        '  distance errors [m]: ' + '  '.join(
+            f'e{lab}={e:+.2e}' for lab, e in zip(s['edge_order'], s['distance_errors'])),
+    ]
+    if s.get('note'):
+        lines.append(f"  note: {s['note']}")
+    return '\n'.join(lines)
+
+
+def write_json(path: str, data: dict[str, Any]) -> None:
+    """Write ``data`` as JSON atomically (temporary file + rename), creating parent folders."""
+    folder = os.path.dirname(os.path.abspath(path))
+    os.makedirs(folder, exist_ok=True)
+    tmp = f'{path}.tmp{os.getpid()}'
+    with open(tmp, 'w', encoding='utf-8') as fh:
+        json.dump(data, fh, indent=2)
+        fh.write('\n')
+    os.replace(tmp, path)

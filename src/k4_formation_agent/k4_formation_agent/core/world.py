@@ -1,0 +1,56 @@
+"""The simulated world: true positions, hidden headings, body-frame measurements (numpy only).
+
+Agent i's body frame has its x-axis at heading theta_i in the world frame, so a world vector
+w reads ``R(theta_i)^T w`` in that frame and a body-frame command v moves the agent by
+``R(theta_i) v`` in the world.  The simulator node owns one :class:`World`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .geometry import distance_errors, neighbours
+
+__all__ = ['World', 'rotation']
+
+
+def rotation(theta: np.ndarray | float) -> np.ndarray:
+    """Rotation matrices ``(..., 2, 2)`` for angles ``theta`` [rad]."""
+    t = np.asarray(theta, dtype=float)
+    c, s = np.cos(t), np.sin(t)
+    return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
+
+
+class World:
+    """Single-integrator kinematics of four agents with hidden headings.
+
+    Args:
+        positions: ``(4, 2)`` initial positions [m; world frame].
+        headings: ``(4,)`` body-frame headings [rad] (constant: the agents do not turn).
+        d2: ``(6,)`` desired squared distances [m^2], for error reporting.
+    """
+
+    def __init__(self, positions: np.ndarray, headings: np.ndarray, d2: np.ndarray) -> None:
+        self.p = np.array(positions, dtype=float).reshape(4, 2)
+        self.headings = np.array(headings, dtype=float).reshape(4)
+        self._rot = rotation(self.headings)               # (4, 2, 2) body -> world
+        self.d2 = np.asarray(d2, dtype=float)
+        self._neighbours = [list(neighbours(i)) for i in range(4)]
+
+    def measurements(self, i: int) -> np.ndarray:
+        """``(3, 2)`` [m; agent i's body frame]: p_j - p_i for neighbours j ascending."""
+        rel = self.p[self._neighbours[i]] - self.p[i]
+        return rel @ self._rot[i]                          # row-vector form of R^T w
+
+    def step(self, velocities_body: np.ndarray, dt: float) -> None:
+        """Integrate ``p_i += dt * R(theta_i) v_i`` for ``velocities_body`` ``(4, 2)`` [m/s]."""
+        v = np.asarray(velocities_body, dtype=float).reshape(4, 2)
+        self.p += dt * np.einsum('iab,ib->ia', self._rot, v)
+
+    def errors(self) -> np.ndarray:
+        """Signed distance errors ``(6,)`` [m] in edge order."""
+        return distance_errors(self.p, self.d2)
+
+    def is_finite(self) -> bool:
+        """True while every coordinate is finite."""
+        return bool(np.all(np.isfinite(self.p)))

@@ -1,0 +1,108 @@
+"""Process plumbing shared by the node executables (rclpy).
+
+* ``rclpy.experimental.EventsExecutor`` driven by ``spin_once`` loops: on two cores it keeps
+  five processes at hundreds of Hz, where the other executors saturate the CPU or starve
+  timers.  The loop wakes at least every ``POLL`` seconds, so a stop request is always seen.
+* SIGINT and SIGTERM set a flag instead of raising inside a callback; the loop then lets the
+  node finish (the simulator writes its summary) and shuts down cleanly.
+* A :class:`~core.config.ConfigError` raised while building a node is printed as one line and
+  the process exits with status 2, without a traceback.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+from typing import Callable, Protocol
+
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
+
+from .cli import fail
+from .core.config import ConfigError
+from .core.model import StabilityError
+
+__all__ = ['FinishingNode', 'make_executor', 'run_node', 'spin_until']
+
+#: Longest time [s] one spin_once may block.
+POLL = 0.05
+
+
+class FinishingNode(Protocol):
+    """A node that can tell when its process should end and with which status."""
+
+    def finished(self) -> bool: ...
+    def exit_code(self) -> int: ...
+    def request_stop(self, reason: str) -> None: ...
+
+
+def make_executor(context: Context | None = None):
+    """An EventsExecutor bound to ``context`` (falls back to SingleThreadedExecutor)."""
+    try:
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor(context=context)
+    except ImportError:  # pragma: no cover - older rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        return SingleThreadedExecutor(context=context)
+
+
+def spin_until(executor, done: Callable[[], bool], timeout: float | None = None) -> bool:
+    """Spin ``executor`` until ``done()`` or ``timeout`` seconds; return ``done()``."""
+    import time
+    deadline = None if timeout is None else time.monotonic() + timeout
+    while not done():
+        if deadline is not None and time.monotonic() >= deadline:
+            return done()
+        executor.spin_once(timeout_sec=POLL)
+    return True
+
+
+def run_node(factory: Callable[[], Node], prog: str, args: list[str] | None = None) -> int:
+    """Create the node from ``factory`` and spin it until it finishes or is signalled."""
+    rclpy.init(args=args if args is not None else sys.argv,
+               signal_handler_options=SignalHandlerOptions.NO)
+    stop = threading.Event()
+    reason = {'text': ''}
+
+    def on_signal(signum, _frame):
+        reason['text'] = signal.Signals(signum).name
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    node = None
+    executor = None
+    code = 0
+    try:
+        try:
+            node = factory()
+        except (ConfigError, StabilityError) as err:
+            return fail(str(err), prog)
+        executor = make_executor()
+        executor.add_node(node)
+        finishing = hasattr(node, 'finished')
+        stop_sent = False
+        while rclpy.ok():
+            if stop.is_set() and not stop_sent:
+                stop_sent = True
+                if finishing:
+                    node.request_stop(reason['text'])
+                else:
+                    break
+            if finishing and node.finished():
+                break
+            executor.spin_once(timeout_sec=POLL)
+        code = node.exit_code() if finishing else 0
+    except (KeyboardInterrupt, ExternalShutdownException):
+        code = 1
+    finally:
+        if executor is not None:
+            executor.shutdown()
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code

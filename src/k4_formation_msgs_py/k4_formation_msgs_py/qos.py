@@ -1,0 +1,42 @@
+"""QoS profiles, chosen on purpose (the only place they are built)."""
+
+from __future__ import annotations
+
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
+
+__all__ = ['control_qos', 'latched_qos', 'monitoring_qos', 'virtual_z_qos']
+
+
+def control_qos() -> QoSProfile:
+    """Measurements and commands: reliable, so lockstep never waits on a lost sample.
+
+    Depth 10: in lockstep at most one step is in flight; in real time a slow reader keeps the
+    newest samples.
+    """
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
+
+
+def virtual_z_qos() -> QoSProfile:
+    """p_4z: reliable and transient-local, so an agent that starts late gets the current z.
+
+    Depth 10 (not 1): agent 4 publishes z(k+1) while others may still be reading z(k).
+    """
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def latched_qos() -> QoSProfile:
+    """Final summary: reliable, transient-local, depth 1 (late joiners get the last one)."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def monitoring_qos() -> QoSProfile:
+    """Ground truth and markers: best effort, high rate, never back-pressures the loop."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                      reliability=ReliabilityPolicy.BEST_EFFORT,
+                      durability=DurabilityPolicy.VOLATILE)

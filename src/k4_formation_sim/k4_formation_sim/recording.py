@@ -1,0 +1,48 @@
+"""Trajectory recording: one row per step (numpy only)."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from k4_formation_agent.core.geometry import EDGE_LABELS
+
+__all__ = ['COLUMNS', 'Trajectory', 'read_csv']
+
+#: CSV columns: step, sim time [s], world positions [m], virtual z [m], signed errors [m].
+COLUMNS: tuple[str, ...] = (('step', 't') + tuple(f'p{i}{c}' for i in range(1, 5) for c in 'xy')
+                            + ('z',) + tuple(f'e{lab}' for lab in EDGE_LABELS))
+
+
+class Trajectory:
+    """Rows of (step, t, p (8), z, e (6)) appended once per step."""
+
+    def __init__(self) -> None:
+        self._rows: list[np.ndarray] = []
+
+    def append(self, step: int, t: float, p: np.ndarray, z: float, err: np.ndarray) -> None:
+        """Record one step."""
+        self._rows.append(np.concatenate([[step, t], np.ravel(p), [z], np.ravel(err)]))
+
+    def __len__(self) -> int:
+        return len(self._rows)
+
+    def array(self) -> np.ndarray:
+        """``(n, 17)`` array in :data:`COLUMNS` order."""
+        return np.array(self._rows).reshape(-1, len(COLUMNS))
+
+    def write(self, path: str) -> None:
+        """Write CSV (header + one row per step); ``.npz`` paths get a compressed archive."""
+        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+        data = self.array()
+        if path.endswith('.npz'):
+            np.savez_compressed(path, columns=np.array(COLUMNS), data=data)
+        else:
+            np.savetxt(path, data, delimiter=',', header=','.join(COLUMNS), comments='',
+                       fmt='%.10g')
+
+
+def read_csv(path: str) -> np.ndarray:
+    """Read a trajectory CSV back as an ``(n, 17)`` array."""
+    return np.loadtxt(path, delimiter=',', skiprows=1, ndmin=2)

@@ -1,0 +1,304 @@
+"""Simulator node: world state, hidden headings, single-integrator kinematics.
+
+Run as ``ros2 run k4_formation_sim simulator --ros-args --params-file config/paper_example.yaml``.
+
+* Publishes each agent's measurements (neighbours relative to it, rotated into its frame) on
+  ``/agent_<i>/measurements`` and the ground truth on ``/formation/state`` (monitoring only).
+* Integrates ``p_i += dt * R(theta_i) * v_i`` with the agents' body-frame commands.
+* ``lockstep: true``: step k is integrated only when all four commands answering step k (and the
+  virtual agent's z(k+1)) have arrived, so the run is deterministic and equals the centralised
+  model.  Measurements are re-sent when nothing arrives for ``resend_period`` seconds.
+* ``lockstep: false``: a wall-clock timer at ``rate_hz`` integrates with the last command held;
+  a command older than ``command_timeout`` counts as zero velocity.
+* Stops at convergence (``convergence_tolerance``), ``max_steps``, divergence, ``wall_timeout``
+  or SIGINT/SIGTERM, then publishes the summary on ``/formation/summary`` (latched), writes it
+  to ``summary_file`` (JSON) and the trajectory to ``trajectory_file`` (CSV), and exits with
+  status 0 if converged, 1 if not, 2 on a bad configuration.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from typing import Any
+
+import numpy as np
+from geometry_msgs.msg import PointStamped, PoseArray, TwistStamped
+from k4_formation_agent.core.config import KNOWN_KEYS, ConfigError, parse
+from k4_formation_agent.core.model import stability_warning
+from k4_formation_agent.core.report import format_summary, make_summary, write_json
+from k4_formation_agent.core.world import World
+from k4_formation_agent.params import declare, declare_formation_parameters
+from k4_formation_agent.runtime import run_node
+from k4_formation_msgs_py import conversions as conv
+from k4_formation_msgs_py import qos, topics
+from rclpy.node import Node
+from std_msgs.msg import Float64MultiArray, String
+
+from .recording import Trajectory
+
+__all__ = ['SimulatorNode', 'main']
+
+
+class SimulatorNode(Node):
+    """The simulator (see the module docstring)."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(topics.SIM_NODE_NAME, **kwargs)
+        cfg = parse(declare_formation_parameters(self, KNOWN_KEYS), strict=False)
+        self.summary_file = str(declare(self, 'summary_file', '', 'write the summary JSON here'))
+        self.trajectory_file = str(declare(self, 'trajectory_file', '',
+                                           'write the trajectory CSV here'))
+        self.wall_timeout = self._nonneg('wall_timeout', 0.0,
+                                         'stop after this many wall seconds; 0 = never')
+        self.progress_period = self._nonneg('progress_period', 1.0,
+                                            'log progress every this many wall seconds; 0 = never')
+        self.resend_period = self._nonneg('resend_period', 0.5,
+                                          'lockstep: re-send measurements after this idle time [s]')
+        self.start_timeout = self._nonneg('start_timeout', 30.0,
+                                          'give up if the agents are not up after this [s]; 0 = wait')
+        warning = stability_warning(cfg.spec, cfg.sim.dt)   # raises StabilityError past 2
+        if warning:
+            self.get_logger().warning(warning)
+        self.cfg = cfg
+        self.spec = cfg.spec
+        self.sim = cfg.sim
+        self.world = World(cfg.sim.initial_positions, cfg.sim.headings, cfg.spec.d2)
+        self._virtual = cfg.spec.virtual_index
+        self._dt_ns = conv.dt_to_ns(cfg.sim.dt)
+        self.step = 0
+        self.z = cfg.sim.initial_virtual_z if self._virtual is not None else 0.0
+        self.trajectory = Trajectory()
+        self.rejected = 0
+        self.summary: dict[str, Any] | None = None
+        self._exit_code = 1
+        self._started = False
+        self._t_create = time.monotonic()
+        self._t_start = 0.0
+        self._t_progress = 0.0
+        self._t_activity = 0.0
+        self.tick_lateness: list[float] = []      # real-time mode: timer lateness [s]
+        # lockstep: commands answering the current step; real time: (stamp, v, wall time)
+        self._cmds: dict[int, np.ndarray] = {}
+        self._held: dict[int, tuple[int, np.ndarray, float]] = {}
+        self._z_by_stamp: dict[int, float] = {}
+        self._z_latest: float | None = None
+
+        cq = qos.control_qos()
+        self._meas_pubs = [self.create_publisher(PoseArray, topics.measurements_topic(i), cq)
+                           for i in range(1, 5)]
+        self._cmd_subs = [
+            self.create_subscription(TwistStamped, topics.cmd_vel_topic(i),
+                                     lambda m, i=i: self._on_command(i, m), cq)
+            for i in range(1, 5)]
+        self._z_sub = None
+        if self._virtual is not None:
+            self._z_sub = self.create_subscription(PointStamped, topics.VIRTUAL_Z, self._on_z,
+                                                   qos.virtual_z_qos())
+        self._state_pub = self.create_publisher(Float64MultiArray, topics.STATE,
+                                                qos.monitoring_qos())
+        self._summary_pub = self.create_publisher(String, topics.SUMMARY, qos.latched_qos())
+        self._wait_timer = self.create_timer(0.02, self._wait_for_agents)
+        self._tick_timer = None
+        mode = 'lockstep' if self.sim.lockstep else f'real time at {self.sim.rate_hz:g} Hz'
+        self.get_logger().info(
+            f'simulator: law={self.spec.law.value} dt={self.sim.dt:g} mode={mode}; '
+            'waiting for the four agents')
+
+    def _nonneg(self, name: str, default: float, text: str) -> float:
+        v = declare(self, name, default, text)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v < 0:
+            raise ConfigError(f'{name}: must be a number >= 0, got {v!r}')
+        return float(v)
+
+    # --- FinishingNode protocol ------------------------------------------------------------
+
+    def finished(self) -> bool:
+        """True once the summary is out."""
+        return self.summary is not None
+
+    def exit_code(self) -> int:
+        """0 converged, 1 not."""
+        return self._exit_code
+
+    def request_stop(self, reason: str) -> None:
+        """Stop now (signal): keep everything computed so far in the summary."""
+        if self.summary is None:
+            self._finish(False, f'interrupted by {reason}')
+
+    # --- start-up --------------------------------------------------------------------------
+
+    def missing_agents(self) -> list[str]:
+        """What the simulator still waits for before step 0 (graph matching)."""
+        missing = []
+        for i in range(4):
+            if self._meas_pubs[i].get_subscription_count() < 1:
+                missing.append(f'agent {i + 1} measurements subscriber')
+            if self._cmd_subs[i].get_publisher_count() < 1:
+                missing.append(f'agent {i + 1} cmd_vel publisher')
+        if self._z_sub is not None and self._z_sub.get_publisher_count() < 1:
+            missing.append('virtual z publisher')
+        return missing
+
+    def _wait_for_agents(self) -> None:
+        now = time.monotonic()
+        missing = self.missing_agents()
+        if missing:
+            if self.start_timeout > 0 and now - self._t_create > self.start_timeout:
+                self._wait_timer.cancel()
+                self._finish(False, f'agents not up after {self.start_timeout:g} s: '
+                                    + ', '.join(missing))
+            return
+        self._wait_timer.cancel()
+        self._started = True
+        self._t_start = self._t_progress = self._t_activity = now
+        self.get_logger().info(f'all agents up after {now - self._t_create:.2f} s; step 0')
+        if self._converged_or_done():
+            return
+        self._publish_step()
+        if self.sim.lockstep:
+            if self.resend_period > 0:
+                self.create_timer(min(self.resend_period, 0.1), self._watchdog)
+        else:
+            self._next_tick = now + 1.0 / self.sim.rate_hz
+            self._tick_timer = self.create_timer(1.0 / self.sim.rate_hz, self._tick)
+
+    # --- subscriptions ---------------------------------------------------------------------
+
+    def _reject(self, err: conv.MessageError) -> None:
+        self.rejected += 1
+        self.get_logger().warning(f'ignored message: {err}', throttle_duration_sec=1.0)
+
+    def _on_command(self, agent_id: int, msg: TwistStamped) -> None:
+        try:
+            stamp, v = conv.command_from_msg(msg, agent_id)
+        except conv.MessageError as err:
+            self._reject(err)
+            return
+        if not self._started or self.summary is not None:
+            return
+        if self.sim.lockstep:
+            if stamp == self.step * self._dt_ns:
+                self._cmds[agent_id] = v
+                self._try_advance()
+        else:
+            self._held[agent_id] = (stamp, v, time.monotonic())
+
+    def _on_z(self, msg: PointStamped) -> None:
+        try:
+            stamp, z = conv.virtual_z_from_msg(msg, self._virtual + 1)
+        except conv.MessageError as err:
+            self._reject(err)
+            return
+        if self.sim.lockstep:
+            if stamp > self.step * self._dt_ns:
+                self._z_by_stamp[stamp] = z
+                self._try_advance()
+        else:
+            self._z_latest = z
+
+    # --- stepping --------------------------------------------------------------------------
+
+    def _try_advance(self) -> None:
+        if len(self._cmds) < 4 or self.summary is not None:
+            return
+        next_stamp = (self.step + 1) * self._dt_ns
+        if self._virtual is not None and next_stamp not in self._z_by_stamp:
+            return
+        v = np.array([self._cmds[i] for i in range(1, 5)])
+        self._cmds.clear()
+        if self._virtual is not None:
+            self.z = self._z_by_stamp.pop(next_stamp)
+            self._z_by_stamp = {t: z for t, z in self._z_by_stamp.items() if t > next_stamp}
+        self._advance(v)
+
+    def _tick(self) -> None:
+        now = time.monotonic()
+        self.tick_lateness.append(now - self._next_tick)
+        self._next_tick += 1.0 / self.sim.rate_hz
+        if self.summary is not None:
+            return
+        v = np.zeros((4, 2))
+        for i in range(1, 5):
+            held = self._held.get(i)
+            if held is not None and now - held[2] <= self.sim.command_timeout:
+                v[i - 1] = held[1]
+        if self._virtual is not None and self._z_latest is not None:
+            self.z = self._z_latest
+        self._advance(v)
+
+    def _advance(self, v: np.ndarray) -> None:
+        """Integrate one step with body-frame velocities ``v`` (4, 2), then publish or stop."""
+        self.world.step(v, self.sim.dt)
+        self.step += 1
+        self._t_activity = time.monotonic()
+        if not self.world.is_finite() or np.max(np.abs(self.world.p)) > 1e6 * self.spec.scale:
+            self._finish(False, f'integration diverged at step {self.step}: reduce dt '
+                                f'(dt*gain*lambda_max must stay well below 2)')
+            return
+        if self._converged_or_done():
+            return
+        self._publish_step()
+
+    def _converged_or_done(self) -> bool:
+        err = self.world.errors()
+        self.trajectory.append(self.step, self.step * self.sim.dt, self.world.p, self.z, err)
+        max_err = float(np.max(np.abs(err)))
+        now = time.monotonic()
+        if self.progress_period > 0 and now - self._t_progress >= self.progress_period:
+            self._t_progress = now
+            self.get_logger().info(
+                f'step {self.step} t={self.step * self.sim.dt:.2f} s '
+                f'max|e|={max_err:.3e} m z={self.z:.5f}')
+        tol = self.sim.convergence_tolerance
+        if tol > 0 and max_err <= tol:
+            self._finish(True, f'max |distance error| <= {tol:g} m')
+            return True
+        if self.step >= self.sim.max_steps:
+            self._finish(False, f'max_steps {self.sim.max_steps} reached')
+            return True
+        if self.wall_timeout > 0 and now - self._t_start > self.wall_timeout:
+            self._finish(False, f'wall_timeout {self.wall_timeout:g} s reached')
+            return True
+        return False
+
+    def _publish_step(self) -> None:
+        stamp = self.step * self._dt_ns
+        for i in range(4):
+            self._meas_pubs[i].publish(
+                conv.measurements_to_msg(i + 1, self.world.measurements(i), stamp))
+        self._state_pub.publish(conv.state_to_msg(conv.State(
+            self.step, self.step * self.sim.dt, self.world.p, self.z, self.world.errors())))
+
+    def _watchdog(self) -> None:
+        if self.summary is None and time.monotonic() - self._t_activity > self.resend_period:
+            self._t_activity = time.monotonic()
+            self._publish_step()
+
+    # --- the end ---------------------------------------------------------------------------
+
+    def _finish(self, converged: bool, note: str) -> None:
+        wall = time.monotonic() - (self._t_start or self._t_create)
+        self.summary = make_summary(
+            self.spec, self.world.p, self.z, self.step, self.sim.dt, converged, wall,
+            mode='lockstep' if self.sim.lockstep else 'realtime', note=note,
+            rejected_messages=self.rejected, model='distributed (5 processes or nodes)')
+        self._exit_code = 0 if converged else 1
+        text = json.dumps(self.summary)
+        self._summary_pub.publish(conv.summary_to_msg(text))
+        if self.summary_file:
+            write_json(self.summary_file, self.summary)
+        if self.trajectory_file:
+            self.trajectory.write(self.trajectory_file)
+        log = self.get_logger().info if converged else self.get_logger().warning
+        log(format_summary(self.summary))
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point of ``ros2 run k4_formation_sim simulator``."""
+    return run_node(SimulatorNode, 'simulator', args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())
