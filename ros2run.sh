@@ -15,11 +15,8 @@ pkg="$1"; exe="$2"; shift 2
 if command -v ros2 >/dev/null 2>&1; then
   exec ros2 run "$pkg" "$exe" "$@"
 fi
-IFS=':' read -r -a prefixes <<< "${AMENT_PREFIX_PATH:-}"
-for prefix in "${prefixes[@]}"; do
-  if [ -x "$prefix/lib/$pkg/$exe" ]; then
-    exec "$prefix/lib/$pkg/$exe" "$@"
-  fi
-done
+if path="$(k4_exe "$pkg" "$exe")"; then
+  exec "$path" "$@"
+fi
 echo "ros2run.sh: no executable '$exe' in package '$pkg' (searched AMENT_PREFIX_PATH)" >&2
 exit 2

@@ -86,3 +86,30 @@ k4_build() {
 k4_setup() {
   k4_prepare_python && k4_build
 }
+
+k4_exe() {  # k4_exe PKG EXE: the file `ros2 run PKG EXE` runs (searches AMENT_PREFIX_PATH)
+  local prefix
+  local IFS=':'
+  for prefix in ${AMENT_PREFIX_PATH:-}; do
+    if [ -x "$prefix/lib/$1/$2" ]; then echo "$prefix/lib/$1/$2"; return 0; fi
+  done
+  return 1
+}
+
+k4_claim_domain() {  # export a ROS_DOMAIN_ID no other k4 run on this host holds (flock)
+  # The lock is held on file descriptor K4_DOMAIN_FD until the calling shell exits.  The same
+  # lock files are used by the Python tests (k4_formation_msgs_py.isolation).
+  local dir="${TMPDIR:-/tmp}/k4_formation_domains" start off id
+  mkdir -p "$dir"
+  start=$(( $$ % 100 ))
+  for off in $(seq 0 99); do
+    id=$(( (start + off) % 100 + 1 ))
+    exec {K4_DOMAIN_FD}>"$dir/$id.lock"
+    if flock -n "$K4_DOMAIN_FD"; then
+      export ROS_DOMAIN_ID="$id"
+      return 0
+    fi
+    exec {K4_DOMAIN_FD}>&-
+  done
+  k4_log "error: no free ROS domain id in 1..100"; return 1
+}

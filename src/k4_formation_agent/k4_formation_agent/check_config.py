@@ -13,7 +13,7 @@ import numpy as np
 from .cli import run_main
 from .core.config import load
 from .core.geometry import EDGE_LABELS
-from .core.model import linearize, stability_warning
+from .core.model import linearize, config_warnings
 
 PROG = 'check_config'
 
@@ -29,8 +29,7 @@ def main(argv: list[str] | None = None) -> int:
 
     def body() -> int:
         cfg = load(args.config, (args.node,))
-        warning = stability_warning(cfg.spec, cfg.sim.dt)
-        if warning:
+        for warning in config_warnings(cfg.spec, cfg.sim.dt):
             print(f'{PROG}: warning: {warning}', file=sys.stderr)
         if not args.quiet:
             spec = cfg.spec

@@ -17,13 +17,14 @@ import threading
 from typing import Callable, Protocol
 
 import rclpy
+from rclpy._rclpy_pybind11 import RCLError, UnknownROSArgsError
 from rclpy.context import Context
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
 from .cli import fail
-from .core.config import ConfigError
+from .core.config import ConfigError, check_params_files
 from .core.model import StabilityError
 
 __all__ = ['FinishingNode', 'make_executor', 'run_node', 'spin_until']
@@ -63,8 +64,14 @@ def spin_until(executor, done: Callable[[], bool], timeout: float | None = None)
 
 def run_node(factory: Callable[[], Node], prog: str, args: list[str] | None = None) -> int:
     """Create the node from ``factory`` and spin it until it finishes or is signalled."""
-    rclpy.init(args=args if args is not None else sys.argv,
-               signal_handler_options=SignalHandlerOptions.NO)
+    argv = list(args if args is not None else sys.argv)
+    try:
+        check_params_files(argv)
+        rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    except ConfigError as err:
+        return fail(str(err), prog)
+    except (RCLError, UnknownROSArgsError) as err:   # rcl refused the command line
+        return fail(f'ROS arguments: {str(err).split(", at /")[0]}', prog)
     stop = threading.Event()
     reason = {'text': ''}
 

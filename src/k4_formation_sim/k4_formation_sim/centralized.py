@@ -13,7 +13,7 @@ import time
 
 from k4_formation_agent.cli import run_main
 from k4_formation_agent.core.config import load
-from k4_formation_agent.core.model import simulate, stability_warning
+from k4_formation_agent.core.model import simulate, config_warnings
 from k4_formation_agent.core.report import format_summary, make_summary, write_json
 
 PROG = 'centralized'
@@ -28,8 +28,7 @@ def main(argv: list[str] | None = None) -> int:
 
     def body() -> int:
         cfg = load(args.config)
-        warning = stability_warning(cfg.spec, cfg.sim.dt)
-        if warning:
+        for warning in config_warnings(cfg.spec, cfg.sim.dt):
             print(f'{PROG}: warning: {warning}', file=sys.stderr)
         t0 = time.monotonic()
         res = simulate(cfg.spec, cfg.sim.initial_positions, cfg.sim.initial_virtual_z,

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 from geometry_msgs.msg import PointStamped, PoseArray, TwistStamped
 from k4_formation_agent.core.config import KNOWN_KEYS, ConfigError, parse
-from k4_formation_agent.core.model import stability_warning
+from k4_formation_agent.core.model import config_warnings
 from k4_formation_agent.core.report import format_summary, make_summary, write_json
 from k4_formation_agent.core.world import World
 from k4_formation_agent.params import declare, declare_formation_parameters
@@ -58,8 +58,7 @@ class SimulatorNode(Node):
                                           'lockstep: re-send measurements after this idle time [s]')
         self.start_timeout = self._nonneg('start_timeout', 30.0,
                                           'give up if the agents are not up after this [s]; 0 = wait')
-        warning = stability_warning(cfg.spec, cfg.sim.dt)   # raises StabilityError past 2
-        if warning:
+        for warning in config_warnings(cfg.spec, cfg.sim.dt):  # raises StabilityError past 2
             self.get_logger().warning(warning)
         self.cfg = cfg
         self.spec = cfg.spec

@@ -30,6 +30,8 @@ __all__ = [
     'KEY_DESCRIPTIONS',
     'KNOWN_KEYS',
     'RUNTIME_KEYS',
+    'check_params_files',
+    'check_ros_types',
     'parse_agent',
     'load',
     'load_yaml',
@@ -107,6 +109,8 @@ class FormationSpec:
     law: ControlLaw = ControlLaw.VIRTUAL
     gain: float = 1.0
     virtual_agent: int = 3
+    #: Set when the distances are only approximately planar (rounded input).
+    input_warning: str | None = field(default=None, compare=False)
 
     @property
     def virtual_index(self) -> int | None:
@@ -227,7 +231,7 @@ def parse_spec(raw: Mapping[str, Any]) -> FormationSpec:
         key = 'desired_distances'
         d2 = _vector(raw, key, 6, positive=True) ** 2
     try:
-        check_realizable(d2, key)
+        realizability = check_realizable(d2, key)
     except RealizabilityError as err:
         raise ConfigError(str(err)) from None
     alpha = _float(raw, 'alpha', positive=True)
@@ -239,7 +243,8 @@ def parse_spec(raw: Mapping[str, Any]) -> FormationSpec:
         raise ConfigError(
             f"control_law: expected 'virtual' or 'gradient', got {law_raw!r}") from None
     virtual_agent = _int(raw, 'virtual_agent', 1, 4) - 1
-    spec = FormationSpec(d2=d2, alpha=alpha, law=law, gain=gain, virtual_agent=virtual_agent)
+    spec = FormationSpec(d2=d2, alpha=alpha, law=law, gain=gain, virtual_agent=virtual_agent,
+                         input_warning=realizability.warning)
     if law is ControlLaw.VIRTUAL:
         _check_virtual_base(spec, key)
     return spec
@@ -296,6 +301,22 @@ def parse(raw: Mapping[str, Any], *, strict: bool = True) -> FormationConfig:
     return FormationConfig(spec=spec, sim=sim)
 
 
+def check_ros_types(params: Mapping[str, Any]) -> None:
+    """Refuse what ROS 2's parameter-file parser refuses, with a clearer one-line message.
+
+    rcl types every list by its elements and rejects a list that mixes integers and decimals
+    (``[16, 25, 10.0]``) or holds a NaN among integers; plain integer lists are fine.
+    """
+    for key, value in params.items():
+        if isinstance(value, list) and value:
+            kinds = {type(v) for v in value}
+            if len(kinds) > 1:
+                raise ConfigError(
+                    f'{key}: ROS 2 parameter lists need one element type, {value!r} mixes '
+                    + ' and '.join(sorted(k.__name__ for k in kinds))
+                    + ' (write every value as an integer or every value with a decimal point)')
+
+
 def load_yaml(path: str, node_names: tuple[str, ...] = ('/simulator',)) -> dict[str, Any]:
     """Read a ROS params YAML and return the merged ``ros__parameters`` a node would see.
 
@@ -326,7 +347,9 @@ def load_yaml(path: str, node_names: tuple[str, ...] = ('/simulator',)) -> dict[
             continue
         if not isinstance(section, dict) or not isinstance(section.get('ros__parameters'), dict):
             raise ConfigError(f"config file {path!r}: section {name!r} needs 'ros__parameters:'")
-        merged.update(section['ros__parameters'])
+        params = section['ros__parameters']
+        check_ros_types(params)
+        merged.update(params)
         found = True
     if not found:
         raise ConfigError(f"config file {path!r}: no '/**' section (nor {', '.join(node_names)})")
@@ -357,3 +380,29 @@ def load(path: str, node_names: tuple[str, ...] = ('/simulator',),
          strict: bool = True) -> FormationConfig:
     """:func:`load_yaml` then :func:`parse`: the validated scenario of one node."""
     return parse(load_yaml(path, node_names), strict=strict)
+
+
+def check_params_files(args: list[str]) -> None:
+    """Validate every ``--params-file F`` in a node's command line before rcl parses it.
+
+    Raises :class:`ConfigError` (one line) for unreadable files, YAML syntax errors and lists
+    rcl would reject, so a node exits with status 2 and a clear message instead of an rcl
+    traceback.
+    """
+    import yaml
+
+    for i, arg in enumerate(args):
+        if arg == '--params-file' and i + 1 < len(args):
+            path = args[i + 1]
+            try:
+                with open(path, encoding='utf-8') as fh:
+                    doc = yaml.safe_load(fh)
+            except OSError as err:
+                raise ConfigError(f'config file {path!r}: {err.strerror}') from None
+            except yaml.YAMLError as err:
+                mark = getattr(err, 'problem_mark', None)
+                where = f' at line {mark.line + 1}' if mark is not None else ''
+                raise ConfigError(f'config file {path!r}: invalid YAML{where}') from None
+            for section in (doc or {}).values() if isinstance(doc, dict) else ():
+                if isinstance(section, dict) and isinstance(section.get('ros__parameters'), dict):
+                    check_ros_types(section['ros__parameters'])

@@ -44,10 +44,13 @@ TRIANGLES: tuple[tuple[int, int, int], ...] = ((0, 1, 2), (0, 1, 3), (0, 2, 3), 
 # errors around 1e-12 relative; anything within 1e-9 of degenerate is treated as degenerate.
 _DEGENERACY_RTOL = 1e-9
 # Relative tolerance on the normalised Cayley-Menger determinant det(C) / (mean d^2)^3.
-# A tetrahedron whose height is h relative to a base of size L has a normalised
-# determinant of order (h / L)^2, so 1e-8 accepts distances rounded to ~8 significant digits
-# (flatness h/L < 1e-4) and rejects any visibly three-dimensional set.
+# A tetrahedron of height h over a base of size L has a normalised determinant of order
+# (h / L)^2; below 1e-8 (h/L < 1e-4) the distances are planar to working precision.
 _CAYLEY_MENGER_RTOL = 1e-8
+# Distances typed by hand are rounded (sqrt(10) = 3.1623): a set whose best planar fit
+# (classical MDS) reproduces every distance to 1e-4 of the formation's size is accepted with a
+# warning; beyond that it is reported as 3-D (det > 0) or not realisable (det < 0).
+PLANAR_RESIDUAL_RTOL = 1e-4
 
 
 class RealizabilityError(ValueError):
@@ -55,12 +58,23 @@ class RealizabilityError(ValueError):
 
 
 class Realizability(NamedTuple):
-    """Diagnostics of a distance set (all dimensionless)."""
+    """Diagnostics of a distance set."""
 
     #: det(C) / (mean squared distance)^3: zero for planar shapes, > 0 for 3-D tetrahedra.
     normalized_cayley_menger: float
     #: 16 * area^2 / (a^2 + b^2 + c^2)^2 for each triangle in :data:`TRIANGLES`.
     normalized_triangle_areas: tuple[float, float, float, float]
+    #: max |d_ij(MDS fit) - d_ij| [m]: how far the best planar shape is from the distances.
+    planar_residual: float
+
+    @property
+    def warning(self) -> str | None:
+        """A one-line warning for slightly inconsistent (rounded) input, else None."""
+        if abs(self.normalized_cayley_menger) <= _CAYLEY_MENGER_RTOL:
+            return None
+        return (f'the distances are planar only to {self.planar_residual:.2g} m (rounded '
+                'input?): the formation settles to the nearest planar shape, so keep '
+                'convergence_tolerance above that')
 
 
 def edge_index(i: int, j: int) -> int:
@@ -162,17 +176,17 @@ def check_realizable(d2: np.ndarray, key: str = 'desired_squared_distances') -> 
     if all(abs(a) <= _DEGENERACY_RTOL for a in areas):
         raise RealizabilityError(
             f'{key}: degenerate target: all four agents are collinear, the formation is not rigid')
-    scale = float(np.mean(d2)) ** 3
-    cm = cayley_menger_determinant(d2) / scale
-    if cm > _CAYLEY_MENGER_RTOL:
+    scale = float(np.mean(d2))
+    cm = cayley_menger_determinant(d2) / scale ** 3
+    fit = classical_mds(d2)
+    residual = float(np.max(np.abs(np.sqrt(pairwise_squared_distances(fit)) - np.sqrt(d2))))
+    if abs(cm) > _CAYLEY_MENGER_RTOL and residual > PLANAR_RESIDUAL_RTOL * np.sqrt(scale):
+        what = ('realisable only in 3-D, not in the plane' if cm > 0
+                else 'not realisable in any dimension')
         raise RealizabilityError(
-            f'{key}: distances are realisable only in 3-D, not in the plane '
-            f'(normalised Cayley-Menger determinant {cm:.3g} > 0)')
-    if cm < -_CAYLEY_MENGER_RTOL:
-        raise RealizabilityError(
-            f'{key}: distances are not realisable in any dimension '
-            f'(normalised Cayley-Menger determinant {cm:.3g} < 0)')
-    return Realizability(cm, tuple(areas))  # type: ignore[arg-type]
+            f'{key}: distances are {what} (normalised Cayley-Menger determinant {cm:.3g}, '
+            f'best planar fit misses a distance by {residual:.3g} m)')
+    return Realizability(cm, tuple(areas), residual)  # type: ignore[arg-type]
 
 
 def classical_mds(d2: np.ndarray) -> np.ndarray:

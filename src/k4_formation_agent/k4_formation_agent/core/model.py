@@ -26,7 +26,7 @@ __all__ = [
     'SimResult',
     'STABILITY_WARN_MARGIN',
     'StabilityError',
-    'stability_warning',
+    'config_warnings',
     'euler_step',
     'euler_stability',
     'hessian',
@@ -196,11 +196,12 @@ def euler_stability(spec: FormationSpec, dt: float) -> tuple[float, Linearizatio
     return margin, lin
 
 
-def stability_warning(spec: FormationSpec, dt: float) -> str | None:
-    """Raise :class:`StabilityError` past the Euler bound; return a warning line near it."""
+def config_warnings(spec: FormationSpec, dt: float) -> list[str]:
+    """Warnings about a valid config; raises :class:`StabilityError` past the Euler bound."""
+    out = [spec.input_warning] if spec.input_warning else []
     margin, lin = euler_stability(spec, dt)
     if margin > STABILITY_WARN_MARGIN:
-        return (f'dt*gain*lambda_max = {margin:.3g} is close to the explicit-Euler bound 2 '
+        out.append(f'dt*gain*lambda_max = {margin:.3g} is close to the explicit-Euler bound 2 '
                 f'(lambda_max = {lin.lambda_max:.4g}); transients far from the target may '
                 f'diverge: consider dt < {STABILITY_WARN_MARGIN / 2 * lin.max_stable_dt(spec.gain):.4g}')
-    return None
+    return out

@@ -1,0 +1,163 @@
+#!/usr/bin/env bash
+# Run the distributed formation: the simulator and the four agents, each its own process.
+#
+#   ./run_formation.sh [--config FILE] [--summary FILE] [--trajectory FILE] [--plot FILE]
+#                      [--lockstep|--realtime] [--timeout S] [--domain-id N] [--network]
+#                      [--log-dir DIR] [--centralized]
+#
+# Default: the paper's example (config/paper_example.yaml) in lockstep mode.  Every node gets a
+# private ROS_DOMAIN_ID (claimed with a lock, so concurrent runs never share one) and
+# localhost-only discovery, unless --domain-id / --network say otherwise.  Progress (step, max
+# distance error, z) is printed while it runs; on convergence, timeout or Ctrl-C every node is
+# stopped (SIGINT, then SIGTERM, then SIGKILL) and the summary is printed and written as JSON.
+# Exit status: 0 converged, 1 not converged, 2 bad configuration or arguments.
+set -euo pipefail
+here="$(cd "$(dirname "$0")" && pwd)"
+cd "$here"
+
+usage() { sed -n '2,14p' "$0" | sed 's/^# \{0,1\}//'; }
+die2() { echo "run_formation.sh: error: $*" >&2; exit 2; }
+
+config="config/paper_example.yaml"
+summary=""
+trajectory=""
+plot=""
+mode=""
+timeout_s="120"
+domain=""
+network=0
+log_dir=""
+centralized=0
+while [ $# -gt 0 ]; do
+  case "$1" in
+    --config) [ $# -ge 2 ] || die2 "--config needs a file"; config="$2"; shift 2 ;;
+    --summary) [ $# -ge 2 ] || die2 "--summary needs a file"; summary="$2"; shift 2 ;;
+    --trajectory) [ $# -ge 2 ] || die2 "--trajectory needs a file"; trajectory="$2"; shift 2 ;;
+    --plot) [ $# -ge 2 ] || die2 "--plot needs a file"; plot="$2"; shift 2 ;;
+    --lockstep) mode="true"; shift ;;
+    --realtime) mode="false"; shift ;;
+    --timeout) [ $# -ge 2 ] || die2 "--timeout needs seconds"; timeout_s="$2"; shift 2 ;;
+    --domain-id) [ $# -ge 2 ] || die2 "--domain-id needs a number"; domain="$2"; shift 2 ;;
+    --network) network=1; shift ;;
+    --log-dir) [ $# -ge 2 ] || die2 "--log-dir needs a folder"; log_dir="$2"; shift 2 ;;
+    --centralized) centralized=1; shift ;;
+    -h|--help) usage; exit 0 ;;
+    *) die2 "unknown argument '$1' (see --help)" ;;
+  esac
+done
+[[ "$timeout_s" =~ ^[0-9]+([.][0-9]+)?$ ]] && [ "$timeout_s" != "0" ] \
+  || die2 "--timeout: expected seconds > 0, got '$timeout_s'"
+if [ -n "$domain" ]; then
+  [[ "$domain" =~ ^[0-9]+$ ]] && [ "$domain" -le 232 ] || die2 "--domain-id: expected 0..232, got '$domain'"
+fi
+[ -f "$config" ] || die2 "--config: no such file '$config'"
+config="$(cd "$(dirname "$config")" && pwd)/$(basename "$config")"
+abspath() { case "$1" in /*) echo "$1" ;; *) echo "$here/$1" ;; esac; }
+[ -n "$summary" ] && summary="$(abspath "$summary")"
+[ -n "$trajectory" ] && trajectory="$(abspath "$trajectory")"
+[ -n "$plot" ] && plot="$(abspath "$plot")"
+
+# shellcheck source=scripts/k4env.sh
+. scripts/k4env.sh
+k4_setup
+
+# Refuse a bad configuration before starting anything (one line, exit 2).
+"$(k4_exe k4_formation_agent check_config)" --quiet "$config" || exit $?
+
+if [ "$centralized" = 1 ]; then
+  args=(--config "$config")
+  [ -n "$summary" ] && args+=(--summary "$summary")
+  exec "$(k4_exe k4_formation_sim centralized)" "${args[@]}"
+fi
+
+if [ -n "$domain" ]; then export ROS_DOMAIN_ID="$domain"; else k4_claim_domain; fi
+if [ "$network" = 1 ]; then export ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET; else
+  export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST; fi
+[ -n "$log_dir" ] || log_dir="$(mktemp -d "${TMPDIR:-/tmp}/k4_formation_run.XXXXXX")"
+mkdir -p "$log_dir"
+[ -n "$summary" ] || summary="$log_dir/summary.json"
+rm -f "$summary"
+
+common=(--params-file "$config")
+[ -n "$mode" ] && common+=(-p "lockstep:=$mode")
+k4_log "domain ${ROS_DOMAIN_ID}, discovery ${ROS_AUTOMATIC_DISCOVERY_RANGE}, logs in $log_dir"
+
+pids=()
+agent_pids=()
+stop_all() {
+  # SIGINT lets the simulator write its summary; escalate for processes that ignore it.
+  local sig pid alive
+  for sig in INT TERM KILL; do
+    alive=()
+    for pid in "${pids[@]}"; do kill -0 "$pid" 2>/dev/null && alive+=("$pid"); done
+    [ ${#alive[@]} -eq 0 ] && return 0
+    kill "-$sig" "${alive[@]}" 2>/dev/null || true
+    [ "$sig" = KILL ] && { fastdds shm clean >/dev/null 2>&1 || true; return 0; }
+    for _ in $(seq 1 30); do
+      alive=()
+      for pid in "${pids[@]}"; do kill -0 "$pid" 2>/dev/null && alive+=("$pid"); done
+      [ ${#alive[@]} -eq 0 ] && return 0
+      sleep 0.1
+    done
+  done
+}
+interrupted=0
+trap 'interrupted=1' INT TERM
+trap 'stop_all' EXIT
+
+agent_exe="$(k4_exe k4_formation_agent agent)"
+sim_exe="$(k4_exe k4_formation_sim simulator)"
+for i in 1 2 3 4; do
+  "$agent_exe" --ros-args -r "__ns:=/agent_$i" -p "agent_id:=$i" "${common[@]}" \
+    > "$log_dir/agent_$i.log" 2>&1 &
+  pids+=($!); agent_pids+=($!)
+done
+sim_args=(--ros-args "${common[@]}" -p "summary_file:=$summary" -p "wall_timeout:=$timeout_s")
+[ -n "$trajectory" ] && sim_args+=(-p "trajectory_file:=$trajectory")
+# The simulator's log (progress lines, final summary) is shown and kept.
+"$sim_exe" "${sim_args[@]}" > >(tee "$log_dir/simulator.log" >&2) 2>&1 &
+sim_pid=$!
+pids+=("$sim_pid")
+
+# Supervise: the simulator decides when the run ends; a dead agent ends it too.
+deadline=$(( $(date +%s) + ${timeout_s%.*} + 30 ))
+status=""
+while kill -0 "$sim_pid" 2>/dev/null; do
+  if [ "$interrupted" = 1 ]; then
+    k4_log "interrupted: stopping every node"; kill -INT "$sim_pid" 2>/dev/null || true
+    interrupted=2
+  fi
+  for idx in 0 1 2 3; do
+    pid="${agent_pids[$idx]}"
+    if [ -n "$pid" ] && ! kill -0 "$pid" 2>/dev/null; then
+      rc=0; wait "$pid" || rc=$?
+      k4_log "agent $((idx + 1)) exited with status $rc (log: $log_dir/agent_$((idx + 1)).log):"
+      tail -n 3 "$log_dir/agent_$((idx + 1)).log" >&2 || true
+      agent_pids[$idx]=""
+      kill -INT "$sim_pid" 2>/dev/null || true
+      [ "$rc" = 2 ] && status=2
+    fi
+  done
+  if [ "$(date +%s)" -gt "$deadline" ]; then
+    k4_log "simulator did not stop by itself: stopping every node"; break
+  fi
+  sleep 0.2
+done
+sim_rc=0
+if kill -0 "$sim_pid" 2>/dev/null; then stop_all; fi
+wait "$sim_pid" 2>/dev/null || sim_rc=$?
+stop_all
+trap - EXIT
+sleep 0.1  # let tee flush the simulator's last lines
+if [ -f "$summary" ]; then
+  k4_log "summary written to $summary"
+  if [ -n "$plot" ] && [ -n "$trajectory" ]; then
+    "$(k4_exe k4_formation_sim plot_run)" --trajectory "$trajectory" --config "$config" \
+      --out "$plot" || k4_log "warning: plotting failed"
+  fi
+else
+  k4_log "error: the simulator wrote no summary (log: $log_dir/simulator.log)"
+  [ "$sim_rc" = 0 ] && sim_rc=1
+fi
+[ -n "$status" ] && exit "$status"
+case "$sim_rc" in 0|1|2) exit "$sim_rc" ;; *) exit 1 ;; esac

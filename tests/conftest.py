@@ -1,0 +1,40 @@
+"""Shared fixtures: a private DDS domain per test session, one rclpy Context per test."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+from k4_formation_msgs_py.isolation import LOCALHOST_ENV, claim_domain_id
+
+
+@pytest.fixture(scope='session')
+def domain_id():
+    """A ROS domain id no other k4 run on this host holds, with localhost-only discovery."""
+    lease = claim_domain_id()
+    old = {k: os.environ.get(k) for k in ('ROS_DOMAIN_ID', *LOCALHOST_ENV)}
+    os.environ['ROS_DOMAIN_ID'] = str(lease.domain_id)
+    os.environ.update(LOCALHOST_ENV)
+    try:
+        yield lease.domain_id
+    finally:
+        lease.release()
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+@pytest.fixture
+def ros_context(domain_id):
+    """A fresh rclpy Context initialised on the session's private domain."""
+    import rclpy
+    from rclpy.context import Context
+
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=domain_id)
+    try:
+        yield ctx
+    finally:
+        rclpy.try_shutdown(context=ctx)
