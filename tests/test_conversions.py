@@ -1,0 +1,96 @@
+"""The contract package: round trips, and malformed messages rejected with a reason."""
+
+import math
+
+import numpy as np
+import pytest
+from geometry_msgs.msg import Pose
+from k4_formation_msgs_py import conversions as conv
+from k4_formation_msgs_py import topics
+
+
+def test_topic_names_follow_the_namespaces():
+    assert topics.measurements_topic(2) == '/agent_2/measurements'
+    assert topics.cmd_vel_topic(4) == '/agent_4/cmd_vel'
+    assert topics.parse_body_frame(topics.body_frame(3)) == 3
+    assert topics.parse_body_frame('world') is None
+    with pytest.raises(ValueError, match='agent_id'):
+        topics.agent_namespace(5)
+
+
+def test_measurements_round_trip():
+    rel = np.array([[1.5, -2.0], [0.25, 3.0], [-4.0, 0.125]])
+    stamp = 1234 * 10_000_000
+    msg = conv.measurements_to_msg(3, rel, stamp)
+    assert msg.header.frame_id == 'agent_3'
+    got_stamp, got = conv.measurements_from_msg(msg, 3)
+    assert got_stamp == stamp
+    np.testing.assert_array_equal(got, rel)
+
+
+@pytest.mark.parametrize('mutate,reason', [
+    (lambda m: m.poses.pop(), 'expected 3'),
+    (lambda m: m.poses.append(Pose()), 'expected 3'),
+    (lambda m: setattr(m.poses[1].position, 'x', math.nan), 'non-finite'),
+    (lambda m: setattr(m.poses[0].position, 'y', math.inf), 'non-finite'),
+    (lambda m: setattr(m.header, 'frame_id', 'world'), "frame_id 'world'"),
+    (lambda m: setattr(m.header, 'frame_id', 'agent_2'), 'expected'),
+])
+def test_malformed_measurements_rejected(mutate, reason):
+    msg = conv.measurements_to_msg(1, np.ones((3, 2)), 0)
+    mutate(msg)
+    with pytest.raises(conv.MessageError, match=reason):
+        conv.measurements_from_msg(msg, 1)
+
+
+def test_command_round_trip_and_rejections():
+    msg = conv.command_to_msg(2, np.array([0.5, -0.25]), 42)
+    assert conv.command_from_msg(msg, 2)[0] == 42
+    np.testing.assert_array_equal(conv.command_from_msg(msg, 2)[1], [0.5, -0.25])
+    with pytest.raises(conv.MessageError, match='frame_id'):
+        conv.command_from_msg(msg, 1)
+    msg.twist.linear.x = math.nan
+    with pytest.raises(conv.MessageError, match='non-finite'):
+        conv.command_from_msg(msg, 2)
+    msg = conv.command_to_msg(2, np.zeros(2), 0)
+    msg.twist.angular.z = 1.0
+    with pytest.raises(conv.MessageError, match='only linear'):
+        conv.command_from_msg(msg, 2)
+
+
+def test_virtual_z_round_trip_and_rejections():
+    msg = conv.virtual_z_to_msg(4, -0.75, 7)
+    assert conv.virtual_z_from_msg(msg, 4) == (7, -0.75)
+    with pytest.raises(conv.MessageError, match='frame_id'):
+        conv.virtual_z_from_msg(msg, 1)
+    msg.point.z = math.inf
+    with pytest.raises(conv.MessageError, match='non-finite'):
+        conv.virtual_z_from_msg(msg, 4)
+    msg.point.z = 0.0
+    with pytest.raises(conv.MessageError, match='nonzero'):
+        conv.virtual_z_from_msg(msg, 4)
+
+
+def test_state_round_trip_and_size_check():
+    p = np.arange(8.0).reshape(4, 2)
+    err = np.array([0.1, -0.2, 0.3, -0.4, 0.5, -0.6])
+    msg = conv.state_to_msg(conv.State(17, 0.17, p, 0.9, err))
+    assert msg.layout.dim[0].label.split(',') == list(conv.STATE_FIELDS)
+    back = conv.state_from_msg(msg)
+    assert back.step == 17 and back.virtual_z == 0.9
+    np.testing.assert_array_equal(back.positions, p)
+    np.testing.assert_array_equal(back.distance_errors, err)
+    assert msg.data[-1] == pytest.approx(0.6)
+    msg.data = msg.data[:-1]
+    with pytest.raises(conv.MessageError, match='values'):
+        conv.state_from_msg(msg)
+
+
+def test_stamps_are_exact_integers_of_steps():
+    dt_ns = conv.dt_to_ns(0.01)
+    assert dt_ns == 10_000_000
+    for step in (0, 1, 999, 123456789):
+        t = conv.ns_to_time(step * dt_ns)
+        assert conv.time_to_ns(t) // dt_ns == step and conv.time_to_ns(t) % dt_ns == 0
+    with pytest.raises(ValueError, match='dt'):
+        conv.dt_to_ns(1e-12)

@@ -1,0 +1,137 @@
+"""./run_formation.sh: five processes, summary JSON, clean stop, isolation between runs."""
+
+import json
+import os
+import signal
+import subprocess
+import time
+import uuid
+
+import numpy as np
+import pytest
+import yaml
+from k4_formation_agent.core.config import parse
+from k4_formation_agent.core.model import simulate
+from k4_testing import ROOT, paper_params, wait_for
+
+REQUIRED = ('converged', 'steps', 'sim_time', 'positions', 'virtual_z', 'distance_errors',
+            'max_abs_distance_error', 'wall_time')
+
+
+def tagged_processes(tag):
+    """PIDs of live processes whose environment carries K4_TEST_TAG=tag."""
+    found = []
+    for pid in os.listdir('/proc'):
+        if not pid.isdigit():
+            continue
+        try:
+            with open(f'/proc/{pid}/environ', 'rb') as fh:
+                if f'K4_TEST_TAG={tag}'.encode() in fh.read().split(b'\0'):
+                    found.append(int(pid))
+        except OSError:
+            continue
+    return found
+
+
+def start(args, tag):
+    env = {**os.environ, 'K4_TEST_TAG': tag}
+    env.pop('ROS_DOMAIN_ID', None)         # the script claims its own private domain
+    return subprocess.Popen(['./run_formation.sh', *args], cwd=ROOT, env=env, text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+
+
+def finish(proc, timeout=120):
+    try:
+        out, err = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, err = proc.communicate()
+        pytest.fail(f'run_formation.sh did not finish in {timeout} s:\n{err[-3000:]}')
+    return proc.returncode, out, err
+
+
+def write_cfg(tmp_path, **overrides):
+    path = tmp_path / f'cfg_{uuid.uuid4().hex[:6]}.yaml'
+    path.write_text(yaml.safe_dump({'/**': {'ros__parameters': paper_params(**overrides)}}))
+    return str(path)
+
+
+def centralised(**overrides):
+    cfg = parse(paper_params(**overrides))
+    return simulate(cfg.spec, cfg.sim.initial_positions, cfg.sim.initial_virtual_z,
+                    cfg.sim.dt, cfg.sim.max_steps, cfg.sim.convergence_tolerance)
+
+
+def test_default_run_converges_writes_summary_and_leaves_no_process(tmp_path):
+    tag = uuid.uuid4().hex
+    summary = tmp_path / 'summary.json'
+    rc, out, err = finish(start(['--summary', str(summary)], tag))
+    assert rc == 0, err[-3000:]
+    s = json.loads(summary.read_text())
+    assert all(k in s for k in REQUIRED)
+    assert s['converged'] is True and s['max_abs_distance_error'] < 1e-3
+    assert len(s['positions']) == 8 and len(s['distance_errors']) == 6
+    ref = centralised()
+    assert s['steps'] == ref.steps
+    np.testing.assert_allclose(s['positions'], ref.positions.ravel(), atol=1e-6)
+    assert 'CONVERGED' in err and 'step' in err
+    assert wait_for(lambda: not tagged_processes(tag), 5.0), tagged_processes(tag)
+
+
+def test_two_concurrent_runs_do_not_interfere(tmp_path):
+    """Both lockstep runs must equal their own centralised model: any cross-talk would mix
+    commands of equal stamps between the runs."""
+    runs = []
+    for law, extra in (('virtual', {}), ('gradient', {'initial_positions':
+                                                      [1.0, 1.0, 3.0, -1.0, 0.0, 4.0, 2.0, 2.0]})):
+        cfg = write_cfg(tmp_path, control_law=law, convergence_tolerance=0.0, max_steps=1500,
+                        **extra)
+        summary = tmp_path / f'{law}.json'
+        tag = uuid.uuid4().hex
+        runs.append((law, extra, summary, tag,
+                     start(['--config', cfg, '--summary', str(summary)], tag)))
+    domains = set()
+    for law, extra, summary, tag, proc in runs:
+        rc, out, err = finish(proc, timeout=240)
+        assert rc == 1, err[-3000:]                 # tolerance 0: never 'converged'
+        s = json.loads(summary.read_text())
+        ref = centralised(control_law=law, convergence_tolerance=0.0, max_steps=1500, **extra)
+        assert s['steps'] == 1500
+        np.testing.assert_allclose(s['positions'], ref.positions.ravel(), atol=1e-6)
+        domains.add([ln for ln in err.splitlines() if '[k4] domain' in ln][0].split()[2])
+        assert wait_for(lambda: not tagged_processes(tag), 5.0)
+    assert len(domains) == 2
+
+
+def test_ctrl_c_stops_every_node_and_keeps_the_summary(tmp_path):
+    tag = uuid.uuid4().hex
+    summary = tmp_path / 'summary.json'
+    cfg = write_cfg(tmp_path, convergence_tolerance=0.0, max_steps=10_000_000)
+    proc = start(['--config', cfg, '--summary', str(summary), '--realtime'], tag)
+    assert wait_for(lambda: len(tagged_processes(tag)) >= 6, 30.0)   # script + 5 nodes
+    time.sleep(2.0)
+    proc.send_signal(signal.SIGINT)
+    rc, out, err = finish(proc, timeout=60)
+    assert rc == 1
+    s = json.loads(summary.read_text())
+    assert s['converged'] is False and 'interrupted' in s['note'] and s['steps'] > 10
+    assert wait_for(lambda: not tagged_processes(tag), 5.0), tagged_processes(tag)
+
+
+def test_timeout_stops_the_run_with_status_1(tmp_path):
+    tag = uuid.uuid4().hex
+    summary = tmp_path / 'summary.json'
+    cfg = write_cfg(tmp_path, convergence_tolerance=0.0, max_steps=10_000_000)
+    t0 = time.monotonic()
+    rc, out, err = finish(start(['--config', cfg, '--summary', str(summary), '--timeout', '3'],
+                                tag), timeout=60)
+    assert rc == 1 and time.monotonic() - t0 < 30
+    s = json.loads(summary.read_text())
+    assert s['converged'] is False and 'wall_timeout' in s['note']
+    assert wait_for(lambda: not tagged_processes(tag), 5.0)
+
+
+def test_bad_arguments_exit_2():
+    for args in (['--timeout', 'soon'], ['--bogus'], ['--config', '/nonexistent.yaml']):
+        rc, out, err = finish(start(args, uuid.uuid4().hex), timeout=60)
+        assert rc == 2 and 'error' in err and 'Traceback' not in err

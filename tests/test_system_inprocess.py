@@ -1,0 +1,136 @@
+"""The five nodes in one process (one Context per test, one EventsExecutor, bounded waits)."""
+
+import numpy as np
+import pytest
+from k4_formation_agent.core.config import parse
+from k4_formation_agent.core.geometry import shape_error
+from k4_formation_agent.core.model import simulate
+from k4_testing import PAPER_REALIZATION, make_system, paper_params, run_system
+
+LONG = dict(convergence_tolerance=0.0, max_steps=1200)
+
+
+def centralised(params):
+    cfg = parse(params)
+    return simulate(cfg.spec, cfg.sim.initial_positions, cfg.sim.initial_virtual_z,
+                    cfg.sim.dt, cfg.sim.max_steps, cfg.sim.convergence_tolerance, record=True)
+
+
+def test_lockstep_equals_centralised_model_over_1200_steps(ros_context):
+    params = paper_params(**LONG)
+    run = run_system(ros_context, params, timeout=120)
+    ref = centralised(params)
+    assert run.summary['steps'] == 1200 == ref.steps
+    assert run.trajectory.shape == (1201, 17)
+    # columns: step, t, p (8), z, errors (6); every step, not just the last one
+    np.testing.assert_allclose(run.trajectory[:, 2:11], ref.trajectory, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(run.summary['positions'], ref.positions.ravel(), atol=1e-6)
+    assert run.summary['virtual_z'] == pytest.approx(ref.virtual_z, abs=1e-6)
+    # by step 1200 the paper example is essentially exact (and far from the start)
+    assert run.summary['max_abs_distance_error'] < 1e-8
+    assert shape_error(np.reshape(run.summary['positions'], (4, 2)), PAPER_REALIZATION) < 1e-8
+
+
+def test_converges_on_the_paper_example_and_stops(ros_context):
+    run = run_system(ros_context, paper_params(), timeout=60)
+    s = run.summary
+    assert s['converged'] is True and s['max_abs_distance_error'] <= 1e-3
+    assert s['steps'] == centralised(paper_params()).steps
+    assert len(s['positions']) == 8 and len(s['distance_errors']) == 6
+    assert s['sim_time'] == pytest.approx(s['steps'] * 0.01)
+    assert s['virtual_z'] > 0
+
+
+def test_world_trajectory_does_not_depend_on_the_agents_headings(ros_context):
+    a = run_system(ros_context, paper_params(headings=[0.0, 0.0, 0.0, 0.0], **LONG), 120)
+    b = run_system(ros_context, paper_params(headings=[0.3, -1.2, 2.5, 0.9], **LONG), 120)
+    c = run_system(ros_context, paper_params(headings=[3.1, 1.0, -0.7, -2.9], **LONG), 120)
+    np.testing.assert_allclose(a.trajectory, b.trajectory, atol=1e-9)
+    np.testing.assert_allclose(a.trajectory, c.trajectory, atol=1e-9)
+
+
+@pytest.mark.parametrize('law,virtual_agent', [('gradient', 4), ('virtual', 3)])
+def test_law_and_virtual_agent_are_selectable(ros_context, law, virtual_agent):
+    # (virtual agent 2 would need ~100x more steps on this shape: see `analyze`)
+    params = paper_params(control_law=law, virtual_agent=virtual_agent, max_steps=6000,
+                          convergence_tolerance=1e-3)
+    run = run_system(ros_context, params, timeout=120)
+    ref = centralised(params)
+    assert run.summary['converged'] and run.summary['steps'] == ref.steps
+    assert run.summary['control_law'] == law
+    np.testing.assert_allclose(run.trajectory[:, 2:10], ref.trajectory[:, :8], atol=1e-6)
+    if law == 'gradient':
+        assert np.all(run.trajectory[:, 10] == 0.0)      # no virtual coordinate at all
+    else:
+        np.testing.assert_allclose(run.trajectory[:, 10], ref.trajectory[:, 8], atol=1e-6)
+
+
+def test_agents_subscribe_only_to_their_own_measurements(ros_context):
+    from k4_formation_agent.runtime import make_executor, spin_until
+    from k4_formation_msgs_py import topics
+
+    sim, agents = make_system(ros_context, paper_params())
+    executor = make_executor(ros_context)
+    try:
+        for n in [sim, *agents]:
+            executor.add_node(n)
+        assert spin_until(executor, lambda: not sim.missing_agents(), 10.0)
+        for i, agent in enumerate(agents, start=1):
+            subs = {name for name, _ in sim.get_subscriber_names_and_types_by_node(
+                topics.AGENT_NODE_NAME, topics.agent_namespace(i))}
+            pubs = {name for name, _ in sim.get_publisher_names_and_types_by_node(
+                topics.AGENT_NODE_NAME, topics.agent_namespace(i))}
+            measurement_subs = {s for s in subs if s.endswith('/' + topics.MEASUREMENTS)}
+            assert measurement_subs == {topics.measurements_topic(i)}
+            assert topics.cmd_vel_topic(i) in pubs
+            assert not any(topics.cmd_vel_topic(j) in subs for j in range(1, 5))
+            assert (topics.VIRTUAL_Z in pubs) == (i == 4)
+            assert (topics.VIRTUAL_Z in subs) == (i != 4)
+            assert topics.STATE not in subs         # ground truth is for monitoring only
+    finally:
+        executor.shutdown()
+        for n in [sim, *agents]:
+            n.destroy_node()
+
+
+def test_malformed_and_foreign_commands_are_ignored(ros_context):
+    """A foreign node publishes NaN, wrong-frame and 3-D commands on agent 1's topic."""
+    import math
+
+    from geometry_msgs.msg import TwistStamped
+    from k4_formation_agent.runtime import make_executor, spin_until
+    from k4_formation_msgs_py import conversions as conv
+    from k4_formation_msgs_py import qos, topics
+    from rclpy.node import Node
+
+    params = paper_params(**LONG)
+    sim, agents = make_system(ros_context, params)
+    intruder = Node('intruder', context=ros_context)
+    pub = intruder.create_publisher(TwistStamped, topics.cmd_vel_topic(1), qos.control_qos())
+    executor = make_executor(ros_context)
+    try:
+        for n in [sim, *agents, intruder]:
+            executor.add_node(n)
+        assert spin_until(executor, lambda: sim.step > 0, 10.0)
+        bad = []
+        for kind in ('nan', 'frame', 'spin'):
+            msg = conv.command_to_msg(1, np.array([5.0, 5.0]), sim.step * 10_000_000)
+            if kind == 'nan':
+                msg.twist.linear.x = math.nan
+            elif kind == 'frame':
+                msg.header.frame_id = 'world'
+            else:
+                msg.twist.angular.z = 3.0
+            bad.append(msg)
+        for _ in range(20):
+            for m in bad:
+                pub.publish(m)
+            executor.spin_once(timeout_sec=0.01)
+        assert spin_until(executor, sim.finished, 120.0)
+        assert sim.rejected >= 3
+        ref = centralised(params)
+        np.testing.assert_allclose(sim.trajectory.array()[:, 2:11], ref.trajectory, atol=1e-6)
+    finally:
+        executor.shutdown()
+        for n in [sim, *agents, intruder]:
+            n.destroy_node()
