@@ -70,6 +70,8 @@ class AgentNode(Node):
         self._z_stamp: int | None = None
         self._uz = 0.0
         self.rejected = 0
+        self._cmd_msg = None      # reused messages (see conversions' docstring)
+        self._z_msg = None
 
         self._cmd_pub = self.create_publisher(TwistStamped, topics.CMD_VEL, qos.control_qos())
         self.create_subscription(PoseArray, topics.MEASUREMENTS, self._on_measurement,
@@ -137,7 +139,7 @@ class AgentNode(Node):
                 return            # wait for the virtual agent
         u, _ = agent_control(self.index, rel, z, self._target_d2, self._virtual)
         self._pending = None
-        self._cmd_pub.publish(conv.command_to_msg(self.agent_id, self.spec.gain * u, stamp))
+        self._publish_command(u, stamp)
 
     def _step_virtual(self, stamp: int, rel: np.ndarray) -> None:
         if self._z_stamp is None or stamp < self._z_stamp:
@@ -152,10 +154,16 @@ class AgentNode(Node):
         self._z, self._z_stamp, self._uz = z, stamp, float(uz)
         z_next = z + self.settings.dt * self.spec.gain * self._uz
         self._publish_z(z_next, stamp + self._dt_ns)
-        self._cmd_pub.publish(conv.command_to_msg(self.agent_id, self.spec.gain * u, stamp))
+        self._publish_command(u, stamp)
+
+    def _publish_command(self, u: np.ndarray, stamp: int) -> None:
+        self._cmd_msg = conv.command_to_msg(self.agent_id, self.spec.gain * u, stamp,
+                                            self._cmd_msg)
+        self._cmd_pub.publish(self._cmd_msg)
 
     def _publish_z(self, z: float, stamp: int) -> None:
-        self._z_pub.publish(conv.virtual_z_to_msg(self.agent_id, z, stamp))
+        self._z_msg = conv.virtual_z_to_msg(self.agent_id, z, stamp, self._z_msg)
+        self._z_pub.publish(self._z_msg)
 
 
 def main(args: list[str] | None = None) -> int:

@@ -1,5 +1,9 @@
 """numpy <-> message conversions with validation.
 
+The ``*_to_msg`` functions accept ``out=``: a message previously returned by the same function,
+refilled in place.  Nodes reuse one message per topic, because constructing rosidl messages
+(nested headers, poses, quaternions) costs more than publishing them.
+
 Every ``*_from_msg`` function raises :class:`MessageError` (a ``ValueError`` with a one-line
 reason) on malformed input: wrong sizes, non-finite numbers, unexpected frame ids.  Nodes log
 that line and ignore the message; they never crash on a bad message.
@@ -12,7 +16,7 @@ from typing import NamedTuple, Sequence
 
 import numpy as np
 from builtin_interfaces.msg import Time
-from geometry_msgs.msg import Point, PointStamped, Pose, PoseArray, TwistStamped
+from geometry_msgs.msg import PointStamped, Pose, PoseArray, TwistStamped
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
 
 from .topics import body_frame
@@ -44,6 +48,11 @@ def ns_to_time(ns: int) -> Time:
     return Time(sec=int(ns // _NS), nanosec=int(ns % _NS))
 
 
+def _set_stamp(header, ns: int) -> None:
+    header.stamp.sec = int(ns // _NS)
+    header.stamp.nanosec = int(ns % _NS)
+
+
 def time_to_ns(t: Time) -> int:
     """builtin_interfaces/Time -> integer nanoseconds."""
     return int(t.sec) * _NS + int(t.nanosec)
@@ -62,7 +71,8 @@ def _expect_frame(frame_id: str, expected: str, what: str) -> None:
 
 # --- measurements: the three neighbours relative to agent i, in agent i's body frame -------
 
-def measurements_to_msg(agent_id: int, relative: np.ndarray, stamp_ns: int) -> PoseArray:
+def measurements_to_msg(agent_id: int, relative: np.ndarray, stamp_ns: int,
+                        out: PoseArray | None = None) -> PoseArray:
     """Build agent ``agent_id``'s measurement message.
 
     Args:
@@ -70,12 +80,18 @@ def measurements_to_msg(agent_id: int, relative: np.ndarray, stamp_ns: int) -> P
         relative: ``(3, 2)`` [m; agent's body frame]: p_j - p_i of its neighbours j in
             ascending id order.
         stamp_ns: simulated time of the step [ns].
+        out: a message from an earlier call to refill (see the module docstring).
     """
-    rel = np.asarray(relative, dtype=float).reshape(3, 2)
-    msg = PoseArray()
-    msg.header.stamp = ns_to_time(stamp_ns)
+    rel = np.asarray(relative, dtype=float).reshape(3, 2).tolist()
+    msg = out
+    if msg is None or len(msg.poses) != 3:
+        msg = PoseArray()
+        msg.poses = [Pose() for _ in range(3)]
+    _set_stamp(msg.header, stamp_ns)
     msg.header.frame_id = body_frame(agent_id)
-    msg.poses = [Pose(position=Point(x=float(r[0]), y=float(r[1]), z=0.0)) for r in rel]
+    for pose, (x, y) in zip(msg.poses, rel):
+        pose.position.x = x
+        pose.position.y = y
     return msg
 
 
@@ -92,11 +108,12 @@ def measurements_from_msg(msg: PoseArray, agent_id: int) -> tuple[int, np.ndarra
 
 # --- velocity commands ---------------------------------------------------------------------
 
-def command_to_msg(agent_id: int, velocity: np.ndarray, stamp_ns: int) -> TwistStamped:
+def command_to_msg(agent_id: int, velocity: np.ndarray, stamp_ns: int,
+                   out: TwistStamped | None = None) -> TwistStamped:
     """Agent's velocity command ``(2,)`` [m/s; body frame] answering the step ``stamp_ns``."""
     v = np.asarray(velocity, dtype=float).reshape(2)
-    msg = TwistStamped()
-    msg.header.stamp = ns_to_time(stamp_ns)
+    msg = out if out is not None else TwistStamped()
+    _set_stamp(msg.header, stamp_ns)
     msg.header.frame_id = body_frame(agent_id)
     msg.twist.linear.x = float(v[0])
     msg.twist.linear.y = float(v[1])
@@ -120,10 +137,11 @@ def command_from_msg(msg: TwistStamped, agent_id: int) -> tuple[int, np.ndarray]
 
 # --- virtual coordinate --------------------------------------------------------------------
 
-def virtual_z_to_msg(virtual_agent_id: int, z: float, stamp_ns: int) -> PointStamped:
+def virtual_z_to_msg(virtual_agent_id: int, z: float, stamp_ns: int,
+                     out: PointStamped | None = None) -> PointStamped:
     """p_4z [m] valid at the step ``stamp_ns``, published by the virtual agent (1..4)."""
-    msg = PointStamped()
-    msg.header.stamp = ns_to_time(stamp_ns)
+    msg = out if out is not None else PointStamped()
+    _set_stamp(msg.header, stamp_ns)
     msg.header.frame_id = body_frame(virtual_agent_id)
     msg.point.z = float(z)
     return msg
@@ -160,16 +178,18 @@ class State(NamedTuple):
     distance_errors: np.ndarray  # (6,) [m] signed, edge order
 
 
-def state_to_msg(state: State) -> Float64MultiArray:
+def state_to_msg(state: State, out: Float64MultiArray | None = None) -> Float64MultiArray:
     """Pack a :class:`State` (layout :data:`STATE_FIELDS`, labelled in the message)."""
     err = np.asarray(state.distance_errors, dtype=float)
     data = np.concatenate([[state.step, state.sim_time],
                            np.asarray(state.positions, dtype=float).ravel(),
                            [state.virtual_z], err, [np.max(np.abs(err))]])
-    msg = Float64MultiArray()
-    msg.layout.dim = [MultiArrayDimension(label=','.join(STATE_FIELDS), size=len(STATE_FIELDS),
-                                          stride=len(STATE_FIELDS))]
-    msg.data = [float(x) for x in data]
+    msg = out
+    if msg is None:
+        msg = Float64MultiArray()
+        msg.layout.dim = [MultiArrayDimension(label=','.join(STATE_FIELDS),
+                                              size=len(STATE_FIELDS), stride=len(STATE_FIELDS))]
+    msg.data = data.tolist()
     return msg
 
 

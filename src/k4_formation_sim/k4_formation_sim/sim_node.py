@@ -77,7 +77,8 @@ class SimulatorNode(Node):
         self._t_start = 0.0
         self._t_progress = 0.0
         self._t_activity = 0.0
-        self.tick_lateness: list[float] = []      # real-time mode: timer lateness [s]
+        # real-time mode: how late each tick ran against the ideal schedule [s]
+        self.tick_lateness: list[float] = []
         # lockstep: commands answering the current step; real time: (stamp, v, wall time)
         self._cmds: dict[int, np.ndarray] = {}
         self._held: dict[int, tuple[int, np.ndarray, float]] = {}
@@ -97,6 +98,12 @@ class SimulatorNode(Node):
                                                    qos.virtual_z_qos())
         self._state_pub = self.create_publisher(Float64MultiArray, topics.STATE,
                                                 qos.monitoring_qos())
+        self._meas_msgs = [None] * 4      # reused messages (see conversions' docstring)
+        # The virtual agent first: it has the longest chain (z for the others, then its command).
+        v = self._virtual if self._virtual is not None else 3
+        self._publish_order = [v] + [i for i in range(4) if i != v]
+        self._state_msg = None
+        self._err = self.world.errors()
         self._summary_pub = self.create_publisher(String, topics.SUMMARY, qos.latched_qos())
         self._wait_timer = self.create_timer(0.02, self._wait_for_agents)
         self._tick_timer = None
@@ -160,7 +167,7 @@ class SimulatorNode(Node):
             if self.resend_period > 0:
                 self.create_timer(min(self.resend_period, 0.1), self._watchdog)
         else:
-            self._next_tick = now + 1.0 / self.sim.rate_hz
+            self._next_tick = now
             self._tick_timer = self.create_timer(1.0 / self.sim.rate_hz, self._tick)
 
     # --- subscriptions ---------------------------------------------------------------------
@@ -214,6 +221,8 @@ class SimulatorNode(Node):
 
     def _tick(self) -> None:
         now = time.monotonic()
+        if not self.tick_lateness:
+            self._next_tick = now        # the schedule is anchored at the first tick
         self.tick_lateness.append(now - self._next_tick)
         self._next_tick += 1.0 / self.sim.rate_hz
         if self.summary is not None:
@@ -241,7 +250,7 @@ class SimulatorNode(Node):
         self._publish_step()
 
     def _converged_or_done(self) -> bool:
-        err = self.world.errors()
+        err = self._err = self.world.errors()
         self.trajectory.append(self.step, self.step * self.sim.dt, self.world.p, self.z, err)
         max_err = float(np.max(np.abs(err)))
         now = time.monotonic()
@@ -264,11 +273,16 @@ class SimulatorNode(Node):
 
     def _publish_step(self) -> None:
         stamp = self.step * self._dt_ns
-        for i in range(4):
-            self._meas_pubs[i].publish(
-                conv.measurements_to_msg(i + 1, self.world.measurements(i), stamp))
-        self._state_pub.publish(conv.state_to_msg(conv.State(
-            self.step, self.step * self.sim.dt, self.world.p, self.z, self.world.errors())))
+        rel = self.world.all_measurements()
+        for i in self._publish_order:
+            msg = self._meas_msgs[i] = conv.measurements_to_msg(i + 1, rel[i], stamp,
+                                                                self._meas_msgs[i])
+            self._meas_pubs[i].publish(msg)
+        if self._state_pub.get_subscription_count() > 0:     # monitoring only: skip if unheard
+            self._state_msg = conv.state_to_msg(conv.State(
+                self.step, self.step * self.sim.dt, self.world.p, self.z, self._err),
+                self._state_msg)
+            self._state_pub.publish(self._state_msg)
 
     def _watchdog(self) -> None:
         if self.summary is None and time.monotonic() - self._t_activity > self.resend_period:
@@ -279,10 +293,18 @@ class SimulatorNode(Node):
 
     def _finish(self, converged: bool, note: str) -> None:
         wall = time.monotonic() - (self._t_start or self._t_create)
+        extra: dict[str, Any] = {}
+        if not self.sim.lockstep and self.tick_lateness:
+            late = np.array(self.tick_lateness)
+            extra = {'rate_hz': self.sim.rate_hz,
+                     'achieved_rate_hz': len(late) / wall if wall > 0 else 0.0,
+                     'tick_lateness_p50_ms': float(np.percentile(late, 50) * 1e3),
+                     'tick_lateness_p99_ms': float(np.percentile(late, 99) * 1e3)}
         self.summary = make_summary(
             self.spec, self.world.p, self.z, self.step, self.sim.dt, converged, wall,
             mode='lockstep' if self.sim.lockstep else 'realtime', note=note,
-            rejected_messages=self.rejected, model='distributed (5 processes or nodes)')
+            rejected_messages=self.rejected, model='distributed (5 processes or nodes)',
+            **extra)
         self._exit_code = 0 if converged else 1
         text = json.dumps(self.summary)
         self._summary_pub.publish(conv.summary_to_msg(text))

@@ -36,11 +36,17 @@ class World:
         self._rot = rotation(self.headings)               # (4, 2, 2) body -> world
         self.d2 = np.asarray(d2, dtype=float)
         self._neighbours = [list(neighbours(i)) for i in range(4)]
+        self._nbr = np.array(self._neighbours)             # (4, 3)
 
     def measurements(self, i: int) -> np.ndarray:
         """``(3, 2)`` [m; agent i's body frame]: p_j - p_i for neighbours j ascending."""
         rel = self.p[self._neighbours[i]] - self.p[i]
         return rel @ self._rot[i]                          # row-vector form of R^T w
+
+    def all_measurements(self) -> np.ndarray:
+        """``(4, 3, 2)``: :meth:`measurements` of every agent at once."""
+        rel = self.p[self._nbr] - self.p[:, None, :]       # (4, 3, 2) world frame
+        return np.einsum('ikb,iba->ika', rel, self._rot)   # R_i^T applied to each row
 
     def step(self, velocities_body: np.ndarray, dt: float) -> None:
         """Integrate ``p_i += dt * R(theta_i) v_i`` for ``velocities_body`` ``(4, 2)`` [m/s]."""
