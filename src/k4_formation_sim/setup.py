@@ -20,6 +20,9 @@ setup(
         'console_scripts': [
             'simulator = k4_formation_sim.sim_node:main',
             'centralized = k4_formation_sim.centralized:main',
+            'analyze = k4_formation_sim.analyze:main',
+            'basin_study = k4_formation_sim.basin_study:main',
+            'plot_run = k4_formation_sim.plot_run:main',
         ],
     },
 )

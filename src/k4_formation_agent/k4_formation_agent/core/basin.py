@@ -1,0 +1,297 @@
+"""Basin-of-attraction study: many initial conditions integrated at once (pure numpy).
+
+Samples are integrated by a structure-of-arrays kernel (x and y of shape ``(4, B)``, z of shape
+``(B,)``) with in-place updates, the same law as :func:`laws.centralized_velocity`.
+
+Step size.  ``h = margin / lambda_max`` (unit gain) with the linearisation at the target, and
+per sample the step is shortened so that no agent moves more than ``max_move`` times the
+formation's size in one step.  Far from the target the curvature is larger than at the
+target and a fixed Euler step would blow up there; shortening the step per sample is a time
+reparametrisation of the same gradient-flow path, so the basins found are those of the
+continuous law.  Time is tracked per sample (in unit-gain seconds divided by the gain).
+
+Classification after the horizon (which follows from lambda_min, not a fixed time):
+
+* converged: max |d_ij(p) - d_ij| <= tolerance;
+* incorrect: the gradient is negligible, the error is not, and the Hessian there has no
+  negative eigenvalue (a local minimum other than the target);
+* unsettled: anything else, including samples lingering near a saddle (the virtual law's
+  incorrect equilibria are all saddles).  The horizon is extended (doubling) while unsettled
+  samples remain, up to ``max_extensions``, and what is left is reported as such, never
+  counted as incorrect.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from .config import FormationSpec
+from .geometry import EDGES
+from .model import hessian, linearize
+
+__all__ = ['BasinResult', 'Equilibrium', 'classify', 'integrate_batch', 'wilson_interval']
+
+CONVERGED, INCORRECT, UNSETTLED = 0, 1, 2
+OUTCOME_NAMES = ('converged', 'incorrect', 'unsettled')
+
+
+def _velocity(x, y, z, target_d2, virtual, ux, uy, uz, work=None):
+    """Unit-gain velocities into ``ux, uy`` ``(4, B)`` and ``uz`` ``(B,)`` (in place).
+
+    ``work`` is an optional ``(4, B)`` scratch array (allocated when None).
+    """
+    b = x.shape[1]
+    if work is None:
+        work = np.empty((4, b))
+    dx, dy, e, tmp = work
+    ux.fill(0.0)
+    uy.fill(0.0)
+    uz.fill(0.0)
+    zz = z * z if virtual is not None else None
+    for k, (i, j) in enumerate(EDGES):
+        np.subtract(x[i], x[j], out=dx)
+        np.subtract(y[i], y[j], out=dy)
+        np.multiply(dx, dx, out=e)
+        np.multiply(dy, dy, out=tmp)
+        e += tmp
+        e -= target_d2[k]
+        if virtual is not None and virtual in (i, j):
+            e += zz
+            uz -= e
+        dx *= e
+        dy *= e
+        ux[i] -= dx
+        ux[j] += dx
+        uy[i] -= dy
+        uy[j] += dy
+    if virtual is not None:
+        uz *= z
+
+
+#: Samples integrated together: small enough for the working set to stay in cache.
+BLOCK = 8192
+
+
+def integrate_batch(spec: FormationSpec, p: np.ndarray, z: np.ndarray, h: float, steps: int,
+                    max_move: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Integrate ``steps`` explicit-Euler steps of unit-gain size ``h`` for a batch.
+
+    Args:
+        spec: formation and law (its gain scales time only; ``h`` is dt * gain).
+        p: ``(B, 4, 2)`` positions [m]; z: ``(B,)`` virtual coordinates [m].
+        h: unit-gain step dt * gain.
+        steps: number of steps.
+        max_move: cap on any agent's displacement per step [m] (None: no cap).
+
+    Returns:
+        ``(p, z, t)`` after the steps; ``t`` ``(B,)`` is the unit-gain time travelled by each
+        sample (``steps * h`` without the cap).
+    """
+    if p.shape[0] > BLOCK:
+        parts = [_integrate_block(spec, p[s:s + BLOCK], z[s:s + BLOCK], h, steps, max_move)
+                 for s in range(0, p.shape[0], BLOCK)]
+        return tuple(np.concatenate(a) for a in zip(*parts))  # type: ignore[return-value]
+    return _integrate_block(spec, p, z, h, steps, max_move)
+
+
+def _integrate_block(spec, p, z, h, steps, max_move):
+    x = np.ascontiguousarray(p[:, :, 0].T)
+    y = np.ascontiguousarray(p[:, :, 1].T)
+    z = np.array(z, dtype=float)
+    b = x.shape[1]
+    ux, uy = np.empty_like(x), np.empty_like(y)
+    uz = np.empty(b)
+    hb = np.full(b, h)
+    t = np.zeros(b)
+    target = spec.target_d2
+    v = spec.virtual_index
+    work = np.empty((4, b))
+    speed = np.empty((4, b))
+    for _ in range(steps):
+        _velocity(x, y, z, target, v, ux, uy, uz, work)
+        if max_move is not None:
+            np.abs(ux, out=speed)
+            speed += np.abs(uy, out=work)
+            np.max(speed, axis=0, out=hb)               # (B,) >= max_i |u_i|
+            np.maximum(hb, max_move / h, out=hb)
+            np.divide(max_move, hb, out=hb)             # h where slow, shorter where fast
+        ux *= hb
+        uy *= hb
+        x += ux
+        y += uy
+        if v is not None:
+            uz *= hb
+            z += uz
+        t += hb
+    return np.stack([x.T, y.T], axis=-1), z, t
+
+
+def _max_abs_error(spec: FormationSpec, p: np.ndarray) -> np.ndarray:
+    i = [e[0] for e in EDGES]
+    j = [e[1] for e in EDGES]
+    d = np.linalg.norm(p[:, i, :] - p[:, j, :], axis=-1)
+    return np.max(np.abs(d - np.sqrt(spec.d2)), axis=-1)
+
+
+def _gradient_norm(spec: FormationSpec, p: np.ndarray, z: np.ndarray) -> np.ndarray:
+    b = p.shape[0]
+    x = np.ascontiguousarray(p[:, :, 0].T)
+    y = np.ascontiguousarray(p[:, :, 1].T)
+    ux, uy, uz = np.empty_like(x), np.empty_like(y), np.empty(b)
+    _velocity(x, y, z, spec.target_d2, spec.virtual_index, ux, uy, uz)
+    return np.sqrt(np.sum(ux * ux + uy * uy, axis=0) + uz * uz)
+
+
+@dataclass
+class Equilibrium:
+    """A distinct incorrect equilibrium found."""
+
+    distances: list[float]        # the six edge lengths [m] there
+    potential: float              # [m^4]
+    inertia: tuple[int, int, int]  # Hessian eigenvalues (negative, zero, positive)
+    count: int
+
+
+@dataclass
+class BasinResult:
+    """Outcome of :func:`classify` for one law."""
+
+    outcome: np.ndarray           # (B,) CONVERGED / INCORRECT / UNSETTLED
+    settling_time: np.ndarray     # (B,) [s] (nan unless converged)
+    horizon_time: float           # [s] final horizon reached
+    extensions: int
+    equilibria: list[Equilibrium] = field(default_factory=list)
+    sample_steps: int = 0
+
+    def fraction(self, kind: int) -> float:
+        """Fraction of samples with outcome ``kind``."""
+        return float(np.mean(self.outcome == kind))
+
+
+def wilson_interval(k: int, n: int, zq: float = 1.96) -> tuple[float, float]:
+    """95% Wilson score interval of a binomial proportion k / n."""
+    if n == 0:
+        return (0.0, 1.0)
+    phat = k / n
+    den = 1 + zq * zq / n
+    centre = (phat + zq * zq / (2 * n)) / den
+    half = zq * math.sqrt(phat * (1 - phat) / n + zq * zq / (4 * n * n)) / den
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def classify(spec: FormationSpec, p0: np.ndarray, z0: np.ndarray, tolerance: float,
+             margin: float = 0.5, max_move: float = 0.02, horizon_factor: float = 3.0,
+             max_extensions: int = 4, chunk: int = 50,
+             progress: Callable[[float], None] | None = None,
+             horizon_steps: int | None = None) -> BasinResult:
+    """Integrate every sample and classify it (see the module docstring).
+
+    Args:
+        spec: formation and law.
+        p0: ``(B, 4, 2)`` initial positions [m]; z0: ``(B,)`` initial virtual z [m].
+        tolerance: convergence tolerance on max |d_ij(p) - d_ij| [m].
+        margin: h * lambda_max at the target (< 2).
+        max_move: displacement cap per step as a fraction of the formation's size.
+        horizon_factor: the horizon is this many times the linear settling time of the slowest
+            mode from the largest initial error.
+        max_extensions: how many times the horizon may double while samples are unsettled.
+        chunk: steps between convergence checks (settling times are resolved to it).
+        progress: called with the fraction done (0..1).
+        horizon_steps: initial horizon in steps, instead of the one derived from lambda_min
+            (needed when the target is not a rigid planar shape and lambda_min means nothing).
+    """
+    lin = linearize(spec)
+    h = margin / lin.lambda_max
+    scale = spec.scale
+    b = p0.shape[0]
+    p = np.array(p0, dtype=float)
+    z = np.array(z0, dtype=float)
+    t = np.zeros(b)
+    outcome = np.full(b, UNSETTLED)
+    settle = np.full(b, np.nan)
+    e0 = float(np.max(_max_abs_error(spec, p))) if b else 1.0
+    if horizon_steps is not None:
+        base_steps = float(horizon_steps)
+    elif lin.lambda_min > 0:
+        base_steps = horizon_factor * math.log(max(e0, 10 * tolerance) / tolerance) / (
+            -math.log(1.0 - h * lin.lambda_min))
+    else:
+        raise ValueError('the target is not infinitesimally rigid (lambda_min <= 0): '
+                         'give horizon_steps')
+    total_steps = int(math.ceil(base_steps / chunk)) * chunk
+    active = np.arange(b)
+    done_steps = 0
+    extensions = 0
+    sample_steps = 0
+    grad_tol = 1e-9 * scale ** 3       # |grad V| [m^3] that counts as an equilibrium
+    while active.size:
+        while done_steps < total_steps and active.size:
+            pa, za, ta = integrate_batch(spec, p[active], z[active], h, chunk, max_move * scale)
+            sample_steps += chunk * active.size
+            p[active], z[active] = pa, za
+            t[active] += ta
+            done_steps += chunk
+            conv = _max_abs_error(spec, pa) <= tolerance
+            idx = active[conv]
+            outcome[idx] = CONVERGED
+            settle[idx] = t[idx] / spec.gain
+            active = active[~conv]
+            if progress is not None:
+                total = total_steps * (2 ** (max_extensions - extensions))
+                progress(min(1.0, 1.0 - active.size / max(b, 1) * (1 - done_steps / total)))
+        if not active.size:
+            break
+        # Stalled samples: negligible gradient, error not small.  Local minima are incorrect
+        # equilibria; saddles are left to escape during an extension.
+        g = _gradient_norm(spec, p[active], z[active])
+        stalled = active[g < grad_tol]
+        for s in stalled:
+            w = np.linalg.eigvalsh(hessian(spec, p[s], z[s] if spec.virtual_index is not None
+                                           else 0.0))
+            tol_w = 1e-7 * lin.lambda_max
+            if np.sum(w < -tol_w) == 0:
+                outcome[s] = INCORRECT
+        active = active[outcome[active] == UNSETTLED]
+        if not active.size or extensions >= max_extensions:
+            break
+        extensions += 1
+        total_steps *= 2
+    equilibria = _distinct_equilibria(spec, p, z, outcome, lin.lambda_max)
+    if progress is not None:
+        progress(1.0)
+    return BasinResult(outcome, settle, total_steps * h / spec.gain, extensions, equilibria,
+                       sample_steps)
+
+
+def _distinct_equilibria(spec: FormationSpec, p: np.ndarray, z: np.ndarray, outcome: np.ndarray,
+                         lambda_max: float) -> list[Equilibrium]:
+    """Group incorrect equilibria by their six edge lengths (relative tolerance 1e-3)."""
+    from .laws import potential
+
+    groups: list[tuple[np.ndarray, list[int]]] = []
+    scale = spec.scale
+    for s in np.flatnonzero(outcome == INCORRECT):
+        d = np.sqrt(np.sum((p[s, [e[0] for e in EDGES]] - p[s, [e[1] for e in EDGES]]) ** 2,
+                           axis=-1))
+        for key, members in groups:
+            if np.max(np.abs(key - d)) < 1e-3 * scale:
+                members.append(int(s))
+                break
+        else:
+            groups.append((d, [int(s)]))
+    out = []
+    for d, members in groups:
+        s = members[0]
+        zs = z[s] if spec.virtual_index is not None else 0.0
+        w = np.linalg.eigvalsh(hessian(spec, p[s], zs))
+        tol_w = 1e-7 * lambda_max
+        inertia = (int(np.sum(w < -tol_w)), int(np.sum(np.abs(w) <= tol_w)),
+                   int(np.sum(w > tol_w)))
+        out.append(Equilibrium([float(x) for x in d],
+                               float(potential(p[s], zs, spec.target_d2, spec.virtual_index)),
+                               inertia, len(members)))
+    return out

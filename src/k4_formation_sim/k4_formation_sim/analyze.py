@@ -1,0 +1,119 @@
+"""``analyze --config FILE [--json OUT]``: convergence rates at the target, and tuning.
+
+Reports lambda_min (smallest nonzero) and lambda_max of the linearisation for both laws, kappa,
+the largest stable dt for the configured gain, and the predicted steps and simulated time to
+settle from the configured initial positions to the configured tolerance.  Then recommends
+the virtual agent and alpha minimising kappa, with the predicted speed-up at the same
+stability margin.  Exit status 0, or 2 on a bad configuration.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+from k4_formation_agent.cli import run_main
+from k4_formation_agent.core.analysis import predicted_steps, recommend
+from k4_formation_agent.core.config import load
+from k4_formation_agent.core.geometry import distance_errors
+from k4_formation_agent.core.laws import ControlLaw
+from k4_formation_agent.core.model import linearize
+from k4_formation_agent.core.report import write_json
+
+PROG = 'analyze'
+#: Stability margin dt * gain * lambda_max at which speed-ups are compared.
+COMPARISON_MARGIN = 1.0
+
+
+def analyze(cfg) -> dict[str, Any]:
+    """All the numbers ``analyze`` prints, as a JSON-ready dict."""
+    spec, sim = cfg.spec, cfg.sim
+    tol = sim.convergence_tolerance if sim.convergence_tolerance > 0 else 1e-3
+    e0 = float(np.max(np.abs(distance_errors(sim.initial_positions, spec.d2))))
+    h = sim.dt * spec.gain
+    out: dict[str, Any] = {'tolerance': tol, 'initial_max_abs_error': e0, 'dt': sim.dt,
+                           'gain': spec.gain}
+    for law in (ControlLaw.GRADIENT, ControlLaw.VIRTUAL):
+        lin = linearize(spec.with_law(law))
+        steps = predicted_steps(lin, h, e0, tol)
+        out[law.value] = {
+            'lambda_min': lin.lambda_min, 'lambda_max': lin.lambda_max, 'kappa': lin.kappa,
+            'max_stable_dt': lin.max_stable_dt(spec.gain),
+            'predicted_steps': steps, 'predicted_sim_time': steps * sim.dt,
+            'predicted_steps_at_margin': predicted_steps(
+                lin, COMPARISON_MARGIN / lin.lambda_max, e0, tol),
+        }
+    out['virtual'].update(virtual_agent=spec.virtual_agent + 1, alpha=spec.alpha)
+    rec = recommend(spec)
+    rec_lin = linearize(replace(spec, law=ControlLaw.VIRTUAL, virtual_agent=rec.virtual_agent,
+                                alpha=rec.alpha, input_warning=None))
+    rec_steps = predicted_steps(rec_lin, COMPARISON_MARGIN / rec_lin.lambda_max, e0, tol)
+    out['recommended'] = {
+        'virtual_agent': rec.virtual_agent + 1, 'alpha': rec.alpha, 'kappa': rec.kappa,
+        'lambda_min': rec.lambda_min, 'lambda_max': rec.lambda_max,
+        'max_stable_dt': rec_lin.max_stable_dt(spec.gain),
+        'predicted_steps_at_margin': rec_steps,
+        'speedup_over_configured': out['virtual']['kappa'] / rec.kappa,
+        'kappa_by_agent': {str(i + 1): k for i, k in enumerate(rec.kappa_by_agent)},
+        'alpha_by_agent': {str(i + 1): a for i, a in enumerate(rec.alpha_by_agent)},
+    }
+    out['comparison_margin'] = COMPARISON_MARGIN
+    return out
+
+
+def _fmt_steps(x: float) -> str:
+    return 'unstable' if math.isinf(x) else f'{x:.0f}'
+
+
+def render(res: dict[str, Any], path: str) -> str:
+    """Human-readable report."""
+    g, v, r = res['gradient'], res['virtual'], res['recommended']
+    lines = [
+        f"{path}: tolerance {res['tolerance']:g} m, dt {res['dt']:g} s, gain {res['gain']:g}, "
+        f"initial max |error| {res['initial_max_abs_error']:.3g} m",
+        f"{'law':<10}{'agent':>6}{'alpha':>8}{'lambda_min':>12}{'lambda_max':>12}{'kappa':>10}"
+        f"{'max dt':>10}{'pred. steps':>13}{'sim time':>10}",
+    ]
+    for name, d, agent, alpha in (('gradient', g, '-', '-'),
+                                  ('virtual', v, str(v['virtual_agent']), f"{v['alpha']:g}")):
+        lines.append(
+            f"{name:<10}{agent:>6}{alpha:>8}{d['lambda_min']:>12.4g}{d['lambda_max']:>12.4g}"
+            f"{d['kappa']:>10.4g}{d['max_stable_dt']:>10.4g}{_fmt_steps(d['predicted_steps']):>13}"
+            f"{d['predicted_sim_time']:>9.3g}s")
+    lines.append(
+        f"recommended: virtual_agent {r['virtual_agent']}, alpha {r['alpha']:.4g}: kappa "
+        f"{r['kappa']:.4g}, about {r['speedup_over_configured']:.3g}x fewer steps than the "
+        f"configured virtual law at the same stability margin "
+        f"(dt*gain*lambda_max = {res['comparison_margin']:g}; max stable dt {r['max_stable_dt']:.4g})")
+    lines.append('  best kappa per virtual agent: ' + ', '.join(
+        f"{a}: {k:.4g} (alpha {r['alpha_by_agent'][a]:.3g})"
+        for a, k in r['kappa_by_agent'].items()))
+    lines.append(f"  to apply: virtual_agent: {r['virtual_agent']}, alpha: {r['alpha']:.4g} "
+                 '(no robot is renamed: the paper\'s "agent 4" is a label)')
+    return '\n'.join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point."""
+    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
+    parser.add_argument('--config', required=True, help='formation YAML')
+    parser.add_argument('--json', help='write the results here')
+    args = parser.parse_args(argv)
+
+    def body() -> int:
+        cfg = load(args.config)
+        res = analyze(cfg)
+        print(render(res, args.config))
+        if args.json:
+            write_json(args.json, res)
+        return 0
+
+    return run_main(body, PROG)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,177 @@
+"""``basin_study``: basin of attraction of each law over random initial conditions.
+
+    basin_study --config FILE --law virtual|gradient|both --samples N --seed S
+                [--box L] [--json OUT] [--plot PNG] [--slice N]
+
+Draws N initial conditions (positions uniform in a square of half-side L times the formation's
+size, centred on the origin; z as configured), integrates them all at once with the vectorised
+centralised model and classifies each as converged, incorrect (stalled at a local minimum other
+than the target, checked by the Hessian) or unsettled (see ``k4_formation_agent.core.basin``).
+Prints a progress bar and a table per law with 95% confidence intervals; writes JSON; with
+``--plot`` draws the outcomes over a slice (one agent's initial position on an N x N grid, the
+others fixed at their configured initial positions).  Exit status 0, or 2 on bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from typing import Any
+
+import numpy as np
+from k4_formation_agent.cli import fail, run_main
+from k4_formation_agent.core.basin import (CONVERGED, INCORRECT, OUTCOME_NAMES, UNSETTLED,
+                                           classify, wilson_interval)
+from k4_formation_agent.core.config import load
+from k4_formation_agent.core.laws import ControlLaw
+from k4_formation_agent.core.report import write_json
+
+PROG = 'basin_study'
+
+
+class ProgressBar:
+    """A one-line progress bar on stderr (redrawn in place on a terminal)."""
+
+    def __init__(self, label: str, width: int = 30) -> None:
+        self.label, self.width = label, width
+        self.tty = sys.stderr.isatty()
+        self.last = -1
+
+    def __call__(self, frac: float) -> None:
+        pct = int(frac * 100)
+        if pct == self.last or (not self.tty and pct % 10 and pct != 100):
+            return
+        self.last = pct
+        bar = '#' * int(frac * self.width)
+        end = '\r' if self.tty and pct < 100 else '\n'
+        print(f'{self.label:>9} [{bar:<{self.width}}] {pct:3d}%', end=end, file=sys.stderr,
+              flush=True)
+
+
+def study(spec, p0, z0, tolerance, label):
+    """Classify one law; return (result, wall seconds)."""
+    t0 = time.monotonic()
+    res = classify(spec, p0, z0, tolerance, progress=ProgressBar(label))
+    return res, time.monotonic() - t0
+
+
+def summarize(res, wall: float) -> dict[str, Any]:
+    n = res.outcome.size
+    out: dict[str, Any] = {'samples': int(n)}
+    for kind, name in ((CONVERGED, 'converged'), (INCORRECT, 'incorrect'),
+                       (UNSETTLED, 'unsettled')):
+        k = int(np.sum(res.outcome == kind))
+        out[f'{name}_fraction'] = k / n if n else 0.0
+        out[f'{name}_ci95'] = list(wilson_interval(k, n))
+    settled = res.settling_time[res.outcome == CONVERGED]
+    out['median_settling_time'] = float(np.median(settled)) if settled.size else None
+    out['horizon_time'] = res.horizon_time
+    out['horizon_extensions'] = res.extensions
+    out['incorrect_equilibria'] = [
+        {'distances': e.distances, 'potential': e.potential,
+         'hessian_inertia': {'negative': e.inertia[0], 'zero': e.inertia[1],
+                             'positive': e.inertia[2]}, 'count': e.count}
+        for e in res.equilibria]
+    out['sample_steps'] = res.sample_steps
+    out['wall_time'] = wall
+    out['sample_steps_per_second'] = res.sample_steps / wall if wall > 0 else 0.0
+    return out
+
+
+def render(results: dict[str, dict[str, Any]]) -> str:
+    lines = [f"{'law':<10}{'converged':>24}{'incorrect':>24}{'unsettled':>24}"
+             f"{'median settle':>15}{'horizon':>10}"]
+    for law, r in results.items():
+        cells = ''.join(
+            f"{r[f'{n}_fraction']:>9.2%} [{r[f'{n}_ci95'][0]:.3f},{r[f'{n}_ci95'][1]:.3f}]"
+            for n in OUTCOME_NAMES)
+        med = r['median_settling_time']
+        lines.append(f"{law:<10}{cells}{(f'{med:.3g} s' if med is not None else '-'):>15}"
+                     f"{r['horizon_time']:>9.3g}s")
+        for e in r['incorrect_equilibria']:
+            lines.append(f"  incorrect equilibrium x{e['count']}: distances "
+                         + ' '.join(f'{d:.3f}' for d in e['distances'])
+                         + f", potential {e['potential']:.4g}, Hessian inertia "
+                         f"(-,0,+) = ({e['hessian_inertia']['negative']}, "
+                         f"{e['hessian_inertia']['zero']}, {e['hessian_inertia']['positive']})")
+        lines.append(f"  {r['samples']} samples, {r['sample_steps']:.3g} sample-steps in "
+                     f"{r['wall_time']:.2f} s ({r['sample_steps_per_second']:.3g}/s)")
+    return '\n'.join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point."""
+    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
+    parser.add_argument('--config', required=True)
+    parser.add_argument('--law', choices=('virtual', 'gradient', 'both'), default='both')
+    parser.add_argument('--samples', type=int, default=10000)
+    parser.add_argument('--seed', type=int, default=0)
+    parser.add_argument('--box', type=float, default=1.5,
+                        help='half-side of the initial square / formation size (default 1.5)')
+    parser.add_argument('--tolerance', type=float, default=None,
+                        help='convergence tolerance [m] (default: the config\'s, or 1e-3)')
+    parser.add_argument('--json')
+    parser.add_argument('--plot', help='PNG of outcomes over a slice of initial conditions')
+    parser.add_argument('--slice', type=int, default=60, help='slice grid size (default 60)')
+    args = parser.parse_args(argv)
+
+    def body() -> int:
+        if args.samples < 1:
+            return fail(f'--samples: must be >= 1, got {args.samples}', PROG)
+        if not (args.box > 0 and np.isfinite(args.box)):
+            return fail(f'--box: must be > 0, got {args.box}', PROG)
+        if args.slice < 2:
+            return fail(f'--slice: must be >= 2, got {args.slice}', PROG)
+        cfg = load(args.config)
+        tol = args.tolerance if args.tolerance is not None else (
+            cfg.sim.convergence_tolerance or 1e-3)
+        if not (tol > 0 and np.isfinite(tol)):
+            return fail(f'--tolerance: must be > 0, got {tol}', PROG)
+        laws = ['virtual', 'gradient'] if args.law == 'both' else [args.law]
+        rng = np.random.default_rng(args.seed)
+        half = args.box * cfg.spec.scale
+        p0 = rng.uniform(-half, half, (args.samples, 4, 2))
+        z0 = np.full(args.samples, cfg.sim.initial_virtual_z)
+        results = {}
+        for law in laws:
+            spec = cfg.spec.with_law(ControlLaw(law))
+            res, wall = study(spec, p0, z0, tol, law)
+            results[law] = summarize(res, wall)
+        print(render(results))
+        out = {'config': args.config, 'seed': args.seed, 'box': args.box, 'tolerance': tol,
+               **results}
+        if args.plot:
+            out['slice'] = slice_plot(cfg, laws, tol, half, args.slice, args.plot)
+            print(f'{PROG}: slice picture written to {args.plot}')
+        if args.json:
+            write_json(args.json, out)
+        return 0
+
+    return run_main(body, PROG)
+
+
+def slice_plot(cfg, laws, tol, half, n, path) -> dict[str, Any]:
+    """Outcomes with the virtual agent's initial position on an n x n grid."""
+    from .plots import plot_basin_slice
+    moving = cfg.spec.virtual_agent
+    xs = np.linspace(-half, half, n)
+    gx, gy = np.meshgrid(xs, xs)
+    p0 = np.repeat(cfg.sim.initial_positions[None], n * n, axis=0)
+    p0[:, moving, 0] = gx.ravel()
+    p0[:, moving, 1] = gy.ravel()
+    z0 = np.full(n * n, cfg.sim.initial_virtual_z)
+    panels, fractions = [], {}
+    for law in laws:
+        res = classify(cfg.spec.with_law(ControlLaw(law)), p0, z0, tol,
+                       progress=ProgressBar(f'slice {law[:4]}'))
+        grid = res.outcome.reshape(n, n)
+        panels.append((law, grid))
+        fractions[law] = {name: float(np.mean(grid == k)) for k, name in enumerate(OUTCOME_NAMES)}
+    plot_basin_slice(panels, (-half, half, -half, half), cfg.sim.initial_positions, moving, path,
+                     f'outcome over the initial position of agent {moving + 1}')
+    return {'moving_agent': moving + 1, 'grid': n, 'fractions': fractions}
+
+
+if __name__ == '__main__':
+    sys.exit(main())

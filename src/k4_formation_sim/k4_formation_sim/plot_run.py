@@ -1,0 +1,54 @@
+"""``plot_run --trajectory CSV --out PNG [--config FILE]``: a run drawn like the paper's Fig. 2.
+
+Panels: agent trajectories in the plane with the final formation and its edges, distance
+errors e_ij(t) on a log scale, and the virtual coordinate p_4z(t).  Exit status 0, or 2 on
+bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+from k4_formation_agent.cli import fail, run_main
+from k4_formation_agent.core.config import load
+
+from .recording import read_csv
+
+PROG = 'plot_run'
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point."""
+    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
+    parser.add_argument('--trajectory', required=True, help='trajectory CSV of a run')
+    parser.add_argument('--out', required=True, help='PNG to write')
+    parser.add_argument('--config', help='the run\'s config (for the title and the law)')
+    args = parser.parse_args(argv)
+
+    def body() -> int:
+        from .plots import plot_run
+        if not os.path.isfile(args.trajectory):
+            return fail(f'--trajectory: no such file {args.trajectory!r}', PROG)
+        try:
+            traj = read_csv(args.trajectory)
+        except ValueError as err:
+            return fail(f'--trajectory: not a trajectory CSV ({err})', PROG)
+        if traj.ndim != 2 or traj.shape[1] != 17 or traj.shape[0] < 2:
+            return fail(f'--trajectory: expected >= 2 rows of 17 columns, got {traj.shape}', PROG)
+        title, virtual = os.path.basename(args.trajectory), 3
+        if args.config:
+            spec = load(args.config).spec
+            virtual = spec.virtual_index
+            title = (f'{os.path.basename(args.config)}: {spec.law.value} law'
+                     + (f', alpha {spec.alpha:g}' if virtual is not None else ''))
+        plot_run(traj, args.out, title, virtual)
+        print(f'{PROG}: wrote {args.out}')
+        return 0
+
+    return run_main(body, PROG)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,109 @@
+"""Pictures (matplotlib, headless Agg backend): a run like the paper's Fig. 2, basin slices."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from k4_formation_agent.core.geometry import EDGE_LABELS, EDGES
+
+__all__ = ['plot_basin_slice', 'plot_run']
+
+_COLORS = ('tab:blue', 'tab:orange', 'tab:green', 'tab:red')
+
+
+def _pyplot():
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def plot_run(trajectory: np.ndarray, path: str, title: str = '',
+             virtual_agent: int | None = 3) -> None:
+    """Three panels: trajectories in the plane, |e_ij(t)| (log), p_4z(t).
+
+    Args:
+        trajectory: ``(n, 17)`` rows (step, t, p1x..p4y, z, e12..e34) from
+            :class:`k4_formation_sim.recording.Trajectory`.
+        path: PNG file to write.
+        virtual_agent: 0-based, or None for the gradient law (no z panel content).
+    """
+    plt = _pyplot()
+    t = trajectory[:, 1]
+    p = trajectory[:, 2:10].reshape(-1, 4, 2)
+    z = trajectory[:, 10]
+    err = np.abs(trajectory[:, 11:17])
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.6))
+    ax = axes[0]
+    for i in range(4):
+        ax.plot(p[:, i, 0], p[:, i, 1], color=_COLORS[i], lw=1.2, label=f'agent {i + 1}')
+        ax.plot(*p[0, i], 'o', color=_COLORS[i], mfc='none', ms=8)
+        ax.plot(*p[-1, i], 's', color=_COLORS[i], ms=8)
+    for i, j in EDGES:
+        ax.plot(p[-1, [i, j], 0], p[-1, [i, j], 1], 'k:', lw=1)
+    ax.set_aspect('equal', adjustable='datalim')
+    ax.set_xlabel('x [m]')
+    ax.set_ylabel('y [m]')
+    ax.set_title('trajectories (o start, \u25a0 final, dotted: final edges)')
+    ax.legend(fontsize=8, loc='best')
+    ax.grid(alpha=0.3)
+    ax = axes[1]
+    for k, lab in enumerate(EDGE_LABELS):
+        ax.semilogy(t, np.maximum(err[:, k], 1e-16), lw=1.2, label=f'|e{lab}|')
+    ax.set_xlabel('t [s]')
+    ax.set_ylabel('|d_ij(p) - d_ij| [m]')
+    ax.set_title('distance errors')
+    ax.legend(fontsize=8, ncol=2)
+    ax.grid(alpha=0.3, which='both')
+    ax = axes[2]
+    if virtual_agent is not None:
+        ax.plot(t, z, 'k', lw=1.4)
+        ax.set_title(f'virtual coordinate of agent {virtual_agent + 1}')
+    else:
+        ax.set_title('gradient law: no virtual coordinate')
+    ax.set_xlabel('t [s]')
+    ax.set_ylabel('p_z [m]')
+    ax.grid(alpha=0.3)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_basin_slice(panels: list[tuple[str, np.ndarray]], extent: tuple[float, float, float,
+                                                                          float],
+                     fixed: np.ndarray, moving: int, path: str, title: str = '') -> None:
+    """Outcome maps over the initial position of one agent, the others fixed.
+
+    Args:
+        panels: (label, outcome grid ``(ny, nx)`` of 0 converged / 1 incorrect / 2 unsettled).
+        extent: (xmin, xmax, ymin, ymax) [m] of the grid.
+        fixed: ``(4, 2)`` initial positions; row ``moving`` is ignored.
+        moving: 0-based agent whose initial position varies over the grid.
+    """
+    plt = _pyplot()
+    from matplotlib.colors import ListedColormap
+    cmap = ListedColormap(['#4caf50', '#e53935', '#9e9e9e'])
+    fig, axes = plt.subplots(1, len(panels), figsize=(6 * len(panels), 5.2), squeeze=False)
+    for ax, (label, grid) in zip(axes[0], panels):
+        ax.imshow(grid, origin='lower', extent=extent, cmap=cmap, vmin=0, vmax=2,
+                  interpolation='nearest')
+        for i in range(4):
+            if i != moving:
+                ax.plot(*fixed[i], 'k^', ms=9)
+                ax.annotate(f'{i + 1}', fixed[i], textcoords='offset points', xytext=(5, 5))
+        frac = [float(np.mean(grid == k)) for k in range(3)]
+        ax.set_title(f'{label}: converged {frac[0]:.1%}, incorrect {frac[1]:.1%}, '
+                     f'unsettled {frac[2]:.1%}', fontsize=10)
+        ax.set_xlabel(f'initial x of agent {moving + 1} [m]')
+        ax.set_ylabel(f'initial y of agent {moving + 1} [m]')
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

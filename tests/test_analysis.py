@@ -1,0 +1,154 @@
+"""analyze (rates, prediction, recommendation), basin_study (classification), pictures."""
+
+import json
+
+import numpy as np
+import pytest
+from k4_formation_agent.core.analysis import predicted_steps, recommend
+from k4_formation_agent.core.basin import CONVERGED, INCORRECT, UNSETTLED, classify
+from k4_formation_agent.core.config import FormationSpec, load
+from k4_formation_agent.core.geometry import distance_errors, pairwise_squared_distances
+from k4_formation_agent.core.laws import ControlLaw
+from k4_formation_agent.core.model import linearize, simulate
+from k4_testing import PAPER_D2, PAPER_YAML, run_script
+
+THIN = pairwise_squared_distances(np.array([[0, 0], [4, 0], [2, 0.3], [1, -0.2]]))
+P0 = load(PAPER_YAML).sim.initial_positions
+
+
+def steps_at_margin(spec, p0, margin, tol):
+    lin = linearize(spec)
+    dt = margin / (spec.gain * lin.lambda_max)
+    z0 = spec.alpha
+    res = simulate(spec, p0, z0, dt, 2_000_000, tol)
+    assert res.converged
+    return res.steps, lin, dt
+
+
+def test_analyze_reports_the_documented_figures(tmp_path):
+    out = tmp_path / 'a.json'
+    proc = run_script(['./ros2run.sh', 'k4_formation_sim', 'analyze', '--config', PAPER_YAML,
+                       '--json', str(out)], timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    res = json.loads(out.read_text())
+    for key in ('lambda_min', 'lambda_max'):
+        assert res['gradient'][key] > 0 and res['virtual'][key] > 0
+    assert res['gradient']['kappa'] == pytest.approx(4.89, rel=0.01)
+    assert res['virtual']['kappa'] == pytest.approx(99.1, rel=0.01)
+    rec = res['recommended']
+    assert rec['virtual_agent'] in (1, 2, 3, 4) and rec['alpha'] > 0
+    assert rec['kappa'] < res['virtual']['kappa']
+    assert 'recommended: virtual_agent' in proc.stdout
+
+
+@pytest.mark.parametrize('law', [ControlLaw.GRADIENT, ControlLaw.VIRTUAL])
+def test_predicted_steps_match_simulation_within_a_factor_of_two(law):
+    spec = FormationSpec(PAPER_D2, law=law)
+    lin = linearize(spec)
+    e0 = float(np.max(np.abs(distance_errors(P0, PAPER_D2))))
+    for dt in (0.002, 0.005, 0.01):
+        pred = predicted_steps(lin, dt * spec.gain, e0, 1e-6)
+        sim = simulate(spec, P0, spec.alpha, dt, 1_000_000, 1e-6)
+        assert sim.converged
+        assert 0.5 <= pred / sim.steps <= 2.0, (dt, pred, sim.steps)
+
+
+@pytest.mark.parametrize('d2', [PAPER_D2, THIN], ids=['paper', 'thin'])
+def test_recommended_settings_settle_in_fewer_steps_at_the_same_margin(d2):
+    paper = FormationSpec(d2)                       # alpha 1, agent 4
+    rec = recommend(paper)
+    best = FormationSpec(d2, alpha=rec.alpha, virtual_agent=rec.virtual_agent)
+    assert rec.kappa < linearize(paper).kappa
+    p0 = P0 * np.sqrt(np.mean(d2) / np.mean(PAPER_D2))
+    for tol in (1e-3, 1e-6):
+        n_paper, _, _ = steps_at_margin(paper, p0, 1.0, tol)
+        n_best, _, _ = steps_at_margin(best, p0, 1.0, tol)
+        assert n_best < n_paper, (tol, n_best, n_paper)
+    # and the linear prediction of the speed-up is borne out within a factor of two
+    n_paper, _, _ = steps_at_margin(paper, p0, 1.0, 1e-8)
+    n_best, _, _ = steps_at_margin(best, p0, 1.0, 1e-8)
+    predicted = linearize(paper).kappa / rec.kappa
+    assert 0.5 <= (n_paper / n_best) / predicted <= 2.0
+
+
+def test_basin_virtual_law_converges_everywhere_on_paper_example():
+    spec = FormationSpec(PAPER_D2)
+    rng = np.random.default_rng(3)
+    p0 = rng.uniform(-6, 6, (2000, 4, 2))
+    res = classify(spec, p0, np.full(2000, 1.0), 1e-3)
+    assert res.fraction(CONVERGED) == 1.0
+    assert np.all(np.isfinite(res.settling_time))
+
+
+@pytest.mark.parametrize('law', [ControlLaw.GRADIENT, ControlLaw.VIRTUAL])
+def test_sample_resting_on_a_saddle_is_unsettled_not_incorrect(law):
+    # all agents at one point: an exact equilibrium (zero gradient) that is unstable
+    spec = FormationSpec(PAPER_D2, law=law)
+    p0 = np.zeros((3, 4, 2))
+    p0[1] = P0                     # two ordinary samples beside it
+    p0[2] = P0[::-1]
+    res = classify(spec, p0, np.full(3, 1.0), 1e-3, max_extensions=1)
+    assert res.outcome[0] == UNSETTLED
+    assert list(res.outcome[1:]) == [CONVERGED, CONVERGED]
+    assert res.extensions == 1      # the horizon was extended before giving up
+
+
+def test_true_local_minimum_is_classified_incorrect_with_its_inertia():
+    # a regular tetrahedron's distances cannot be met in the plane: every planar critical
+    # point is 'incorrect', and the flow ends in genuine local minima of the potential
+    spec = FormationSpec(np.ones(6), law=ControlLaw.GRADIENT)
+    rng = np.random.default_rng(0)
+    p0 = rng.uniform(-1, 1, (200, 4, 2))
+    res = classify(spec, p0, np.ones(200), 1e-3, horizon_steps=4000)
+    assert res.fraction(INCORRECT) > 0.9 and res.fraction(CONVERGED) == 0.0
+    assert res.equilibria and sum(e.count for e in res.equilibria) == np.sum(
+        res.outcome == INCORRECT)
+    for e in res.equilibria:
+        assert e.inertia[0] == 0 and e.inertia[1] >= 3 and e.potential > 0
+
+
+def test_basin_study_cli_json_and_picture(tmp_path):
+    out, png = tmp_path / 'b.json', tmp_path / 'b.png'
+    proc = run_script(['./ros2run.sh', 'k4_formation_sim', 'basin_study', '--config',
+                       PAPER_YAML, '--law', 'both', '--samples', '300', '--seed', '1',
+                       '--json', str(out), '--plot', str(png), '--slice', '12'], timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    res = json.loads(out.read_text())
+    for law in ('virtual', 'gradient'):
+        r = res[law]
+        for k in ('converged_fraction', 'incorrect_fraction', 'unsettled_fraction',
+                  'median_settling_time', 'incorrect_equilibria'):
+            assert k in r
+        assert r['converged_fraction'] + r['incorrect_fraction'] + r['unsettled_fraction'] \
+            == pytest.approx(1.0)
+    assert res['virtual']['converged_fraction'] == 1.0
+    assert '100.00%' in proc.stdout and '%' in proc.stderr          # table and progress bar
+    assert_png_not_blank(png)
+
+
+def test_basin_study_rejects_bad_arguments():
+    proc = run_script(['./ros2run.sh', 'k4_formation_sim', 'basin_study', '--config',
+                       PAPER_YAML, '--samples', '0'], timeout=60)
+    assert proc.returncode == 2 and 'samples' in proc.stderr and 'Traceback' not in proc.stderr
+
+
+def assert_png_not_blank(path):
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.image as mpimg
+    img = mpimg.imread(str(path))
+    assert img.shape[0] >= 300 and img.shape[1] >= 600
+    assert float(np.std(img[..., :3])) > 0.05            # not a blank canvas
+    assert len(np.unique(np.round(img[..., :3].reshape(-1, 3), 2), axis=0)) > 20
+
+
+def test_run_formation_writes_trajectory_and_plot(tmp_path):
+    traj, png, summary = tmp_path / 't.csv', tmp_path / 'run.png', tmp_path / 's.json'
+    proc = run_script(['./run_formation.sh', '--summary', str(summary), '--trajectory',
+                       str(traj), '--plot', str(png)], timeout=180)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    rows = np.loadtxt(traj, delimiter=',', skiprows=1)
+    s = json.loads(summary.read_text())
+    assert rows.shape == (s['steps'] + 1, 17)
+    np.testing.assert_allclose(rows[-1, 2:10], s['positions'], atol=1e-8)
+    assert_png_not_blank(png)
