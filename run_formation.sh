@@ -1,15 +1,16 @@
 #!/usr/bin/env bash
 # Run the distributed formation: the simulator and the four agents, each its own process.
 #
-#   ./run_formation.sh [--config FILE] [--summary FILE] [--trajectory FILE] [--plot FILE]
-#                      [--lockstep|--realtime] [--timeout S] [--domain-id N] [--network]
-#                      [--log-dir DIR] [--centralized]
+#   ./run_formation.sh [--config FILE] [--summary FILE] [--trajectory FILE|--no-trajectory]
+#                      [--plot FILE] [--lockstep|--realtime] [--timeout S] [--domain-id N]
+#                      [--network] [--log-dir DIR] [--centralized]
 #
 # Default: the paper's example (config/paper_example.yaml) in lockstep mode.  Every node gets a
 # private ROS_DOMAIN_ID (claimed with a lock, so concurrent runs never share one) and
 # localhost-only discovery, unless --domain-id / --network say otherwise.  Progress (step, max
 # distance error, z) is printed while it runs; on convergence, timeout or Ctrl-C every node is
-# stopped (SIGINT, then SIGTERM, then SIGKILL) and the summary is printed and written as JSON.
+# stopped (SIGINT, then SIGTERM, then SIGKILL) and the summary is printed and written as JSON,
+# with the trajectory (CSV, or NPZ by extension) next to it: SUMMARY_trajectory.csv by default.
 # Exit status: 0 converged, 1 not converged, 2 bad configuration or arguments.
 set -euo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
@@ -21,6 +22,7 @@ die2() { echo "run_formation.sh: error: $*" >&2; exit 2; }
 config="config/paper_example.yaml"
 summary=""
 trajectory=""
+record=1
 plot=""
 mode=""
 timeout_s="120"
@@ -33,6 +35,7 @@ while [ $# -gt 0 ]; do
     --config) [ $# -ge 2 ] || die2 "--config needs a file"; config="$2"; shift 2 ;;
     --summary) [ $# -ge 2 ] || die2 "--summary needs a file"; summary="$2"; shift 2 ;;
     --trajectory) [ $# -ge 2 ] || die2 "--trajectory needs a file"; trajectory="$2"; shift 2 ;;
+    --no-trajectory) record=0; shift ;;
     --plot) [ $# -ge 2 ] || die2 "--plot needs a file"; plot="$2"; shift 2 ;;
     --lockstep) mode="true"; shift ;;
     --realtime) mode="false"; shift ;;
@@ -77,6 +80,8 @@ if [ "$network" = 1 ]; then export ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET; else
 mkdir -p "$log_dir"
 [ -n "$summary" ] || summary="$log_dir/summary.json"
 rm -f "$summary"
+if [ "$record" = 1 ] && [ -z "$trajectory" ]; then trajectory="${summary%.json}_trajectory.csv"; fi
+[ "$record" = 0 ] && trajectory=""
 
 common=(--params-file "$config")
 [ -n "$mode" ] && common+=(-p "lockstep:=$mode")
@@ -151,6 +156,7 @@ trap - EXIT
 sleep 0.1  # let tee flush the simulator's last lines
 if [ -f "$summary" ]; then
   k4_log "summary written to $summary"
+  [ -n "$trajectory" ] && [ -f "$trajectory" ] && k4_log "trajectory written to $trajectory"
   if [ -n "$plot" ] && [ -n "$trajectory" ]; then
     "$(k4_exe k4_formation_sim plot_run)" --trajectory "$trajectory" --config "$config" \
       --out "$plot" || k4_log "warning: plotting failed"

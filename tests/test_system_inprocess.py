@@ -134,3 +134,37 @@ def test_malformed_and_foreign_commands_are_ignored(ros_context):
         executor.shutdown()
         for n in [sim, *agents, intruder]:
             n.destroy_node()
+
+
+def test_rviz_markers_show_agents_edges_and_the_virtual_apex(ros_context):
+    from k4_formation_agent.runtime import make_executor, spin_until
+    from k4_formation_msgs_py import qos, topics
+    from rclpy.node import Node
+    from visualization_msgs.msg import Marker, MarkerArray
+
+    sim, agents = make_system(ros_context, paper_params())
+    viewer = Node('viewer', context=ros_context)
+    got = []
+    viewer.create_subscription(MarkerArray, topics.MARKERS, got.append, qos.monitoring_qos())
+    executor = make_executor(ros_context)
+    try:
+        for n in [sim, *agents, viewer]:
+            executor.add_node(n)
+        assert spin_until(executor, lambda: sim._marker_pub.get_subscription_count() > 0, 10)
+        assert spin_until(executor, sim.finished, 60.0)
+        spin_until(executor, lambda: False, 0.3)      # let the final markers arrive
+        assert got, 'no MarkerArray received'
+        markers = {m.id: m for m in got[-1].markers}
+        p = np.reshape(sim.summary['positions'], (4, 2))
+        for i in range(4):
+            assert markers[i].type == Marker.SPHERE and markers[i].header.frame_id == 'world'
+            assert markers[i].pose.position.x == pytest.approx(p[i, 0])
+            assert markers[i].pose.position.y == pytest.approx(p[i, 1])
+        edges = markers[4]
+        assert edges.type == Marker.LINE_LIST and len(edges.points) == 12
+        assert all(c.g > 0.9 for c in edges.colors)      # converged: every edge green
+        assert markers[5].pose.position.z == pytest.approx(sim.summary['virtual_z'])
+    finally:
+        executor.shutdown()
+        for n in [sim, *agents, viewer]:
+            n.destroy_node()

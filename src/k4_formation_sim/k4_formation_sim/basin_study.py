@@ -84,7 +84,7 @@ def render(results: dict[str, dict[str, Any]]) -> str:
              f"{'median settle':>15}{'horizon':>10}"]
     for law, r in results.items():
         cells = ''.join(
-            f"{r[f'{n}_fraction']:>9.2%} [{r[f'{n}_ci95'][0]:.3f},{r[f'{n}_ci95'][1]:.3f}]"
+            f"{r[f'{n}_fraction']:>9.2%} [{r[f'{n}_ci95'][0]:.4f},{r[f'{n}_ci95'][1]:.4f}]"
             for n in OUTCOME_NAMES)
         med = r['median_settling_time']
         lines.append(f"{law:<10}{cells}{(f'{med:.3g} s' if med is not None else '-'):>15}"

@@ -33,8 +33,10 @@ from k4_formation_agent.params import declare, declare_formation_parameters
 from k4_formation_agent.runtime import run_node
 from k4_formation_msgs_py import conversions as conv
 from k4_formation_msgs_py import qos, topics
+from k4_formation_msgs_py.markers import formation_markers
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray, String
+from visualization_msgs.msg import MarkerArray
 
 from .recording import Trajectory
 
@@ -58,6 +60,8 @@ class SimulatorNode(Node):
                                           'lockstep: re-send measurements after this idle time [s]')
         self.start_timeout = self._nonneg('start_timeout', 30.0,
                                           'give up if the agents are not up after this [s]; 0 = wait')
+        self.marker_rate = self._nonneg('marker_rate', 20.0,
+                                        'RViz markers per wall second (when subscribed); 0 = off')
         for warning in config_warnings(cfg.spec, cfg.sim.dt):  # raises StabilityError past 2
             self.get_logger().warning(warning)
         self.cfg = cfg
@@ -105,6 +109,9 @@ class SimulatorNode(Node):
         self._state_msg = None
         self._err = self.world.errors()
         self._summary_pub = self.create_publisher(String, topics.SUMMARY, qos.latched_qos())
+        self._marker_pub = self.create_publisher(MarkerArray, topics.MARKERS,
+                                                 qos.monitoring_qos())
+        self._t_markers = 0.0
         self._wait_timer = self.create_timer(0.02, self._wait_for_agents)
         self._tick_timer = None
         mode = 'lockstep' if self.sim.lockstep else f'real time at {self.sim.rate_hz:g} Hz'
@@ -283,6 +290,18 @@ class SimulatorNode(Node):
                 self.step, self.step * self.sim.dt, self.world.p, self.z, self._err),
                 self._state_msg)
             self._state_pub.publish(self._state_msg)
+        self._publish_markers(stamp)
+
+    def _publish_markers(self, stamp: int, force: bool = False) -> None:
+        """RViz view, throttled to ``marker_rate`` and only when someone listens."""
+        if self.marker_rate <= 0 or self._marker_pub.get_subscription_count() == 0:
+            return
+        now = time.monotonic()
+        if not force and now - self._t_markers < 1.0 / self.marker_rate:
+            return
+        self._t_markers = now
+        self._marker_pub.publish(formation_markers(
+            self.world.p, self._err, self.z, self._virtual, stamp, 0.05 * self.spec.scale))
 
     def _watchdog(self) -> None:
         if self.summary is None and time.monotonic() - self._t_activity > self.resend_period:
@@ -306,6 +325,7 @@ class SimulatorNode(Node):
             rejected_messages=self.rejected, model='distributed (5 processes or nodes)',
             **extra)
         self._exit_code = 0 if converged else 1
+        self._publish_markers(self.step * self._dt_ns, force=True)
         text = json.dumps(self.summary)
         self._summary_pub.publish(conv.summary_to_msg(text))
         if self.summary_file:

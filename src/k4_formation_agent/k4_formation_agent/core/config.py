@@ -89,7 +89,7 @@ KEY_DESCRIPTIONS: dict[str, str] = {
 #: Keys a node takes from the command line that are not part of a scenario (allowed in YAML).
 RUNTIME_KEYS: frozenset[str] = frozenset({
     'agent_id', 'summary_file', 'trajectory_file', 'wall_timeout', 'progress_period',
-    'resend_period', 'start_timeout', 'use_sim_time'})
+    'resend_period', 'start_timeout', 'marker_rate', 'use_sim_time'})
 
 
 @dataclass(frozen=True)
