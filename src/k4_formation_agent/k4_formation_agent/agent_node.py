@@ -17,6 +17,7 @@ step k+1 arrive (one network round trip per lockstep step instead of one and a h
 from __future__ import annotations
 
 import sys
+import time
 from typing import Any
 
 import numpy as np
@@ -33,7 +34,11 @@ from .runtime import run_node
 __all__ = ['AgentNode', 'main']
 
 _FORMATION_KEYS = ('desired_squared_distances', 'desired_distances', 'alpha', 'control_law',
-                   'gain', 'virtual_agent', 'dt', 'initial_virtual_z', 'lockstep')
+                   'gain', 'virtual_agent', 'dt', 'initial_virtual_z', 'lockstep',
+                   'input_timeout')
+#: A measurement older than the newest one by less than this [ns of simulated time] arrived
+#: out of order (delay jitter) and is ignored; an older one means the simulator restarted.
+REORDER_WINDOW_NS = 1_000_000_000
 #: How many virtual-z samples an agent keeps for exact lockstep pairing.
 _Z_BUFFER = 64
 
@@ -63,6 +68,8 @@ class AgentNode(Node):
         # Non-virtual agents: z samples by stamp, the latest arrival, the pending measurement.
         self._z_by_stamp: dict[int, float] = {}
         self._z_latest: float | None = None
+        self._z_wall = 0.0                    # monotonic time the latest z arrived
+        self._stale_zero = False
         self._pending: tuple[int, np.ndarray] | None = None
         self._last_stamp: int | None = None
         # Virtual agent: z(t) at stamp t and the u_z held since then.
@@ -102,12 +109,17 @@ class AgentNode(Node):
         except conv.MessageError as err:
             self._reject(err)
             return
+        last = self._z_stamp if self._is_virtual else self._last_stamp
+        if last is not None and stamp < last:
+            if last - stamp < REORDER_WINDOW_NS and not self.settings.lockstep:
+                return                            # overtaken by a newer one (delay jitter)
+            self.get_logger().info('measurements went back in time: simulator restarted')
+            if not self._is_virtual:
+                # forget z samples of the old run's future
+                self._z_by_stamp = {t: z for t, z in self._z_by_stamp.items() if t <= stamp}
         if self._is_virtual:
             self._step_virtual(stamp, rel)
             return
-        if self._last_stamp is not None and stamp < self._last_stamp:
-            # The simulator restarted: forget z samples of the old run's future.
-            self._z_by_stamp = {t: z for t, z in self._z_by_stamp.items() if t <= stamp}
         self._last_stamp = stamp
         self._pending = (stamp, rel)
         self._try_command()
@@ -122,6 +134,7 @@ class AgentNode(Node):
         if len(self._z_by_stamp) > _Z_BUFFER:
             del self._z_by_stamp[min(self._z_by_stamp)]
         self._z_latest = z
+        self._z_wall = time.monotonic()
         self._try_command()
 
     # --- control ---------------------------------------------------------------------------
@@ -137,6 +150,20 @@ class AgentNode(Node):
             z = self._z_by_stamp.get(stamp) if self.settings.lockstep else self._z_latest
             if z is None:
                 return            # wait for the virtual agent
+            timeout = self.settings.input_timeout
+            if (not self.settings.lockstep and timeout > 0
+                    and time.monotonic() - self._z_wall > timeout):
+                # watchdog: the virtual agent is silent; hold still rather than act on old z
+                if not self._stale_zero:
+                    self.get_logger().warning(
+                        f'virtual z older than {timeout:g} s: commanding zero velocity')
+                self._stale_zero = True
+                self._pending = None
+                self._publish_command(np.zeros(2), stamp)
+                return
+            if self._stale_zero:
+                self.get_logger().info('virtual z is fresh again: resuming')
+                self._stale_zero = False
         u, _ = agent_control(self.index, rel, z, self._target_d2, self._virtual)
         self._pending = None
         self._publish_command(u, stamp)

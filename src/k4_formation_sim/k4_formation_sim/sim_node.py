@@ -103,6 +103,13 @@ class SimulatorNode(Node):
         self._state_pub = self.create_publisher(Float64MultiArray, topics.STATE,
                                                 qos.monitoring_qos())
         self._meas_msgs = [None] * 4      # reused messages (see conversions' docstring)
+        # simulated faults on the measurement links (seeded: runs are repeatable)
+        self._rng = np.random.default_rng(cfg.sim.seed)
+        self._noise = cfg.sim.measurement_noise * cfg.spec.scale      # sigma [m]
+        self._delayed: list[tuple[float, int, PoseArray]] = []        # (release, agent, msg)
+        self.dropped = 0
+        if cfg.sim.measurement_delay > 0:
+            self.create_timer(0.001, self._release_delayed)
         # The virtual agent first: it has the longest chain (z for the others, then its command).
         v = self._virtual if self._virtual is not None else 3
         self._publish_order = [v] + [i for i in range(4) if i != v]
@@ -281,7 +288,19 @@ class SimulatorNode(Node):
     def _publish_step(self) -> None:
         stamp = self.step * self._dt_ns
         rel = self.world.all_measurements()
+        if self._noise > 0:
+            rel = rel + self._rng.normal(0.0, self._noise, rel.shape)
+        sim = self.sim
         for i in self._publish_order:
+            if sim.measurement_drop > 0 and self._rng.random() < sim.measurement_drop:
+                self.dropped += 1
+                continue
+            if sim.measurement_delay > 0:
+                lag = sim.measurement_delay + self._rng.uniform(-sim.measurement_jitter,
+                                                                sim.measurement_jitter)
+                self._delayed.append((time.monotonic() + lag, i,
+                                      conv.measurements_to_msg(i + 1, rel[i], stamp)))
+                continue
             msg = self._meas_msgs[i] = conv.measurements_to_msg(i + 1, rel[i], stamp,
                                                                 self._meas_msgs[i])
             self._meas_pubs[i].publish(msg)
@@ -303,6 +322,17 @@ class SimulatorNode(Node):
         self._marker_pub.publish(formation_markers(
             self.world.p, self._err, self.z, self._virtual, stamp, 0.05 * self.spec.scale))
 
+    def _release_delayed(self) -> None:
+        """Publish the delayed measurements that are due (real-time delay simulation)."""
+        if not self._delayed:
+            return
+        now = time.monotonic()
+        due = [d for d in self._delayed if d[0] <= now]
+        if due:
+            self._delayed = [d for d in self._delayed if d[0] > now]
+            for _, i, msg in sorted(due, key=lambda d: d[0]):
+                self._meas_pubs[i].publish(msg)
+
     def _watchdog(self) -> None:
         if self.summary is None and time.monotonic() - self._t_activity > self.resend_period:
             self._t_activity = time.monotonic()
@@ -322,7 +352,8 @@ class SimulatorNode(Node):
         self.summary = make_summary(
             self.spec, self.world.p, self.z, self.step, self.sim.dt, converged, wall,
             mode='lockstep' if self.sim.lockstep else 'realtime', note=note,
-            rejected_messages=self.rejected, model='distributed (5 processes or nodes)',
+            rejected_messages=self.rejected, dropped_measurements=self.dropped,
+            model='distributed (5 processes or nodes)',
             **extra)
         self._exit_code = 0 if converged else 1
         self._publish_markers(self.step * self._dt_ns, force=True)

@@ -64,6 +64,13 @@ KNOWN_KEYS: dict[str, Any] = {
     'rate_hz': 100.0,
     'command_timeout': 0.2,
     'seed': 0,
+    # simulated faults (simulator only)
+    'measurement_noise': 0.0,
+    'measurement_drop': 0.0,
+    'measurement_delay': 0.0,
+    'measurement_jitter': 0.0,
+    # agents
+    'input_timeout': 0.5,
 }
 
 #: One-line description of each key (used as the ROS parameter descriptors' text).
@@ -84,6 +91,13 @@ KEY_DESCRIPTIONS: dict[str, str] = {
     'rate_hz': 'real-time mode: wall-clock step rate [Hz], > 0',
     'command_timeout': 'real-time mode: commands older than this [s] count as zero',
     'seed': 'random seed of the simulator (noise, drops), >= 0',
+    'measurement_noise': 'Gaussian noise sigma on each measured coordinate, as a fraction of '
+                         'the formation size (rms desired distance), >= 0',
+    'measurement_drop': 'real-time mode: probability that a measurement message is dropped',
+    'measurement_delay': 'real-time mode: delay of every measurement message [s wall], >= 0',
+    'measurement_jitter': 'real-time mode: the delay varies uniformly by +- this [s], >= 0',
+    'input_timeout': 'real-time mode: an agent whose virtual z is older than this [s wall] '
+                     'commands zero velocity; 0 disables',
 }
 
 #: Keys a node takes from the command line that are not part of a scenario (allowed in YAML).
@@ -148,6 +162,10 @@ class SimSettings:
     rate_hz: float = 100.0                   # [Hz] wall-clock rate in real-time mode
     command_timeout: float = 0.2             # [s wall] older commands count as zero velocity
     seed: int = 0
+    measurement_noise: float = 0.0           # sigma / formation size
+    measurement_drop: float = 0.0            # probability, real time only
+    measurement_delay: float = 0.0           # [s wall], real time only
+    measurement_jitter: float = 0.0          # [s wall], real time only
 
 
 @dataclass(frozen=True)
@@ -297,7 +315,19 @@ def parse(raw: Mapping[str, Any], *, strict: bool = True) -> FormationConfig:
         rate_hz=_float(merged, 'rate_hz', positive=True),
         command_timeout=_float(merged, 'command_timeout', positive=True),
         seed=_int(merged, 'seed', 0),
+        measurement_noise=_float(merged, 'measurement_noise', nonneg=True),
+        measurement_drop=_float(merged, 'measurement_drop', nonneg=True),
+        measurement_delay=_float(merged, 'measurement_delay', nonneg=True),
+        measurement_jitter=_float(merged, 'measurement_jitter', nonneg=True),
     )
+    if sim.measurement_drop >= 1.0:
+        raise ConfigError(f'measurement_drop: must be in [0, 1), got {sim.measurement_drop!r}')
+    if sim.measurement_jitter > sim.measurement_delay:
+        raise ConfigError(f'measurement_jitter: must not exceed measurement_delay '
+                          f'({sim.measurement_delay!r}), got {sim.measurement_jitter!r}')
+    if sim.lockstep and (sim.measurement_drop > 0 or sim.measurement_delay > 0):
+        raise ConfigError('measurement_drop / measurement_delay: real-time mode only (lockstep '
+                          'is the deterministic reference); set lockstep: false')
     return FormationConfig(spec=spec, sim=sim)
 
 
@@ -364,6 +394,7 @@ class AgentSettings:
     dt: float                  # [s], the simulator's step (z is integrated with it)
     initial_virtual_z: float   # [m], nonzero
     lockstep: bool
+    input_timeout: float = 0.5  # [s wall]; real time: stale z -> zero command; 0 disables
 
 
 def parse_agent(raw: Mapping[str, Any]) -> AgentSettings:
@@ -373,7 +404,8 @@ def parse_agent(raw: Mapping[str, Any]) -> AgentSettings:
     z0 = (_float(merged, 'initial_virtual_z', nonzero=True)
           if 'initial_virtual_z' in merged else spec.alpha)
     return AgentSettings(spec, _float(merged, 'dt', positive=True), z0,
-                         _bool(merged, 'lockstep'))
+                         _bool(merged, 'lockstep'),
+                         _float(merged, 'input_timeout', nonneg=True))
 
 
 def load(path: str, node_names: tuple[str, ...] = ('/simulator',),
