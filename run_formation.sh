@@ -83,6 +83,7 @@ rm -f "$summary"
 if [ "$record" = 1 ] && [ -z "$trajectory" ]; then trajectory="${summary%.json}_trajectory.csv"; fi
 [ "$record" = 0 ] && trajectory=""
 
+export RCUTILS_LOGGING_BUFFERED_STREAM="${RCUTILS_LOGGING_BUFFERED_STREAM:-0}"  # live logs
 common=(--params-file "$config")
 [ -n "$mode" ] && common+=(-p "lockstep:=$mode")
 k4_log "domain ${ROS_DOMAIN_ID}, discovery ${ROS_AUTOMATIC_DISCOVERY_RANGE}, logs in $log_dir"

@@ -100,3 +100,119 @@ def wait_for(predicate, timeout: float, period: float = 0.05) -> bool:
             return True
         time.sleep(period)
     return bool(predicate())
+
+
+def write_config(folder, name: str = 'cfg.yaml', **overrides: Any) -> str:
+    """The paper example with ``overrides`` as a params YAML in ``folder``; returns its path."""
+    import yaml
+    path = os.path.join(str(folder), name)
+    with open(path, 'w') as fh:
+        yaml.safe_dump({'/**': {'ros__parameters': paper_params(**overrides)}}, fh)
+    return path
+
+
+def executable(pkg: str, name: str) -> str:
+    """The file `ros2 run pkg name` would run (the tests run inside the sourced workspace)."""
+    for prefix in os.environ.get('AMENT_PREFIX_PATH', '').split(':'):
+        path = os.path.join(prefix, 'lib', pkg, name)
+        if os.access(path, os.X_OK):
+            return path
+    raise FileNotFoundError(f'{pkg}/{name}')
+
+
+class Processes:
+    """Node processes started by a test; every one is stopped (escalating) at the end."""
+
+    def __init__(self, folder, env: dict | None = None) -> None:
+        self.folder = str(folder)
+        # unbuffered node logs, so a test can read them while the node runs
+        self.env = {**os.environ, 'RCUTILS_LOGGING_BUFFERED_STREAM': '0',
+                    'PYTHONUNBUFFERED': '1', **(env or {})}
+        self.procs: dict[str, subprocess.Popen] = {}
+
+    def agent(self, i: int, cfg: str, name: str | None = None) -> subprocess.Popen:
+        return self.start(name or f'agent_{i}', [
+            executable('k4_formation_agent', 'agent'), '--ros-args', '-r',
+            f'__ns:=/agent_{i}', '-p', f'agent_id:={i}', '--params-file', cfg])
+
+    def simulator(self, cfg: str, summary: str, name: str = 'simulator',
+                  extra: list[str] | None = None) -> subprocess.Popen:
+        return self.start(name, [executable('k4_formation_sim', 'simulator'), '--ros-args',
+                                 '--params-file', cfg, '-p', f'summary_file:={summary}',
+                                 *(extra or [])])
+
+    def start(self, name: str, args: list[str], prefix: list[str] | None = None):
+        log = open(os.path.join(self.folder, f'{name}.log'), 'a')
+        proc = subprocess.Popen([*(prefix or []), *args], env=self.env, stdout=log,
+                                stderr=subprocess.STDOUT)
+        self.procs[name] = proc
+        return proc
+
+    def log(self, name: str) -> str:
+        with open(os.path.join(self.folder, f'{name}.log')) as fh:
+            return fh.read()
+
+    def stop_all(self) -> None:
+        import signal
+        live = [p for p in self.procs.values() if p.poll() is None]
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+            for p in live:
+                if p.poll() is None:
+                    p.send_signal(sig)
+            deadline = time.monotonic() + 3.0
+            while time.monotonic() < deadline and any(p.poll() is None for p in live):
+                time.sleep(0.05)
+            live = [p for p in live if p.poll() is None]
+            if not live:
+                break
+        for p in self.procs.values():
+            try:
+                p.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                pass
+
+
+class Monitor:
+    """A test-side node recording ground truth and every agent's commands (wall-stamped)."""
+
+    def __init__(self, context) -> None:
+        from geometry_msgs.msg import PointStamped, TwistStamped
+        from k4_formation_agent.runtime import make_executor
+        from k4_formation_msgs_py import conversions as conv
+        from k4_formation_msgs_py import qos, topics
+        from rclpy.node import Node
+        from std_msgs.msg import Float64MultiArray
+
+        self.node = Node('k4_test_monitor', context=context)
+        self.states: list[tuple[float, Any]] = []
+        self.commands: dict[int, list[tuple[float, np.ndarray]]] = {i: [] for i in range(1, 5)}
+        self.z: list[tuple[float, float]] = []
+        self.node.create_subscription(
+            Float64MultiArray, topics.STATE,
+            lambda m: self.states.append((time.monotonic(), conv.state_from_msg(m))),
+            qos.monitoring_qos())
+        for i in range(1, 5):
+            self.node.create_subscription(
+                TwistStamped, topics.cmd_vel_topic(i),
+                lambda m, i=i: self.commands[i].append(
+                    (time.monotonic(), conv.command_from_msg(m, i)[1])), qos.control_qos())
+        self.node.create_subscription(
+            PointStamped, topics.VIRTUAL_Z,
+            lambda m: self.z.append((time.monotonic(), m.point.z)), qos.virtual_z_qos())
+        self.executor = make_executor(context)
+        self.executor.add_node(self.node)
+
+    def spin_until(self, predicate, timeout: float) -> bool:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if predicate():
+                return True
+            self.executor.spin_once(timeout_sec=0.02)
+        return bool(predicate())
+
+    def step(self) -> int:
+        return self.states[-1][1].step if self.states else -1
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()

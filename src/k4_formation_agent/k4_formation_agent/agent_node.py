@@ -36,9 +36,10 @@ __all__ = ['AgentNode', 'main']
 _FORMATION_KEYS = ('desired_squared_distances', 'desired_distances', 'alpha', 'control_law',
                    'gain', 'virtual_agent', 'dt', 'initial_virtual_z', 'lockstep',
                    'input_timeout')
-#: A measurement older than the newest one by less than this [ns of simulated time] arrived
-#: out of order (delay jitter) and is ignored; an older one means the simulator restarted.
-REORDER_WINDOW_NS = 1_000_000_000
+#: In real time, a measurement older than the newest one by at most this many steps arrived
+#: out of order (delay jitter) and is ignored; one further back means the simulator
+#: restarted (a restart within the first steps of a run looks like reordering).
+REORDER_WINDOW_STEPS = 20
 #: How many virtual-z samples an agent keeps for exact lockstep pairing.
 _Z_BUFFER = 64
 
@@ -77,6 +78,7 @@ class AgentNode(Node):
         self._z_stamp: int | None = None
         self._uz = 0.0
         self.rejected = 0
+        self.measurements_seen = 0
         self._cmd_msg = None      # reused messages (see conversions' docstring)
         self._z_msg = None
 
@@ -111,12 +113,15 @@ class AgentNode(Node):
             return
         last = self._z_stamp if self._is_virtual else self._last_stamp
         if last is not None and stamp < last:
-            if last - stamp < REORDER_WINDOW_NS and not self.settings.lockstep:
+            if last - stamp <= REORDER_WINDOW_STEPS * self._dt_ns and not self.settings.lockstep:
                 return                            # overtaken by a newer one (delay jitter)
             self.get_logger().info('measurements went back in time: simulator restarted')
             if not self._is_virtual:
                 # forget z samples of the old run's future
                 self._z_by_stamp = {t: z for t, z in self._z_by_stamp.items() if t <= stamp}
+        if self.measurements_seen == 0:
+            self.get_logger().info(f'first measurements (t = {stamp * 1e-9:.3f} s): commanding')
+        self.measurements_seen += 1
         if self._is_virtual:
             self._step_virtual(stamp, rel)
             return
@@ -171,6 +176,7 @@ class AgentNode(Node):
     def _step_virtual(self, stamp: int, rel: np.ndarray) -> None:
         if self._z_stamp is None or stamp < self._z_stamp:
             z = self.settings.initial_virtual_z           # first step, or simulator restarted
+            self.get_logger().info(f'virtual z initialised to {z:g} at t = {stamp * 1e-9:.3f} s')
         elif stamp == self._z_stamp:
             z = self._z                                   # the same step again (resend)
         else:

@@ -86,6 +86,7 @@ class SimulatorNode(Node):
         # lockstep: commands answering the current step; real time: (stamp, v, wall time)
         self._cmds: dict[int, np.ndarray] = {}
         self._held: dict[int, tuple[int, np.ndarray, float]] = {}
+        self._fresh = [False] * 4         # real time: whose command is currently fresh
         self._z_by_stamp: dict[int, float] = {}
         self._z_latest: float | None = None
 
@@ -244,8 +245,17 @@ class SimulatorNode(Node):
         v = np.zeros((4, 2))
         for i in range(1, 5):
             held = self._held.get(i)
-            if held is not None and now - held[2] <= self.sim.command_timeout:
+            fresh = held is not None and now - held[2] <= self.sim.command_timeout
+            if fresh:
                 v[i - 1] = held[1]
+            if fresh != self._fresh[i - 1] and (held is not None):
+                self._fresh[i - 1] = fresh
+                if fresh:
+                    self.get_logger().info(f'agent {i} is commanding again')
+                else:
+                    self.get_logger().warning(
+                        f'agent {i} silent for {self.sim.command_timeout:g} s: '
+                        'holding it still until it returns')
         if self._virtual is not None and self._z_latest is not None:
             self.z = self._z_latest
         self._advance(v)

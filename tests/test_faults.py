@@ -1,0 +1,240 @@
+"""Faults: lossy, late and noisy links, agents and simulator restarted, hostile messages.
+
+Each test injects one fault and asserts the outcome; the figures they measure are in the
+README's fault table.
+"""
+
+import json
+import math
+import signal
+import time
+
+import numpy as np
+import pytest
+from k4_formation_agent.core.config import parse
+from k4_formation_agent.core.geometry import shape_error
+from k4_formation_agent.core.model import linearize, simulate
+from k4_testing import (PAPER_REALIZATION, Monitor, Processes, make_system, paper_params,
+                        run_script, write_config)
+
+
+def run(cfg, tmp_path, timeout=90):
+    summary = tmp_path / f'summary_{time.monotonic_ns()}.json'
+    proc = run_script(['./run_formation.sh', '--config', cfg, '--summary', str(summary),
+                       '--timeout', str(timeout - 20)], timeout=timeout + 30)
+    assert summary.exists(), proc.stderr[-3000:]
+    return proc.returncode, json.loads(summary.read_text())
+
+
+def test_twenty_percent_measurement_loss_is_survived(tmp_path):
+    cfg = write_config(tmp_path, lockstep=False, measurement_drop=0.2, seed=3)
+    rc, s = run(cfg, tmp_path)
+    assert rc == 0 and s['converged'] and s['max_abs_distance_error'] <= 1e-3
+    sent = 4 * (s['steps'] + 1)
+    assert 0.15 < s['dropped_measurements'] / sent < 0.25
+
+
+def test_jittered_20ms_delay_is_survived_at_reduced_gain(tmp_path):
+    # dt 0.01 at 100 Hz, gain 0.25: dt*gain*lambda_max = 0.36 < 2 sin(pi/14) = 0.445, the
+    # bound for a command applied up to three steps late
+    cfg = write_config(tmp_path, lockstep=False, measurement_delay=0.02,
+                       measurement_jitter=0.005, gain=0.25, max_steps=8000)
+    rc, s = run(cfg, tmp_path, timeout=120)
+    assert rc == 0 and s['converged']
+
+
+@pytest.mark.parametrize('delay,converges', [(0.005, True), (0.02, False)])
+def test_delay_bound_at_full_gain(tmp_path, delay, converges):
+    """Gain 1, dt 0.01 at 100 Hz: dt*gain*lambda_max = 1.45 only tolerates commands applied at
+    the next tick (< 2); a delay that pushes them one tick later needs < 1: it fails."""
+    cfg = write_config(tmp_path, lockstep=False, measurement_delay=delay, max_steps=3000)
+    rc, s = run(cfg, tmp_path)
+    assert s['converged'] is converges, s['note']
+    if not converges:
+        assert rc == 1 and (s['max_abs_distance_error'] > 0.1 or 'diverged' in s['note'])
+
+
+def noisy_run(tmp_path, sigma, steps=3000):
+    cfg = write_config(tmp_path, f'noise_{sigma}.yaml', measurement_noise=sigma,
+                       convergence_tolerance=0.0, max_steps=steps, seed=7)
+    summary = tmp_path / f'noise_{sigma}.json'
+    traj = tmp_path / f'noise_{sigma}.csv'
+    proc = run_script(['./run_formation.sh', '--config', cfg, '--summary', str(summary),
+                       '--trajectory', str(traj)], timeout=120)
+    assert proc.returncode == 1, proc.stderr[-2000:]          # tolerance 0: runs to the end
+    rows = np.loadtxt(traj, delimiter=',', skiprows=1)
+    tail = rows[steps // 2:]
+    shape_err = float(np.mean(np.max(np.abs(tail[:, 11:17]), axis=1)))
+    centroid = tail[:, 2:10].reshape(-1, 4, 2).mean(axis=1)
+    drift = float(np.linalg.norm(centroid[-1] - centroid[0]) / (tail[-1, 1] - tail[0, 1]))
+    return shape_err, drift
+
+
+def test_measurement_noise_gives_bounded_shape_error_and_drift(tmp_path):
+    scale = parse(paper_params()).spec.scale
+    clean_err, clean_drift = noisy_run(tmp_path, 0.0)
+    results = {s: noisy_run(tmp_path, s) for s in (0.001, 0.01)}
+    assert clean_err < 1e-9 and clean_drift < 1e-12        # no noise: exact, no drift at all
+    for sigma, (err, drift) in results.items():
+        assert 0 < err < 10 * sigma * scale                  # bounded by the noise level
+        assert drift > 0
+    (e1, d1), (e2, d2) = results[0.001], results[0.01]
+    assert 3 < e2 / e1 < 30 and d2 > d1                      # grows with sigma
+    print(f'noise figures: {results}')
+
+
+def _wait_log(procs, name, text, timeout=30.0):
+    """Wait until ``text`` appears in a node's log; return the wall time it was logged."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        for line in procs.log(name).splitlines():
+            if text in line:
+                return float(line.split('] [')[1].split(']')[0])    # rcutils wall stamp
+        time.sleep(0.05)
+    raise AssertionError(f'{name} never logged {text!r}:\n{procs.log(name)[-2000:]}')
+
+
+def _start_all(procs, cfg, summary, sim_cfg=None):
+    for i in range(1, 5):
+        procs.agent(i, cfg)
+    procs.simulator(sim_cfg or cfg, summary)
+    _wait_log(procs, 'simulator', 'all agents up')
+    time.sleep(0.5)                                    # about 50 steps into the run
+    assert procs.procs['simulator'].poll() is None
+
+
+def _wait_exit(procs, name, timeout=60.0):
+    proc = procs.procs[name]
+    proc.wait(timeout=timeout)
+    return proc.returncode
+
+
+def test_agent_killed_and_restarted_rejoins(tmp_path):
+    # a tight tolerance keeps the run going (~6 s) well past the outage: three agents could
+    # otherwise finish the shape around a frozen fourth
+    cfg = write_config(tmp_path, lockstep=False, max_steps=100000, convergence_tolerance=1e-5)
+    procs = Processes(tmp_path)
+    summary = str(tmp_path / 'summary.json')
+    try:
+        _start_all(procs, cfg, summary)
+        procs.procs['agent_2'].send_signal(signal.SIGKILL)
+        time.sleep(1.0)
+        # the others keep running; the simulator's watchdog holds agent 2 still
+        assert all(procs.procs[n].poll() is None for n in ('agent_1', 'agent_3', 'agent_4',
+                                                           'simulator'))
+        _wait_log(procs, 'simulator', 'agent 2 silent')
+        restarted = time.time()
+        procs.agent(2, cfg, name='agent_2_again')
+        rejoin = _wait_log(procs, 'agent_2_again', 'first measurements') - restarted
+        _wait_log(procs, 'simulator', 'agent 2 is commanding again')
+        assert _wait_exit(procs, 'simulator') == 0
+        s = json.loads(open(summary).read())
+        assert s['converged'] and s['max_abs_distance_error'] <= 1e-5
+        print(f'agent 2 restart: first measurements {rejoin:.2f} s after the process started')
+    finally:
+        procs.stop_all()
+
+
+def test_virtual_agent_restart_reinitialises_z_and_others_hold_still(tmp_path):
+    cfg = write_config(tmp_path, lockstep=False, max_steps=100000, input_timeout=0.3,
+                       convergence_tolerance=1e-5)
+    procs = Processes(tmp_path)
+    summary = str(tmp_path / 'summary.json')
+    try:
+        _start_all(procs, cfg, summary)
+        procs.procs['agent_4'].send_signal(signal.SIGKILL)
+        for i in (1, 2, 3):       # watchdog: no fresh z, so hold still
+            _wait_log(procs, f'agent_{i}', 'commanding zero velocity', timeout=10)
+        assert procs.procs['simulator'].poll() is None
+        restarted = time.time()
+        procs.agent(4, cfg, name='agent_4_again')
+        t_init = _wait_log(procs, 'agent_4_again', 'virtual z initialised to 1 ')
+        for i in (1, 2, 3):
+            _wait_log(procs, f'agent_{i}', 'resuming')
+        assert _wait_exit(procs, 'simulator') == 0
+        s = json.loads(open(summary).read())
+        assert s['converged'] and abs(s['virtual_z']) > 0.5
+        print(f'agent 4 restart: z re-initialised {t_init - restarted:.2f} s after start')
+    finally:
+        procs.stop_all()
+
+
+def test_simulator_restart_agents_idle_then_resume(ros_context, tmp_path):
+    cfg = write_config(tmp_path, lockstep=False, max_steps=100000)
+    endless = write_config(tmp_path, 'endless.yaml', lockstep=False, max_steps=100000,
+                           convergence_tolerance=0.0)
+    procs = Processes(tmp_path)
+    mon = Monitor(ros_context)
+    try:
+        _start_all(procs, cfg, str(tmp_path / 'first.json'), sim_cfg=endless)
+        procs.procs['simulator'].send_signal(signal.SIGKILL)
+        mon.spin_until(lambda: False, 2.0)           # drain what was in flight
+        heard = sum(len(c) for c in mon.commands.values())
+        mon.spin_until(lambda: False, 1.0)
+        # agents idle safely: alive, and silent once measurements stop
+        assert all(procs.procs[f'agent_{i}'].poll() is None for i in range(1, 5))
+        assert sum(len(c) for c in mon.commands.values()) == heard
+        second = tmp_path / 'second.json'
+        procs.simulator(cfg, str(second), name='simulator_again')
+        assert _wait_exit(procs, 'simulator_again') == 0
+        s = json.loads(second.read_text())
+        assert s['converged']
+        assert shape_error(np.reshape(s['positions'], (4, 2)), PAPER_REALIZATION) < 1e-2
+        _wait_log(procs, 'agent_4', 'simulator restarted')
+        assert procs.log('agent_4').count('virtual z initialised to 1 at t = 0.000') == 2
+    finally:
+        mon.close()
+        procs.stop_all()
+
+
+def test_hostile_measurements_never_reach_a_command(ros_context):
+    from geometry_msgs.msg import PoseArray
+    from k4_formation_agent.runtime import make_executor, spin_until
+    from k4_formation_msgs_py import conversions as conv
+    from k4_formation_msgs_py import qos, topics
+    from rclpy.node import Node
+
+    params = paper_params(convergence_tolerance=0.0, max_steps=400)
+    sim, agents = make_system(ros_context, params)
+    intruder = Node('intruder', context=ros_context)
+    pub = intruder.create_publisher(PoseArray, topics.measurements_topic(1), qos.control_qos())
+    executor = make_executor(ros_context)
+    try:
+        for n in [sim, *agents, intruder]:
+            executor.add_node(n)
+        assert spin_until(executor, lambda: sim.step > 0, 10.0)
+        for bad in ('nan', 'size', 'frame'):
+            msg = conv.measurements_to_msg(1, np.ones((3, 2)), sim.step * 10_000_000)
+            if bad == 'nan':
+                msg.poses[0].position.x = math.nan
+            elif bad == 'size':
+                msg.poses = msg.poses[:2]
+            else:
+                msg.header.frame_id = 'agent_2'
+            for _ in range(5):
+                pub.publish(msg)
+                executor.spin_once(timeout_sec=0.01)
+        assert spin_until(executor, sim.finished, 60.0)
+        assert agents[0].rejected >= 3
+        cfg = parse(params)
+        ref = simulate(cfg.spec, cfg.sim.initial_positions, cfg.sim.initial_virtual_z,
+                       cfg.sim.dt, cfg.sim.max_steps, 0.0, record=True)
+        np.testing.assert_allclose(sim.trajectory.array()[:, 2:11], ref.trajectory, atol=1e-6)
+    finally:
+        executor.shutdown()
+        for n in [sim, *agents, intruder]:
+            n.destroy_node()
+
+
+def test_delay_bound_formula_matches_the_linearisation():
+    """README's bound: a command applied d ticks late is stable iff
+    dt*gain*lambda_max < 2 sin(pi / (2 (2d + 1)))."""
+    lam = linearize(parse(paper_params()).spec).lambda_max
+    for d, gain, stable in ((0, 1.0, True), (1, 1.0, False), (1, 0.5, True), (2, 0.5, False),
+                            (2, 0.25, True)):
+        a = 0.01 * gain * lam
+        x = [1.0] * (d + 1)
+        for _ in range(3000):
+            x.append(x[-1] - a * x[-1 - d])
+        assert (abs(x[-1]) < 1e-3) is stable
+        assert (a < 2 * math.sin(math.pi / (2 * (2 * d + 1)))) is stable
