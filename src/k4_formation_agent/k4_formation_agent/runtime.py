@@ -89,6 +89,9 @@ def run_node(factory: Callable[[], Node], prog: str, args: list[str] | None = No
             node = factory()
         except (ConfigError, StabilityError) as err:
             return fail(str(err), prog)
+        except RCLError as err:   # e.g. ROS_SECURITY_ENABLE with a Fast DDS lacking security
+            return fail(f'cannot create the node: {str(err).splitlines()[0].split(", at /")[0]}',
+                        prog)
         executor = make_executor()
         executor.add_node(node)
         finishing = hasattr(node, 'finished')
