@@ -23,6 +23,10 @@ k4_prepare_python() {
   local venv="$k4_root/.venv" stamp want
   if [ "${ROS_DISTRO:-}" = "jazzy" ]; then
     k4_log "using the sourced ROS 2 Jazzy (${AMENT_PREFIX_PATH%%:*})"
+    if ! command -v colcon >/dev/null 2>&1; then
+      k4_log "error: colcon not found: sudo apt install python3-colcon-common-extensions"
+      return 1
+    fi
     if [ -x "$venv/bin/python" ] && [ -f "$venv/.k4-system-site" ]; then
       # shellcheck disable=SC1091
       . "$venv/bin/activate"

@@ -56,7 +56,8 @@ def test_per_agent_laws_equal_minus_the_potential_gradient(law):
                           - potential(p - dp, z, spec.target_d2, v)) / (2 * h)
     np.testing.assert_allclose(u, -grad, rtol=1e-6, atol=1e-5)
     if v is not None:
-        gz = (potential(p, z + h, spec.target_d2, v) - potential(p, z - h, spec.target_d2, v)) / (2 * h)
+        gz = (potential(p, z + h, spec.target_d2, v)
+              - potential(p, z - h, spec.target_d2, v)) / (2 * h)
         assert uz == pytest.approx(-gz, rel=1e-6)
 
 

@@ -14,7 +14,9 @@ setup(
     zip_safe=True,
     maintainer='k4_formation developers',
     maintainer_email='dev@k4formation.org',
-    description='K4 formation agent node (one process per agent) and the pure numpy core: geometry, control laws, model, configuration.',
+    description=(
+        'K4 formation agent node (one process per agent) and the pure '
+        'numpy core: geometry, control laws, model, configuration.'),
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

@@ -14,7 +14,9 @@ setup(
     zip_safe=True,
     maintainer='k4_formation developers',
     maintainer_email='dev@k4formation.org',
-    description='Contract of k4_formation: topic names, QoS profiles and numpy <-> message conversions (common_interfaces only).',
+    description=(
+        'Contract of k4_formation: topic names, QoS profiles and numpy '
+        '<-> message conversions (common_interfaces only).'),
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

@@ -14,7 +14,9 @@ setup(
     zip_safe=True,
     maintainer='k4_formation developers',
     maintainer_email='dev@k4formation.org',
-    description='Single-integrator simulator node for the K4 formation, centralised model runner, analysis tools.',
+    description=(
+        'Single-integrator simulator node for the K4 formation, '
+        'centralised model runner, analysis tools.'),
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

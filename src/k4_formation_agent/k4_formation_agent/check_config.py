@@ -39,8 +39,9 @@ def main(argv: list[str] | None = None) -> int:
                                           zip(EDGE_LABELS, np.sqrt(spec.d2))))
             print(f'  law={spec.law.value} gain={spec.gain:g} alpha={spec.alpha:g} '
                   f'virtual_agent={spec.virtual_agent + 1} dt={cfg.sim.dt:g}')
+            margin = cfg.sim.dt * spec.gain * lin.lambda_max
             print(f'  lambda_min={lin.lambda_min:.4g} lambda_max={lin.lambda_max:.4g} '
-                  f'kappa={lin.kappa:.4g} dt*gain*lambda_max={cfg.sim.dt * spec.gain * lin.lambda_max:.3g} (< 2 required)')
+                  f'kappa={lin.kappa:.4g} dt*gain*lambda_max={margin:.3g} (< 2 required)')
         return 0
 
     return run_main(body, PROG)

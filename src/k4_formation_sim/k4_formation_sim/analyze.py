@@ -88,7 +88,8 @@ def render(res: dict[str, Any], path: str) -> str:
         f"recommended: virtual_agent {r['virtual_agent']}, alpha {r['alpha']:.4g}: kappa "
         f"{r['kappa']:.4g}, about {r['speedup_over_configured']:.3g}x fewer steps than the "
         f"configured virtual law at the same stability margin "
-        f"(dt*gain*lambda_max = {res['comparison_margin']:g}; max stable dt {r['max_stable_dt']:.4g})")
+        f"(dt*gain*lambda_max = {res['comparison_margin']:g}; "
+        f"max stable dt {r['max_stable_dt']:.4g})")
     lines.append('  best kappa per virtual agent: ' + ', '.join(
         f"{a}: {k:.4g} (alpha {r['alpha_by_agent'][a]:.3g})"
         for a, k in r['kappa_by_agent'].items()))

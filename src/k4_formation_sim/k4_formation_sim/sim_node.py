@@ -58,8 +58,8 @@ class SimulatorNode(Node):
                                             'log progress every this many wall seconds; 0 = never')
         self.resend_period = self._nonneg('resend_period', 0.5,
                                           'lockstep: re-send measurements after this idle time [s]')
-        self.start_timeout = self._nonneg('start_timeout', 30.0,
-                                          'give up if the agents are not up after this [s]; 0 = wait')
+        self.start_timeout = self._nonneg(
+            'start_timeout', 30.0, 'give up if the agents are not up after this [s]; 0 = wait')
         self.marker_rate = self._nonneg('marker_rate', 20.0,
                                         'RViz markers per wall second (when subscribed); 0 = off')
         for warning in config_warnings(cfg.spec, cfg.sim.dt):  # raises StabilityError past 2

@@ -347,6 +347,21 @@ def check_ros_types(params: Mapping[str, Any]) -> None:
                     + ' (write every value as an integer or every value with a decimal point)')
 
 
+def _read_yaml(path: str) -> Any:
+    """Parse a YAML file; unreadable or malformed files raise a one-line ConfigError."""
+    import yaml  # local import: only file-reading tools need PyYAML
+
+    try:
+        with open(path, encoding='utf-8') as fh:
+            return yaml.safe_load(fh)
+    except OSError as err:
+        raise ConfigError(f'config file {path!r}: {err.strerror}') from None
+    except yaml.YAMLError as err:
+        mark = getattr(err, 'problem_mark', None)
+        where = f' at line {mark.line + 1}' if mark is not None else ''
+        raise ConfigError(f'config file {path!r}: invalid YAML{where}') from None
+
+
 def load_yaml(path: str, node_names: tuple[str, ...] = ('/simulator',)) -> dict[str, Any]:
     """Read a ROS params YAML and return the merged ``ros__parameters`` a node would see.
 
@@ -354,17 +369,7 @@ def load_yaml(path: str, node_names: tuple[str, ...] = ('/simulator',)) -> dict[
     e.g. ``/simulator`` or ``/agent_1/agent``) that is present.  Raises :class:`ConfigError`
     with a one-line message if the file is unreadable or not a ROS params file.
     """
-    import yaml  # local import: only file-reading tools need PyYAML
-
-    try:
-        with open(path, encoding='utf-8') as fh:
-            doc = yaml.safe_load(fh)
-    except OSError as err:
-        raise ConfigError(f'config file {path!r}: {err.strerror}') from None
-    except yaml.YAMLError as err:
-        mark = getattr(err, 'problem_mark', None)
-        where = f' at line {mark.line + 1}' if mark is not None else ''
-        raise ConfigError(f'config file {path!r}: invalid YAML{where}') from None
+    doc = _read_yaml(path)
     if not isinstance(doc, dict) or not doc:
         raise ConfigError(f"config file {path!r}: expected a mapping like '/**: ros__parameters:'")
     merged: dict[str, Any] = {}
@@ -421,20 +426,9 @@ def check_params_files(args: list[str]) -> None:
     rcl would reject, so a node exits with status 2 and a clear message instead of an rcl
     traceback.
     """
-    import yaml
-
     for i, arg in enumerate(args):
         if arg == '--params-file' and i + 1 < len(args):
-            path = args[i + 1]
-            try:
-                with open(path, encoding='utf-8') as fh:
-                    doc = yaml.safe_load(fh)
-            except OSError as err:
-                raise ConfigError(f'config file {path!r}: {err.strerror}') from None
-            except yaml.YAMLError as err:
-                mark = getattr(err, 'problem_mark', None)
-                where = f' at line {mark.line + 1}' if mark is not None else ''
-                raise ConfigError(f'config file {path!r}: invalid YAML{where}') from None
+            doc = _read_yaml(args[i + 1])
             for section in (doc or {}).values() if isinstance(doc, dict) else ():
                 if isinstance(section, dict) and isinstance(section.get('ros__parameters'), dict):
                     check_ros_types(section['ros__parameters'])

@@ -89,7 +89,7 @@ def neighbours(i: int) -> tuple[int, int, int]:
 
 
 def incidence_matrix() -> np.ndarray:
-    """Return the (6, 4) oriented incidence matrix: +1 at the edge's first vertex, -1 at its second."""
+    """The (6, 4) oriented incidence matrix: +1 at each edge's first vertex, -1 at its second."""
     inc = np.zeros((6, 4))
     for k, (i, j) in enumerate(EDGES):
         inc[k, i] = 1.0

@@ -192,7 +192,8 @@ def euler_stability(spec: FormationSpec, dt: float) -> tuple[float, Linearizatio
         raise StabilityError(
             f'dt: {dt:g} s is beyond the explicit-Euler stability bound for gain {spec.gain:g}: '
             f'dt*gain*lambda_max = {margin:.3g} >= 2 (lambda_max = {lin.lambda_max:.4g} m^2 '
-            f'grows with the square of the formation size); use dt < {lin.max_stable_dt(spec.gain):.4g}')
+            f'grows with the square of the formation size); '
+            f'use dt < {lin.max_stable_dt(spec.gain):.4g}')
     return margin, lin
 
 
@@ -203,5 +204,6 @@ def config_warnings(spec: FormationSpec, dt: float) -> list[str]:
     if margin > STABILITY_WARN_MARGIN:
         out.append(f'dt*gain*lambda_max = {margin:.3g} is close to the explicit-Euler bound 2 '
                 f'(lambda_max = {lin.lambda_max:.4g}); transients far from the target may '
-                f'diverge: consider dt < {STABILITY_WARN_MARGIN / 2 * lin.max_stable_dt(spec.gain):.4g}')
+                f'diverge: consider dt < '
+                f'{STABILITY_WARN_MARGIN / 2 * lin.max_stable_dt(spec.gain):.4g}')
     return out
