@@ -168,3 +168,27 @@ def test_rviz_markers_show_agents_edges_and_the_virtual_apex(ros_context):
         executor.shutdown()
         for n in [sim, *agents, viewer]:
             n.destroy_node()
+
+
+def test_lockstep_run_that_loses_an_agent_stalls_then_times_out(ros_context):
+    """Agent 3 falls silent mid-run: lockstep cannot advance; wall_timeout ends it."""
+    from k4_formation_agent.runtime import make_executor, spin_until
+
+    sim, agents = make_system(ros_context, paper_params(max_steps=100000,
+                                                        convergence_tolerance=0.0),
+                              sim_extra={'wall_timeout': 3.0, 'resend_period': 0.2})
+    executor = make_executor(ros_context)
+    try:
+        for n in [sim, *agents]:
+            executor.add_node(n)
+        assert spin_until(executor, lambda: sim.step > 5, 10.0)
+        agents[2]._publish_command = lambda u, stamp: None      # agent 3 stops answering
+        stalled_at = sim.step
+        assert spin_until(executor, sim.finished, 20.0)
+        assert sim.step <= stalled_at + 1
+        assert sim.summary['converged'] is False and sim.summary['steps'] > 5
+        assert 'stalled at step' in sim.summary['note']
+    finally:
+        executor.shutdown()
+        for n in [sim, *agents]:
+            n.destroy_node()

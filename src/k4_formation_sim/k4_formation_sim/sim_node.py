@@ -19,6 +19,7 @@ Run as ``ros2 run k4_formation_sim simulator --ros-args --params-file config/pap
 from __future__ import annotations
 
 import json
+import math
 import sys
 import time
 from typing import Any
@@ -166,10 +167,11 @@ class SimulatorNode(Node):
         now = time.monotonic()
         missing = self.missing_agents()
         if missing:
-            if self.start_timeout > 0 and now - self._t_create > self.start_timeout:
+            waited = now - self._t_create
+            limit = min(t for t in (self.start_timeout, self.wall_timeout, math.inf) if t > 0)
+            if waited > limit:
                 self._wait_timer.cancel()
-                self._finish(False, f'agents not up after {self.start_timeout:g} s: '
-                                    + ', '.join(missing))
+                self._finish(False, f'agents not up after {limit:g} s: ' + ', '.join(missing))
             return
         self._wait_timer.cancel()
         self._started = True
@@ -344,8 +346,15 @@ class SimulatorNode(Node):
                 self._meas_pubs[i].publish(msg)
 
     def _watchdog(self) -> None:
-        if self.summary is None and time.monotonic() - self._t_activity > self.resend_period:
-            self._t_activity = time.monotonic()
+        """Lockstep: re-send a step nobody answered; end a stalled run at wall_timeout."""
+        if self.summary is not None:
+            return
+        now = time.monotonic()
+        if self.wall_timeout > 0 and now - self._t_start > self.wall_timeout:
+            self._finish(False, f'wall_timeout {self.wall_timeout:g} s reached '
+                                f'(stalled at step {self.step}: waiting for agents)')
+        elif now - self._t_activity > self.resend_period:
+            self._t_activity = now
             self._publish_step()
 
     # --- the end ---------------------------------------------------------------------------
