@@ -152,3 +152,20 @@ def test_run_formation_writes_trajectory_and_plot(tmp_path):
     assert rows.shape == (s['steps'] + 1, 17)
     np.testing.assert_allclose(rows[-1, 2:10], s['positions'], atol=1e-8)
     assert_png_not_blank(png)
+
+
+def test_trajectory_recording_csv_and_npz_round_trip(tmp_path):
+    from k4_formation_sim.recording import COLUMNS, Trajectory, read_csv
+    traj = Trajectory()
+    rng = np.random.default_rng(0)
+    rows = []
+    for k in range(5):
+        p, z, e = rng.normal(size=(4, 2)), float(rng.normal()), rng.normal(size=6)
+        traj.append(k, 0.01 * k, p, z, e)
+        rows.append(np.concatenate([[k, 0.01 * k], p.ravel(), [z], e]))
+    traj.write(str(tmp_path / 't.csv'))
+    traj.write(str(tmp_path / 't.npz'))
+    np.testing.assert_allclose(read_csv(str(tmp_path / 't.csv')), rows, rtol=1e-9)
+    npz = np.load(tmp_path / 't.npz')
+    assert list(npz['columns']) == list(COLUMNS)
+    np.testing.assert_array_equal(npz['data'], np.array(rows))

@@ -110,9 +110,9 @@ def _wait_exit(procs, name, timeout=60.0):
 
 
 def test_agent_killed_and_restarted_rejoins(tmp_path):
-    # a tight tolerance keeps the run going (~6 s) well past the outage: three agents could
+    # a tight tolerance keeps the run going (~8 s) well past the outage: three agents could
     # otherwise finish the shape around a frozen fourth
-    cfg = write_config(tmp_path, lockstep=False, max_steps=100000, convergence_tolerance=1e-5)
+    cfg = write_config(tmp_path, lockstep=False, max_steps=100000, convergence_tolerance=1e-6)
     procs = Processes(tmp_path)
     summary = str(tmp_path / 'summary.json')
     try:
@@ -129,7 +129,7 @@ def test_agent_killed_and_restarted_rejoins(tmp_path):
         _wait_log(procs, 'simulator', 'agent 2 is commanding again')
         assert _wait_exit(procs, 'simulator') == 0
         s = json.loads(open(summary).read())
-        assert s['converged'] and s['max_abs_distance_error'] <= 1e-5
+        assert s['converged'] and s['max_abs_distance_error'] <= 1e-6
         print(f'agent 2 restart: first measurements {rejoin:.2f} s after the process started')
     finally:
         procs.stop_all()
