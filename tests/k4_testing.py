@@ -37,7 +37,7 @@ class SystemRun:
 
 def make_system(context, params: dict[str, Any], sim_extra: dict[str, Any] | None = None):
     """Create the simulator and the four agents in ``context`` with ``params`` overrides."""
-    from k4_formation_agent.agent_node import AgentNode
+    from k4_formation_agent.agent_node import AGENT_KEYS, AgentNode
     from k4_formation_msgs_py import topics
     from k4_formation_sim.sim_node import SimulatorNode
     from rclpy.parameter import Parameter
@@ -47,10 +47,7 @@ def make_system(context, params: dict[str, Any], sim_extra: dict[str, Any] | Non
 
     sim = SimulatorNode(context=context, parameter_overrides=overrides({**params,
                                                                         **(sim_extra or {})}))
-    agent_keys = {k: v for k, v in params.items()
-                  if k in ('desired_squared_distances', 'desired_distances', 'alpha',
-                           'control_law', 'gain', 'virtual_agent', 'dt', 'initial_virtual_z',
-                           'lockstep')}
+    agent_keys = {k: v for k, v in params.items() if k in AGENT_KEYS}
     agents = [AgentNode(context=context, namespace=topics.agent_namespace(i),
                         parameter_overrides=overrides({**agent_keys, 'agent_id': i}))
               for i in range(1, 5)]

@@ -71,6 +71,25 @@ def test_recommended_settings_settle_in_fewer_steps_at_the_same_margin(d2):
     assert 0.5 <= (n_paper / n_best) / predicted <= 2.0
 
 
+def test_per_agent_gains_keep_the_target_stable_and_settle_faster():
+    from k4_formation_agent.core.analysis import MIN_GAIN_RATIO, recommend_gains, with_gains
+    base = FormationSpec(PAPER_D2)
+    rec = recommend_gains(base)
+    tuned = with_gains(base, [*rec.agent_gains, rec.virtual_gain])
+    g = np.array([*rec.agent_gains, rec.virtual_gain])
+    assert g.max() == pytest.approx(1.0) and g.min() >= MIN_GAIN_RATIO - 1e-12
+    lin = linearize(tuned)
+    assert np.all(np.abs(lin.eigenvalues[:3]) < 1e-9) and lin.lambda_min > 0   # same inertia
+    assert rec.kappa < linearize(base).kappa / 3
+    n_base, _, _ = steps_at_margin(base, P0, 1.0, 1e-6)
+    n_tuned, _, _ = steps_at_margin(tuned, P0, 1.0, 1e-6)
+    assert n_tuned < n_base / 2, (n_tuned, n_base)
+    # the basin is unchanged too: every sample still converges
+    rng = np.random.default_rng(5)
+    res = classify(tuned, rng.uniform(-6, 6, (500, 4, 2)), np.ones(500), 1e-3)
+    assert res.fraction(CONVERGED) == 1.0
+
+
 def test_basin_virtual_law_converges_everywhere_on_paper_example():
     spec = FormationSpec(PAPER_D2)
     rng = np.random.default_rng(3)

@@ -74,6 +74,10 @@ BAD = {
     'positions_count': ({**BASE, 'initial_positions': [0.0, 1.0]}, 'initial_positions', '2'),
     'headings_nan': ({**BASE, 'headings': [0.0, math.nan, 0.0, 0.0]}, 'headings', 'nan'),
     'typo_key': ({**BASE, 'alfa': 1.0}, 'alfa', 'unknown key'),
+    'agent_gains_count': ({**BASE, 'agent_gains': [1.0, 1.0, 1.0]}, 'agent_gains', '3'),
+    'agent_gains_negative': ({**BASE, 'agent_gains': [1.0, -1.0, 1.0, 1.0]}, 'agent_gains',
+                             '-1.0'),
+    'virtual_gain_zero': ({**BASE, 'virtual_gain': 0.0}, 'virtual_gain', '> 0'),
 }
 
 

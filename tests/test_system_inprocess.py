@@ -65,6 +65,16 @@ def test_law_and_virtual_agent_are_selectable(ros_context, law, virtual_agent):
         np.testing.assert_allclose(run.trajectory[:, 10], ref.trajectory[:, 8], atol=1e-6)
 
 
+def test_per_agent_gains_run_distributed_equal_centralised(ros_context):
+    params = paper_params(agent_gains=[0.372, 0.05, 0.637, 1.0], virtual_gain=0.497,
+                          alpha=3.807, max_steps=3000)
+    run = run_system(ros_context, params, timeout=120)
+    ref = centralised(params)
+    assert run.summary['converged'] and run.summary['steps'] == ref.steps
+    assert run.summary['agent_gains'] == [0.372, 0.05, 0.637, 1.0]
+    np.testing.assert_allclose(run.trajectory[:, 2:11], ref.trajectory, atol=1e-6)
+
+
 def test_agents_subscribe_only_to_their_own_measurements(ros_context):
     from k4_formation_agent.runtime import make_executor, spin_until
     from k4_formation_msgs_py import topics

@@ -9,7 +9,7 @@ the virtual agent, to ``/formation/virtual_z``; it publishes ``cmd_vel`` (body f
 with the step it answers.
 
 The virtual agent integrates z with the simulator's zero-order hold,
-z(t') = z(t) + (t' - t) * gain * u_z(t), and publishes z for the *next* step as soon as it has
+z(t') = z(t) + (t' - t) * gain * virtual_gain * u_z(t), and publishes z for the *next* step as soon as it has
 answered the current one, so the other agents already hold z(k+1) when the measurements of
 step k+1 arrive (one network round trip per lockstep step instead of one and a half).
 """
@@ -33,9 +33,10 @@ from .runtime import run_node
 
 __all__ = ['AgentNode', 'main']
 
-_FORMATION_KEYS = ('desired_squared_distances', 'desired_distances', 'alpha', 'control_law',
-                   'gain', 'virtual_agent', 'dt', 'initial_virtual_z', 'lockstep',
-                   'input_timeout')
+#: The scenario keys an agent reads (the simulator reads them all).
+AGENT_KEYS = ('desired_squared_distances', 'desired_distances', 'alpha', 'control_law',
+                   'gain', 'agent_gains', 'virtual_gain', 'virtual_agent', 'dt',
+                   'initial_virtual_z', 'lockstep', 'input_timeout')
 #: In real time, a measurement older than the newest one by at most this many steps arrived
 #: out of order (delay jitter) and is ignored; one further back means the simulator
 #: restarted (a restart within the first steps of a run looks like reordering).
@@ -57,12 +58,15 @@ class AgentNode(Node):
             raise ConfigError(
                 f'agent_id: {agent_id} runs in namespace {self.get_namespace()!r}; start it with '
                 f'--ros-args -r __ns:={expected_ns} -p agent_id:={agent_id}')
-        settings = parse_agent(declare_formation_parameters(self, _FORMATION_KEYS))
+        settings = parse_agent(declare_formation_parameters(self, AGENT_KEYS))
         self.agent_id = agent_id
         self.index = agent_id - 1
         self.settings = settings
         self.spec = settings.spec
         self._target_d2 = self.spec.target_d2
+        # this agent's own gain and, for the virtual agent, the gain on the rate of z
+        self._k = self.spec.gain * self.spec.agent_gains[self.index]
+        self._kz = self.spec.gain * self.spec.virtual_gain
         self._virtual = self.spec.virtual_index
         self._is_virtual = self._virtual is not None and self._virtual == self.index
         self._dt_ns = conv.dt_to_ns(settings.dt)
@@ -182,15 +186,15 @@ class AgentNode(Node):
         else:
             elapsed = stamp - self._z_stamp
             h = self.settings.dt if elapsed == self._dt_ns else elapsed * 1e-9
-            z = self._z + h * self.spec.gain * self._uz
+            z = self._z + h * self._kz * self._uz
         u, uz = agent_control(self.index, rel, z, self._target_d2, self._virtual)
         self._z, self._z_stamp, self._uz = z, stamp, float(uz)
-        z_next = z + self.settings.dt * self.spec.gain * self._uz
+        z_next = z + self.settings.dt * self._kz * self._uz
         self._publish_z(z_next, stamp + self._dt_ns)
         self._publish_command(u, stamp)
 
     def _publish_command(self, u: np.ndarray, stamp: int) -> None:
-        self._cmd_msg = conv.command_to_msg(self.agent_id, self.spec.gain * u, stamp,
+        self._cmd_msg = conv.command_to_msg(self.agent_id, self._k * u, stamp,
                                             self._cmd_msg)
         self._cmd_pub.publish(self._cmd_msg)
 

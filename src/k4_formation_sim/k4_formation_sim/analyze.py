@@ -17,7 +17,8 @@ from typing import Any
 
 import numpy as np
 from k4_formation_agent.cli import run_main
-from k4_formation_agent.core.analysis import predicted_steps, recommend
+from k4_formation_agent.core.analysis import (predicted_steps, recommend, recommend_gains,
+                                              with_gains)
 from k4_formation_agent.core.config import load
 from k4_formation_agent.core.geometry import distance_errors
 from k4_formation_agent.core.laws import ControlLaw
@@ -61,6 +62,17 @@ def analyze(cfg) -> dict[str, Any]:
         'kappa_by_agent': {str(i + 1): k for i, k in enumerate(rec.kappa_by_agent)},
         'alpha_by_agent': {str(i + 1): a for i, a in enumerate(rec.alpha_by_agent)},
     }
+    # going further: per-agent gains at the recommended virtual agent and alpha
+    tuned = replace(spec, law=ControlLaw.VIRTUAL, virtual_agent=rec.virtual_agent,
+                    alpha=rec.alpha, input_warning=None)
+    gains = recommend_gains(tuned)
+    gain_lin = linearize(with_gains(tuned, [*gains.agent_gains, gains.virtual_gain]))
+    out['recommended_gains'] = {
+        'virtual_agent': rec.virtual_agent + 1, 'alpha': rec.alpha,
+        'agent_gains': list(gains.agent_gains), 'virtual_gain': gains.virtual_gain,
+        'kappa': gains.kappa, 'max_stable_dt': gain_lin.max_stable_dt(spec.gain),
+        'speedup_over_configured': out['virtual']['kappa'] / gains.kappa,
+    }
     out['comparison_margin'] = COMPARISON_MARGIN
     return out
 
@@ -95,6 +107,12 @@ def render(res: dict[str, Any], path: str) -> str:
         for a, k in r['kappa_by_agent'].items()))
     lines.append(f"  to apply: virtual_agent: {r['virtual_agent']}, alpha: {r['alpha']:.4g} "
                  '(no robot is renamed: the paper\'s "agent 4" is a label)')
+    g = res['recommended_gains']
+    lines.append(
+        f"going further, per-agent gains there: kappa {g['kappa']:.4g} "
+        f"({g['speedup_over_configured']:.3g}x fewer steps than configured); to apply: "
+        f"agent_gains: [{', '.join(f'{x:.3g}' for x in g['agent_gains'])}], "
+        f"virtual_gain: {g['virtual_gain']:.3g} (each agent applies its own; same equilibria)")
     return '\n'.join(lines)
 
 

@@ -22,7 +22,8 @@ from .config import FormationSpec
 from .laws import ControlLaw
 from .model import Linearization, linearize
 
-__all__ = ['Recommendation', 'kappa_of', 'predicted_steps', 'recommend', 'spectral_radius']
+__all__ = ['GainRecommendation', 'Recommendation', 'kappa_of', 'predicted_steps', 'recommend',
+           'recommend_gains', 'spectral_radius', 'with_gains']
 
 
 def spectral_radius(lin: Linearization, h: float) -> float:
@@ -48,7 +49,7 @@ def predicted_steps(lin: Linearization, h: float, initial_error: float,
 def kappa_of(spec: FormationSpec, virtual_agent: int, alpha: float) -> float:
     """kappa of the virtual law with ``virtual_agent`` (0-based) and ``alpha`` [m]."""
     s = replace(spec, law=ControlLaw.VIRTUAL, virtual_agent=virtual_agent, alpha=alpha,
-                input_warning=None)
+                input_warning=None, agent_gains=(1.0, 1.0, 1.0, 1.0), virtual_gain=1.0)
     return linearize(s).kappa
 
 
@@ -105,6 +106,58 @@ def recommend(spec: FormationSpec, grid: int = 60) -> Recommendation:
         best_a.append(float(a))
     v = int(np.argmin(best_k))
     lin = linearize(replace(spec, law=ControlLaw.VIRTUAL, virtual_agent=v, alpha=best_a[v],
-                            input_warning=None))
+                            input_warning=None, agent_gains=(1.0, 1.0, 1.0, 1.0),
+                            virtual_gain=1.0))
     return Recommendation(v, best_a[v], best_k[v], lin.lambda_min, lin.lambda_max,
                           tuple(best_k), tuple(best_a))  # type: ignore[arg-type]
+
+
+def with_gains(spec: FormationSpec, gains: np.ndarray) -> FormationSpec:
+    """``spec`` with multipliers ``gains`` = 4 agent gains, then the z gain if virtual."""
+    g = [float(x) for x in gains]
+    return replace(spec, agent_gains=tuple(g[:4]),
+                   virtual_gain=g[4] if len(g) > 4 else spec.virtual_gain, input_warning=None)
+
+
+@dataclass(frozen=True)
+class GainRecommendation:
+    """Per-agent gain multipliers (largest = 1) minimising kappa for a given law and alpha."""
+
+    agent_gains: tuple[float, float, float, float]
+    virtual_gain: float
+    kappa: float
+
+
+#: Smallest gain multiplier :func:`recommend_gains` proposes, relative to the largest: an agent
+#: that barely moves would turn the formation into a leader-follower one in practice.
+MIN_GAIN_RATIO = 0.05
+
+
+def recommend_gains(spec: FormationSpec, sweeps: int = 6) -> GainRecommendation:
+    """Minimise kappa of ``-gain G H`` over the diagonal G, one log-gain at a time.
+
+    Each agent applies only its own multiplier (and the virtual agent the one on z), so the
+    law stays local; G is a metric on the gradient flow, so equilibria and their stability
+    types do not change (Sylvester's law of inertia).  Deterministic: golden-section searches
+    over ``[MIN_GAIN_RATIO, 1]`` per coordinate, ``sweeps`` passes.  The result is scaled so
+    that the largest multiplier is 1 (no agent is asked to move faster than before).
+    """
+    n = 5 if spec.virtual_index is not None else 4
+    g = np.ones(n)
+
+    def k_of(x: np.ndarray) -> float:
+        return linearize(with_gains(spec, x)).kappa
+
+    best = k_of(g)
+    for _ in range(sweeps):
+        for c in range(n):
+            def f(v: float, c: int = c) -> float:
+                x = g.copy()
+                x[c] = v
+                return k_of(x)
+            v, k = _golden(f, MIN_GAIN_RATIO, 1.0, iters=30)
+            if k < best:
+                g[c], best = v, k
+    g = g / np.max(g)
+    return GainRecommendation(tuple(float(x) for x in g[:4]),  # type: ignore[arg-type]
+                              float(g[4]) if n > 4 else 1.0, float(k_of(g)))

@@ -111,6 +111,8 @@ def _integrate_block(spec, p, z, h, steps, max_move):
     v = spec.virtual_index
     work = np.empty((4, b))
     speed = np.empty((4, b))
+    gains = np.asarray(spec.agent_gains, dtype=float)
+    g = None if np.all(gains == 1.0) else gains[:, None]
     for _ in range(steps):
         _velocity(x, y, z, target, v, ux, uy, uz, work)
         if max_move is not None:
@@ -121,10 +123,15 @@ def _integrate_block(spec, p, z, h, steps, max_move):
             np.divide(max_move, hb, out=hb)             # h where slow, shorter where fast
         ux *= hb
         uy *= hb
+        if g is not None:
+            ux *= g
+            uy *= g
         x += ux
         y += uy
         if v is not None:
             uz *= hb
+            if spec.virtual_gain != 1.0:
+                uz *= spec.virtual_gain
             z += uz
         t += hb
     return np.stack([x.T, y.T], axis=-1), z, t

@@ -52,6 +52,8 @@ KNOWN_KEYS: dict[str, Any] = {
     'alpha': 1.0,
     'control_law': 'virtual',
     'gain': 1.0,
+    'agent_gains': [1.0, 1.0, 1.0, 1.0],
+    'virtual_gain': 1.0,
     'virtual_agent': 4,
     'dt': 0.01,
     'initial_virtual_z': None,          # None: alpha
@@ -80,6 +82,9 @@ KEY_DESCRIPTIONS: dict[str, str] = {
     'alpha': 'virtual tetrahedron height [m], > 0',
     'control_law': "'virtual' (Park et al., default) or 'gradient' (Krick et al.)",
     'gain': 'scalar gain multiplying the law, > 0',
+    'agent_gains': "each agent's own extra gain, 4 values > 0 (a diagonal metric: the same "
+                   'equilibria and stability types, other convergence rates)',
+    'virtual_gain': "the virtual agent's extra gain on the rate of z, > 0",
     'virtual_agent': 'agent 1..4 carrying the virtual coordinate (paper: 4)',
     'dt': 'integration step [s], > 0; dt*gain*lambda_max < 2 required',
     'initial_virtual_z': 'initial virtual coordinate p_4z(0) [m], nonzero (default alpha)',
@@ -125,6 +130,11 @@ class FormationSpec:
     virtual_agent: int = 3
     #: Set when the distances are only approximately planar (rounded input).
     input_warning: str | None = field(default=None, compare=False)
+    #: Per-agent gain multipliers ``(4,)`` and the virtual agent's multiplier on u_z: each is
+    #: applied by that agent alone, so the law stays local.  A positive diagonal metric on
+    #: the gradient flow: equilibria and their stability types are unchanged.
+    agent_gains: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
+    virtual_gain: float = 1.0
 
     @property
     def virtual_index(self) -> int | None:
@@ -137,6 +147,12 @@ class FormationSpec:
         if self.law is ControlLaw.VIRTUAL:
             return virtual_squared_distances(self.d2, self.alpha, self.virtual_agent)
         return np.array(self.d2, dtype=float)
+
+    @property
+    def metric(self) -> np.ndarray:
+        """Diagonal gain multipliers of the state (p1x p1y ... p4y [z]): ``(8,)`` or ``(9,)``."""
+        g = np.repeat(np.asarray(self.agent_gains, dtype=float), 2)
+        return np.append(g, self.virtual_gain) if self.virtual_index is not None else g
 
     @property
     def scale(self) -> float:
@@ -261,8 +277,11 @@ def parse_spec(raw: Mapping[str, Any]) -> FormationSpec:
         raise ConfigError(
             f"control_law: expected 'virtual' or 'gradient', got {law_raw!r}") from None
     virtual_agent = _int(raw, 'virtual_agent', 1, 4) - 1
+    agent_gains = tuple(float(g) for g in _vector(raw, 'agent_gains', 4, positive=True))
+    virtual_gain = _float(raw, 'virtual_gain', positive=True)
     spec = FormationSpec(d2=d2, alpha=alpha, law=law, gain=gain, virtual_agent=virtual_agent,
-                         input_warning=realizability.warning)
+                         input_warning=realizability.warning, agent_gains=agent_gains,
+                         virtual_gain=virtual_gain)
     if law is ControlLaw.VIRTUAL:
         _check_virtual_base(spec, key)
     return spec

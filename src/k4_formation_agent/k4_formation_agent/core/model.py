@@ -4,7 +4,9 @@ State: positions ``p`` ``(..., 4, 2)`` [m; world frame] and the virtual coordina
 ``(...)`` [m].  The discrete model is the explicit-Euler zero-order-hold step that the
 distributed system runs in lockstep mode:
 
-    p_i(k+1) = p_i(k) + dt * gain * u_i(k),     z(k+1) = z(k) + dt * gain * u_z(k).
+    p_i(k+1) = p_i(k) + dt * gain * g_i * u_i(k),     z(k+1) = z(k) + dt * gain * g_z * u_z(k),
+
+with the per-agent multipliers g_i (``agent_gains``, default 1) and g_z (``virtual_gain``).
 
 Explicit Euler is stable near the target only while dt * gain * lambda_max < 2, where
 lambda_max is the largest eigenvalue of the potential's Hessian at the target; lambda_max grows
@@ -59,7 +61,8 @@ def euler_step(spec: FormationSpec, p: np.ndarray, z: np.ndarray | float,
     """
     u, u_z = centralized_velocity(p, z, spec.target_d2, spec.virtual_index)
     k = dt * spec.gain
-    return p + k * u, np.asarray(z, dtype=float) + k * u_z
+    g = np.asarray(spec.agent_gains, dtype=float)[:, None]
+    return p + k * g * u, np.asarray(z, dtype=float) + k * spec.virtual_gain * u_z
 
 
 @dataclass
@@ -151,7 +154,11 @@ def hessian(spec: FormationSpec, p: np.ndarray, z: float = 0.0) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Linearization:
-    """Spectrum of the Hessian at the target (unit gain) [m^2]."""
+    """Spectrum of the linearisation at the target (unit scalar gain) [m^2].
+
+    Eigenvalues of ``G^1/2 H G^1/2`` with G the per-agent gain multipliers (identity by
+    default), i.e. of the closed loop ``-gain G H``.
+    """
 
     lambda_min: float     # smallest nonzero eigenvalue (the three rigid motions are zero)
     lambda_max: float
@@ -175,7 +182,8 @@ def linearize(spec: FormationSpec) -> Linearization:
     iff what remains is positive.
     """
     p, z = target_state(spec)
-    w = np.sort(np.linalg.eigvalsh(hessian(spec, p, z)))
+    g = np.sqrt(spec.metric)
+    w = np.sort(np.linalg.eigvalsh(g[:, None] * hessian(spec, p, z) * g[None, :]))
     nonzero = w[3:]
     return Linearization(float(nonzero[0]), float(nonzero[-1]), w)
 

@@ -39,6 +39,8 @@ def make_summary(spec: FormationSpec, positions: np.ndarray, virtual_z: float, s
         'virtual_agent': spec.virtual_agent + 1,
         'alpha': spec.alpha,
         'gain': spec.gain,
+        'agent_gains': list(spec.agent_gains),
+        'virtual_gain': spec.virtual_gain,
         'dt': float(dt),
     }
     out.update(extra)
