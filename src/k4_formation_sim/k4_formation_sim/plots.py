@@ -20,6 +20,16 @@ def _pyplot():
     return plt
 
 
+def _save(plt, fig, path: str, title: str) -> None:
+    """Title, lay out, write the PNG (creating its folder) and free the figure."""
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def plot_run(trajectory: np.ndarray, path: str, title: str = '',
              virtual_agent: int | None = 3) -> None:
     """Three panels: trajectories in the plane, |e_ij(t)| (log), p_4z(t).
@@ -66,12 +76,7 @@ def plot_run(trajectory: np.ndarray, path: str, title: str = '',
     ax.set_xlabel('t [s]')
     ax.set_ylabel('p_z [m]')
     ax.grid(alpha=0.3)
-    if title:
-        fig.suptitle(title)
-    fig.tight_layout()
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(plt, fig, path, title)
 
 
 def plot_basin_slice(panels: list[tuple[str, np.ndarray]], extent: tuple[float, float, float,
@@ -101,9 +106,4 @@ def plot_basin_slice(panels: list[tuple[str, np.ndarray]], extent: tuple[float, 
                      f'unsettled {frac[2]:.1%}', fontsize=10)
         ax.set_xlabel(f'initial x of agent {moving + 1} [m]')
         ax.set_ylabel(f'initial y of agent {moving + 1} [m]')
-    if title:
-        fig.suptitle(title)
-    fig.tight_layout()
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(plt, fig, path, title)

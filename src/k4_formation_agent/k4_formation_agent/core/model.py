@@ -127,7 +127,8 @@ def hessian(spec: FormationSpec, p: np.ndarray, z: float = 0.0) -> np.ndarray:
 
     Returns an ``(8, 8)`` matrix [m^2] for the gradient law (variables p1x p1y ... p4y) and a
     ``(9, 9)`` matrix for the virtual law (the same followed by z).  The linearisation of the
-    continuous-time closed loop at an equilibrium is ``-gain * H``.
+    continuous-time closed loop at an equilibrium is ``-gain * G * H`` with G the diagonal of
+    :attr:`FormationSpec.metric` (identity with the default per-agent gains).
     """
     p = np.asarray(p, dtype=float).reshape(4, 2)
     v = spec.virtual_index
