@@ -42,6 +42,10 @@ k4_prepare_python() {
     fi
     return 0
   fi
+  if [ -n "${ROS_DISTRO:-}" ]; then
+    k4_log "warning: ROS_DISTRO=$ROS_DISTRO is sourced, not jazzy: using the pinned .venv instead;"
+    k4_log "         open a shell without that ROS sourced if imports get mixed up"
+  fi
   want="$(k4_hash_files requirements.txt)"
   stamp="$venv/.k4-requirements.sha256"
   if [ ! -x "$venv/bin/python" ] || [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
