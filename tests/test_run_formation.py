@@ -135,3 +135,22 @@ def test_bad_arguments_exit_2():
     for args in (['--timeout', 'soon'], ['--bogus'], ['--config', '/nonexistent.yaml']):
         rc, out, err = finish(start(args, uuid.uuid4().hex), timeout=60)
         assert rc == 2 and 'error' in err and 'Traceback' not in err
+
+
+def test_centralized_mode_is_labelled_and_matches_the_distributed_steps(tmp_path):
+    summary = tmp_path / 'c.json'
+    rc, out, err = finish(start(['--centralized', '--summary', str(summary)], uuid.uuid4().hex))
+    assert rc == 0 and '[centralised model of the core]' in out
+    s = json.loads(summary.read_text())
+    assert s['converged'] and s['steps'] == centralised().steps
+    assert s['model'].startswith('centralised')
+
+
+def test_ros2run_resolves_executables_and_refuses_unknown_ones():
+    from k4_testing import run_script
+    ok = run_script(['./ros2run.sh', 'k4_formation_agent', 'check_config', '--help'])
+    assert ok.returncode == 0 and 'usage: check_config' in ok.stdout
+    bad = run_script(['./ros2run.sh', 'k4_formation_agent', 'no_such_exe'])
+    assert bad.returncode == 2 and "no executable 'no_such_exe'" in bad.stderr
+    usage = run_script(['./ros2run.sh'])
+    assert usage.returncode == 2 and 'usage' in usage.stderr
