@@ -20,11 +20,11 @@ def _pyplot():
     return plt
 
 
-def _save(plt, fig, path: str, title: str) -> None:
-    """Title, lay out, write the PNG (creating its folder) and free the figure."""
+def _save(plt, fig, path: str, title: str, bottom: float = 0.0) -> None:
+    """Title, lay out (leaving ``bottom`` of the height free), write the PNG, free the figure."""
     if title:
         fig.suptitle(title)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0.0, bottom, 1.0, 1.0))
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -93,7 +93,7 @@ def plot_basin_slice(panels: list[tuple[str, np.ndarray]], extent: tuple[float, 
     plt = _pyplot()
     from matplotlib.colors import ListedColormap
     cmap = ListedColormap(['#4caf50', '#e53935', '#9e9e9e'])
-    fig, axes = plt.subplots(1, len(panels), figsize=(6 * len(panels), 5.2), squeeze=False)
+    fig, axes = plt.subplots(1, len(panels), figsize=(6 * len(panels), 5.6), squeeze=False)
     for ax, (label, grid) in zip(axes[0], panels):
         ax.imshow(grid, origin='lower', extent=extent, cmap=cmap, vmin=0, vmax=2,
                   interpolation='nearest')
@@ -106,4 +106,8 @@ def plot_basin_slice(panels: list[tuple[str, np.ndarray]], extent: tuple[float, 
                      f'unsettled {frac[2]:.1%}', fontsize=10)
         ax.set_xlabel(f'initial x of agent {moving + 1} [m]')
         ax.set_ylabel(f'initial y of agent {moving + 1} [m]')
-    _save(plt, fig, path, title)
+    from matplotlib.patches import Patch
+    fig.legend(handles=[Patch(color=c, label=lab) for c, lab in zip(
+        cmap.colors, ('converged', 'incorrect equilibrium', 'unsettled'))],
+        loc='lower center', ncol=3, fontsize=9)
+    _save(plt, fig, path, title, bottom=0.06)
