@@ -94,3 +94,60 @@ def test_stamps_are_exact_integers_of_steps():
         assert conv.time_to_ns(t) // dt_ns == step and conv.time_to_ns(t) % dt_ns == 0
     with pytest.raises(ValueError, match='dt'):
         conv.dt_to_ns(1e-12)
+
+
+# --- the serialized (CDR) fast path used by the control loop ------------------------------
+
+CDR_CASES = [
+    ('measurements', lambda a, s: conv.measurements_to_msg(a, np.arange(6.0).reshape(3, 2) - 2.5,
+                                                           s),
+     conv.measurements_to_cdr, conv.measurements_from_msg, conv.measurements_from_cdr,
+     lambda a, s: (a, np.arange(6.0).reshape(3, 2) - 2.5, s)),
+    ('command', lambda a, s: conv.command_to_msg(a, np.array([0.5, -1.25]), s),
+     conv.command_to_cdr, conv.command_from_msg, conv.command_from_cdr,
+     lambda a, s: (a, np.array([0.5, -1.25]), s)),
+    ('virtual_z', lambda a, s: conv.virtual_z_to_msg(a, -0.875, s),
+     conv.virtual_z_to_cdr, conv.virtual_z_from_msg, conv.virtual_z_from_cdr,
+     lambda a, s: (a, -0.875, s)),
+]
+
+
+@pytest.mark.parametrize('case', CDR_CASES, ids=[c[0] for c in CDR_CASES])
+@pytest.mark.parametrize('agent,stamp', [(1, 0), (4, 1_234_567_890_123), (3, 10_000_000)])
+def test_cdr_encoding_equals_rclpy_serialization_both_ways(case, agent, stamp):
+    from rclpy.serialization import deserialize_message, serialize_message
+    _, to_msg, to_cdr, from_msg, from_cdr, args = case
+    msg = to_msg(agent, stamp)
+    # ours -> rclpy's decoder
+    back = deserialize_message(to_cdr(*args(agent, stamp)), type(msg))
+    a, b = from_msg(back, agent), from_msg(msg, agent)
+    assert a[0] == b[0] == stamp
+    np.testing.assert_array_equal(a[1], b[1])
+    # rclpy's encoder -> ours
+    c = from_cdr(serialize_message(msg), agent)
+    assert c[0] == stamp
+    np.testing.assert_array_equal(c[1], b[1])
+
+
+def test_malformed_serialized_messages_are_rejected_with_a_reason():
+    from rclpy.serialization import serialize_message
+    good = conv.measurements_to_cdr(1, np.ones((3, 2)), 5)
+    for data, agent, reason in ((good[:-9], 1, 'truncated'), (b'', 1, 'not a CDR'),
+                                (b'\x07' * 40, 1, 'CDR'),
+                                (good, 2, "frame_id 'agent_1', expected 'agent_2'")):
+        with pytest.raises(conv.MessageError, match=reason):
+            conv.measurements_from_cdr(data, agent)
+    nan = conv.measurements_to_msg(1, np.ones((3, 2)), 5)
+    nan.poses[2].position.y = math.nan
+    with pytest.raises(conv.MessageError, match='non-finite'):
+        conv.measurements_from_cdr(serialize_message(nan), 1)
+    short = conv.measurements_to_msg(1, np.ones((3, 2)), 5)
+    short.poses = short.poses[:2]
+    with pytest.raises(conv.MessageError, match='2 poses'):
+        conv.measurements_from_cdr(serialize_message(short), 1)
+    spin = conv.command_to_msg(2, np.zeros(2), 0)
+    spin.twist.angular.z = 1.0
+    with pytest.raises(conv.MessageError, match='only linear'):
+        conv.command_from_cdr(serialize_message(spin), 2)
+    with pytest.raises(conv.MessageError, match='nonzero'):
+        conv.virtual_z_from_cdr(conv.virtual_z_to_cdr(4, 0.0, 0), 4)

@@ -83,12 +83,11 @@ class AgentNode(Node):
         self._uz = 0.0
         self.rejected = 0
         self.measurements_seen = 0
-        self._cmd_msg = None      # reused messages (see conversions' docstring)
-        self._z_msg = None
 
         self._cmd_pub = self.create_publisher(TwistStamped, topics.CMD_VEL, qos.control_qos())
+        # raw: the control loop reads and writes serialized messages (see conversions)
         self.create_subscription(PoseArray, topics.MEASUREMENTS, self._on_measurement,
-                                 qos.control_qos())
+                                 qos.control_qos(), raw=True)
         self._z_pub = None
         if self._virtual is not None:
             if self._is_virtual:
@@ -97,7 +96,7 @@ class AgentNode(Node):
                 self._publish_z(self._z, 0)   # z(0), latched for late joiners
             else:
                 self.create_subscription(PointStamped, topics.VIRTUAL_Z, self._on_z,
-                                         qos.virtual_z_qos())
+                                         qos.virtual_z_qos(), raw=True)
         role = ' (virtual agent)' if self._is_virtual else ''
         self.get_logger().info(
             f'agent {agent_id}{role}: law={self.spec.law.value} gain={self.spec.gain:g} '
@@ -109,9 +108,9 @@ class AgentNode(Node):
         self.rejected += 1
         self.get_logger().warning(f'ignored message: {err}', throttle_duration_sec=1.0)
 
-    def _on_measurement(self, msg: PoseArray) -> None:
+    def _on_measurement(self, data: bytes) -> None:
         try:
-            stamp, rel = conv.measurements_from_msg(msg, self.agent_id)
+            stamp, rel = conv.measurements_from_cdr(data, self.agent_id)
         except conv.MessageError as err:
             self._reject(err)
             return
@@ -133,9 +132,9 @@ class AgentNode(Node):
         self._pending = (stamp, rel)
         self._try_command()
 
-    def _on_z(self, msg: PointStamped) -> None:
+    def _on_z(self, data: bytes) -> None:
         try:
-            stamp, z = conv.virtual_z_from_msg(msg, self._virtual + 1)
+            stamp, z = conv.virtual_z_from_cdr(data, self._virtual + 1)
         except conv.MessageError as err:
             self._reject(err)
             return
@@ -194,13 +193,10 @@ class AgentNode(Node):
         self._publish_command(u, stamp)
 
     def _publish_command(self, u: np.ndarray, stamp: int) -> None:
-        self._cmd_msg = conv.command_to_msg(self.agent_id, self._k * u, stamp,
-                                            self._cmd_msg)
-        self._cmd_pub.publish(self._cmd_msg)
+        self._cmd_pub.publish(conv.command_to_cdr(self.agent_id, self._k * u, stamp))
 
     def _publish_z(self, z: float, stamp: int) -> None:
-        self._z_msg = conv.virtual_z_to_msg(self.agent_id, z, stamp, self._z_msg)
-        self._z_pub.publish(self._z_msg)
+        self._z_pub.publish(conv.virtual_z_to_cdr(self.agent_id, z, stamp))
 
 
 def main(args: list[str] | None = None) -> int:

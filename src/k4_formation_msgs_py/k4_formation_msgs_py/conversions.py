@@ -1,8 +1,7 @@
 """numpy <-> message conversions with validation.
 
-The ``*_to_msg`` functions accept ``out=``: a message previously returned by the same function,
-refilled in place.  Nodes reuse one message per topic, because constructing rosidl messages
-(nested headers, poses, quaternions) costs more than publishing them.
+The control loop itself uses the ``*_cdr`` functions at the end of this module (serialized
+messages, see there); :func:`state_to_msg` accepts ``out=`` to refill a message in place.
 
 Every ``*_from_msg`` function raises :class:`MessageError` (a ``ValueError`` with a one-line
 reason) on malformed input: wrong sizes, non-finite numbers, unexpected frame ids.  Nodes log
@@ -12,6 +11,7 @@ that line and ignore the message; they never crash on a bad message.
 from __future__ import annotations
 
 import math
+import struct
 from typing import NamedTuple, Sequence
 
 import numpy as np
@@ -22,7 +22,9 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
 from .topics import body_frame
 
 __all__ = [
-    'MessageError', 'STATE_FIELDS', 'State', 'command_from_msg', 'command_to_msg',
+    'MessageError', 'STATE_FIELDS', 'State', 'command_from_cdr', 'command_from_msg',
+    'command_to_cdr', 'command_to_msg', 'measurements_from_cdr', 'measurements_to_cdr',
+    'virtual_z_from_cdr', 'virtual_z_to_cdr',
     'dt_to_ns', 'measurements_from_msg', 'measurements_to_msg', 'ns_to_time',
     'state_from_msg', 'state_to_msg', 'summary_from_msg', 'summary_to_msg', 'time_to_ns',
     'virtual_z_from_msg', 'virtual_z_to_msg',
@@ -71,8 +73,7 @@ def _expect_frame(frame_id: str, expected: str, what: str) -> None:
 
 # --- measurements: the three neighbours relative to agent i, in agent i's body frame -------
 
-def measurements_to_msg(agent_id: int, relative: np.ndarray, stamp_ns: int,
-                        out: PoseArray | None = None) -> PoseArray:
+def measurements_to_msg(agent_id: int, relative: np.ndarray, stamp_ns: int) -> PoseArray:
     """Build agent ``agent_id``'s measurement message.
 
     Args:
@@ -80,13 +81,10 @@ def measurements_to_msg(agent_id: int, relative: np.ndarray, stamp_ns: int,
         relative: ``(3, 2)`` [m; agent's body frame]: p_j - p_i of its neighbours j in
             ascending id order.
         stamp_ns: simulated time of the step [ns].
-        out: a message from an earlier call to refill (see the module docstring).
     """
     rel = np.asarray(relative, dtype=float).reshape(3, 2).tolist()
-    msg = out
-    if msg is None or len(msg.poses) != 3:
-        msg = PoseArray()
-        msg.poses = [Pose() for _ in range(3)]
+    msg = PoseArray()
+    msg.poses = [Pose() for _ in range(3)]
     _set_stamp(msg.header, stamp_ns)
     msg.header.frame_id = body_frame(agent_id)
     for pose, (x, y) in zip(msg.poses, rel):
@@ -108,11 +106,10 @@ def measurements_from_msg(msg: PoseArray, agent_id: int) -> tuple[int, np.ndarra
 
 # --- velocity commands ---------------------------------------------------------------------
 
-def command_to_msg(agent_id: int, velocity: np.ndarray, stamp_ns: int,
-                   out: TwistStamped | None = None) -> TwistStamped:
+def command_to_msg(agent_id: int, velocity: np.ndarray, stamp_ns: int) -> TwistStamped:
     """Agent's velocity command ``(2,)`` [m/s; body frame] answering the step ``stamp_ns``."""
     v = np.asarray(velocity, dtype=float).reshape(2)
-    msg = out if out is not None else TwistStamped()
+    msg = TwistStamped()
     _set_stamp(msg.header, stamp_ns)
     msg.header.frame_id = body_frame(agent_id)
     msg.twist.linear.x = float(v[0])
@@ -137,10 +134,9 @@ def command_from_msg(msg: TwistStamped, agent_id: int) -> tuple[int, np.ndarray]
 
 # --- virtual coordinate --------------------------------------------------------------------
 
-def virtual_z_to_msg(virtual_agent_id: int, z: float, stamp_ns: int,
-                     out: PointStamped | None = None) -> PointStamped:
+def virtual_z_to_msg(virtual_agent_id: int, z: float, stamp_ns: int) -> PointStamped:
     """p_4z [m] valid at the step ``stamp_ns``, published by the virtual agent (1..4)."""
-    msg = out if out is not None else PointStamped()
+    msg = PointStamped()
     _set_stamp(msg.header, stamp_ns)
     msg.header.frame_id = body_frame(virtual_agent_id)
     msg.point.z = float(z)
@@ -209,3 +205,147 @@ def summary_to_msg(text: str) -> String:
 def summary_from_msg(msg: String) -> str:
     """JSON text of a summary message."""
     return msg.data
+
+
+# --- serialized (CDR) fast path ------------------------------------------------------------
+#
+# Building and taking rosidl Python messages costs 100-150 us per message here, against about
+# 30 us for publishing and taking the serialized bytes (measured in one process, bench
+# figures in the README), and a lockstep step moves 9 messages and takes 12.  The control
+# loop therefore publishes and subscribes ``raw``: these functions write and read the standard
+# CDR encoding of the same common_interfaces types, so every other ROS tool sees ordinary
+# PoseArray / TwistStamped / PointStamped messages.  Tests check them against
+# rclpy.serialization in both directions.
+
+_CDR_LE = b'\x00\x01\x00\x00'
+
+
+class _CdrWriter:
+    """Little-endian CDR (XCDR1) encoder with alignment relative to the payload."""
+
+    def __init__(self) -> None:
+        self.buf = bytearray(_CDR_LE)
+
+    def align(self, n: int) -> None:
+        self.buf += b'\x00' * ((-(len(self.buf) - 4)) % n)
+
+    def header(self, stamp_ns: int, frame_id: str) -> None:
+        frame = frame_id.encode()
+        self.buf += struct.pack('<iII', int(stamp_ns // _NS), int(stamp_ns % _NS),
+                                len(frame) + 1)
+        self.buf += frame + b'\x00'
+
+    def doubles(self, values: Sequence[float]) -> None:
+        self.align(8)
+        self.buf += struct.pack(f'<{len(values)}d', *values)
+
+    def uint32(self, value: int) -> None:
+        self.align(4)
+        self.buf += struct.pack('<I', value)
+
+
+class _CdrReader:
+    """CDR decoder of the few shapes used here; any inconsistency raises MessageError."""
+
+    def __init__(self, data: bytes, what: str) -> None:
+        self.what = what
+        if len(data) < 4 or data[0] != 0 or data[1] not in (0, 1):
+            raise MessageError(f'{what}: not a CDR-encoded message')
+        self.data = memoryview(data)[4:]
+        self.end = '<' if data[1] == 1 else '>'
+        self.pos = 0
+
+    def _take(self, fmt: str, align: int):
+        self.pos += (-self.pos) % align
+        size = struct.calcsize(fmt)
+        if self.pos + size > len(self.data):
+            raise MessageError(f'{self.what}: truncated message ({len(self.data) + 4} bytes)')
+        out = struct.unpack_from(self.end + fmt, self.data, self.pos)
+        self.pos += size
+        return out
+
+    def header(self) -> tuple[int, str]:
+        sec, nsec, n = self._take('iII', 4)
+        if n == 0 or self.pos + n > len(self.data):
+            raise MessageError(f'{self.what}: malformed frame_id')
+        raw = bytes(self.data[self.pos:self.pos + n - 1])
+        self.pos += n
+        try:
+            frame = raw.decode()
+        except UnicodeDecodeError:
+            raise MessageError(f'{self.what}: frame_id is not UTF-8') from None
+        return sec * _NS + nsec, frame
+
+    def doubles(self, n: int) -> tuple[float, ...]:
+        return self._take(f'{n}d', 8)
+
+    def uint32(self) -> int:
+        return self._take('I', 4)[0]
+
+
+def measurements_to_cdr(agent_id: int, relative: np.ndarray, stamp_ns: int) -> bytes:
+    """Serialized :func:`measurements_to_msg` (geometry_msgs/PoseArray, CDR)."""
+    rel = np.asarray(relative, dtype=float).reshape(3, 2).tolist()
+    w = _CdrWriter()
+    w.header(stamp_ns, body_frame(agent_id))
+    w.uint32(3)
+    for x, y in rel:
+        w.doubles((x, y, 0.0, 0.0, 0.0, 0.0, 1.0))
+    return bytes(w.buf)
+
+
+def measurements_from_cdr(data: bytes, agent_id: int) -> tuple[int, np.ndarray]:
+    """:func:`measurements_from_msg` for a serialized PoseArray; raises MessageError."""
+    what = f'measurements of agent {agent_id}'
+    r = _CdrReader(data, what)
+    stamp, frame = r.header()
+    _expect_frame(frame, body_frame(agent_id), what)
+    n = r.uint32()
+    if n != 3:
+        raise MessageError(f'{what}: {n} poses, expected 3 neighbours')
+    rel = np.array([r.doubles(7)[:2] for _ in range(3)])
+    _finite(rel.ravel(), what)
+    return stamp, rel
+
+
+def command_to_cdr(agent_id: int, velocity: np.ndarray, stamp_ns: int) -> bytes:
+    """Serialized :func:`command_to_msg` (geometry_msgs/TwistStamped, CDR)."""
+    v = np.asarray(velocity, dtype=float).reshape(2)
+    w = _CdrWriter()
+    w.header(stamp_ns, body_frame(agent_id))
+    w.doubles((float(v[0]), float(v[1]), 0.0, 0.0, 0.0, 0.0))
+    return bytes(w.buf)
+
+
+def command_from_cdr(data: bytes, agent_id: int) -> tuple[int, np.ndarray]:
+    """:func:`command_from_msg` for a serialized TwistStamped; raises MessageError."""
+    what = f'command of agent {agent_id}'
+    r = _CdrReader(data, what)
+    stamp, frame = r.header()
+    _expect_frame(frame, body_frame(agent_id), what)
+    vals = r.doubles(6)
+    _finite(vals, what)
+    if any(vals[2:]):
+        raise MessageError(f'{what}: only linear.x and linear.y may be nonzero, got {vals!r}')
+    return stamp, np.array(vals[:2])
+
+
+def virtual_z_to_cdr(virtual_agent_id: int, z: float, stamp_ns: int) -> bytes:
+    """Serialized :func:`virtual_z_to_msg` (geometry_msgs/PointStamped, CDR)."""
+    w = _CdrWriter()
+    w.header(stamp_ns, body_frame(virtual_agent_id))
+    w.doubles((0.0, 0.0, float(z)))
+    return bytes(w.buf)
+
+
+def virtual_z_from_cdr(data: bytes, virtual_agent_id: int) -> tuple[int, float]:
+    """:func:`virtual_z_from_msg` for a serialized PointStamped; raises MessageError."""
+    what = 'virtual z'
+    r = _CdrReader(data, what)
+    stamp, frame = r.header()
+    _expect_frame(frame, body_frame(virtual_agent_id), what)
+    x, y, z = r.doubles(3)
+    _finite((x, y, z), what)
+    if z == 0.0:
+        raise MessageError(f'{what}: z must be nonzero, got 0.0')
+    return stamp, float(z)

@@ -96,19 +96,19 @@ class SimulatorNode(Node):
                            for i in range(1, 5)]
         self._cmd_subs = [
             self.create_subscription(TwistStamped, topics.cmd_vel_topic(i),
-                                     lambda m, i=i: self._on_command(i, m), cq)
+                                     lambda m, i=i: self._on_command(i, m), cq, raw=True)
             for i in range(1, 5)]
         self._z_sub = None
         if self._virtual is not None:
             self._z_sub = self.create_subscription(PointStamped, topics.VIRTUAL_Z, self._on_z,
-                                                   qos.virtual_z_qos())
+                                                   qos.virtual_z_qos(), raw=True)
         self._state_pub = self.create_publisher(Float64MultiArray, topics.STATE,
                                                 qos.monitoring_qos())
-        self._meas_msgs = [None] * 4      # reused messages (see conversions' docstring)
+        # The control loop publishes and takes serialized messages (see conversions).
         # simulated faults on the measurement links (seeded: runs are repeatable)
         self._rng = np.random.default_rng(cfg.sim.seed)
         self._noise = cfg.sim.measurement_noise * cfg.spec.scale      # sigma [m]
-        self._delayed: list[tuple[float, int, PoseArray]] = []        # (release, agent, msg)
+        self._delayed: list[tuple[float, int, bytes]] = []            # (release, agent, msg)
         self.dropped = 0
         if cfg.sim.measurement_delay > 0:
             self.create_timer(0.001, self._release_delayed)
@@ -193,9 +193,9 @@ class SimulatorNode(Node):
         self.rejected += 1
         self.get_logger().warning(f'ignored message: {err}', throttle_duration_sec=1.0)
 
-    def _on_command(self, agent_id: int, msg: TwistStamped) -> None:
+    def _on_command(self, agent_id: int, data: bytes) -> None:
         try:
-            stamp, v = conv.command_from_msg(msg, agent_id)
+            stamp, v = conv.command_from_cdr(data, agent_id)
         except conv.MessageError as err:
             self._reject(err)
             return
@@ -208,9 +208,9 @@ class SimulatorNode(Node):
         else:
             self._held[agent_id] = (stamp, v, time.monotonic())
 
-    def _on_z(self, msg: PointStamped) -> None:
+    def _on_z(self, data: bytes) -> None:
         try:
-            stamp, z = conv.virtual_z_from_msg(msg, self._virtual + 1)
+            stamp, z = conv.virtual_z_from_cdr(data, self._virtual + 1)
         except conv.MessageError as err:
             self._reject(err)
             return
@@ -311,11 +311,9 @@ class SimulatorNode(Node):
                 lag = sim.measurement_delay + self._rng.uniform(-sim.measurement_jitter,
                                                                 sim.measurement_jitter)
                 self._delayed.append((time.monotonic() + lag, i,
-                                      conv.measurements_to_msg(i + 1, rel[i], stamp)))
+                                      conv.measurements_to_cdr(i + 1, rel[i], stamp)))
                 continue
-            msg = self._meas_msgs[i] = conv.measurements_to_msg(i + 1, rel[i], stamp,
-                                                                self._meas_msgs[i])
-            self._meas_pubs[i].publish(msg)
+            self._meas_pubs[i].publish(conv.measurements_to_cdr(i + 1, rel[i], stamp))
         if self._state_pub.get_subscription_count() > 0:     # monitoring only: skip if unheard
             self._state_msg = conv.state_to_msg(conv.State(
                 self.step, self.step * self.sim.dt, self.world.p, self.z, self._err),
