@@ -83,9 +83,10 @@ def main() -> int:
     os.environ['ROS_DOMAIN_ID'] = str(lease.domain_id)
     os.environ.update(LOCALHOST_ENV)
     print(f'# k4_formation benchmark ({os.cpu_count()} cores, domain {lease.domain_id})')
-    rtts = pingpong.measure(2000)
-    rtt = statistics.median(rtts)
-    print(f'ping-pong round trip (2 processes): median {rtt * 1e3:.3f} ms')
+    rtt = statistics.median(pingpong.measure(2000))
+    rtt_raw = statistics.median(pingpong.measure(2000, raw=True))
+    print(f'ping-pong round trip (2 processes): median {rtt * 1e3:.3f} ms with rosidl '
+          f'messages, {rtt_raw * 1e3:.3f} ms with serialized ones (as the control loop)')
 
     short_steps, long_steps = 1000, 4000
     runs = {}
@@ -95,7 +96,8 @@ def main() -> int:
     period = (s2['wall_time'] - s1['wall_time']) / (long_steps - short_steps)
     print(f'lockstep step period (5 processes): {period * 1e3:.3f} ms '
           f'({1 / period:.0f} steps/s)')
-    print(f'ratio step period / round trip: {period / rtt:.2f}  (target <= 1.5)')
+    print(f'ratio step period / round trip: {period / rtt:.2f} (rosidl), '
+          f'{period / rtt_raw:.2f} (serialized)  (target <= 1.5)')
     per_step = {k: (c2[k] - c1[k]) / (long_steps - short_steps) for k in c1}
     total = sum(per_step.values())
     print('CPU per lockstep step [ms]: ' + ', '.join(f'{k} {v * 1e3:.3f}'

@@ -15,6 +15,7 @@ import time
 
 import rclpy
 from rclpy.executors import ExternalShutdownException
+from rclpy.serialization import serialize_message
 from geometry_msgs.msg import TwistStamped
 from k4_formation_agent.runtime import make_executor
 from k4_formation_msgs_py.qos import control_qos
@@ -22,12 +23,12 @@ from k4_formation_msgs_py.qos import control_qos
 PING, PONG = '/k4_bench/ping', '/k4_bench/pong'
 
 
-def echo() -> None:
-    """Echo every ping back as a pong until stdin closes."""
+def echo(raw: bool = False) -> None:
+    """Echo every ping back as a pong (``raw``: as serialized bytes) until terminated."""
     rclpy.init()
     node = rclpy.create_node('k4_bench_echo')
     pub = node.create_publisher(TwistStamped, PONG, control_qos())
-    node.create_subscription(TwistStamped, PING, pub.publish, control_qos())
+    node.create_subscription(TwistStamped, PING, pub.publish, control_qos(), raw=raw)
     ex = make_executor()
     ex.add_node(node)
     deadline = time.monotonic() + 120
@@ -40,15 +41,19 @@ def echo() -> None:
         rclpy.try_shutdown()
 
 
-def measure(count: int = 2000, warmup: int = 200) -> list[float]:
-    """Round-trip times [s] of ``count`` pings to a freshly started echo process."""
-    proc = subprocess.Popen([sys.executable, __file__, '--echo'])
+def measure(count: int = 2000, warmup: int = 200, raw: bool = False) -> list[float]:
+    """Round-trip times [s] of ``count`` pings to a freshly started echo process.
+
+    ``raw``: both sides publish and take serialized bytes, as the formation's control loop
+    does; otherwise rosidl Python messages (plain rclpy usage).
+    """
+    proc = subprocess.Popen([sys.executable, __file__, '--echo'] + (['--raw'] if raw else []))
     rclpy.init()
     node = rclpy.create_node('k4_bench_ping')
     pub = node.create_publisher(TwistStamped, PING, control_qos())
     got = []
     sub = node.create_subscription(TwistStamped, PONG, lambda m: got.append(time.perf_counter()),
-                                   control_qos())
+                                   control_qos(), raw=raw)
     ex = make_executor()
     ex.add_node(node)
     try:
@@ -58,7 +63,7 @@ def measure(count: int = 2000, warmup: int = 200) -> list[float]:
                 raise RuntimeError('echo process not discovered in 30 s')
             ex.spin_once(timeout_sec=0.05)
         rtts = []
-        msg = TwistStamped()
+        msg = serialize_message(TwistStamped()) if raw else TwistStamped()
         for i in range(count + warmup):
             n = len(got)
             t0 = time.perf_counter()
@@ -82,12 +87,13 @@ def measure(count: int = 2000, warmup: int = 200) -> list[float]:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--count', type=int, default=2000)
+    parser.add_argument('--raw', action='store_true', help='serialized messages on both sides')
     parser.add_argument('--echo', action='store_true', help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.echo:
-        echo()
+        echo(args.raw)
         return 0
-    rtts = measure(args.count)
+    rtts = measure(args.count, raw=args.raw)
     print(f'ping-pong round trip: median {statistics.median(rtts) * 1e3:.3f} ms, '
           f'p90 {sorted(rtts)[int(0.9 * len(rtts))] * 1e3:.3f} ms over {len(rtts)}')
     return 0
