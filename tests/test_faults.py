@@ -181,7 +181,8 @@ def test_simulator_restart_agents_idle_then_resume(ros_context, tmp_path):
         assert s['converged']
         assert shape_error(np.reshape(s['positions'], (4, 2)), PAPER_REALIZATION) < 1e-2
         _wait_log(procs, 'agent_4', 'simulator restarted')
-        assert procs.log('agent_4').count('virtual z initialised to 1 at t = 0.000') == 2
+        # once per run (real time has no resend: the first sample seen may be step 0 or 1)
+        assert procs.log('agent_4').count('virtual z initialised to 1 at t = ') == 2
     finally:
         mon.close()
         procs.stop_all()
