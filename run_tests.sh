@@ -6,6 +6,8 @@ cd "$(dirname "$0")"
 # shellcheck source=scripts/k4env.sh
 . scripts/k4env.sh
 k4_setup
+# Shared-memory files of processes killed earlier can disturb new participants: clean first.
+fastdds shm clean >/dev/null 2>&1 || true
 k4_log "running the tests: python3 -m pytest $*"
 rc=0
 python3 -m pytest "$@" || rc=$?

@@ -149,6 +149,11 @@ class Processes:
         with open(os.path.join(self.folder, f'{name}.log')) as fh:
             return fh.read()
 
+    @staticmethod
+    def shm_clean() -> None:
+        """Remove Fast DDS shared-memory files left by SIGKILLed processes (live ones stay)."""
+        subprocess.run(['fastdds', 'shm', 'clean'], capture_output=True, timeout=30)
+
     def stop_all(self) -> None:
         import signal
         live = [p for p in self.procs.values() if p.poll() is None]
@@ -167,6 +172,7 @@ class Processes:
                 p.wait(timeout=5)
             except subprocess.TimeoutExpired:
                 pass
+        self.shm_clean()
 
 
 class Monitor:

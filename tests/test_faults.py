@@ -95,6 +95,7 @@ def _wait_log(procs, name, text, timeout=30.0):
 
 
 def _start_all(procs, cfg, summary, sim_cfg=None):
+    procs.shm_clean()
     for i in range(1, 5):
         procs.agent(i, cfg)
     procs.simulator(sim_cfg or cfg, summary)
@@ -119,6 +120,7 @@ def test_agent_killed_and_restarted_rejoins(tmp_path):
         _start_all(procs, cfg, summary)
         procs.procs['agent_2'].send_signal(signal.SIGKILL)
         time.sleep(1.0)
+        procs.shm_clean()          # what a supervisor does after a SIGKILL
         # the others keep running; the simulator's watchdog holds agent 2 still
         assert all(procs.procs[n].poll() is None for n in ('agent_1', 'agent_3', 'agent_4',
                                                            'simulator'))
@@ -143,6 +145,7 @@ def test_virtual_agent_restart_reinitialises_z_and_others_hold_still(tmp_path):
     try:
         _start_all(procs, cfg, summary)
         procs.procs['agent_4'].send_signal(signal.SIGKILL)
+        procs.shm_clean()
         for i in (1, 2, 3):       # watchdog: no fresh z, so hold still
             _wait_log(procs, f'agent_{i}', 'commanding zero velocity', timeout=10)
         assert procs.procs['simulator'].poll() is None
@@ -169,6 +172,7 @@ def test_simulator_restart_agents_idle_then_resume(ros_context, tmp_path):
         _start_all(procs, cfg, str(tmp_path / 'first.json'), sim_cfg=endless)
         procs.procs['simulator'].send_signal(signal.SIGKILL)
         mon.spin_until(lambda: False, 2.0)           # drain what was in flight
+        procs.shm_clean()
         heard = sum(len(c) for c in mon.commands.values())
         mon.spin_until(lambda: False, 1.0)
         # agents idle safely: alive, and silent once measurements stop

@@ -88,6 +88,8 @@ class SimulatorNode(Node):
         self._cmds: dict[int, np.ndarray] = {}
         self._held: dict[int, tuple[int, np.ndarray, float]] = {}
         self._fresh = [False] * 4         # real time: whose command is currently fresh
+        self._went_silent = [False] * 4
+        self._never_warned = [False] * 4
         self._z_by_stamp: dict[int, float] = {}
         self._z_latest: float | None = None
 
@@ -250,14 +252,19 @@ class SimulatorNode(Node):
             fresh = held is not None and now - held[2] <= self.sim.command_timeout
             if fresh:
                 v[i - 1] = held[1]
-            if fresh != self._fresh[i - 1] and (held is not None):
+            if fresh != self._fresh[i - 1] and held is not None:
                 self._fresh[i - 1] = fresh
-                if fresh:
-                    self.get_logger().info(f'agent {i} is commanding again')
-                else:
+                if not fresh:
+                    self._went_silent[i - 1] = True
                     self.get_logger().warning(
                         f'agent {i} silent for {self.sim.command_timeout:g} s: '
                         'holding it still until it returns')
+                elif self._went_silent[i - 1]:
+                    self.get_logger().info(f'agent {i} is commanding again')
+            if held is None and not self._never_warned[i - 1] and now - self._t_start > 1.0:
+                self._never_warned[i - 1] = True
+                self.get_logger().warning(f'agent {i} has not sent a command 1 s into the run '
+                                          '(it is held still)')
         if self._virtual is not None and self._z_latest is not None:
             self.z = self._z_latest
         self._advance(v)
