@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import subprocess
 import sys
@@ -54,26 +55,36 @@ def make_system(context, params: dict[str, Any], sim_extra: dict[str, Any] | Non
     return sim, agents
 
 
+@contextlib.contextmanager
+def spinning(context, nodes: list):
+    """One EventsExecutor in ``context`` over ``nodes``; afterwards it is shut down and every
+    node destroyed, whatever happened."""
+    from k4_formation_agent.runtime import make_executor
+
+    executor = make_executor(context)
+    try:
+        for n in nodes:
+            executor.add_node(n)
+        yield executor
+    finally:
+        executor.shutdown()
+        for n in nodes:
+            n.destroy_node()
+
+
 def run_system(context, params: dict[str, Any], timeout: float = 60.0,
                sim_extra: dict[str, Any] | None = None) -> SystemRun:
     """Run simulator + four agents on one EventsExecutor until the simulator finishes.
 
     Fails (AssertionError) if the simulator has not finished within ``timeout`` seconds.
     """
-    from k4_formation_agent.runtime import make_executor, spin_until
+    from k4_formation_agent.runtime import spin_until
 
     sim, agents = make_system(context, params, sim_extra)
-    executor = make_executor(context)
-    try:
-        for n in [sim, *agents]:
-            executor.add_node(n)
+    with spinning(context, [sim, *agents]) as executor:
         done = spin_until(executor, sim.finished, timeout)
         assert done, f'simulator not finished after {timeout} s (step {sim.step})'
         return SystemRun(sim.summary, sim.trajectory.array(), sim, agents)
-    finally:
-        executor.shutdown()
-        for n in [sim, *agents]:
-            n.destroy_node()
 
 
 def run_script(args: list[str], timeout: float = 120.0, env: dict | None = None,

@@ -15,7 +15,7 @@ from k4_formation_agent.core.config import parse
 from k4_formation_agent.core.geometry import shape_error
 from k4_formation_agent.core.model import linearize, simulate
 from k4_testing import (PAPER_REALIZATION, Monitor, Processes, make_system, paper_params,
-                        run_script, write_config)
+                        run_script, spinning, write_config)
 
 
 def run(cfg, tmp_path, timeout=90):
@@ -194,7 +194,7 @@ def test_simulator_restart_agents_idle_then_resume(ros_context, tmp_path):
 
 def test_hostile_measurements_never_reach_a_command(ros_context):
     from geometry_msgs.msg import PoseArray
-    from k4_formation_agent.runtime import make_executor, spin_until
+    from k4_formation_agent.runtime import spin_until
     from k4_formation_msgs_py import conversions as conv
     from k4_formation_msgs_py import qos, topics
     from rclpy.node import Node
@@ -203,10 +203,7 @@ def test_hostile_measurements_never_reach_a_command(ros_context):
     sim, agents = make_system(ros_context, params)
     intruder = Node('intruder', context=ros_context)
     pub = intruder.create_publisher(PoseArray, topics.measurements_topic(1), qos.control_qos())
-    executor = make_executor(ros_context)
-    try:
-        for n in [sim, *agents, intruder]:
-            executor.add_node(n)
+    with spinning(ros_context, [sim, *agents, intruder]) as executor:
         assert spin_until(executor, lambda: sim.step > 0, 10.0)
         for bad in ('nan', 'size', 'frame'):
             msg = conv.measurements_to_msg(1, np.ones((3, 2)), sim.step * 10_000_000)
@@ -225,10 +222,6 @@ def test_hostile_measurements_never_reach_a_command(ros_context):
         ref = simulate(cfg.spec, cfg.sim.initial_positions, cfg.sim.initial_virtual_z,
                        cfg.sim.dt, cfg.sim.max_steps, 0.0, record=True)
         np.testing.assert_allclose(sim.trajectory.array()[:, 2:11], ref.trajectory, atol=1e-6)
-    finally:
-        executor.shutdown()
-        for n in [sim, *agents, intruder]:
-            n.destroy_node()
 
 
 def test_delay_bound_formula_matches_the_linearisation():

@@ -5,7 +5,7 @@ import pytest
 from k4_formation_agent.core.config import parse
 from k4_formation_agent.core.geometry import shape_error
 from k4_formation_agent.core.model import simulate
-from k4_testing import PAPER_REALIZATION, make_system, paper_params, run_system
+from k4_testing import PAPER_REALIZATION, make_system, paper_params, run_system, spinning
 
 LONG = dict(convergence_tolerance=0.0, max_steps=1200)
 
@@ -76,14 +76,11 @@ def test_per_agent_gains_run_distributed_equal_centralised(ros_context):
 
 
 def test_agents_subscribe_only_to_their_own_measurements(ros_context):
-    from k4_formation_agent.runtime import make_executor, spin_until
+    from k4_formation_agent.runtime import spin_until
     from k4_formation_msgs_py import topics
 
     sim, agents = make_system(ros_context, paper_params())
-    executor = make_executor(ros_context)
-    try:
-        for n in [sim, *agents]:
-            executor.add_node(n)
+    with spinning(ros_context, [sim, *agents]) as executor:
         assert spin_until(executor, lambda: not sim.missing_agents(), 10.0)
         for i, agent in enumerate(agents, start=1):
             subs = {name for name, _ in sim.get_subscriber_names_and_types_by_node(
@@ -97,10 +94,6 @@ def test_agents_subscribe_only_to_their_own_measurements(ros_context):
             assert (topics.VIRTUAL_Z in pubs) == (i == 4)
             assert (topics.VIRTUAL_Z in subs) == (i != 4)
             assert topics.STATE not in subs         # ground truth is for monitoring only
-    finally:
-        executor.shutdown()
-        for n in [sim, *agents]:
-            n.destroy_node()
 
 
 def test_malformed_and_foreign_commands_are_ignored(ros_context):
@@ -108,7 +101,7 @@ def test_malformed_and_foreign_commands_are_ignored(ros_context):
     import math
 
     from geometry_msgs.msg import TwistStamped
-    from k4_formation_agent.runtime import make_executor, spin_until
+    from k4_formation_agent.runtime import spin_until
     from k4_formation_msgs_py import conversions as conv
     from k4_formation_msgs_py import qos, topics
     from rclpy.node import Node
@@ -117,10 +110,7 @@ def test_malformed_and_foreign_commands_are_ignored(ros_context):
     sim, agents = make_system(ros_context, params)
     intruder = Node('intruder', context=ros_context)
     pub = intruder.create_publisher(TwistStamped, topics.cmd_vel_topic(1), qos.control_qos())
-    executor = make_executor(ros_context)
-    try:
-        for n in [sim, *agents, intruder]:
-            executor.add_node(n)
+    with spinning(ros_context, [sim, *agents, intruder]) as executor:
         assert spin_until(executor, lambda: sim.step > 0, 10.0)
         bad = []
         for kind in ('nan', 'frame', 'spin'):
@@ -140,14 +130,10 @@ def test_malformed_and_foreign_commands_are_ignored(ros_context):
         assert sim.rejected >= 3
         ref = centralised(params)
         np.testing.assert_allclose(sim.trajectory.array()[:, 2:11], ref.trajectory, atol=1e-6)
-    finally:
-        executor.shutdown()
-        for n in [sim, *agents, intruder]:
-            n.destroy_node()
 
 
 def test_rviz_markers_show_agents_edges_and_the_virtual_apex(ros_context):
-    from k4_formation_agent.runtime import make_executor, spin_until
+    from k4_formation_agent.runtime import spin_until
     from k4_formation_msgs_py import qos, topics
     from rclpy.node import Node
     from visualization_msgs.msg import Marker, MarkerArray
@@ -156,10 +142,7 @@ def test_rviz_markers_show_agents_edges_and_the_virtual_apex(ros_context):
     viewer = Node('viewer', context=ros_context)
     got = []
     viewer.create_subscription(MarkerArray, topics.MARKERS, got.append, qos.monitoring_qos())
-    executor = make_executor(ros_context)
-    try:
-        for n in [sim, *agents, viewer]:
-            executor.add_node(n)
+    with spinning(ros_context, [sim, *agents, viewer]) as executor:
         assert spin_until(executor, lambda: sim._marker_pub.get_subscription_count() > 0, 10)
         assert spin_until(executor, sim.finished, 60.0)
         spin_until(executor, lambda: False, 0.3)      # let the final markers arrive
@@ -174,23 +157,16 @@ def test_rviz_markers_show_agents_edges_and_the_virtual_apex(ros_context):
         assert edges.type == Marker.LINE_LIST and len(edges.points) == 12
         assert all(c.g > 0.9 for c in edges.colors)      # converged: every edge green
         assert markers[5].pose.position.z == pytest.approx(sim.summary['virtual_z'])
-    finally:
-        executor.shutdown()
-        for n in [sim, *agents, viewer]:
-            n.destroy_node()
 
 
 def test_lockstep_run_that_loses_an_agent_stalls_then_times_out(ros_context):
     """Agent 3 falls silent mid-run: lockstep cannot advance; wall_timeout ends it."""
-    from k4_formation_agent.runtime import make_executor, spin_until
+    from k4_formation_agent.runtime import spin_until
 
     sim, agents = make_system(ros_context, paper_params(max_steps=100000,
                                                         convergence_tolerance=0.0),
                               sim_extra={'wall_timeout': 3.0, 'resend_period': 0.2})
-    executor = make_executor(ros_context)
-    try:
-        for n in [sim, *agents]:
-            executor.add_node(n)
+    with spinning(ros_context, [sim, *agents]) as executor:
         assert spin_until(executor, lambda: sim.step > 5, 10.0)
         agents[2]._publish_command = lambda u, stamp: None      # agent 3 stops answering
         stalled_at = sim.step
@@ -198,7 +174,3 @@ def test_lockstep_run_that_loses_an_agent_stalls_then_times_out(ros_context):
         assert sim.step <= stalled_at + 1
         assert sim.summary['converged'] is False and sim.summary['steps'] > 5
         assert 'stalled at step' in sim.summary['note']
-    finally:
-        executor.shutdown()
-        for n in [sim, *agents]:
-            n.destroy_node()

@@ -9,9 +9,10 @@ the virtual agent, to ``/formation/virtual_z``; it publishes ``cmd_vel`` (body f
 with the step it answers.
 
 The virtual agent integrates z with the simulator's zero-order hold,
-z(t') = z(t) + (t' - t) * gain * virtual_gain * u_z(t), and publishes z for the *next* step as soon as it has
-answered the current one, so the other agents already hold z(k+1) when the measurements of
-step k+1 arrive (one network round trip per lockstep step instead of one and a half).
+z(t') = z(t) + (t' - t) * gain * virtual_gain * u_z(t), and publishes z for the *next* step
+as soon as it has answered the current one, so the other agents already hold z(k+1) when the
+measurements of step k+1 arrive (one network round trip per lockstep step, not one and a
+half).
 """
 
 from __future__ import annotations

@@ -65,7 +65,6 @@ class SimulatorNode(Node):
                                         'RViz markers per wall second (when subscribed); 0 = off')
         for warning in config_warnings(cfg.spec, cfg.sim.dt):  # raises StabilityError past 2
             self.get_logger().warning(warning)
-        self.cfg = cfg
         self.spec = cfg.spec
         self.sim = cfg.sim
         self.world = World(cfg.sim.initial_positions, cfg.sim.headings, cfg.spec.d2)

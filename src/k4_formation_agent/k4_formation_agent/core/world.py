@@ -35,16 +35,11 @@ class World:
         self.headings = np.array(headings, dtype=float).reshape(4)
         self._rot = rotation(self.headings)               # (4, 2, 2) body -> world
         self.d2 = np.asarray(d2, dtype=float)
-        self._neighbours = [list(neighbours(i)) for i in range(4)]
-        self._nbr = np.array(self._neighbours)             # (4, 3)
-
-    def measurements(self, i: int) -> np.ndarray:
-        """``(3, 2)`` [m; agent i's body frame]: p_j - p_i for neighbours j ascending."""
-        rel = self.p[self._neighbours[i]] - self.p[i]
-        return rel @ self._rot[i]                          # row-vector form of R^T w
+        self._nbr = np.array([neighbours(i) for i in range(4)])  # (4, 3)
 
     def all_measurements(self) -> np.ndarray:
-        """``(4, 3, 2)``: :meth:`measurements` of every agent at once."""
+        """``(4, 3, 2)`` [m; each agent's body frame]: row i holds p_j - p_i for agent i's
+        neighbours j in ascending order, rotated into agent i's frame."""
         rel = self.p[self._nbr] - self.p[:, None, :]       # (4, 3, 2) world frame
         return np.einsum('ikb,iba->ika', rel, self._rot)   # R_i^T applied to each row
 
