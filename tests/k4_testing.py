@@ -36,8 +36,12 @@ class SystemRun:
     agents: list
 
 
-def make_system(context, params: dict[str, Any], sim_extra: dict[str, Any] | None = None):
-    """Create the simulator and the four agents in ``context`` with ``params`` overrides."""
+def make_system(context, params: dict[str, Any], sim_extra: dict[str, Any] | None = None,
+                namespace: str = '/', agent_extra: dict[str, Any] | None = None):
+    """Create the simulator and the four agents in ``context`` with ``params`` overrides.
+
+    The formation lives in ``namespace``; ``agent_extra`` overrides go to every agent.
+    """
     from k4_formation_agent.agent_node import AGENT_KEYS, AgentNode
     from k4_formation_msgs_py import topics
     from k4_formation_sim.sim_node import SimulatorNode
@@ -46,11 +50,12 @@ def make_system(context, params: dict[str, Any], sim_extra: dict[str, Any] | Non
     def overrides(d):
         return [Parameter(k, value=v) for k, v in d.items()]
 
-    sim = SimulatorNode(context=context, parameter_overrides=overrides({**params,
-                                                                        **(sim_extra or {})}))
-    agent_keys = {k: v for k, v in params.items() if k in AGENT_KEYS}
-    agents = [AgentNode(context=context, namespace=topics.agent_namespace(i),
-                        parameter_overrides=overrides({**agent_keys, 'agent_id': i}))
+    sim = SimulatorNode(context=context, namespace=namespace,
+                        parameter_overrides=overrides({**params, **(sim_extra or {})}))
+    agent_keys = {k: v for k, v in params.items() if k in AGENT_KEYS or k == 'use_sim_time'}
+    agents = [AgentNode(context=context, namespace=topics.agent_namespace(i, namespace),
+                        parameter_overrides=overrides({**agent_keys, **(agent_extra or {}),
+                                                       'agent_id': i}))
               for i in range(1, 5)]
     return sim, agents
 
@@ -73,14 +78,15 @@ def spinning(context, nodes: list):
 
 
 def run_system(context, params: dict[str, Any], timeout: float = 60.0,
-               sim_extra: dict[str, Any] | None = None) -> SystemRun:
+               sim_extra: dict[str, Any] | None = None, namespace: str = '/',
+               agent_extra: dict[str, Any] | None = None) -> SystemRun:
     """Run simulator + four agents on one EventsExecutor until the simulator finishes.
 
     Fails (AssertionError) if the simulator has not finished within ``timeout`` seconds.
     """
     from k4_formation_agent.runtime import spin_until
 
-    sim, agents = make_system(context, params, sim_extra)
+    sim, agents = make_system(context, params, sim_extra, namespace, agent_extra)
     with spinning(context, [sim, *agents]) as executor:
         done = spin_until(executor, sim.finished, timeout)
         assert done, f'simulator not finished after {timeout} s (step {sim.step})'

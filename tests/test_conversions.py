@@ -12,6 +12,14 @@ from k4_formation_msgs_py import topics
 def test_topic_names_follow_the_namespaces():
     assert topics.measurements_topic(2) == '/agent_2/measurements'
     assert topics.cmd_vel_topic(4) == '/agent_4/cmd_vel'
+    assert topics.measurements_topic(2, 'lab/f1/') == '/lab/f1/agent_2/measurements'
+    assert topics.resolve('/', topics.VIRTUAL_Z) == '/formation/virtual_z'
+    assert topics.resolve('/f2', topics.VIRTUAL_Z) == '/f2/formation/virtual_z'
+    assert topics.agent_namespace(3, '/f2') == '/f2/agent_3'
+    assert topics.formation_of_agent('/agent_3', 3) == '/'
+    assert topics.formation_of_agent('/lab/f1/agent_3', 3) == '/lab/f1'
+    assert topics.formation_of_agent('/lab/agent_1', 3) is None
+    assert topics.formation_of_agent('/xagent_3', 3) is None
     assert topics.parse_body_frame(topics.body_frame(3)) == 3
     assert topics.parse_body_frame('world') is None
     with pytest.raises(ValueError, match='agent_id'):
@@ -132,8 +140,8 @@ def test_cdr_encoding_equals_rclpy_serialization_both_ways(case, agent, stamp):
 def test_malformed_serialized_messages_are_rejected_with_a_reason():
     from rclpy.serialization import serialize_message
     good = conv.measurements_to_cdr(1, np.ones((3, 2)), 5)
-    for data, agent, reason in ((good[:-9], 1, 'truncated'), (b'', 1, 'not a CDR'),
-                                (b'\x07' * 40, 1, 'CDR'),
+    for data, agent, reason in ((good[:-9], 1, 'truncated'), (b'', 1, 'truncated'),
+                                (b'\x07' * 40, 1, 'undecodable'),
                                 (good, 2, "frame_id 'agent_1', expected 'agent_2'")):
         with pytest.raises(conv.MessageError, match=reason):
             conv.measurements_from_cdr(data, agent)
@@ -151,3 +159,30 @@ def test_malformed_serialized_messages_are_rejected_with_a_reason():
         conv.command_from_cdr(serialize_message(spin), 2)
     with pytest.raises(conv.MessageError, match='nonzero'):
         conv.virtual_z_from_cdr(conv.virtual_z_to_cdr(4, 0.0, 0), 4)
+
+
+def _xcdr2_le(header_stamp_ns: int, frame: str, doubles) -> bytes:
+    """A final struct {Header; doubles...} in plain XCDR2 (8-byte values aligned to 4)."""
+    import struct
+    f = frame.encode() + b'\x00'
+    body = struct.pack('<iII', header_stamp_ns // 10**9, header_stamp_ns % 10**9, len(f)) + f
+    body += b'\x00' * ((-len(body)) % 4)
+    body += struct.pack(f'<{len(doubles)}d', *doubles)
+    return b'\x00\x07\x00\x00' + body
+
+
+def test_other_encodings_fall_back_to_rclpy_serialization():
+    # XCDR2 (another RMW's choice) is not the fast path's format: decoded by rclpy instead
+    stamp = 3 * 10**9 + 5
+    data = _xcdr2_le(stamp, 'agent_4', (0.0, 0.0, 1.25))
+    assert data[4:8] != conv.virtual_z_to_cdr(4, 1.25, stamp)[4:8] or len(data) != len(
+        conv.virtual_z_to_cdr(4, 1.25, stamp))
+    assert conv.virtual_z_from_cdr(data, 4) == (stamp, 1.25)
+    cmd = _xcdr2_le(stamp, 'agent_2', (0.5, -0.25, 0.0, 0.0, 0.0, 0.0))
+    got_stamp, v = conv.command_from_cdr(cmd, 2)
+    assert got_stamp == stamp and v.tolist() == [0.5, -0.25]
+    # the fallback still validates: wrong frame, bad value
+    with pytest.raises(conv.MessageError, match='expected .agent_3.'):
+        conv.command_from_cdr(cmd, 3)
+    with pytest.raises(conv.MessageError, match='nonzero'):
+        conv.virtual_z_from_cdr(_xcdr2_le(stamp, 'agent_4', (0.0, 0.0, 0.0)), 4)

@@ -75,25 +75,36 @@ def test_per_agent_gains_run_distributed_equal_centralised(ros_context):
     np.testing.assert_allclose(run.trajectory[:, 2:11], ref.trajectory, atol=1e-6)
 
 
-def test_agents_subscribe_only_to_their_own_measurements(ros_context):
+@pytest.mark.parametrize('ns', ['/', '/lab/f1'])
+def test_agents_subscribe_only_to_their_own_measurements(ros_context, ns):
+    """Names resolve in the formation namespace; with none they are exactly the old ones."""
     from k4_formation_agent.runtime import spin_until
     from k4_formation_msgs_py import topics
 
-    sim, agents = make_system(ros_context, paper_params())
+    sim, agents = make_system(ros_context, paper_params(), namespace=ns)
     with spinning(ros_context, [sim, *agents]) as executor:
         assert spin_until(executor, lambda: not sim.missing_agents(), 10.0)
+        assert sim.get_fully_qualified_name() == topics.node_name(ns, 'simulator')
+        z_topic = topics.resolve(ns, topics.VIRTUAL_Z)
+        assert z_topic == ('/formation/virtual_z' if ns == '/' else
+                           '/lab/f1/formation/virtual_z')
+        sim_pubs = {name for name, _ in sim.get_publisher_names_and_types_by_node(
+            'simulator', ns)}
+        assert {topics.measurements_topic(i, ns) for i in range(1, 5)} <= sim_pubs
+        assert topics.resolve(ns, topics.STATE) in sim_pubs and '/clock' in sim_pubs
         for i, agent in enumerate(agents, start=1):
+            assert agent.get_fully_qualified_name() == f'{topics.agent_namespace(i, ns)}/agent'
             subs = {name for name, _ in sim.get_subscriber_names_and_types_by_node(
-                topics.AGENT_NODE_NAME, topics.agent_namespace(i))}
+                topics.AGENT_NODE_NAME, topics.agent_namespace(i, ns))}
             pubs = {name for name, _ in sim.get_publisher_names_and_types_by_node(
-                topics.AGENT_NODE_NAME, topics.agent_namespace(i))}
+                topics.AGENT_NODE_NAME, topics.agent_namespace(i, ns))}
             measurement_subs = {s for s in subs if s.endswith('/' + topics.MEASUREMENTS)}
-            assert measurement_subs == {topics.measurements_topic(i)}
-            assert topics.cmd_vel_topic(i) in pubs
-            assert not any(topics.cmd_vel_topic(j) in subs for j in range(1, 5))
-            assert (topics.VIRTUAL_Z in pubs) == (i == 4)
-            assert (topics.VIRTUAL_Z in subs) == (i != 4)
-            assert topics.STATE not in subs         # ground truth is for monitoring only
+            assert measurement_subs == {topics.measurements_topic(i, ns)}
+            assert topics.cmd_vel_topic(i, ns) in pubs
+            assert not any(topics.cmd_vel_topic(j, ns) in subs for j in range(1, 5))
+            assert (z_topic in pubs) == (i == 4)
+            assert (z_topic in subs) == (i != 4)
+            assert topics.resolve(ns, topics.STATE) not in subs   # ground truth: monitoring
 
 
 def test_malformed_and_foreign_commands_are_ignored(ros_context):

@@ -1,43 +1,50 @@
 """Agent node: one process per agent, local measurements in, body-frame velocity out.
 
 Run as ``ros2 run k4_formation_agent agent --ros-args -r __ns:=/agent_1 -p agent_id:=1
---params-file config/paper_example.yaml``.
+--params-file config/paper_example.yaml`` (in a formation namespace NS:
+``-r __ns:=/NS/agent_1``).
 
 The agent knows nothing of world coordinates or of its own heading.  It subscribes to its own
 ``measurements`` (neighbours' positions relative to itself, in its own frame) and, unless it is
-the virtual agent, to ``/formation/virtual_z``; it publishes ``cmd_vel`` (body frame), stamped
-with the step it answers.
+the virtual agent, to ``NS/formation/virtual_z``; it publishes ``cmd_vel`` (body frame), stamped
+with the step it answers, and once (latched) the ``scenario`` it runs, which the simulator
+checks against its own.
 
 The virtual agent integrates z with the simulator's zero-order hold,
 z(t') = z(t) + (t' - t) * gain * virtual_gain * u_z(t), and publishes z for the *next* step
 as soon as it has answered the current one, so the other agents already hold z(k+1) when the
 measurements of step k+1 arrive (one network round trip per lockstep step, not one and a
 half).
+
+``gain``, ``agent_gains`` (this agent's entry), ``virtual_gain`` and ``input_timeout`` can be
+set while it runs (``ros2 param set``); they apply from the next command.
 """
 
 from __future__ import annotations
 
+import json
 import sys
-import time
 from typing import Any
 
-import numpy as np
 from geometry_msgs.msg import PointStamped, PoseArray, TwistStamped
 from k4_formation_msgs_py import conversions as conv
 from k4_formation_msgs_py import qos, topics
+import numpy as np
 from rclpy.node import Node
+from std_msgs.msg import String
 
-from .core.config import ConfigError, parse_agent
+from .core.config import apply_live, ConfigError, LIVE_KEYS, parse_agent, scenario_of
 from .core.laws import agent_control
-from .params import declare, declare_formation_parameters
+from .params import (declare, declare_formation_parameters, live_parameters,
+                     refuse_unknown_overrides)
 from .runtime import run_node
 
 __all__ = ['AgentNode', 'main']
 
 #: The scenario keys an agent reads (the simulator reads them all).
 AGENT_KEYS = ('desired_squared_distances', 'desired_distances', 'alpha', 'control_law',
-                   'gain', 'agent_gains', 'virtual_gain', 'virtual_agent', 'dt',
-                   'initial_virtual_z', 'lockstep', 'input_timeout')
+              'gain', 'agent_gains', 'virtual_gain', 'virtual_agent', 'dt',
+              'initial_virtual_z', 'lockstep', 'input_timeout')
 #: In real time, a measurement older than the newest one by at most this many steps arrived
 #: out of order (delay jitter) and is ignored; one further back means the simulator
 #: restarted (a restart within the first steps of a run looks like reordering).
@@ -51,30 +58,32 @@ class AgentNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(topics.AGENT_NODE_NAME, **kwargs)
-        agent_id = declare(self, 'agent_id', None, 'this agent, 1..4 (namespace /agent_<id>)')
-        if isinstance(agent_id, bool) or not isinstance(agent_id, int) or not 1 <= agent_id <= 4:
-            raise ConfigError(f'agent_id: must be an integer 1..4, got {agent_id!r}')
-        expected_ns = topics.agent_namespace(agent_id)
-        if self.get_namespace() != expected_ns:
+        agent_id = declare(self, 'agent_id')
+        if agent_id is None:
+            raise ConfigError('agent_id: required (1..4), e.g. -p agent_id:=1')
+        formation = topics.formation_of_agent(self.get_namespace(), agent_id)
+        if formation is None:
             raise ConfigError(
-                f'agent_id: {agent_id} runs in namespace {self.get_namespace()!r}; start it with '
-                f'--ros-args -r __ns:={expected_ns} -p agent_id:={agent_id}')
-        settings = parse_agent(declare_formation_parameters(self, AGENT_KEYS))
+                f'agent_id: {agent_id} runs in namespace {self.get_namespace()!r}, which does '
+                f'not end in agent_{agent_id}; start it with --ros-args -r '
+                f'__ns:={topics.agent_namespace(agent_id)} (or /NS/agent_{agent_id}) '
+                f'-p agent_id:={agent_id}')
+        self.formation = formation
+        live = LIVE_KEYS & set(AGENT_KEYS)
+        settings = parse_agent(declare_formation_parameters(self, AGENT_KEYS, live))
         self.agent_id = agent_id
         self.index = agent_id - 1
         self.settings = settings
         self.spec = settings.spec
         self._target_d2 = self.spec.target_d2
-        # this agent's own gain and, for the virtual agent, the gain on the rate of z
-        self._k = self.spec.gain * self.spec.agent_gains[self.index]
-        self._kz = self.spec.gain * self.spec.virtual_gain
+        self._apply_gains()
         self._virtual = self.spec.virtual_index
         self._is_virtual = self._virtual is not None and self._virtual == self.index
         self._dt_ns = conv.dt_to_ns(settings.dt)
         # Non-virtual agents: z samples by stamp, the latest arrival, the pending measurement.
         self._z_by_stamp: dict[int, float] = {}
         self._z_latest: float | None = None
-        self._z_wall = 0.0                    # monotonic time the latest z arrived
+        self._z_arrival = 0                   # node-clock time [ns] the latest z arrived
         self._stale_zero = False
         self._pending: tuple[int, np.ndarray] | None = None
         self._last_stamp: int | None = None
@@ -85,23 +94,57 @@ class AgentNode(Node):
         self.rejected = 0
         self.measurements_seen = 0
 
-        self._cmd_pub = self.create_publisher(TwistStamped, topics.CMD_VEL, qos.control_qos())
+        cq = qos.control_qos()
+        self._cmd_pub = self.create_publisher(TwistStamped, topics.CMD_VEL, cq,
+                                              qos_overriding_options=qos.overridable())
         # raw: the control loop reads and writes serialized messages (see conversions)
-        self.create_subscription(PoseArray, topics.MEASUREMENTS, self._on_measurement,
-                                 qos.control_qos(), raw=True)
+        self.create_subscription(PoseArray, topics.MEASUREMENTS, self._on_measurement, cq,
+                                 raw=True, qos_overriding_options=qos.overridable())
         self._z_pub = None
+        z_topic = topics.resolve(formation, topics.VIRTUAL_Z)
         if self._virtual is not None:
             if self._is_virtual:
-                self._z_pub = self.create_publisher(PointStamped, topics.VIRTUAL_Z,
-                                                    qos.virtual_z_qos())
+                self._z_pub = self.create_publisher(PointStamped, z_topic, qos.virtual_z_qos(),
+                                                    qos_overriding_options=qos.overridable())
                 self._publish_z(self._z, 0)   # z(0), latched for late joiners
             else:
-                self.create_subscription(PointStamped, topics.VIRTUAL_Z, self._on_z,
-                                         qos.virtual_z_qos(), raw=True)
+                self.create_subscription(PointStamped, z_topic, self._on_z,
+                                         qos.virtual_z_qos(), raw=True,
+                                         qos_overriding_options=qos.overridable())
+        # The scenario this agent started with, for the simulator's consistency check.
+        scenario = scenario_of(self.spec, settings.dt, settings.lockstep,
+                               settings.initial_virtual_z)
+        self._scenario_pub = self.create_publisher(String, topics.SCENARIO, qos.latched_qos())
+        self._scenario_pub.publish(String(data=json.dumps(scenario)))
+        live_parameters(self, self._validate_live, self._apply_live)
+        refuse_unknown_overrides(self)
         role = ' (virtual agent)' if self._is_virtual else ''
         self.get_logger().info(
             f'agent {agent_id}{role}: law={self.spec.law.value} gain={self.spec.gain:g} '
             f'alpha={self.spec.alpha:g} lockstep={settings.lockstep}')
+
+    # --- live parameters -------------------------------------------------------------------
+
+    def _apply_gains(self) -> None:
+        # this agent's own gain and, for the virtual agent, the gain on the rate of z
+        self._k = self.spec.gain * self.spec.agent_gains[self.index]
+        self._kz = self.spec.gain * self.spec.virtual_gain
+
+    def _validate_live(self, name: str, value: Any) -> None:
+        if name in LIVE_KEYS:
+            apply_live(self.settings, name, value)
+
+    def _apply_live(self, name: str, value: Any) -> None:
+        if name not in LIVE_KEYS:
+            return
+        self.settings = apply_live(self.settings, name, value)
+        self.spec = self.settings.spec
+        self._apply_gains()
+        self.get_logger().info(f'{name} set to {value!r} (from the next command)')
+
+    def _now_ns(self) -> int:
+        """Node-clock time [ns]: simulated time with use_sim_time, else the system clock."""
+        return self.get_clock().now().nanoseconds
 
     # --- callbacks -------------------------------------------------------------------------
 
@@ -143,7 +186,7 @@ class AgentNode(Node):
         if len(self._z_by_stamp) > _Z_BUFFER:
             del self._z_by_stamp[min(self._z_by_stamp)]
         self._z_latest = z
-        self._z_wall = time.monotonic()
+        self._z_arrival = self._now_ns()
         self._try_command()
 
     # --- control ---------------------------------------------------------------------------
@@ -161,7 +204,7 @@ class AgentNode(Node):
                 return            # wait for the virtual agent
             timeout = self.settings.input_timeout
             if (not self.settings.lockstep and timeout > 0
-                    and time.monotonic() - self._z_wall > timeout):
+                    and (self._now_ns() - self._z_arrival) * 1e-9 > timeout):
                 # watchdog: the virtual agent is silent; hold still rather than act on old z
                 if not self._stale_zero:
                     self.get_logger().warning(

@@ -17,15 +17,19 @@ import threading
 from typing import Callable, Protocol
 
 import rclpy
-from rclpy._rclpy_pybind11 import RCLError, UnknownROSArgsError
 from rclpy.context import Context
 from rclpy.executors import ExternalShutdownException
+# rclpy's documented access to its C extension (its exception types live there)
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
 from .cli import fail
-from .core.config import ConfigError, check_params_files
+from .core.config import check_params_files, ConfigError
 from .core.model import StabilityError
+
+RCLError = _rclpy.RCLError
+UnknownROSArgsError = _rclpy.UnknownROSArgsError
 
 __all__ = ['FinishingNode', 'make_executor', 'run_node', 'spin_until']
 
@@ -42,7 +46,7 @@ class FinishingNode(Protocol):
 
 
 def make_executor(context: Context | None = None):
-    """An EventsExecutor bound to ``context`` (falls back to SingleThreadedExecutor)."""
+    """Make an EventsExecutor bound to ``context`` (falls back to SingleThreadedExecutor)."""
     try:
         from rclpy.experimental import EventsExecutor
         return EventsExecutor(context=context)

@@ -25,7 +25,7 @@ __all__ = [
     'MessageError', 'STATE_FIELDS', 'State', 'command_from_cdr', 'command_from_msg',
     'command_to_cdr', 'command_to_msg', 'measurements_from_cdr', 'measurements_to_cdr',
     'virtual_z_from_cdr', 'virtual_z_to_cdr',
-    'dt_to_ns', 'measurements_from_msg', 'measurements_to_msg', 'ns_to_time',
+    'dt_to_ns', 'measurements_from_msg', 'measurements_to_msg', 'ns_to_time', 'set_time',
     'state_from_msg', 'state_to_msg', 'summary_from_msg', 'summary_to_msg', 'time_to_ns',
     'virtual_z_from_msg', 'virtual_z_to_msg',
 ]
@@ -50,9 +50,14 @@ def ns_to_time(ns: int) -> Time:
     return Time(sec=int(ns // _NS), nanosec=int(ns % _NS))
 
 
+def set_time(t: Time, ns: int) -> None:
+    """Write integer nanoseconds into a builtin_interfaces/Time in place."""
+    t.sec = int(ns // _NS)
+    t.nanosec = int(ns % _NS)
+
+
 def _set_stamp(header, ns: int) -> None:
-    header.stamp.sec = int(ns // _NS)
-    header.stamp.nanosec = int(ns % _NS)
+    set_time(header.stamp, ns)
 
 
 def time_to_ns(t: Time) -> int:
@@ -244,13 +249,40 @@ class _CdrWriter:
         self.buf += struct.pack('<I', value)
 
 
+class _OtherEncoding(MessageError):
+    """The payload is not plain XCDR1 (e.g. XCDR2 from another RMW): use rclpy's decoder."""
+
+
+def _fallback(data: bytes, msg_type: type, what: str):
+    """Decode ``data`` with ``rclpy.serialization`` (the RMW's own type support).
+
+    The fast path reads plain XCDR1 only; anything else (XCDR2, delimited or parameter-list
+    encodings an RMW may choose) must never stop the formation, so it takes this slower,
+    general path.  A payload the RMW cannot decode either raises MessageError.
+    """
+    from rclpy.serialization import deserialize_message
+    try:
+        return deserialize_message(bytes(data), msg_type)
+    except Exception as err:   # noqa: B902 - the RMW raises several types; one line out
+        raise MessageError(f'{what}: undecodable payload ({len(data)} bytes: '
+                           f'{_first_line(err)})'
+                           ) from None
+
+
+def _first_line(err: Exception) -> str:
+    text = str(err).splitlines()[0] if str(err) else type(err).__name__
+    return text.split(', at /')[0]
+
+
 class _CdrReader:
     """CDR decoder of the few shapes used here; any inconsistency raises MessageError."""
 
     def __init__(self, data: bytes, what: str) -> None:
         self.what = what
-        if len(data) < 4 or data[0] != 0 or data[1] not in (0, 1):
-            raise MessageError(f'{what}: not a CDR-encoded message')
+        if len(data) < 4:
+            raise MessageError(f'{what}: truncated message ({len(data)} bytes)')
+        if data[0] != 0 or data[1] not in (0, 1):
+            raise _OtherEncoding(f'{what}: encapsulation {bytes(data[:2]).hex()}')
         self.data = memoryview(data)[4:]
         self.end = '<' if data[1] == 1 else '>'
         self.pos = 0
@@ -297,7 +329,10 @@ def measurements_to_cdr(agent_id: int, relative: np.ndarray, stamp_ns: int) -> b
 def measurements_from_cdr(data: bytes, agent_id: int) -> tuple[int, np.ndarray]:
     """:func:`measurements_from_msg` for a serialized PoseArray; raises MessageError."""
     what = f'measurements of agent {agent_id}'
-    r = _CdrReader(data, what)
+    try:
+        r = _CdrReader(data, what)
+    except _OtherEncoding:
+        return measurements_from_msg(_fallback(data, PoseArray, what), agent_id)
     stamp, frame = r.header()
     _expect_frame(frame, body_frame(agent_id), what)
     n = r.uint32()
@@ -320,7 +355,10 @@ def command_to_cdr(agent_id: int, velocity: np.ndarray, stamp_ns: int) -> bytes:
 def command_from_cdr(data: bytes, agent_id: int) -> tuple[int, np.ndarray]:
     """:func:`command_from_msg` for a serialized TwistStamped; raises MessageError."""
     what = f'command of agent {agent_id}'
-    r = _CdrReader(data, what)
+    try:
+        r = _CdrReader(data, what)
+    except _OtherEncoding:
+        return command_from_msg(_fallback(data, TwistStamped, what), agent_id)
     stamp, frame = r.header()
     _expect_frame(frame, body_frame(agent_id), what)
     vals = r.doubles(6)
@@ -341,7 +379,10 @@ def virtual_z_to_cdr(virtual_agent_id: int, z: float, stamp_ns: int) -> bytes:
 def virtual_z_from_cdr(data: bytes, virtual_agent_id: int) -> tuple[int, float]:
     """:func:`virtual_z_from_msg` for a serialized PointStamped; raises MessageError."""
     what = 'virtual z'
-    r = _CdrReader(data, what)
+    try:
+        r = _CdrReader(data, what)
+    except _OtherEncoding:
+        return virtual_z_from_msg(_fallback(data, PointStamped, what), virtual_agent_id)
     stamp, frame = r.header()
     _expect_frame(frame, body_frame(virtual_agent_id), what)
     x, y, z = r.doubles(3)

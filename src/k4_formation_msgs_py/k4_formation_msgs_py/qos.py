@@ -2,9 +2,28 @@
 
 from __future__ import annotations
 
-from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos_overriding_options import QoSOverridingOptions
 
-__all__ = ['control_qos', 'latched_qos', 'monitoring_qos', 'virtual_z_qos']
+__all__ = ['clock_qos', 'control_qos', 'latched_qos', 'monitoring_qos', 'overridable',
+           'virtual_z_qos']
+
+
+def overridable() -> QoSOverridingOptions:
+    """Let a deployment override history, depth, reliability and durability by parameter.
+
+    The control topics (measurements, cmd_vel, virtual_z) are created with these options, so
+    e.g. ``qos_overrides./agent_1/measurements.subscription.reliability: best_effort`` in a
+    params file changes that endpoint without code (read-only once the node runs).
+    """
+    return QoSOverridingOptions.with_default_policies()
+
+
+def clock_qos() -> QoSProfile:
+    """``/clock``: best effort, depth 1, as rclpy's and rclcpp's time sources subscribe."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                      reliability=ReliabilityPolicy.BEST_EFFORT,
+                      durability=DurabilityPolicy.VOLATILE)
 
 
 def control_qos() -> QoSProfile:

@@ -1,27 +1,48 @@
-"""Topic, node and frame names (the only place they are spelled)."""
+"""Topic, node and frame names (the only place they are spelled).
+
+A formation lives under an optional namespace ``NS`` (default: the root ``/``):
+
+* the simulator is ``NS/simulator`` and agent ``i`` is ``NS/agent_<i>/agent``;
+* every name below is *relative*: the simulator resolves ``agent_<i>/measurements`` and
+  ``formation/virtual_z`` in ``NS``, an agent resolves ``measurements`` and ``cmd_vel`` in its
+  own namespace ``NS/agent_<i>``.  The formation-wide topics (``formation/...``) sit one level
+  above an agent, where a relative name cannot reach, so an agent resolves them in the
+  formation namespace it derives from its own (:func:`formation_of_agent`); remapping the
+  fully qualified name still works as usual;
+* the simulated clock is ``/clock`` (ROS convention); ``run_formation.sh --namespace NS``
+  remaps it to ``NS/clock`` for every node, so two formations keep separate clocks.
+
+With no namespace, names are ``/agent_1/measurements``, ``/formation/virtual_z``, ...
+"""
 
 from __future__ import annotations
 
 __all__ = [
-    'AGENT_NODE_NAME', 'CMD_VEL', 'MARKERS', 'MEASUREMENTS', 'SIM_NODE_NAME', 'STATE',
-    'SUMMARY', 'VIRTUAL_Z', 'WORLD_FRAME', 'agent_namespace', 'body_frame', 'cmd_vel_topic',
-    'measurements_topic', 'parse_body_frame',
+    'AGENT_NODE_NAME', 'CLOCK', 'CMD_VEL', 'MARKERS', 'MEASUREMENTS', 'SCENARIO',
+    'SIM_NODE_NAME', 'STATE', 'SUMMARY', 'VIRTUAL_Z', 'WORLD_FRAME', 'agent_namespace',
+    'agent_topic', 'body_frame', 'cmd_vel_topic', 'formation_namespace', 'formation_of_agent',
+    'measurements_topic', 'node_name', 'parse_body_frame', 'resolve',
 ]
 
 #: Node name of every agent (each lives in its own namespace, see :func:`agent_namespace`).
 AGENT_NODE_NAME = 'agent'
-#: Node name of the simulator.
+#: Node name of the simulator (in the formation namespace).
 SIM_NODE_NAME = 'simulator'
 
 #: Relative topic names inside an agent's namespace.
 MEASUREMENTS = 'measurements'
 CMD_VEL = 'cmd_vel'
+#: Latched scenario an agent started with (JSON), checked by the simulator.
+SCENARIO = 'scenario'
 
-#: Absolute topics shared by the whole formation.
-VIRTUAL_Z = '/formation/virtual_z'
-STATE = '/formation/state'
-SUMMARY = '/formation/summary'
-MARKERS = '/formation/markers'
+#: Relative topics shared by the whole formation (resolved in the formation namespace).
+VIRTUAL_Z = 'formation/virtual_z'
+STATE = 'formation/state'
+SUMMARY = 'formation/summary'
+MARKERS = 'formation/markers'
+
+#: The simulated clock (absolute by ROS convention; remapped per formation by the script).
+CLOCK = '/clock'
 
 #: Frame of the simulator's ground truth and of the RViz markers.
 WORLD_FRAME = 'world'
@@ -33,9 +54,38 @@ def _check_id(agent_id: int) -> int:
     return int(agent_id)
 
 
-def agent_namespace(agent_id: int) -> str:
-    """Namespace of agent ``agent_id`` (1..4), e.g. ``/agent_1``."""
-    return f'/agent_{_check_id(agent_id)}'
+def formation_namespace(namespace: str = '/') -> str:
+    """Normalise a formation namespace: ``''``, ``'/'`` -> ``'/'``; ``'a/b/'`` -> ``'/a/b'``."""
+    parts = [p for p in str(namespace).split('/') if p]
+    return '/' + '/'.join(parts)
+
+
+def resolve(namespace: str, relative: str) -> str:
+    """Fully qualified name of ``relative`` in ``namespace`` (``'/'``: the root)."""
+    ns = formation_namespace(namespace)
+    return f'{ns.rstrip("/")}/{relative}'
+
+
+def agent_namespace(agent_id: int, formation: str = '/') -> str:
+    """Namespace of agent ``agent_id`` (1..4) in ``formation``, e.g. ``/agent_1``."""
+    return resolve(formation, f'agent_{_check_id(agent_id)}')
+
+
+def node_name(namespace: str, name: str) -> str:
+    """Fully qualified node name, e.g. ``/agent_1/agent`` or ``/NS/simulator``."""
+    return resolve(namespace, name)
+
+
+def formation_of_agent(node_namespace: str, agent_id: int) -> str | None:
+    """The formation namespace of an agent node in ``node_namespace``, or None.
+
+    ``/agent_2`` -> ``/``; ``/lab/f1/agent_2`` -> ``/lab/f1``; ``/robot_2`` -> None.
+    """
+    ns = formation_namespace(node_namespace)
+    tail = f'/agent_{_check_id(agent_id)}'
+    if not ns.endswith(tail):
+        return None
+    return formation_namespace(ns[:-len(tail)])
 
 
 def body_frame(agent_id: int) -> str:
@@ -51,11 +101,16 @@ def parse_body_frame(frame_id: str) -> int | None:
     return None
 
 
-def measurements_topic(agent_id: int) -> str:
-    """Absolute measurements topic of an agent (the simulator publishes there)."""
-    return f'{agent_namespace(agent_id)}/{MEASUREMENTS}'
+def agent_topic(agent_id: int, name: str) -> str:
+    """Topic ``name`` of agent ``agent_id`` relative to the formation, e.g. ``agent_1/cmd_vel``."""
+    return f'agent_{_check_id(agent_id)}/{name}'
 
 
-def cmd_vel_topic(agent_id: int) -> str:
-    """Absolute command topic of an agent (the simulator subscribes there)."""
-    return f'{agent_namespace(agent_id)}/{CMD_VEL}'
+def measurements_topic(agent_id: int, formation: str = '/') -> str:
+    """Fully qualified measurements topic of an agent in ``formation``."""
+    return resolve(formation, agent_topic(agent_id, MEASUREMENTS))
+
+
+def cmd_vel_topic(agent_id: int, formation: str = '/') -> str:
+    """Fully qualified command topic of an agent in ``formation``."""
+    return resolve(formation, agent_topic(agent_id, CMD_VEL))

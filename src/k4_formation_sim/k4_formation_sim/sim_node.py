@@ -1,9 +1,18 @@
 """Simulator node: world state, hidden headings, single-integrator kinematics.
 
-Run as ``ros2 run k4_formation_sim simulator --ros-args --params-file config/paper_example.yaml``.
+Run as ``ros2 run k4_formation_sim simulator --ros-args --params-file config/paper_example.yaml``
+(in a formation namespace NS: add ``-r __ns:=/NS``; every name below is then under NS).
 
 * Publishes each agent's measurements (neighbours relative to it, rotated into its frame) on
-  ``/agent_<i>/measurements`` and the ground truth on ``/formation/state`` (monitoring only).
+  ``agent_<i>/measurements``, the ground truth on ``formation/state`` (monitoring only) and
+  the simulated time of every step on ``/clock`` (``rosgraph_msgs/Clock``).
+* Before step 0 it waits for the four agents on the graph and for the scenario each one
+  publishes; a scenario that differs from its own (distances, law, dt, gains...) ends the run
+  with exit status 2 and one line naming the first key that differs.
+* Time: stamps and ``/clock`` are simulated time (``step * dt``); command staleness
+  (``command_timeout``) is measured on the node clock (simulated time with ``use_sim_time``);
+  wall-time durations (``wall_timeout``, start-up wait, re-send, real-time tick rate) use a
+  steady clock, so nothing waits on a clock that only this node drives.
 * Integrates ``p_i += dt * R(theta_i) * v_i`` with the agents' body-frame commands.
 * ``lockstep: true``: step k is integrated only when all four commands answering step k (and the
   virtual agent's z(k+1)) have arrived, so the run is deterministic and equals the centralised
@@ -24,18 +33,22 @@ import sys
 import time
 from typing import Any
 
-import numpy as np
 from geometry_msgs.msg import PointStamped, PoseArray, TwistStamped
-from k4_formation_agent.core.config import KNOWN_KEYS, ConfigError, parse
+from k4_formation_agent.core.config import (ConfigError, first_difference, KNOWN_KEYS,
+                                            live_value, parse, scenario_of)
 from k4_formation_agent.core.model import config_warnings
 from k4_formation_agent.core.report import format_summary, make_summary, write_json
 from k4_formation_agent.core.world import World
-from k4_formation_agent.params import declare, declare_formation_parameters
+from k4_formation_agent.params import (declare, declare_formation_parameters, live_parameters,
+                                       refuse_unknown_overrides)
 from k4_formation_agent.runtime import run_node
 from k4_formation_msgs_py import conversions as conv
 from k4_formation_msgs_py import qos, topics
 from k4_formation_msgs_py.markers import formation_markers
+import numpy as np
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
+from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64MultiArray, String
 from visualization_msgs.msg import MarkerArray
 
@@ -49,20 +62,19 @@ class SimulatorNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(topics.SIM_NODE_NAME, **kwargs)
-        cfg = parse(declare_formation_parameters(self, KNOWN_KEYS), strict=False)
-        self.summary_file = str(declare(self, 'summary_file', '', 'write the summary JSON here'))
-        self.trajectory_file = str(declare(self, 'trajectory_file', '',
-                                           'write the trajectory CSV here'))
-        self.wall_timeout = self._nonneg('wall_timeout', 0.0,
-                                         'stop after this many wall seconds; 0 = never')
-        self.progress_period = self._nonneg('progress_period', 1.0,
-                                            'log progress every this many wall seconds; 0 = never')
-        self.resend_period = self._nonneg('resend_period', 0.5,
-                                          'lockstep: re-send measurements after this idle time [s]')
-        self.start_timeout = self._nonneg(
-            'start_timeout', 30.0, 'give up if the agents are not up after this [s]; 0 = wait')
-        self.marker_rate = self._nonneg('marker_rate', 20.0,
-                                        'RViz markers per wall second (when subscribed); 0 = off')
+        cfg = parse(declare_formation_parameters(self, KNOWN_KEYS, live=('command_timeout',)),
+                    strict=False)
+        self.summary_file = str(declare(self, 'summary_file', ''))
+        self.trajectory_file = str(declare(self, 'trajectory_file', ''))
+        self.wall_timeout = self._nonneg('wall_timeout', 0.0)
+        self.progress_period = self._nonneg('progress_period', 1.0)
+        self.resend_period = self._nonneg('resend_period', 0.5)
+        self.start_timeout = self._nonneg('start_timeout', 30.0)
+        self.marker_rate = self._nonneg('marker_rate', 20.0)
+        self.command_timeout = cfg.sim.command_timeout
+        self.formation = topics.formation_namespace(self.get_namespace())
+        # wall-time durations: a steady clock, never the (possibly simulated) node clock
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         for warning in config_warnings(cfg.spec, cfg.sim.dt):  # raises StabilityError past 2
             self.get_logger().warning(warning)
         self.spec = cfg.spec
@@ -91,18 +103,31 @@ class SimulatorNode(Node):
         self._never_warned = [False] * 4
         self._z_by_stamp: dict[int, float] = {}
         self._z_latest: float | None = None
+        self._scenario = scenario_of(cfg.spec, cfg.sim.dt, cfg.sim.lockstep,
+                                     cfg.sim.initial_virtual_z)
+        self._agent_scenarios: dict[int, dict[str, Any]] = {}
 
         cq = qos.control_qos()
-        self._meas_pubs = [self.create_publisher(PoseArray, topics.measurements_topic(i), cq)
-                           for i in range(1, 5)]
+        self._meas_pubs = [
+            self.create_publisher(PoseArray, topics.agent_topic(i, topics.MEASUREMENTS), cq,
+                                  qos_overriding_options=qos.overridable())
+            for i in range(1, 5)]
         self._cmd_subs = [
-            self.create_subscription(TwistStamped, topics.cmd_vel_topic(i),
-                                     lambda m, i=i: self._on_command(i, m), cq, raw=True)
+            self.create_subscription(TwistStamped, topics.agent_topic(i, topics.CMD_VEL),
+                                     lambda m, i=i: self._on_command(i, m), cq, raw=True,
+                                     qos_overriding_options=qos.overridable())
+            for i in range(1, 5)]
+        self._scenario_subs = [
+            self.create_subscription(String, topics.agent_topic(i, topics.SCENARIO),
+                                     lambda m, i=i: self._on_scenario(i, m), qos.latched_qos())
             for i in range(1, 5)]
         self._z_sub = None
         if self._virtual is not None:
             self._z_sub = self.create_subscription(PointStamped, topics.VIRTUAL_Z, self._on_z,
-                                                   qos.virtual_z_qos(), raw=True)
+                                                   qos.virtual_z_qos(), raw=True,
+                                                   qos_overriding_options=qos.overridable())
+        self._clock_pub = self.create_publisher(ClockMsg, topics.CLOCK, qos.clock_qos())
+        self._clock_msg = ClockMsg()
         self._state_pub = self.create_publisher(Float64MultiArray, topics.STATE,
                                                 qos.monitoring_qos())
         # The control loop publishes and takes serialized messages (see conversions).
@@ -112,7 +137,7 @@ class SimulatorNode(Node):
         self._delayed: list[tuple[float, int, bytes]] = []            # (release, agent, msg)
         self.dropped = 0
         if cfg.sim.measurement_delay > 0:
-            self.create_timer(0.001, self._release_delayed)
+            self.create_timer(0.001, self._release_delayed, clock=self._steady)
         # The virtual agent first: it has the longest chain (z for the others, then its command).
         v = self._virtual if self._virtual is not None else 3
         self._publish_order = [v] + [i for i in range(4) if i != v]
@@ -122,18 +147,29 @@ class SimulatorNode(Node):
         self._marker_pub = self.create_publisher(MarkerArray, topics.MARKERS,
                                                  qos.monitoring_qos())
         self._t_markers = 0.0
-        self._wait_timer = self.create_timer(0.02, self._wait_for_agents)
+        self._wait_timer = self.create_timer(0.02, self._wait_for_agents, clock=self._steady)
         self._tick_timer = None
+        live_parameters(self, self._validate_live, self._apply_live)
+        refuse_unknown_overrides(self)
         mode = 'lockstep' if self.sim.lockstep else f'real time at {self.sim.rate_hz:g} Hz'
         self.get_logger().info(
             f'simulator: law={self.spec.law.value} dt={self.sim.dt:g} mode={mode}; '
             'waiting for the four agents')
 
-    def _nonneg(self, name: str, default: float, text: str) -> float:
-        v = declare(self, name, default, text)
+    def _nonneg(self, name: str, default: float) -> float:
+        v = declare(self, name, default)
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v < 0:
             raise ConfigError(f'{name}: must be a number >= 0, got {v!r}')
         return float(v)
+
+    def _validate_live(self, name: str, value: Any) -> None:
+        if name == 'command_timeout':
+            live_value(name, value)
+
+    def _apply_live(self, name: str, value: Any) -> None:
+        if name == 'command_timeout':
+            self.command_timeout = float(value)
+            self.get_logger().info(f'command_timeout set to {value!r} s')
 
     # --- FinishingNode protocol ------------------------------------------------------------
 
@@ -142,7 +178,7 @@ class SimulatorNode(Node):
         return self.summary is not None
 
     def exit_code(self) -> int:
-        """0 converged, 1 not."""
+        """0 converged, 1 not, 2 the agents run another scenario."""
         return self._exit_code
 
     def request_stop(self, reason: str) -> None:
@@ -162,9 +198,35 @@ class SimulatorNode(Node):
                 missing.append(f'agent {i + 1} cmd_vel publisher')
         if self._z_sub is not None and self._z_sub.get_publisher_count() < 1:
             missing.append('virtual z publisher')
+        for i in range(1, 5):
+            if i not in self._agent_scenarios:
+                missing.append(f'agent {i} scenario')
         return missing
 
+    def _on_scenario(self, agent_id: int, msg: String) -> None:
+        """An agent's scenario (latched): it must be the simulator's own."""
+        if self.summary is not None:
+            return
+        try:
+            theirs = json.loads(msg.data)
+            if not isinstance(theirs, dict):
+                raise ValueError
+        except ValueError:
+            self._reject(conv.MessageError(f'scenario of agent {agent_id}: not a JSON object'))
+            return
+        diff = first_difference(self._scenario, theirs)
+        if diff is not None:
+            key, mine, other = diff
+            self._finish(False, f'scenario mismatch: agent {agent_id} runs {key} = {other!r}, '
+                                f'the simulator {key} = {mine!r} (start every node with the '
+                                'same params file)', code=2)
+            return
+        self._agent_scenarios[agent_id] = theirs
+
     def _wait_for_agents(self) -> None:
+        if self.summary is not None:
+            self._wait_timer.cancel()
+            return
         now = time.monotonic()
         missing = self.missing_agents()
         if missing:
@@ -183,10 +245,12 @@ class SimulatorNode(Node):
         self._publish_step()
         if self.sim.lockstep:
             if self.resend_period > 0:
-                self.create_timer(min(self.resend_period, 0.1), self._watchdog)
+                self.create_timer(min(self.resend_period, 0.1), self._watchdog,
+                                  clock=self._steady)
         else:
             self._next_tick = now
-            self._tick_timer = self.create_timer(1.0 / self.sim.rate_hz, self._tick)
+            self._tick_timer = self.create_timer(1.0 / self.sim.rate_hz, self._tick,
+                                                 clock=self._steady)
 
     # --- subscriptions ---------------------------------------------------------------------
 
@@ -207,7 +271,7 @@ class SimulatorNode(Node):
                 self._cmds[agent_id] = v
                 self._try_advance()
         else:
-            self._held[agent_id] = (stamp, v, time.monotonic())
+            self._held[agent_id] = (stamp, v, self.get_clock().now().nanoseconds)
 
     def _on_z(self, data: bytes) -> None:
         try:
@@ -246,9 +310,10 @@ class SimulatorNode(Node):
         if self.summary is not None:
             return
         v = np.zeros((4, 2))
+        clock_now = self.get_clock().now().nanoseconds   # staleness: the node clock
         for i in range(1, 5):
             held = self._held.get(i)
-            fresh = held is not None and now - held[2] <= self.sim.command_timeout
+            fresh = held is not None and (clock_now - held[2]) * 1e-9 <= self.command_timeout
             if fresh:
                 v[i - 1] = held[1]
             if fresh != self._fresh[i - 1] and held is not None:
@@ -256,7 +321,7 @@ class SimulatorNode(Node):
                 if not fresh:
                     self._went_silent[i - 1] = True
                     self.get_logger().warning(
-                        f'agent {i} silent for {self.sim.command_timeout:g} s: '
+                        f'agent {i} silent for {self.command_timeout:g} s: '
                         'holding it still until it returns')
                 elif self._went_silent[i - 1]:
                     self.get_logger().info(f'agent {i} is commanding again')
@@ -305,6 +370,9 @@ class SimulatorNode(Node):
 
     def _publish_step(self) -> None:
         stamp = self.step * self._dt_ns
+        if self._clock_pub.get_subscription_count() > 0:
+            conv.set_time(self._clock_msg.clock, stamp)      # /clock first: then the step
+            self._clock_pub.publish(self._clock_msg)
         rel = self.world.all_measurements()
         if self._noise > 0:
             rel = rel + self._rng.normal(0.0, self._noise, rel.shape)
@@ -363,7 +431,7 @@ class SimulatorNode(Node):
 
     # --- the end ---------------------------------------------------------------------------
 
-    def _finish(self, converged: bool, note: str) -> None:
+    def _finish(self, converged: bool, note: str, code: int | None = None) -> None:
         wall = time.monotonic() - (self._t_start or self._t_create)
         extra: dict[str, Any] = {}
         if not self.sim.lockstep and self.tick_lateness:
@@ -378,7 +446,7 @@ class SimulatorNode(Node):
             rejected_messages=self.rejected, dropped_measurements=self.dropped,
             model='distributed (5 processes or nodes)',
             **extra)
-        self._exit_code = 0 if converged else 1
+        self._exit_code = code if code is not None else (0 if converged else 1)
         self._publish_markers(self.step * self._dt_ns, force=True)
         text = json.dumps(self.summary)
         self._summary_pub.publish(conv.summary_to_msg(text))
@@ -386,6 +454,9 @@ class SimulatorNode(Node):
             write_json(self.summary_file, self.summary)
         if self.trajectory_file:
             self.trajectory.write(self.trajectory_file)
+        if self._exit_code == 2:
+            self.get_logger().error(note)        # one line: a configuration problem
+            return
         log = self.get_logger().info if converged else self.get_logger().warning
         log(format_summary(self.summary))
 

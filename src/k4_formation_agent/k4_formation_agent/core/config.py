@@ -28,8 +28,17 @@ __all__ = [
     'FormationConfig',
     'AgentSettings',
     'KEY_DESCRIPTIONS',
+    'KEY_RANGES',
+    'KEY_TYPES',
     'KNOWN_KEYS',
+    'LIVE_KEYS',
+    'RUNTIME_DESCRIPTIONS',
     'RUNTIME_KEYS',
+    'SCENARIO_KEYS',
+    'apply_live',
+    'live_value',
+    'first_difference',
+    'scenario_of',
     'check_params_files',
     'check_ros_types',
     'parse_agent',
@@ -94,21 +103,75 @@ KEY_DESCRIPTIONS: dict[str, str] = {
     'max_steps': 'step limit, >= 1',
     'convergence_tolerance': 'stop when max |d_ij(p) - d_ij| <= this [m]; 0 disables',
     'rate_hz': 'real-time mode: wall-clock step rate [Hz], > 0',
-    'command_timeout': 'real-time mode: commands older than this [s] count as zero',
+    'command_timeout': 'real-time mode: commands older than this [s, node clock] count as zero',
     'seed': 'random seed of the simulator (noise, drops), >= 0',
     'measurement_noise': 'Gaussian noise sigma on each measured coordinate, as a fraction of '
                          'the formation size (rms desired distance), >= 0',
     'measurement_drop': 'real-time mode: probability that a measurement message is dropped',
     'measurement_delay': 'real-time mode: delay of every measurement message [s wall], >= 0',
     'measurement_jitter': 'real-time mode: the delay varies uniformly by +- this [s], >= 0',
-    'input_timeout': 'real-time mode: an agent whose virtual z is older than this [s wall] '
-                     'commands zero velocity; 0 disables',
+    'input_timeout': 'real-time mode: an agent whose virtual z is older than this [s, node '
+                     'clock] commands zero velocity; 0 disables',
 }
 
 #: Keys a node takes from the command line that are not part of a scenario (allowed in YAML).
 RUNTIME_KEYS: frozenset[str] = frozenset({
     'agent_id', 'summary_file', 'trajectory_file', 'wall_timeout', 'progress_period',
     'resend_period', 'start_timeout', 'marker_rate', 'use_sim_time'})
+
+#: The ROS parameter type of every key a node declares: ``double``, ``double_array``,
+#: ``integer``, ``bool`` or ``string``.  Integers are accepted wherever a double is expected
+#: (the paper writes ``[16, 25, 10, 17, 18, 5]`` and ``alpha: 1``): the nodes convert them.
+KEY_TYPES: dict[str, str] = {
+    'desired_squared_distances': 'double_array', 'desired_distances': 'double_array',
+    'alpha': 'double', 'control_law': 'string', 'gain': 'double', 'agent_gains': 'double_array',
+    'virtual_gain': 'double', 'virtual_agent': 'integer', 'dt': 'double',
+    'initial_virtual_z': 'double', 'lockstep': 'bool', 'initial_positions': 'double_array',
+    'headings': 'double_array', 'max_steps': 'integer', 'convergence_tolerance': 'double',
+    'rate_hz': 'double', 'command_timeout': 'double', 'seed': 'integer',
+    'measurement_noise': 'double', 'measurement_drop': 'double', 'measurement_delay': 'double',
+    'measurement_jitter': 'double', 'input_timeout': 'double',
+    # runtime keys
+    'agent_id': 'integer', 'summary_file': 'string', 'trajectory_file': 'string',
+    'wall_timeout': 'double', 'progress_period': 'double', 'resend_period': 'double',
+    'start_timeout': 'double', 'marker_rate': 'double',
+}
+
+#: Closed ranges ``(lo, hi)`` of the keys that have one (the descriptors carry them).  A key
+#: that must be strictly positive has the range ``[0, max]`` and its strictness is checked
+#: by the core (ROS ranges are closed).
+KEY_RANGES: dict[str, tuple[float, float]] = {
+    **{k: (0.0, float(np.finfo(float).max)) for k in (
+        'alpha', 'gain', 'virtual_gain', 'dt', 'convergence_tolerance', 'rate_hz',
+        'command_timeout', 'measurement_noise', 'measurement_delay', 'measurement_jitter',
+        'input_timeout', 'wall_timeout', 'progress_period', 'resend_period', 'start_timeout',
+        'marker_rate')},
+    'measurement_drop': (0.0, 1.0),
+    'virtual_agent': (1, 4), 'agent_id': (1, 4), 'max_steps': (1, 2**31 - 1),
+    'seed': (0, 2**31 - 1),
+}
+
+#: Keys that can change on a running node (``ros2 param set``): each is validated by
+#: :func:`apply_live` and applies from the next command.  Everything else is read-only.
+LIVE_KEYS: frozenset[str] = frozenset({
+    'gain', 'agent_gains', 'virtual_gain', 'input_timeout', 'command_timeout'})
+
+#: Descriptions of the runtime keys.
+RUNTIME_DESCRIPTIONS: dict[str, str] = {
+    'agent_id': 'this agent, 1..4 (namespace NS/agent_<id>)',
+    'summary_file': 'write the summary JSON here',
+    'trajectory_file': 'write the trajectory (CSV, or NPZ by extension) here',
+    'wall_timeout': 'stop after this many wall seconds (steady clock); 0 = never',
+    'progress_period': 'log progress every this many wall seconds; 0 = never',
+    'resend_period': 'lockstep: re-send measurements after this idle wall time [s]',
+    'start_timeout': 'give up if the agents are not up after this [s wall]; 0 = wait',
+    'marker_rate': 'RViz markers per wall second (when subscribed); 0 = off',
+}
+
+#: The scenario keys every node of one formation must agree on, in the order checked.
+SCENARIO_KEYS: tuple[str, ...] = (
+    'desired_squared_distances', 'control_law', 'virtual_agent', 'alpha', 'dt', 'lockstep',
+    'initial_virtual_z', 'gain', 'agent_gains', 'virtual_gain')
 
 
 @dataclass(frozen=True)
@@ -451,3 +514,83 @@ def check_params_files(args: list[str]) -> None:
             for section in (doc or {}).values() if isinstance(doc, dict) else ():
                 if isinstance(section, dict) and isinstance(section.get('ros__parameters'), dict):
                     check_ros_types(section['ros__parameters'])
+
+
+def live_value(key: str, value: Any) -> Any:
+    """Validate the value of a live key on its own (no Euler check); return it converted.
+
+    Raises :class:`ConfigError` (one line) for a read-only key or a bad value.
+    """
+    if key not in LIVE_KEYS:
+        raise ConfigError(f'{key}: read-only while the node runs')
+    raw = {key: value}
+    if key == 'agent_gains':
+        return tuple(float(g) for g in _vector(raw, key, 4, positive=True))
+    if key == 'input_timeout':
+        return _float(raw, key, nonneg=True)
+    return _float(raw, key, positive=True)   # gain, virtual_gain, command_timeout
+
+
+def apply_live(settings: AgentSettings, key: str, value: Any) -> AgentSettings:
+    """Validate a live change of ``key`` on an agent; return its new settings.
+
+    ``gain``, ``agent_gains`` and ``virtual_gain`` are checked as at start-up (positive,
+    finite) and against the explicit-Euler bound with the agent's ``dt``; of ``agent_gains``
+    (a 4-list) each agent applies its own entry.  Raises :class:`ConfigError`, or
+    ``StabilityError`` past the bound, with a one-line reason; the old settings stay.
+    """
+    from .model import config_warnings   # local: model imports this module
+
+    v = live_value(key, value)
+    if key == 'input_timeout':
+        return replace(settings, input_timeout=v)
+    if key not in ('gain', 'virtual_gain', 'agent_gains'):
+        return settings                   # command_timeout: the simulator's
+    spec = replace(settings.spec, **{key: v})
+    config_warnings(spec, settings.dt)     # raises StabilityError past dt*gain*lambda_max = 2
+    return replace(settings, spec=spec)
+
+
+def scenario_of(spec: FormationSpec, dt: float, lockstep: bool,
+                initial_virtual_z: float) -> dict[str, Any]:
+    """The values of :data:`SCENARIO_KEYS` a node runs with (JSON-ready)."""
+    return {
+        'desired_squared_distances': [float(x) for x in spec.d2],
+        'control_law': spec.law.value,
+        'virtual_agent': spec.virtual_agent + 1,
+        'alpha': spec.alpha,
+        'dt': float(dt),
+        'lockstep': bool(lockstep),
+        'initial_virtual_z': float(initial_virtual_z),
+        'gain': spec.gain,
+        'agent_gains': [float(g) for g in spec.agent_gains],
+        'virtual_gain': spec.virtual_gain,
+    }
+
+
+def _same(a: Any, b: Any) -> bool:
+    if isinstance(a, bool) or isinstance(b, bool) or isinstance(a, str) or isinstance(b, str):
+        return a == b
+    try:
+        return bool(np.allclose(np.asarray(a, dtype=float), np.asarray(b, dtype=float),
+                                rtol=1e-12, atol=0.0))
+    except (TypeError, ValueError):
+        return a == b
+
+
+def first_difference(mine: Mapping[str, Any],
+                     theirs: Mapping[str, Any]) -> tuple[str, Any, Any] | None:
+    """The first of :data:`SCENARIO_KEYS` on which two scenarios differ, with both values.
+
+    The virtual-law keys (``virtual_agent``, ``alpha``, ``initial_virtual_z``,
+    ``virtual_gain``) are compared only when both run the virtual law.
+    """
+    virtual = mine.get('control_law') == 'virtual' and theirs.get('control_law') == 'virtual'
+    for key in SCENARIO_KEYS:
+        if not virtual and key in ('virtual_agent', 'alpha', 'initial_virtual_z',
+                                   'virtual_gain'):
+            continue
+        a, b = mine.get(key), theirs.get(key)
+        if not _same(a, b):
+            return key, a, b
+    return None
