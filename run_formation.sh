@@ -3,20 +3,23 @@
 #
 #   ./run_formation.sh [--config FILE] [--summary FILE] [--trajectory FILE|--no-trajectory]
 #                      [--plot FILE] [--lockstep|--realtime] [--timeout S] [--domain-id N]
-#                      [--network] [--log-dir DIR] [--centralized]
+#                      [--network] [--namespace NS] [--log-dir DIR] [--centralized]
 #
-# Default: the paper's example (config/paper_example.yaml) in lockstep mode.  Every node gets a
+# Default: the paper's example (config/paper_example.yaml) in lockstep mode.  --namespace NS
+# puts the whole formation under /NS (simulator /NS/simulator, agents /NS/agent_<i>/agent, the
+# clock remapped to /NS/clock), so several formations can share one domain.  Every node gets a
 # private ROS_DOMAIN_ID (claimed with a lock, so concurrent runs never share one) and
 # localhost-only discovery, unless --domain-id / --network say otherwise.  Progress (step, max
 # distance error, z) is printed while it runs; on convergence, timeout or Ctrl-C every node is
 # stopped (SIGINT, then SIGTERM, then SIGKILL) and the summary is printed and written as JSON,
 # with the trajectory (CSV, or NPZ by extension) next to it: SUMMARY_trajectory.csv by default.
-# Exit status: 0 converged, 1 not converged, 2 bad configuration or arguments.
+# Exit status: 0 converged, 1 not converged, 2 bad configuration or arguments (or nodes started
+# with different scenarios).
 set -euo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
 cd "$here"
 
-usage() { sed -n '2,14p' "$0" | sed 's/^# \{0,1\}//'; }
+usage() { sed -n '2,18p' "$0" | sed 's/^# \{0,1\}//'; }
 die2() { echo "run_formation.sh: error: $*" >&2; exit 2; }
 
 config="config/paper_example.yaml"
@@ -30,6 +33,7 @@ domain=""
 network=0
 log_dir=""
 centralized=0
+namespace=""
 while [ $# -gt 0 ]; do
   case "$1" in
     --config) [ $# -ge 2 ] || die2 "--config needs a file"; config="$2"; shift 2 ;;
@@ -43,6 +47,7 @@ while [ $# -gt 0 ]; do
     --domain-id) [ $# -ge 2 ] || die2 "--domain-id needs a number"; domain="$2"; shift 2 ;;
     --network) network=1; shift ;;
     --log-dir) [ $# -ge 2 ] || die2 "--log-dir needs a folder"; log_dir="$2"; shift 2 ;;
+    --namespace) [ $# -ge 2 ] || die2 "--namespace needs a name"; namespace="$2"; shift 2 ;;
     --centralized) centralized=1; shift ;;
     -h|--help) usage; exit 0 ;;
     *) die2 "unknown argument '$1' (see --help)" ;;
@@ -52,6 +57,11 @@ done
   || die2 "--timeout: expected seconds > 0, got '$timeout_s'"
 if [ -n "$domain" ]; then
   [[ "$domain" =~ ^[0-9]+$ ]] && [ "$domain" -le 232 ] || die2 "--domain-id: expected 0..232, got '$domain'"
+fi
+if [ -n "$namespace" ]; then
+  namespace="${namespace#/}"; namespace="${namespace%/}"
+  [[ "$namespace" =~ ^[A-Za-z][A-Za-z0-9_]*(/[A-Za-z][A-Za-z0-9_]*)*$ ]] \
+    || die2 "--namespace: expected a ROS name like 'lab/f1' (letters, digits, _), got '$namespace'"
 fi
 [ -f "$config" ] || die2 "--config: no such file '$config'"
 config="$(cd "$(dirname "$config")" && pwd)/$(basename "$config")"
@@ -86,7 +96,12 @@ if [ "$record" = 1 ] && [ -z "$trajectory" ]; then trajectory="${summary%.json}_
 export RCUTILS_LOGGING_BUFFERED_STREAM="${RCUTILS_LOGGING_BUFFERED_STREAM:-0}"  # live logs
 common=(--params-file "$config")
 [ -n "$mode" ] && common+=(-p "lockstep:=$mode")
-k4_log "domain ${ROS_DOMAIN_ID}, discovery ${ROS_AUTOMATIC_DISCOVERY_RANGE}, logs in $log_dir"
+ns_root=""
+if [ -n "$namespace" ]; then
+  ns_root="/$namespace"
+  common+=(-r "/clock:=$ns_root/clock")    # each formation keeps its own simulated clock
+fi
+k4_log "domain ${ROS_DOMAIN_ID}, discovery ${ROS_AUTOMATIC_DISCOVERY_RANGE}, namespace ${ns_root:-/}, logs in $log_dir"
 
 pids=()
 agent_pids=()
@@ -114,11 +129,12 @@ trap 'stop_all' EXIT
 agent_exe="$(k4_exe k4_formation_agent agent)"
 sim_exe="$(k4_exe k4_formation_sim simulator)"
 for i in 1 2 3 4; do
-  "$agent_exe" --ros-args -r "__ns:=/agent_$i" -p "agent_id:=$i" "${common[@]}" \
+  "$agent_exe" --ros-args -r "__ns:=$ns_root/agent_$i" -p "agent_id:=$i" "${common[@]}" \
     > "$log_dir/agent_$i.log" 2>&1 &
   pids+=($!); agent_pids+=($!)
 done
 sim_args=(--ros-args "${common[@]}" -p "summary_file:=$summary" -p "wall_timeout:=$timeout_s")
+[ -n "$ns_root" ] && sim_args+=(-r "__ns:=$ns_root")
 [ -n "$trajectory" ] && sim_args+=(-p "trajectory_file:=$trajectory")
 # The simulator's log (progress lines, final summary) is shown and kept.
 "$sim_exe" "${sim_args[@]}" > >(tee "$log_dir/simulator.log" >&2) 2>&1 &

@@ -1,6 +1,16 @@
+from glob import glob
+import os
+
 from setuptools import find_packages, setup
 
 package_name = 'k4_formation_sim'
+
+# The scenario files and the RViz view live at the repository's top level (config/, a fixed
+# layout); they are installed into this package's share/ so that
+# get_package_share_directory('k4_formation_sim') + '/config/paper_example.yaml' finds them.
+_here = os.path.dirname(os.path.abspath(__file__))
+_config = sorted(glob(os.path.join(_here, '..', '..', 'config', '*.yaml'))
+                 + glob(os.path.join(_here, '..', '..', 'config', '*.rviz')))
 
 setup(
     name=package_name,
@@ -9,8 +19,10 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
+        ('share/' + package_name + '/config', [os.path.relpath(f) for f in _config]),
     ],
     install_requires=['setuptools'],
+    tests_require=['pytest'],
     zip_safe=True,
     maintainer='k4_formation developers',
     maintainer_email='dev@k4formation.org',

@@ -1,4 +1,5 @@
-"""Agent node: one process per agent, local measurements in, body-frame velocity out.
+"""
+Agent node: one process per agent, local measurements in, body-frame velocity out.
 
 Run as ``ros2 run k4_formation_agent agent --ros-args -r __ns:=/agent_1 -p agent_id:=1
 --params-file config/paper_example.yaml`` (in a formation namespace NS:

@@ -1,4 +1,5 @@
-"""``check_config FILE``: validate a formation YAML and print its key numbers.
+"""
+``check_config FILE``: validate a formation YAML and print its key numbers.
 
 Exit status 0 if valid, 2 with one line naming the offending key and value otherwise.
 """
@@ -13,7 +14,7 @@ import numpy as np
 from .cli import run_main
 from .core.config import load
 from .core.geometry import EDGE_LABELS
-from .core.model import linearize, config_warnings
+from .core.model import config_warnings, linearize
 
 PROG = 'check_config'
 
@@ -35,8 +36,8 @@ def main(argv: list[str] | None = None) -> int:
             spec = cfg.spec
             lin = linearize(spec)
             print(f'{args.config}: valid')
-            print('  d [m]: ' + ' '.join(f'{lab}={d:.4g}' for lab, d in
-                                          zip(EDGE_LABELS, np.sqrt(spec.d2))))
+            print('  d [m]: ' + ' '.join(
+                f'{lab}={d:.4g}' for lab, d in zip(EDGE_LABELS, np.sqrt(spec.d2))))
             print(f'  law={spec.law.value} gain={spec.gain:g} alpha={spec.alpha:g} '
                   f'virtual_agent={spec.virtual_agent + 1} dt={cfg.sim.dt:g}')
             margin = cfg.sim.dt * spec.gain * lin.lambda_max

@@ -1,4 +1,5 @@
-"""The nodes' ROS parameters: typed descriptors, integer-for-double, live sets, unknown keys.
+"""
+The nodes' ROS parameters: typed descriptors, integer-for-double, live sets, unknown keys.
 
 * Every parameter is declared once, statically typed, with a ``ParameterDescriptor`` giving
   its description, type, range (where one exists) and ``read_only`` (everything but the
@@ -69,7 +70,8 @@ def _convert(name: str, kind: str, value: Any) -> Any:
 
 
 def declare(node: Node, name: str, default: Any = None, *, read_only: bool = True) -> Any:
-    """Declare parameter ``name`` (a key of :data:`KEY_TYPES`); return its value or None.
+    """
+    Declare parameter ``name`` (a key of :data:`KEY_TYPES`); return its value or None.
 
     The default is ``default`` or else :data:`KNOWN_KEYS`'; keys without one are declared by
     type and read None when not given.  Raises :class:`ConfigError` when the given value has
@@ -97,7 +99,8 @@ def declare(node: Node, name: str, default: Any = None, *, read_only: bool = Tru
 
 def declare_formation_parameters(node: Node, keys: Iterable[str],
                                  live: Iterable[str] = ()) -> dict[str, Any]:
-    """Declare the scenario ``keys`` (``live`` ones writable) and return key -> value.
+    """
+    Declare the scenario ``keys`` (``live`` ones writable) and return key -> value.
 
     Unset optional keys come back as None, which :func:`core.config.parse` treats as
     'use the default'.
@@ -108,7 +111,8 @@ def declare_formation_parameters(node: Node, keys: Iterable[str],
 
 def live_parameters(node: Node, validate: Callable[[str, Any], None],
                     apply: Callable[[str, Any], None]) -> None:
-    """Accept live sets of the writable parameters: convert ints, validate, then apply.
+    """
+    Accept live sets of the writable parameters: convert ints, validate, then apply.
 
     ``validate(name, value)`` raises ``ValueError`` (ConfigError, StabilityError) with the
     reason, which the set's result carries (``successful=False``; nothing changes);
@@ -146,7 +150,8 @@ def live_parameters(node: Node, validate: Callable[[str, Any], None],
 
 
 def refuse_unknown_overrides(node: Node) -> None:
-    """Raise a one-line ConfigError for a given parameter no node of the formation knows.
+    """
+    Raise a one-line ConfigError for a given parameter no node of the formation knows.
 
     A params file's ``/**`` section is shared by every node, so a key another node of the
     formation reads (e.g. ``initial_positions`` for an agent) is fine; a typo such as

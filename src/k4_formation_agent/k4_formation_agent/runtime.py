@@ -1,4 +1,5 @@
-"""Process plumbing shared by the node executables (rclpy).
+"""
+Process plumbing shared by the node executables (rclpy).
 
 * ``rclpy.experimental.EventsExecutor`` driven by ``spin_once`` loops: on two cores it keeps
   five processes at hundreds of Hz, where the other executors saturate the CPU or starve

@@ -1,4 +1,5 @@
-"""The k4_formation contract: topic names, QoS profiles and numpy <-> message conversions.
+"""
+The k4_formation contract: topic names, QoS profiles and numpy <-> message conversions.
 
 Every topic string, frame name and QoS choice of the system is spelled here and nowhere else.
 Only common_interfaces messages are used (no custom .msg is compiled):

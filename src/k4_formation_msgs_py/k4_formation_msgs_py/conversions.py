@@ -1,4 +1,5 @@
-"""numpy <-> message conversions with validation.
+"""
+numpy <-> message conversions with validation.
 
 The control loop itself uses the ``*_cdr`` functions at the end of this module (serialized
 messages, see there); :func:`state_to_msg` accepts ``out=`` to refill a message in place.
@@ -14,9 +15,9 @@ import math
 import struct
 from typing import NamedTuple, Sequence
 
-import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PointStamped, Pose, PoseArray, TwistStamped
+import numpy as np
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
 
 from .topics import body_frame
@@ -38,7 +39,7 @@ class MessageError(ValueError):
 
 
 def dt_to_ns(dt: float) -> int:
-    """Simulated step [s] -> integer nanoseconds (stamps are ``step * dt_ns``)."""
+    """Convert a simulated step [s] to integer nanoseconds (stamps are ``step * dt_ns``)."""
     ns = int(round(dt * _NS))
     if ns < 1:
         raise ValueError(f'dt: {dt!r} s is shorter than the 1 ns stamp resolution')
@@ -79,13 +80,13 @@ def _expect_frame(frame_id: str, expected: str, what: str) -> None:
 # --- measurements: the three neighbours relative to agent i, in agent i's body frame -------
 
 def measurements_to_msg(agent_id: int, relative: np.ndarray, stamp_ns: int) -> PoseArray:
-    """Build agent ``agent_id``'s measurement message.
+    """
+    Build agent ``agent_id``'s measurement message.
 
-    Args:
-        agent_id: 1..4.
-        relative: ``(3, 2)`` [m; agent's body frame]: p_j - p_i of its neighbours j in
-            ascending id order.
-        stamp_ns: simulated time of the step [ns].
+    :param agent_id: 1..4.
+    :param relative: ``(3, 2)`` [m; agent's body frame]: p_j - p_i of its neighbours j in
+        ascending id order.
+    :param stamp_ns: simulated time of the step [ns].
     """
     rel = np.asarray(relative, dtype=float).reshape(3, 2).tolist()
     msg = PoseArray()
@@ -123,7 +124,8 @@ def command_to_msg(agent_id: int, velocity: np.ndarray, stamp_ns: int) -> TwistS
 
 
 def command_from_msg(msg: TwistStamped, agent_id: int) -> tuple[int, np.ndarray]:
-    """Return ``(stamp_ns, velocity (2,) [m/s; body frame])``; raise :class:`MessageError`.
+    """
+    Return ``(stamp_ns, velocity (2,) [m/s; body frame])``; raise :class:`MessageError`.
 
     A planar robot cannot climb or turn on request: nonzero z or angular parts are rejected.
     """
@@ -203,7 +205,7 @@ def state_from_msg(msg: Float64MultiArray) -> State:
 
 
 def summary_to_msg(text: str) -> String:
-    """Final summary as a JSON string."""
+    """Wrap the final summary (JSON text) in a message."""
     return String(data=text)
 
 
@@ -254,7 +256,8 @@ class _OtherEncoding(MessageError):
 
 
 def _fallback(data: bytes, msg_type: type, what: str):
-    """Decode ``data`` with ``rclpy.serialization`` (the RMW's own type support).
+    """
+    Decode ``data`` with ``rclpy.serialization`` (the RMW's own type support).
 
     The fast path reads plain XCDR1 only; anything else (XCDR2, delimited or parameter-list
     encodings an RMW may choose) must never stop the formation, so it takes this slower,
@@ -316,7 +319,7 @@ class _CdrReader:
 
 
 def measurements_to_cdr(agent_id: int, relative: np.ndarray, stamp_ns: int) -> bytes:
-    """Serialized :func:`measurements_to_msg` (geometry_msgs/PoseArray, CDR)."""
+    """Serialize :func:`measurements_to_msg` (geometry_msgs/PoseArray, CDR)."""
     rel = np.asarray(relative, dtype=float).reshape(3, 2).tolist()
     w = _CdrWriter()
     w.header(stamp_ns, body_frame(agent_id))
@@ -344,7 +347,7 @@ def measurements_from_cdr(data: bytes, agent_id: int) -> tuple[int, np.ndarray]:
 
 
 def command_to_cdr(agent_id: int, velocity: np.ndarray, stamp_ns: int) -> bytes:
-    """Serialized :func:`command_to_msg` (geometry_msgs/TwistStamped, CDR)."""
+    """Serialize :func:`command_to_msg` (geometry_msgs/TwistStamped, CDR)."""
     v = np.asarray(velocity, dtype=float).reshape(2)
     w = _CdrWriter()
     w.header(stamp_ns, body_frame(agent_id))
@@ -369,7 +372,7 @@ def command_from_cdr(data: bytes, agent_id: int) -> tuple[int, np.ndarray]:
 
 
 def virtual_z_to_cdr(virtual_agent_id: int, z: float, stamp_ns: int) -> bytes:
-    """Serialized :func:`virtual_z_to_msg` (geometry_msgs/PointStamped, CDR)."""
+    """Serialize :func:`virtual_z_to_msg` (geometry_msgs/PointStamped, CDR)."""
     w = _CdrWriter()
     w.header(stamp_ns, body_frame(virtual_agent_id))
     w.doubles((0.0, 0.0, float(z)))

@@ -1,4 +1,5 @@
-"""DDS isolation for runs and tests sharing one host.
+"""
+DDS isolation for runs and tests sharing one host.
 
 Each run claims a ROS domain id with an exclusive lock file, so two concurrent runs (or test
 sessions) never share a domain; with localhost-only discovery their traffic never meets.

@@ -1,4 +1,5 @@
-"""RViz view of the formation: ``visualization_msgs/MarkerArray`` in the world frame.
+"""
+RViz view of the formation: ``visualization_msgs/MarkerArray`` in the world frame.
 
 Markers (namespace ``k4_formation``): ids 0-3 agents (spheres), 4 edges (line list, each
 edge coloured from green = on target to red = |error| >= ``red_error``), 5 the virtual apex
@@ -7,8 +8,8 @@ edge coloured from green = on target to red = |error| >= ``red_error``), 5 the v
 
 from __future__ import annotations
 
-import numpy as np
 from geometry_msgs.msg import Point
+import numpy as np
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
@@ -38,7 +39,8 @@ def _marker(mid: int, kind: int, stamp_ns: int, scale: float) -> Marker:
 def formation_markers(positions: np.ndarray, errors: np.ndarray, z: float | None,
                       virtual_agent: int | None, stamp_ns: int, size: float,
                       red_error: float = 0.1) -> MarkerArray:
-    """Markers for positions ``(4, 2)`` [m; world], signed errors ``(6,)`` [m], z [m].
+    """
+    Markers for positions ``(4, 2)`` [m; world], signed errors ``(6,)`` [m], z [m].
 
     ``virtual_agent`` is 0-based (None: gradient law, no apex); ``size`` sets the sphere
     diameter [m] (a few percent of the formation's size reads well).

@@ -10,7 +10,8 @@ __all__ = ['clock_qos', 'control_qos', 'latched_qos', 'monitoring_qos', 'overrid
 
 
 def overridable() -> QoSOverridingOptions:
-    """Let a deployment override history, depth, reliability and durability by parameter.
+    """
+    Let a deployment override history, depth, reliability and durability by parameter.
 
     The control topics (measurements, cmd_vel, virtual_z) are created with these options, so
     e.g. ``qos_overrides./agent_1/measurements.subscription.reliability: best_effort`` in a
@@ -27,7 +28,8 @@ def clock_qos() -> QoSProfile:
 
 
 def control_qos() -> QoSProfile:
-    """Measurements and commands: reliable, so lockstep never waits on a lost sample.
+    """
+    Measurements and commands: reliable, so lockstep never waits on a lost sample.
 
     Depth 10: in lockstep at most one step is in flight; in real time a slow reader keeps the
     newest samples.
@@ -38,7 +40,8 @@ def control_qos() -> QoSProfile:
 
 
 def virtual_z_qos() -> QoSProfile:
-    """p_4z: reliable and transient-local, so an agent that starts late gets the current z.
+    """
+    p_4z: reliable and transient-local, so an agent that starts late gets the current z.
 
     Depth 10 (not 1): agent 4 publishes z(k+1) while others may still be reading z(k).
     """
@@ -48,7 +51,7 @@ def virtual_z_qos() -> QoSProfile:
 
 
 def latched_qos() -> QoSProfile:
-    """Final summary: reliable, transient-local, depth 1 (late joiners get the last one)."""
+    """Latch the final summary: reliable, transient-local, depth 1 (late joiners get it)."""
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                       reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL)

@@ -1,4 +1,5 @@
-"""Topic, node and frame names (the only place they are spelled).
+"""
+Topic, node and frame names (the only place they are spelled).
 
 A formation lives under an optional namespace ``NS`` (default: the root ``/``):
 
@@ -77,7 +78,8 @@ def node_name(namespace: str, name: str) -> str:
 
 
 def formation_of_agent(node_namespace: str, agent_id: int) -> str | None:
-    """The formation namespace of an agent node in ``node_namespace``, or None.
+    """
+    Return the formation namespace of an agent node in ``node_namespace``, or None.
 
     ``/agent_2`` -> ``/``; ``/lab/f1/agent_2`` -> ``/lab/f1``; ``/robot_2`` -> None.
     """

@@ -1,4 +1,5 @@
-"""``analyze --config FILE [--json OUT]``: convergence rates at the target, and tuning.
+"""
+``analyze --config FILE [--json OUT]``: convergence rates at the target, and tuning.
 
 Reports lambda_min (smallest nonzero) and lambda_max of the linearisation for both laws, kappa,
 the largest stable dt for the configured gain, and the predicted steps and simulated time to
@@ -10,12 +11,11 @@ stability margin.  Exit status 0, or 2 on a bad configuration.
 from __future__ import annotations
 
 import argparse
+from dataclasses import replace
 import math
 import sys
-from dataclasses import replace
 from typing import Any
 
-import numpy as np
 from k4_formation_agent.cli import run_main
 from k4_formation_agent.core.analysis import (predicted_steps, recommend, recommend_gains,
                                               with_gains)
@@ -24,6 +24,7 @@ from k4_formation_agent.core.geometry import distance_errors
 from k4_formation_agent.core.laws import ControlLaw
 from k4_formation_agent.core.model import linearize
 from k4_formation_agent.core.report import write_json
+import numpy as np
 
 PROG = 'analyze'
 #: Stability margin dt * gain * lambda_max at which speed-ups are compared.
@@ -99,7 +100,7 @@ def render(res: dict[str, Any], path: str) -> str:
     lines.append(
         f"recommended: virtual_agent {r['virtual_agent']}, alpha {r['alpha']:.4g}: kappa "
         f"{r['kappa']:.4g}, about {r['speedup_over_configured']:.3g}x fewer steps than the "
-        f"configured virtual law at the same stability margin "
+        'configured virtual law at the same stability margin '
         f"(dt*gain*lambda_max = {res['comparison_margin']:g}; "
         f"max stable dt {r['max_stable_dt']:.4g})")
     lines.append('  best kappa per virtual agent: ' + ', '.join(

@@ -1,4 +1,5 @@
-"""``basin_study``: basin of attraction of each law over random initial conditions.
+"""
+``basin_study``: basin of attraction of each law over random initial conditions.
 
     basin_study --config FILE --law virtual|gradient|both --samples N --seed S
                 [--box L] [--json OUT] [--plot PNG] [--slice N]
@@ -19,13 +20,13 @@ import sys
 import time
 from typing import Any
 
-import numpy as np
 from k4_formation_agent.cli import fail, run_main
-from k4_formation_agent.core.basin import (CONVERGED, INCORRECT, OUTCOME_NAMES, UNSETTLED,
-                                           classify, wilson_interval)
+from k4_formation_agent.core.basin import (classify, CONVERGED, INCORRECT, OUTCOME_NAMES,
+                                           UNSETTLED, wilson_interval)
 from k4_formation_agent.core.config import load
 from k4_formation_agent.core.laws import ControlLaw
 from k4_formation_agent.core.report import write_json
+import numpy as np
 
 PROG = 'basin_study'
 
@@ -110,7 +111,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--box', type=float, default=1.5,
                         help='half-side of the initial square / formation size (default 1.5)')
     parser.add_argument('--tolerance', type=float, default=None,
-                        help='convergence tolerance [m] (default: the config\'s, or 1e-3)')
+                        help="convergence tolerance [m] (default: the config's, or 1e-3)")
     parser.add_argument('--json')
     parser.add_argument('--plot', help='PNG of outcomes over a slice of initial conditions')
     parser.add_argument('--slice', type=int, default=60, help='slice grid size (default 60)')

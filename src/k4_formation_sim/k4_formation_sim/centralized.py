@@ -1,4 +1,5 @@
-"""``centralized --config FILE``: run the centralised model of the core (no ROS traffic).
+"""
+``centralized --config FILE``: run the centralised model of the core (no ROS traffic).
 
 The whole system (positions and p_4z) integrated in one process with the same explicit-Euler
 step as the distributed lockstep run; used as the reference the distributed run must equal.
@@ -13,7 +14,7 @@ import time
 
 from k4_formation_agent.cli import run_main
 from k4_formation_agent.core.config import load
-from k4_formation_agent.core.model import simulate, config_warnings
+from k4_formation_agent.core.model import config_warnings, simulate
 from k4_formation_agent.core.report import format_summary, make_summary, write_json
 
 PROG = 'centralized'

@@ -1,4 +1,5 @@
-"""``plot_run --trajectory CSV --out PNG [--config FILE]``: a run drawn like the paper's Fig. 2.
+"""
+``plot_run --trajectory CSV --out PNG [--config FILE]``: a run drawn like the paper's Fig. 2.
 
 Panels: agent trajectories in the plane with the final formation and its edges, distance
 errors e_ij(t) on a log scale, and the virtual coordinate p_4z(t).  Exit status 0, or 2 on
@@ -24,7 +25,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
     parser.add_argument('--trajectory', required=True, help='trajectory CSV of a run')
     parser.add_argument('--out', required=True, help='PNG to write')
-    parser.add_argument('--config', help='the run\'s config (for the title and the law)')
+    parser.add_argument('--config', help="the run's config (for the title and the law)")
     args = parser.parse_args(argv)
 
     def body() -> int:

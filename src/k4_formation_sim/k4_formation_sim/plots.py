@@ -4,9 +4,8 @@ from __future__ import annotations
 
 import os
 
-import numpy as np
-
 from k4_formation_agent.core.geometry import EDGE_LABELS, EDGES
+import numpy as np
 
 __all__ = ['plot_basin_slice', 'plot_run']
 
@@ -32,13 +31,13 @@ def _save(plt, fig, path: str, title: str, bottom: float = 0.0) -> None:
 
 def plot_run(trajectory: np.ndarray, path: str, title: str = '',
              virtual_agent: int | None = 3) -> None:
-    """Three panels: trajectories in the plane, |e_ij(t)| (log), p_4z(t).
+    """
+    Three panels: trajectories in the plane, |e_ij(t)| (log), p_4z(t).
 
-    Args:
-        trajectory: ``(n, 17)`` rows (step, t, p1x..p4y, z, e12..e34) from
-            :class:`k4_formation_sim.recording.Trajectory`.
-        path: PNG file to write.
-        virtual_agent: 0-based, or None for the gradient law (no z panel content).
+    :param trajectory: ``(n, 17)`` rows (step, t, p1x..p4y, z, e12..e34) from
+        :class:`k4_formation_sim.recording.Trajectory`.
+    :param path: PNG file to write.
+    :param virtual_agent: 0-based, or None for the gradient law (no z panel content).
     """
     plt = _pyplot()
     t = trajectory[:, 1]
@@ -79,16 +78,16 @@ def plot_run(trajectory: np.ndarray, path: str, title: str = '',
     _save(plt, fig, path, title)
 
 
-def plot_basin_slice(panels: list[tuple[str, np.ndarray]], extent: tuple[float, float, float,
-                                                                          float],
+def plot_basin_slice(panels: list[tuple[str, np.ndarray]],
+                     extent: tuple[float, float, float, float],
                      fixed: np.ndarray, moving: int, path: str, title: str = '') -> None:
-    """Outcome maps over the initial position of one agent, the others fixed.
+    """
+    Outcome maps over the initial position of one agent, the others fixed.
 
-    Args:
-        panels: (label, outcome grid ``(ny, nx)`` of 0 converged / 1 incorrect / 2 unsettled).
-        extent: (xmin, xmax, ymin, ymax) [m] of the grid.
-        fixed: ``(4, 2)`` initial positions; row ``moving`` is ignored.
-        moving: 0-based agent whose initial position varies over the grid.
+    :param panels: (label, outcome grid ``(ny, nx)`` of 0 converged / 1 incorrect / 2 unsettled).
+    :param extent: (xmin, xmax, ymin, ymax) [m] of the grid.
+    :param fixed: ``(4, 2)`` initial positions; row ``moving`` is ignored.
+    :param moving: 0-based agent whose initial position varies over the grid.
     """
     plt = _pyplot()
     from matplotlib.colors import ListedColormap

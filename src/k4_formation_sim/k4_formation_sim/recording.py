@@ -4,9 +4,8 @@ from __future__ import annotations
 
 import os
 
-import numpy as np
-
 from k4_formation_agent.core.geometry import EDGE_LABELS
+import numpy as np
 
 __all__ = ['COLUMNS', 'Trajectory', 'read_csv']
 

@@ -1,4 +1,5 @@
-"""Simulator node: world state, hidden headings, single-integrator kinematics.
+"""
+Simulator node: world state, hidden headings, single-integrator kinematics.
 
 Run as ``ros2 run k4_formation_sim simulator --ros-args --params-file config/paper_example.yaml``
 (in a formation namespace NS: add ``-r __ns:=/NS``; every name below is then under NS).
@@ -34,8 +35,8 @@ import time
 from typing import Any
 
 from geometry_msgs.msg import PointStamped, PoseArray, TwistStamped
-from k4_formation_agent.core.config import (ConfigError, first_difference, KNOWN_KEYS,
-                                            live_value, parse, scenario_of)
+from k4_formation_agent.core.config import (ConfigError, first_difference, KNOWN_KEYS, live_value,
+                                            parse, scenario_of)
 from k4_formation_agent.core.model import config_warnings
 from k4_formation_agent.core.report import format_summary, make_summary, write_json
 from k4_formation_agent.core.world import World
@@ -174,7 +175,7 @@ class SimulatorNode(Node):
     # --- FinishingNode protocol ------------------------------------------------------------
 
     def finished(self) -> bool:
-        """True once the summary is out."""
+        """Tell whether the summary is out."""
         return self.summary is not None
 
     def exit_code(self) -> int:
@@ -189,7 +190,7 @@ class SimulatorNode(Node):
     # --- start-up --------------------------------------------------------------------------
 
     def missing_agents(self) -> list[str]:
-        """What the simulator still waits for before step 0 (graph matching)."""
+        """List what the simulator still waits for before step 0 (graph, scenarios)."""
         missing = []
         for i in range(4):
             if self._meas_pubs[i].get_subscription_count() < 1:
@@ -204,7 +205,7 @@ class SimulatorNode(Node):
         return missing
 
     def _on_scenario(self, agent_id: int, msg: String) -> None:
-        """An agent's scenario (latched): it must be the simulator's own."""
+        """Check an agent's scenario (latched): it must be the simulator's own."""
         if self.summary is not None:
             return
         try:
@@ -396,7 +397,7 @@ class SimulatorNode(Node):
         self._publish_markers(stamp)
 
     def _publish_markers(self, stamp: int, force: bool = False) -> None:
-        """RViz view, throttled to ``marker_rate`` and only when someone listens."""
+        """Publish the RViz view, throttled to ``marker_rate``, only when someone listens."""
         if self.marker_rate <= 0 or self._marker_pub.get_subscription_count() == 0:
             return
         now = time.monotonic()

@@ -1,4 +1,5 @@
-"""Convergence-rate analysis and tuning of the virtual law (pure numpy).
+"""
+Convergence-rate analysis and tuning of the virtual law (pure numpy).
 
 Near the target the discrete closed loop is ``x(k+1) = (I - h H) x(k)`` with ``h = dt * gain``
 and H the potential's Hessian (unit gain).  Its slowest mode contracts by ``1 - h lambda_min``
@@ -13,8 +14,8 @@ free.  :func:`recommend` searches both for the smallest kappa.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, replace
+import math
 
 import numpy as np
 
@@ -33,7 +34,8 @@ def spectral_radius(lin: Linearization, h: float) -> float:
 
 def predicted_steps(lin: Linearization, h: float, initial_error: float,
                     tolerance: float) -> float:
-    """Steps for a distance error of ``initial_error`` [m] to decay to ``tolerance`` [m].
+    """
+    Count the steps for a distance error of ``initial_error`` [m] to decay to ``tolerance``.
 
     Linear prediction: ``ln(initial_error / tolerance) / -ln(rho)``.  Returns ``inf`` when the
     step is unstable (rho >= 1) and 0 when already within tolerance.
@@ -47,7 +49,7 @@ def predicted_steps(lin: Linearization, h: float, initial_error: float,
 
 
 def kappa_of(spec: FormationSpec, virtual_agent: int, alpha: float) -> float:
-    """kappa of the virtual law with ``virtual_agent`` (0-based) and ``alpha`` [m]."""
+    """Compute kappa of the virtual law with ``virtual_agent`` (0-based) and ``alpha`` [m]."""
     s = replace(spec, law=ControlLaw.VIRTUAL, virtual_agent=virtual_agent, alpha=alpha,
                 input_warning=None, agent_gains=(1.0, 1.0, 1.0, 1.0), virtual_gain=1.0)
     return linearize(s).kappa
@@ -87,7 +89,8 @@ def _golden(f, a: float, b: float, iters: int = 40) -> tuple[float, float]:
 
 
 def recommend(spec: FormationSpec, grid: int = 60) -> Recommendation:
-    """Search every virtual agent and alpha in [0.01, 30] x the formation's size.
+    """
+    Search every virtual agent and alpha in [0.01, 30] x the formation's size.
 
     A log-spaced grid brackets the minimum of kappa(alpha) for each agent and a golden-section
     search refines it.  Cost: about 4 * (grid + 40) eigen-decompositions of a 9x9 matrix.
@@ -134,7 +137,8 @@ MIN_GAIN_RATIO = 0.05
 
 
 def recommend_gains(spec: FormationSpec, sweeps: int = 6) -> GainRecommendation:
-    """Minimise kappa of ``-gain G H`` over the diagonal G, one log-gain at a time.
+    """
+    Minimise kappa of ``-gain G H`` over the diagonal G, one log-gain at a time.
 
     Each agent applies only its own multiplier (and the virtual agent the one on z), so the
     law stays local; G is a metric on the gradient flow, so equilibria and their stability

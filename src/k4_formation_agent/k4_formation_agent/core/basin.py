@@ -1,4 +1,5 @@
-"""Basin-of-attraction study: many initial conditions integrated at once (pure numpy).
+"""
+Basin-of-attraction study: many initial conditions integrated at once (pure numpy).
 
 Samples are integrated by a structure-of-arrays kernel (x and y of shape ``(4, B)``, z of shape
 ``(B,)``) with in-place updates, the same law as :func:`laws.centralized_velocity`.
@@ -23,8 +24,8 @@ Classification after the horizon (which follows from lambda_min, not a fixed tim
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
+import math
 from typing import Callable
 
 import numpy as np
@@ -40,7 +41,8 @@ OUTCOME_NAMES = ('converged', 'incorrect', 'unsettled')
 
 
 def _velocity(x, y, z, target_d2, virtual, ux, uy, uz, work=None):
-    """Unit-gain velocities into ``ux, uy`` ``(4, B)`` and ``uz`` ``(B,)`` (in place).
+    """
+    Unit-gain velocities into ``ux, uy`` ``(4, B)`` and ``uz`` ``(B,)`` (in place).
 
     ``work`` is an optional ``(4, B)`` scratch array (allocated when None).
     """
@@ -78,17 +80,16 @@ BLOCK = 8192
 
 def integrate_batch(spec: FormationSpec, p: np.ndarray, z: np.ndarray, h: float, steps: int,
                     max_move: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Integrate ``steps`` explicit-Euler steps of unit-gain size ``h`` for a batch.
+    """
+    Integrate ``steps`` explicit-Euler steps of unit-gain size ``h`` for a batch.
 
-    Args:
-        spec: formation and law (its gain scales time only; ``h`` is dt * gain).
-        p: ``(B, 4, 2)`` positions [m]; z: ``(B,)`` virtual coordinates [m].
-        h: unit-gain step dt * gain.
-        steps: number of steps.
-        max_move: cap on any agent's displacement per step [m] (None: no cap).
+    :param spec: formation and law (its gain scales time only; ``h`` is dt * gain).
+    :param p: ``(B, 4, 2)`` positions [m]; z: ``(B,)`` virtual coordinates [m].
+    :param h: unit-gain step dt * gain.
+    :param steps: number of steps.
+    :param max_move: cap on any agent's displacement per step [m] (None: no cap).
 
-    Returns:
-        ``(p, z, t)`` after the steps; ``t`` ``(B,)`` is the unit-gain time travelled by each
+    :returns: ``(p, z, t)`` after the steps; ``t`` ``(B,)`` is the unit-gain time travelled by each
         sample (``steps * h`` without the cap).
     """
     if p.shape[0] > BLOCK:
@@ -195,21 +196,21 @@ def classify(spec: FormationSpec, p0: np.ndarray, z0: np.ndarray, tolerance: flo
              max_extensions: int = 4, chunk: int = 50,
              progress: Callable[[float], None] | None = None,
              horizon_steps: int | None = None) -> BasinResult:
-    """Integrate every sample and classify it (see the module docstring).
+    """
+    Integrate every sample and classify it (see the module docstring).
 
-    Args:
-        spec: formation and law.
-        p0: ``(B, 4, 2)`` initial positions [m]; z0: ``(B,)`` initial virtual z [m].
-        tolerance: convergence tolerance on max |d_ij(p) - d_ij| [m].
-        margin: h * lambda_max at the target (< 2).
-        max_move: displacement cap per step as a fraction of the formation's size.
-        horizon_factor: the horizon is this many times the linear settling time of the slowest
-            mode from the largest initial error.
-        max_extensions: how many times the horizon may double while samples are unsettled.
-        chunk: steps between convergence checks (settling times are resolved to it).
-        progress: called with the fraction done (0..1).
-        horizon_steps: initial horizon in steps, instead of the one derived from lambda_min
-            (needed when the target is not a rigid planar shape and lambda_min means nothing).
+    :param spec: formation and law.
+    :param p0: ``(B, 4, 2)`` initial positions [m]; z0: ``(B,)`` initial virtual z [m].
+    :param tolerance: convergence tolerance on max |d_ij(p) - d_ij| [m].
+    :param margin: h * lambda_max at the target (< 2).
+    :param max_move: displacement cap per step as a fraction of the formation's size.
+    :param horizon_factor: the horizon is this many times the linear settling time of the slowest
+        mode from the largest initial error.
+    :param max_extensions: how many times the horizon may double while samples are unsettled.
+    :param chunk: steps between convergence checks (settling times are resolved to it).
+    :param progress: called with the fraction done (0..1).
+    :param horizon_steps: initial horizon in steps, instead of the one derived from lambda_min
+        (needed when the target is not a rigid planar shape and lambda_min means nothing).
     """
     lin = linearize(spec)
     h = margin / lin.lambda_max

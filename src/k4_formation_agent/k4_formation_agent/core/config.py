@@ -1,4 +1,5 @@
-"""Formation configuration: the ROS params YAML, validated (pure Python + numpy, no ROS).
+"""
+Formation configuration: the ROS params YAML, validated (pure Python + numpy, no ROS).
 
 One YAML per scenario lives in ``config/``.  Its keys sit under ``/**: ros__parameters:`` so
 every node (simulator and the four agents) reads the same file; a node-specific section
@@ -11,14 +12,14 @@ and the value; command-line tools print it and exit with status 2.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field, replace
+import math
 from typing import Any, Mapping
 
 import numpy as np
 
-from .geometry import (TRIANGLES, RealizabilityError, check_realizable,
-                       triangle_is_degenerate, virtual_squared_distances)
+from .geometry import (check_realizable, RealizabilityError, triangle_is_degenerate, TRIANGLES,
+                       virtual_squared_distances)
 from .laws import ControlLaw
 
 __all__ = [
@@ -176,14 +177,14 @@ SCENARIO_KEYS: tuple[str, ...] = (
 
 @dataclass(frozen=True)
 class FormationSpec:
-    """What every agent needs to know: the target shape and the law.
+    """
+    What every agent needs to know: the target shape and the law.
 
-    Attributes:
-        d2: ``(6,)`` desired squared distances [m^2] in edge order (12,13,14,23,24,34).
-        alpha: height of the virtual tetrahedron [m], > 0.
-        law: the control law.
-        gain: scalar gain [1/(m^2 s)] multiplying the unit-gain law, > 0.
-        virtual_agent: 0-based index of the agent carrying the virtual coordinate.
+    :ivar d2: ``(6,)`` desired squared distances [m^2] in edge order (12,13,14,23,24,34).
+    :ivar alpha: height of the virtual tetrahedron [m], > 0.
+    :ivar law: the control law.
+    :ivar gain: scalar gain [1/(m^2 s)] multiplying the unit-gain law, > 0.
+    :ivar virtual_agent: 0-based index of the agent carrying the virtual coordinate.
     """
 
     d2: np.ndarray
@@ -219,11 +220,11 @@ class FormationSpec:
 
     @property
     def scale(self) -> float:
-        """Formation size [m]: root mean square of the desired distances."""
+        """Return the formation size [m]: root mean square of the desired distances."""
         return float(np.sqrt(np.mean(self.d2)))
 
     def with_law(self, law: ControlLaw) -> 'FormationSpec':
-        """The same formation under another law."""
+        """Return the same formation under another law."""
         return replace(self, law=ControlLaw(law))
 
 
@@ -351,7 +352,7 @@ def parse_spec(raw: Mapping[str, Any]) -> FormationSpec:
 
 
 def _check_virtual_base(spec: FormationSpec, key: str) -> None:
-    """The virtual tetrahedron needs a non-degenerate base (the three non-virtual agents)."""
+    """Refuse a degenerate base (the three non-virtual agents) of the virtual tetrahedron."""
     base = next(t for t in TRIANGLES if spec.virtual_agent not in t)
     if triangle_is_degenerate(spec.d2, base):
         labels = ''.join(str(v + 1) for v in base)
@@ -366,11 +367,11 @@ def _present(raw: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def parse(raw: Mapping[str, Any], *, strict: bool = True) -> FormationConfig:
-    """Validate a whole scenario dict (the merged ``ros__parameters`` of one node).
+    """
+    Validate a whole scenario dict (the merged ``ros__parameters`` of one node).
 
-    Args:
-        raw: key -> value, as read from YAML or from ROS parameters.
-        strict: reject keys not in :data:`KNOWN_KEYS` (typos such as ``alfa``).
+    :param raw: key -> value, as read from YAML or from ROS parameters.
+    :param strict: reject keys not in :data:`KNOWN_KEYS` (typos such as ``alfa``).
     """
     if strict:
         for k in raw:
@@ -414,7 +415,8 @@ def parse(raw: Mapping[str, Any], *, strict: bool = True) -> FormationConfig:
 
 
 def check_ros_types(params: Mapping[str, Any]) -> None:
-    """Refuse what ROS 2's parameter-file parser refuses, with a clearer one-line message.
+    """
+    Refuse what ROS 2's parameter-file parser refuses, with a clearer one-line message.
 
     rcl types every list by its elements and rejects a list that mixes integers and decimals
     (``[16, 25, 10.0]``) or holds a NaN among integers; plain integer lists are fine.
@@ -445,7 +447,8 @@ def _read_yaml(path: str) -> Any:
 
 
 def load_yaml(path: str, node_names: tuple[str, ...] = ('/simulator',)) -> dict[str, Any]:
-    """Read a ROS params YAML and return the merged ``ros__parameters`` a node would see.
+    """
+    Read a ROS params YAML and return the merged ``ros__parameters`` a node would see.
 
     Sections apply in order: ``/**`` first, then each of ``node_names`` (fully qualified,
     e.g. ``/simulator`` or ``/agent_1/agent``) that is present.  Raises :class:`ConfigError`
@@ -502,7 +505,8 @@ def load(path: str, node_names: tuple[str, ...] = ('/simulator',),
 
 
 def check_params_files(args: list[str]) -> None:
-    """Validate every ``--params-file F`` in a node's command line before rcl parses it.
+    """
+    Validate every ``--params-file F`` in a node's command line before rcl parses it.
 
     Raises :class:`ConfigError` (one line) for unreadable files, YAML syntax errors and lists
     rcl would reject, so a node exits with status 2 and a clear message instead of an rcl
@@ -517,7 +521,8 @@ def check_params_files(args: list[str]) -> None:
 
 
 def live_value(key: str, value: Any) -> Any:
-    """Validate the value of a live key on its own (no Euler check); return it converted.
+    """
+    Validate the value of a live key on its own (no Euler check); return it converted.
 
     Raises :class:`ConfigError` (one line) for a read-only key or a bad value.
     """
@@ -532,7 +537,8 @@ def live_value(key: str, value: Any) -> Any:
 
 
 def apply_live(settings: AgentSettings, key: str, value: Any) -> AgentSettings:
-    """Validate a live change of ``key`` on an agent; return its new settings.
+    """
+    Validate a live change of ``key`` on an agent; return its new settings.
 
     ``gain``, ``agent_gains`` and ``virtual_gain`` are checked as at start-up (positive,
     finite) and against the explicit-Euler bound with the agent's ``dt``; of ``agent_gains``
@@ -553,7 +559,7 @@ def apply_live(settings: AgentSettings, key: str, value: Any) -> AgentSettings:
 
 def scenario_of(spec: FormationSpec, dt: float, lockstep: bool,
                 initial_virtual_z: float) -> dict[str, Any]:
-    """The values of :data:`SCENARIO_KEYS` a node runs with (JSON-ready)."""
+    """Return the values of :data:`SCENARIO_KEYS` a node runs with (JSON-ready)."""
     return {
         'desired_squared_distances': [float(x) for x in spec.d2],
         'control_law': spec.law.value,
@@ -580,7 +586,8 @@ def _same(a: Any, b: Any) -> bool:
 
 def first_difference(mine: Mapping[str, Any],
                      theirs: Mapping[str, Any]) -> tuple[str, Any, Any] | None:
-    """The first of :data:`SCENARIO_KEYS` on which two scenarios differ, with both values.
+    """
+    Find the first of :data:`SCENARIO_KEYS` on which two scenarios differ, with both values.
 
     The virtual-law keys (``virtual_agent``, ``alpha``, ``initial_virtual_z``,
     ``virtual_gain``) are compared only when both run the virtual law.

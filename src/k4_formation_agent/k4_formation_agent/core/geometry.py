@@ -1,4 +1,5 @@
-"""Formation geometry of the K4 graph in the plane (pure numpy, no ROS).
+"""
+Formation geometry of the K4 graph in the plane (pure numpy, no ROS).
 
 Conventions used throughout the core:
 
@@ -69,7 +70,7 @@ class Realizability(NamedTuple):
 
     @property
     def warning(self) -> str | None:
-        """A one-line warning for slightly inconsistent (rounded) input, else None."""
+        """Return a one-line warning for slightly inconsistent (rounded) input, else None."""
         if abs(self.normalized_cayley_menger) <= _CAYLEY_MENGER_RTOL:
             return None
         return (f'the distances are planar only to {self.planar_residual:.2g} m (rounded '
@@ -89,7 +90,7 @@ def neighbours(i: int) -> tuple[int, int, int]:
 
 
 def incidence_matrix() -> np.ndarray:
-    """The (6, 4) oriented incidence matrix: +1 at each edge's first vertex, -1 at its second."""
+    """Return the (6, 4) oriented incidence matrix: +1 at each edge's 1st vertex, -1 at its 2nd."""
     inc = np.zeros((6, 4))
     for k, (i, j) in enumerate(EDGES):
         inc[k, i] = 1.0
@@ -112,7 +113,8 @@ def distance_errors(p: np.ndarray, d2: np.ndarray) -> np.ndarray:
 
 
 def virtual_squared_distances(d2: np.ndarray, alpha: float, virtual_agent: int) -> np.ndarray:
-    """Squared distances D_ij^2 of the paper's virtual tetrahedron, ``(6,)`` [m^2].
+    """
+    Squared distances D_ij^2 of the paper's virtual tetrahedron, ``(6,)`` [m^2].
 
     D_ij = d_ij on edges not touching the virtual agent and D_ij^2 = d_ij^2 + alpha^2 on the
     three edges that do.  ``virtual_agent`` is 0-based (the paper's agent 4 is index 3).
@@ -125,7 +127,8 @@ def virtual_squared_distances(d2: np.ndarray, alpha: float, virtual_agent: int) 
 
 
 def cayley_menger_determinant(d2: np.ndarray) -> float:
-    """Cayley-Menger determinant det(C) of six squared distances [m^6].
+    """
+    Cayley-Menger determinant det(C) of six squared distances [m^6].
 
     Equals 288 V^2 for a tetrahedron of volume V: zero for planar shapes, positive for
     tetrahedra, negative for distance sets not realisable in any Euclidean space.
@@ -145,14 +148,15 @@ def _normalized_triangle_area(a2: float, b2: float, c2: float) -> float:
 
 
 def triangle_is_degenerate(d2: np.ndarray, triangle: tuple[int, int, int]) -> bool:
-    """True if the triangle (0-based vertex triple) of squared distances ``d2`` is collinear."""
+    """Tell whether the triangle (0-based vertex triple) of squared distances ``d2`` is flat."""
     a, b, c = (edge_index(triangle[0], triangle[1]), edge_index(triangle[0], triangle[2]),
                edge_index(triangle[1], triangle[2]))
     return abs(_normalized_triangle_area(d2[a], d2[b], d2[c])) <= _DEGENERACY_RTOL
 
 
 def check_realizable(d2: np.ndarray, key: str = 'desired_squared_distances') -> Realizability:
-    """Check that six squared distances describe a rigid planar K4 formation.
+    """
+    Check that six squared distances describe a rigid planar K4 formation.
 
     Raises :class:`RealizabilityError` with a one-line message naming ``key`` when a triangle
     inequality fails, a triangle or the whole shape is degenerate (collinear), or the
@@ -169,7 +173,8 @@ def check_realizable(d2: np.ndarray, key: str = 'desired_squared_distances') -> 
     for lab, area in zip(labels, areas):
         if area < -_DEGENERACY_RTOL:
             sides = ', '.join(
-                f'd{lab[x]}{lab[y]}={np.sqrt(d2[edge_index(int(lab[x]) - 1, int(lab[y]) - 1)]):.6g}'
+                f'd{lab[x]}{lab[y]}='
+                f'{np.sqrt(d2[edge_index(int(lab[x]) - 1, int(lab[y]) - 1)]):.6g}'
                 for x, y in ((0, 1), (0, 2), (1, 2)))
             raise RealizabilityError(
                 f'{key}: triangle {lab} violates the triangle inequality ({sides})')
@@ -190,7 +195,8 @@ def check_realizable(d2: np.ndarray, key: str = 'desired_squared_distances') -> 
 
 
 def classical_mds(d2: np.ndarray) -> np.ndarray:
-    """Reference planar realisation of six squared distances by classical MDS.
+    """
+    Realise six squared distances in the plane by classical MDS (the reference).
 
     Returns ``(4, 2)`` positions [m] centred on the centroid; unique up to rotation and
     reflection.  Agent 1 is then moved to the origin and agent 2 onto the positive x-axis, and
@@ -215,7 +221,8 @@ def classical_mds(d2: np.ndarray) -> np.ndarray:
 
 
 def shape_error(p: np.ndarray, reference: np.ndarray) -> np.ndarray:
-    """RMS position error [m] between ``p`` ``(..., 4, 2)`` and ``reference`` ``(4, 2)``.
+    """
+    RMS position error [m] between ``p`` ``(..., 4, 2)`` and ``reference`` ``(4, 2)``.
 
     Measured after the best rigid alignment, reflections included (orthogonal Procrustes), so
     it is zero exactly when ``p`` is congruent to the reference.  Returns shape ``(...)``.

@@ -1,4 +1,5 @@
-"""Control laws of the paper (pure numpy, no ROS).
+"""
+Control laws of the paper (pure numpy, no ROS).
 
 Two laws share one form.  With e_ij the squared-distance error of edge {i, j},
 
@@ -23,7 +24,7 @@ from enum import Enum
 
 import numpy as np
 
-from .geometry import EDGES, edge_index, incidence_matrix, neighbours
+from .geometry import edge_index, EDGES, incidence_matrix, neighbours
 
 __all__ = [
     'ControlLaw',
@@ -52,15 +53,15 @@ def _virtual_mask(virtual_agent: int) -> np.ndarray:
 
 def edge_errors(p: np.ndarray, z: np.ndarray | float, target_d2: np.ndarray,
                 virtual_agent: int | None) -> np.ndarray:
-    """Squared-distance errors e_ij ``(..., 6)`` [m^2] of the whole formation.
+    """
+    Squared-distance errors e_ij ``(..., 6)`` [m^2] of the whole formation.
 
-    Args:
-        p: positions ``(..., 4, 2)`` [m; any common frame].
-        z: virtual coordinate of the virtual agent ``(...)`` [m]; ignored when
-            ``virtual_agent`` is None.
-        target_d2: ``(6,)`` target squared lengths [m^2]: d^2 for the gradient law, the
-            virtual D^2 for the virtual law.
-        virtual_agent: 0-based index of the agent carrying z, or None for the gradient law.
+    :param p: positions ``(..., 4, 2)`` [m; any common frame].
+    :param z: virtual coordinate of the virtual agent ``(...)`` [m]; ignored when
+        ``virtual_agent`` is None.
+    :param target_d2: ``(6,)`` target squared lengths [m^2]: d^2 for the gradient law, the
+        virtual D^2 for the virtual law.
+    :param virtual_agent: 0-based index of the agent carrying z, or None for the gradient law.
     """
     p = np.asarray(p, dtype=float)
     diff = p[..., _I, :] - p[..., _J, :]
@@ -73,23 +74,22 @@ def edge_errors(p: np.ndarray, z: np.ndarray | float, target_d2: np.ndarray,
 
 def potential(p: np.ndarray, z: np.ndarray | float, target_d2: np.ndarray,
               virtual_agent: int | None) -> np.ndarray:
-    """The paper's potential 1/4 sum e_ij^2 ``(...)`` [m^4] (v(p) or V-bar(q))."""
+    """Evaluate the paper's potential 1/4 sum e_ij^2 ``(...)`` [m^4] (v(p) or V-bar(q))."""
     e = edge_errors(p, z, target_d2, virtual_agent)
     return 0.25 * np.sum(e * e, axis=-1)
 
 
 def centralized_velocity(p: np.ndarray, z: np.ndarray | float, target_d2: np.ndarray,
                          virtual_agent: int | None) -> tuple[np.ndarray, np.ndarray]:
-    """Unit-gain velocity field of all agents at once, batch-capable.
+    """
+    Unit-gain velocity field of all agents at once, batch-capable.
 
-    Args:
-        p: positions ``(..., 4, 2)`` [m; world frame].
-        z: virtual coordinate ``(...)`` [m] (ignored for the gradient law).
-        target_d2: ``(6,)`` target squared lengths [m^2] (d^2 or D^2, see :func:`edge_errors`).
-        virtual_agent: 0-based index, or None for the gradient law.
+    :param p: positions ``(..., 4, 2)`` [m; world frame].
+    :param z: virtual coordinate ``(...)`` [m] (ignored for the gradient law).
+    :param target_d2: ``(6,)`` target squared lengths [m^2] (d^2 or D^2, see :func:`edge_errors`).
+    :param virtual_agent: 0-based index, or None for the gradient law.
 
-    Returns:
-        ``(u, u_z)``: ``u`` ``(..., 4, 2)`` [m^3 per unit gain; world frame] = -dV/dp, and
+    :returns: ``(u, u_z)``: ``u`` ``(..., 4, 2)`` [m^3 per unit gain; world frame] = -dV/dp, and
         ``u_z`` ``(...)`` = -dV/dz (zeros for the gradient law).
     """
     p = np.asarray(p, dtype=float)
@@ -109,19 +109,18 @@ def centralized_velocity(p: np.ndarray, z: np.ndarray | float, target_d2: np.nda
 
 def agent_control(agent: int, relative: np.ndarray, z: float | None, target_d2: np.ndarray,
                   virtual_agent: int | None) -> tuple[np.ndarray, float | None]:
-    """Unit-gain control input of one agent from its own local measurements.
+    """
+    Unit-gain control input of one agent from its own local measurements.
 
-    Args:
-        agent: 0-based index of the agent computing its input.
-        relative: ``(3, 2)`` [m; this agent's body frame]: positions p_j - p_i of its
-            neighbours j in ascending index order (see :func:`geometry.neighbours`),
-            measured in its own frame (any heading).
-        z: the broadcast virtual coordinate [m], required for the virtual law.
-        target_d2: ``(6,)`` target squared lengths [m^2] (d^2 or D^2).
-        virtual_agent: 0-based index of the agent carrying z, or None for the gradient law.
+    :param agent: 0-based index of the agent computing its input.
+    :param relative: ``(3, 2)`` [m; this agent's body frame]: positions p_j - p_i of its
+        neighbours j in ascending index order (see :func:`geometry.neighbours`),
+        measured in its own frame (any heading).
+    :param z: the broadcast virtual coordinate [m], required for the virtual law.
+    :param target_d2: ``(6,)`` target squared lengths [m^2] (d^2 or D^2).
+    :param virtual_agent: 0-based index of the agent carrying z, or None for the gradient law.
 
-    Returns:
-        ``(u, u_z)``: ``u`` ``(2,)`` [m^3 per unit gain; body frame], and ``u_z`` (only for
+    :returns: ``(u, u_z)``: ``u`` ``(2,)`` [m^3 per unit gain; body frame], and ``u_z`` (only for
         the virtual agent itself, else None).
     """
     rel = np.asarray(relative, dtype=float).reshape(3, 2)

@@ -1,4 +1,5 @@
-"""Centralised model of the whole system and its linearisation (pure numpy, no ROS).
+"""
+Centralised model of the whole system and its linearisation (pure numpy, no ROS).
 
 State: positions ``p`` ``(..., 4, 2)`` [m; world frame] and the virtual coordinate ``z``
 ``(...)`` [m].  The discrete model is the explicit-Euler zero-order-hold step that the
@@ -20,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .config import FormationSpec
-from .geometry import EDGES, classical_mds, distance_errors
+from .geometry import classical_mds, distance_errors, EDGES
 from .laws import centralized_velocity
 
 __all__ = [
@@ -48,16 +49,15 @@ class StabilityError(ValueError):
 
 def euler_step(spec: FormationSpec, p: np.ndarray, z: np.ndarray | float,
                dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """One explicit-Euler step of the whole system (batch-capable).
+    """
+    One explicit-Euler step of the whole system (batch-capable).
 
-    Args:
-        spec: formation and law.
-        p: ``(..., 4, 2)`` positions [m; world frame].
-        z: ``(...)`` virtual coordinate [m] (carried unchanged by the gradient law).
-        dt: step [s].
+    :param spec: formation and law.
+    :param p: ``(..., 4, 2)`` positions [m; world frame].
+    :param z: ``(...)`` virtual coordinate [m] (carried unchanged by the gradient law).
+    :param dt: step [s].
 
-    Returns:
-        ``(p_next, z_next)`` with the shapes of the inputs.
+    :returns: ``(p_next, z_next)`` with the shapes of the inputs.
     """
     u, u_z = centralized_velocity(p, z, spec.target_d2, spec.virtual_index)
     k = dt * spec.gain
@@ -85,7 +85,8 @@ class SimResult:
 
 def simulate(spec: FormationSpec, p0: np.ndarray, z0: float, dt: float, max_steps: int,
              tolerance: float = 0.0, record: bool = False) -> SimResult:
-    """Run the centralised model from ``(p0, z0)`` until converged or ``max_steps``.
+    """
+    Run the centralised model from ``(p0, z0)`` until converged or ``max_steps``.
 
     Converged means max |d_ij(p) - d_ij| <= ``tolerance`` (checked before each step; a zero
     tolerance disables the early stop).  A run whose state turns non-finite or grows beyond
@@ -118,12 +119,13 @@ def simulate(spec: FormationSpec, p0: np.ndarray, z0: float, dt: float, max_step
 
 
 def target_state(spec: FormationSpec) -> tuple[np.ndarray, float]:
-    """A point of the target set: the MDS realisation and z = +alpha (0 for gradient)."""
+    """Return a point of the target set: the MDS realisation, z = +alpha (0 for gradient)."""
     return classical_mds(spec.d2), (spec.alpha if spec.virtual_index is not None else 0.0)
 
 
 def hessian(spec: FormationSpec, p: np.ndarray, z: float = 0.0) -> np.ndarray:
-    """Analytic Hessian of the law's potential at ``(p, z)``.
+    """
+    Analytic Hessian of the law's potential at ``(p, z)``.
 
     Returns an ``(8, 8)`` matrix [m^2] for the gradient law (variables p1x p1y ... p4y) and a
     ``(9, 9)`` matrix for the virtual law (the same followed by z).  The linearisation of the
@@ -155,7 +157,8 @@ def hessian(spec: FormationSpec, p: np.ndarray, z: float = 0.0) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Linearization:
-    """Spectrum of the linearisation at the target (unit scalar gain) [m^2].
+    """
+    Spectrum of the linearisation at the target (unit scalar gain) [m^2].
 
     Eigenvalues of ``G^1/2 H G^1/2`` with G the per-agent gain multipliers (identity by
     default), i.e. of the closed loop ``-gain G H``.
@@ -176,7 +179,8 @@ class Linearization:
 
 
 def linearize(spec: FormationSpec) -> Linearization:
-    """Eigenvalues of the Hessian at the target shape (for the spec's law).
+    """
+    Eigenvalues of the Hessian at the target shape (for the spec's law).
 
     The zero eigenvalues of the plane's rigid motions (two translations and one rotation) are
     dropped by discarding the three smallest in magnitude; a target is infinitesimally rigid
@@ -190,7 +194,8 @@ def linearize(spec: FormationSpec) -> Linearization:
 
 
 def euler_stability(spec: FormationSpec, dt: float) -> tuple[float, Linearization]:
-    """Return ``dt * gain * lambda_max`` at the target and the linearisation.
+    """
+    Return ``dt * gain * lambda_max`` at the target and the linearisation.
 
     Raises :class:`StabilityError` (one line naming dt) when the margin is >= 2: the
     discrete model then diverges from the target however close it starts.
@@ -212,7 +217,7 @@ def config_warnings(spec: FormationSpec, dt: float) -> list[str]:
     margin, lin = euler_stability(spec, dt)
     if margin > STABILITY_WARN_MARGIN:
         out.append(f'dt*gain*lambda_max = {margin:.3g} is close to the explicit-Euler bound 2 '
-                f'(lambda_max = {lin.lambda_max:.4g}); transients far from the target may '
-                f'diverge: consider dt < '
-                f'{STABILITY_WARN_MARGIN / 2 * lin.max_stable_dt(spec.gain):.4g}')
+                   f'(lambda_max = {lin.lambda_max:.4g}); transients far from the target may '
+                   f'diverge: consider dt < '
+                   f'{STABILITY_WARN_MARGIN / 2 * lin.max_stable_dt(spec.gain):.4g}')
     return out

@@ -9,14 +9,15 @@ from typing import Any
 import numpy as np
 
 from .config import FormationSpec
-from .geometry import EDGE_LABELS, distance_errors
+from .geometry import distance_errors, EDGE_LABELS
 
 __all__ = ['format_summary', 'make_summary', 'write_json']
 
 
 def make_summary(spec: FormationSpec, positions: np.ndarray, virtual_z: float, steps: int,
                  dt: float, converged: bool, wall_time: float, **extra: Any) -> dict[str, Any]:
-    """The summary every run writes.
+    """
+    Build the summary every run writes.
 
     Keys: ``converged`` (bool), ``steps``, ``sim_time`` [s], ``positions`` (8 floats
     [m; world frame]), ``virtual_z`` [m], ``distance_errors`` (6 signed values

@@ -1,4 +1,5 @@
-"""The simulated world: true positions, hidden headings, body-frame measurements (numpy only).
+"""
+The simulated world: true positions, hidden headings, body-frame measurements (numpy only).
 
 Agent i's body frame has its x-axis at heading theta_i in the world frame, so a world vector
 w reads ``R(theta_i)^T w`` in that frame and a body-frame command v moves the agent by
@@ -22,12 +23,12 @@ def rotation(theta: np.ndarray | float) -> np.ndarray:
 
 
 class World:
-    """Single-integrator kinematics of four agents with hidden headings.
+    """
+    Single-integrator kinematics of four agents with hidden headings.
 
-    Args:
-        positions: ``(4, 2)`` initial positions [m; world frame].
-        headings: ``(4,)`` body-frame headings [rad] (constant: the agents do not turn).
-        d2: ``(6,)`` desired squared distances [m^2], for error reporting.
+    :param positions: ``(4, 2)`` initial positions [m; world frame].
+    :param headings: ``(4,)`` body-frame headings [rad] (constant: the agents do not turn).
+    :param d2: ``(6,)`` desired squared distances [m^2], for error reporting.
     """
 
     def __init__(self, positions: np.ndarray, headings: np.ndarray, d2: np.ndarray) -> None:
@@ -38,8 +39,12 @@ class World:
         self._nbr = np.array([neighbours(i) for i in range(4)])  # (4, 3)
 
     def all_measurements(self) -> np.ndarray:
-        """``(4, 3, 2)`` [m; each agent's body frame]: row i holds p_j - p_i for agent i's
-        neighbours j in ascending order, rotated into agent i's frame."""
+        """
+        Return every agent's measurements ``(4, 3, 2)`` [m; each agent's body frame].
+
+        Row i holds p_j - p_i for agent i's neighbours j in ascending order, rotated into
+        agent i's frame.
+        """
         rel = self.p[self._nbr] - self.p[:, None, :]       # (4, 3, 2) world frame
         return np.einsum('ikb,iba->ika', rel, self._rot)   # R_i^T applied to each row
 
@@ -53,5 +58,5 @@ class World:
         return distance_errors(self.p, self.d2)
 
     def is_finite(self) -> bool:
-        """True while every coordinate is finite."""
+        """Tell whether every coordinate is still finite."""
         return bool(np.all(np.isfinite(self.p)))
