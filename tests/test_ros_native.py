@@ -211,7 +211,8 @@ def test_live_gain_applies_from_the_next_command_and_bad_sets_change_nothing(ros
     from rclpy.parameter import Parameter
     from rclpy.parameter_client import AsyncParameterClient
 
-    params = {k: v for k, v in paper_params(control_law='gradient').items()
+    # dt small enough that gain 2 and 3 stay inside the explicit-Euler bound (checked)
+    params = {k: v for k, v in paper_params(control_law='gradient', dt=0.001).items()
               if k in ('desired_squared_distances', 'control_law', 'dt')}
     agent = AgentNode(context=ros_context, namespace='/agent_1', parameter_overrides=[
         Parameter(k, value=v) for k, v in {**params, 'agent_id': 1}.items()])
@@ -236,7 +237,7 @@ def test_live_gain_applies_from_the_next_command_and_bad_sets_change_nothing(ros
         np.testing.assert_allclose(probe.command_for(executor, rel, 1), 2.0 * u1, rtol=1e-12)
         # refused, with a reason, and nothing changes
         for name, value, why in (('gain', -5.0, ''), ('gain', 'banana', 'type'),
-                                 ('gain', 0.0, '> 0'), ('gain', 1e4, 'Euler'),
+                                 ('gain', 0.0, '> 0'), ('gain', 20.0, 'Euler'),
                                  ('agent_id', 3, 'read-only'), ('alpha', 2.0, 'read-only'),
                                  ('agent_gains', [1.0, -1.0, 1.0, 1.0], '> 0')):
             r = set_(name, value)
@@ -326,7 +327,9 @@ def test_control_topics_take_qos_overrides_by_parameter(ros_context):
         infos = sim.get_subscriptions_info_by_topic('/agent_1/measurements')
         assert len(infos) == 1
         assert infos[0].qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
-        assert infos[0].qos_profile.depth == 1
+        # (depth is not on the graph: DDS does not announce history) the agent's own endpoint
+        sub = [s for s in agents[0].subscriptions if s.topic_name == '/agent_1/measurements']
+        assert sub[0].qos_profile.depth == 1
         other = sim.get_subscriptions_info_by_topic('/agent_2/measurements')
         assert other[0].qos_profile.reliability == ReliabilityPolicy.RELIABLE
         assert agents[0].describe_parameter(pre + 'depth').read_only
