@@ -375,6 +375,8 @@ def parse(raw: Mapping[str, Any], *, strict: bool = True) -> FormationConfig:
     """
     if strict:
         for k in raw:
+            if k == 'qos_overrides' or k.startswith('qos_overrides.'):
+                continue      # QoS overrides of the control topics (rclpy checks them)
             if k not in KNOWN_KEYS and k not in RUNTIME_KEYS:
                 raise ConfigError(f'{k}: unknown key (known: {", ".join(sorted(KNOWN_KEYS))})')
     spec = parse_spec(raw)

@@ -1,0 +1,114 @@
+"""Real-time measurements over a lossy link: reliable depth 10 against best effort depth 1.
+
+Two network namespaces ('hosts') joined by a veth pair: the simulator on one, the four agents
+on the other, real-time mode at 100 Hz.  netem drops (and delays) packets on the simulator's
+side only, i.e. on the measurements' way to the agents, so the commands are unaffected.  For
+each loss rate the run is made twice, with the agents' measurement subscriptions reliable
+(depth 10, the default) and best effort (depth 1, through QoS overrides in the params file).
+Printed: converged, steps, wall time, and the ratio of steps best-effort / reliable.
+
+Needs root and iproute2 (ip, tc); run from the repository with the workspace sourced:
+    python3 bench/bench_qos_loss.py [--loss 0 10 30] [--delay-ms 5]
+"""
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..', 'tests'))
+from k4_testing import executable, paper_params, Processes  # noqa: E402
+import yaml  # noqa: E402
+
+
+def ip(*args, check=True):
+    return subprocess.run(['ip', *args], capture_output=True, text=True, timeout=20, check=check)
+
+
+def make_hosts(tag):
+    ns = (f'k4q{tag}a', f'k4q{tag}b')
+    veth = (f'k4w{tag}a', f'k4w{tag}b')
+    ip('netns', 'add', ns[0])
+    ip('netns', 'add', ns[1])
+    ip('link', 'add', veth[0], 'type', 'veth', 'peer', 'name', veth[1])
+    for k in (0, 1):
+        ip('link', 'set', veth[k], 'netns', ns[k])
+        ip('-n', ns[k], 'addr', 'add', f'10.232.{tag % 250}.{k + 1}/24', 'dev', veth[k])
+        ip('-n', ns[k], 'link', 'set', veth[k], 'up')
+        ip('-n', ns[k], 'link', 'set', 'lo', 'up')
+        ip('-n', ns[k], 'route', 'add', '224.0.0.0/4', 'dev', veth[k])
+    return ns, veth
+
+
+def run(folder, ns, best_effort, domain):
+    params = paper_params(lockstep=False, max_steps=4000)
+    if best_effort:
+        params['qos_overrides'] = {
+            f'/agent_{i}/measurements': {'subscription': {'reliability': 'best_effort',
+                                                          'depth': 1}}
+            for i in range(1, 5)}
+    cfg = os.path.join(folder, f'cfg_{int(best_effort)}.yaml')
+    with open(cfg, 'w') as fh:
+        yaml.safe_dump({'/**': {'ros__parameters': params}}, fh)
+    summary = os.path.join(folder, f'summary_{int(best_effort)}.json')
+    env = {'ROS_DOMAIN_ID': str(domain), 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET',
+           'FASTDDS_BUILTIN_TRANSPORTS': 'UDPv4'}
+    procs = Processes(folder, env)
+    try:
+        for i in range(1, 5):
+            procs.start(f'agent_{i}_{int(best_effort)}', [
+                executable('k4_formation_agent', 'agent'), '--ros-args', '-r',
+                f'__ns:=/agent_{i}', '-p', f'agent_id:={i}', '--params-file', cfg],
+                prefix=['ip', 'netns', 'exec', ns[1]])
+        sim = procs.start(f'sim_{int(best_effort)}', [
+            executable('k4_formation_sim', 'simulator'), '--ros-args', '--params-file', cfg,
+            '-p', f'summary_file:={summary}', '-p', 'wall_timeout:=60.0'],
+            prefix=['ip', 'netns', 'exec', ns[0]])
+        sim.wait(timeout=120)
+        with open(summary) as fh:
+            return json.load(fh)
+    finally:
+        procs.stop_all()
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--loss', type=float, nargs='+', default=[0.0, 10.0, 30.0])
+    ap.add_argument('--delay-ms', type=float, default=5.0)
+    args = ap.parse_args()
+    tag = os.getpid() % 10000
+    ns, veth = make_hosts(tag)
+    domain = 200 + tag % 30
+    try:
+        print('loss%  delay  QoS            converged  steps  wall[s]  p99 late[ms]')
+        for loss in args.loss:
+            ip('-n', ns[0], 'link', 'set', veth[0], 'up')
+            tc = subprocess.run(['ip', 'netns', 'exec', ns[0], 'tc', 'qdisc', 'replace', 'dev',
+                                 veth[0], 'root', 'netem', 'loss', f'{loss}%', 'delay',
+                                 f'{args.delay_ms}ms'], capture_output=True, text=True,
+                                timeout=20)
+            if tc.returncode != 0:
+                print(f'{loss:5.0f}  netem unavailable here ({tc.stderr.strip()})'
+                      + (': the link runs without loss or delay' if loss == 0 else ': skipped'))
+                if loss != 0:
+                    continue
+            steps = {}
+            with tempfile.TemporaryDirectory() as folder:
+                for be in (False, True):
+                    s = run(folder, ns, be, domain)
+                    steps[be] = s['steps'] if s['converged'] else float('nan')
+                    name = 'best effort, 1' if be else 'reliable, 10'
+                    print(f'{loss:5.0f}  {args.delay_ms:3.0f}ms  {name:14s} '
+                          f'{str(s["converged"]):9s}  {s["steps"]:5d}  {s["wall_time"]:7.2f}  '
+                          f'{s.get("tick_lateness_p99_ms", float("nan")):8.2f}', flush=True)
+            print(f'       steps best effort / reliable = {steps[True] / steps[False]:.3f}')
+    finally:
+        for name in ns:
+            ip('netns', 'del', name, check=False)
+
+
+if __name__ == '__main__':
+    main()
