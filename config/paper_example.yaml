@@ -18,4 +18,4 @@
     max_steps: 20000
     convergence_tolerance: 0.001      # [m] on max |d_ij(p) - d_ij|; 0 disables the early stop
     rate_hz: 100.0                    # real-time mode: wall-clock step rate [Hz]
-    command_timeout: 0.2              # real-time mode: older commands count as zero velocity [s]
+    command_timeout: 0.2              # real-time mode: older commands count as zero velocity [s, node clock]
