@@ -68,7 +68,8 @@ k4_prepare_python() {
 
 k4_build() {
   local want stamp="$k4_root/install/.k4-src.sha256"
-  want="$(k4_hash_files src colcon.meta)-$(command -v python3)"
+  # config/ is installed into share/ by k4_formation_sim: a changed scenario rebuilds too
+  want="$(k4_hash_files src config colcon.meta)-$(command -v python3)"
   if [ -f "$k4_root/install/setup.bash" ] && [ "$(cat "$stamp" 2>/dev/null)" = "$want" ]; then
     k4_log "workspace up to date (install/)"
   else
