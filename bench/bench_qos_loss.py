@@ -17,30 +17,10 @@ import os
 import subprocess
 import sys
 import tempfile
-import time
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..', 'tests'))
-from k4_testing import executable, paper_params, Processes  # noqa: E402
+from k4_testing import executable, ip, paper_params, Processes, two_hosts  # noqa: E402
 import yaml  # noqa: E402
-
-
-def ip(*args, check=True):
-    return subprocess.run(['ip', *args], capture_output=True, text=True, timeout=20, check=check)
-
-
-def make_hosts(tag):
-    ns = (f'k4q{tag}a', f'k4q{tag}b')
-    veth = (f'k4w{tag}a', f'k4w{tag}b')
-    ip('netns', 'add', ns[0])
-    ip('netns', 'add', ns[1])
-    ip('link', 'add', veth[0], 'type', 'veth', 'peer', 'name', veth[1])
-    for k in (0, 1):
-        ip('link', 'set', veth[k], 'netns', ns[k])
-        ip('-n', ns[k], 'addr', 'add', f'10.232.{tag % 250}.{k + 1}/24', 'dev', veth[k])
-        ip('-n', ns[k], 'link', 'set', veth[k], 'up')
-        ip('-n', ns[k], 'link', 'set', 'lo', 'up')
-        ip('-n', ns[k], 'route', 'add', '224.0.0.0/4', 'dev', veth[k])
-    return ns, veth
 
 
 def run(folder, ns, best_effort, domain):
@@ -79,10 +59,8 @@ def main():
     ap.add_argument('--loss', type=float, nargs='+', default=[0.0, 10.0, 30.0])
     ap.add_argument('--delay-ms', type=float, default=5.0)
     args = ap.parse_args()
-    tag = os.getpid() % 10000
-    ns, veth = make_hosts(tag)
-    domain = 200 + tag % 30
-    try:
+    domain = 200 + os.getpid() % 30
+    with two_hosts('k4q', f'10.232.{os.getpid() % 250}') as (ns, veth):
         print('loss%  delay  QoS            converged  steps  wall[s]  p99 late[ms]')
         for loss in args.loss:
             ip('-n', ns[0], 'link', 'set', veth[0], 'up')
@@ -105,9 +83,6 @@ def main():
                           f'{str(s["converged"]):9s}  {s["steps"]:5d}  {s["wall_time"]:7.2f}  '
                           f'{s.get("tick_lateness_p99_ms", float("nan")):8.2f}', flush=True)
             print(f'       steps best effort / reliable = {steps[True] / steps[False]:.3f}')
-    finally:
-        for name in ns:
-            ip('netns', 'del', name, check=False)
 
 
 if __name__ == '__main__':

@@ -236,3 +236,36 @@ class Monitor:
     def close(self) -> None:
         self.executor.shutdown()
         self.node.destroy_node()
+
+
+def ip(*args: str, check: bool = True) -> subprocess.CompletedProcess:
+    """Run ``ip ARGS`` (iproute2) with a bounded wait."""
+    return subprocess.run(['ip', *args], capture_output=True, text=True, timeout=20,
+                          check=check)
+
+
+@contextlib.contextmanager
+def two_hosts(prefix: str, subnet: str):
+    """Two network namespaces ('hosts') joined by a veth pair, removed afterwards.
+
+    Yields ``(namespaces, veths)``; addresses ``SUBNET.1`` and ``SUBNET.2`` (/24), multicast
+    routed on the link for DDS discovery.  Raises ``subprocess.CalledProcessError`` when the
+    machine does not allow it (the caller decides whether that is a skip).
+    """
+    tag = f'{os.getpid() % 100000}'
+    ns = (f'{prefix}{tag}a', f'{prefix}{tag}b')
+    veth = (f'{prefix}v{tag}a', f'{prefix}v{tag}b')
+    try:
+        ip('netns', 'add', ns[0])
+        ip('netns', 'add', ns[1])
+        ip('link', 'add', veth[0], 'type', 'veth', 'peer', 'name', veth[1])
+        for k in (0, 1):
+            ip('link', 'set', veth[k], 'netns', ns[k])
+            ip('-n', ns[k], 'addr', 'add', f'{subnet}.{k + 1}/24', 'dev', veth[k])
+            ip('-n', ns[k], 'link', 'set', veth[k], 'up')
+            ip('-n', ns[k], 'link', 'set', 'lo', 'up')
+            ip('-n', ns[k], 'route', 'add', '224.0.0.0/4', 'dev', veth[k])  # discovery
+        yield ns, veth
+    finally:
+        for name in ns:
+            ip('netns', 'del', name, check=False)

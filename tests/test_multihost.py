@@ -3,16 +3,11 @@
 import json
 import os
 import shutil
-import subprocess
 
 import pytest
 from k4_formation_msgs_py.isolation import claim_domain_id
-from k4_testing import Processes, executable, run_script, write_config
-
-
-def _ip(*args, check=True):
-    return subprocess.run(['ip', *args], capture_output=True, text=True, timeout=20,
-                          check=check)
+from k4_testing import executable, ip, Processes, run_script, two_hosts as k4_two_hosts
+from k4_testing import write_config
 
 
 @pytest.fixture
@@ -22,30 +17,17 @@ def two_hosts():
         pytest.skip('iproute2 (ip) is not installed')
     if os.geteuid() != 0:
         pytest.skip('network namespaces need root')
-    tag = f'{os.getpid() % 100000}'
-    ns = (f'k4h{tag}a', f'k4h{tag}b')
-    veth = (f'k4v{tag}a', f'k4v{tag}b')
-    subnet = f'10.231.{os.getpid() % 250}'
-    try:
-        probe = _ip('netns', 'add', ns[0], check=False)
-        if probe.returncode != 0:
-            pytest.skip(f'this machine does not allow network namespaces: {probe.stderr.strip()}')
-        _ip('netns', 'add', ns[1])
-        _ip('link', 'add', veth[0], 'type', 'veth', 'peer', 'name', veth[1])
-        for k in (0, 1):
-            _ip('link', 'set', veth[k], 'netns', ns[k])
-            _ip('-n', ns[k], 'addr', 'add', f'{subnet}.{k + 1}/24', 'dev', veth[k])
-            _ip('-n', ns[k], 'link', 'set', veth[k], 'up')
-            _ip('-n', ns[k], 'link', 'set', 'lo', 'up')
-            _ip('-n', ns[k], 'route', 'add', '224.0.0.0/4', 'dev', veth[k])  # discovery
-        yield ns, veth
-    finally:
-        for name in ns:
-            _ip('netns', 'del', name, check=False)
+    probe_ns = f'k4probe{os.getpid()}'
+    probe = ip('netns', 'add', probe_ns, check=False)
+    if probe.returncode != 0:
+        pytest.skip(f'this machine does not allow network namespaces: {probe.stderr.strip()}')
+    ip('netns', 'del', probe_ns, check=False)
+    with k4_two_hosts('k4h', f'10.231.{os.getpid() % 250}') as hosts:
+        yield hosts
 
 
 def _rx_bytes(ns, dev):
-    out = _ip('-n', ns, '-s', 'link', 'show', dev).stdout.split('\n')
+    out = ip('-n', ns, '-s', 'link', 'show', dev).stdout.split('\n')
     i = next(k for k, line in enumerate(out) if 'RX:' in line)
     return int(out[i + 1].split()[0])
 
