@@ -19,7 +19,7 @@ import sys
 import tempfile
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..', 'tests'))
-from k4_testing import executable, ip, paper_params, Processes, two_hosts  # noqa: E402
+from k4_testing import ip, paper_params, Processes, two_hosts  # noqa: E402
 import yaml  # noqa: E402
 
 
@@ -38,15 +38,11 @@ def run(folder, ns, best_effort, domain):
            'FASTDDS_BUILTIN_TRANSPORTS': 'UDPv4'}
     procs = Processes(folder, env)
     try:
+        tag = int(best_effort)
         for i in range(1, 5):
-            procs.start(f'agent_{i}_{int(best_effort)}', [
-                executable('k4_formation_agent', 'agent'), '--ros-args', '-r',
-                f'__ns:=/agent_{i}', '-p', f'agent_id:={i}', '--params-file', cfg],
-                prefix=['ip', 'netns', 'exec', ns[1]])
-        sim = procs.start(f'sim_{int(best_effort)}', [
-            executable('k4_formation_sim', 'simulator'), '--ros-args', '--params-file', cfg,
-            '-p', f'summary_file:={summary}', '-p', 'wall_timeout:=60.0'],
-            prefix=['ip', 'netns', 'exec', ns[0]])
+            procs.agent(i, cfg, f'agent_{i}_{tag}', prefix=['ip', 'netns', 'exec', ns[1]])
+        sim = procs.simulator(cfg, summary, f'sim_{tag}', ['-p', 'wall_timeout:=60.0'],
+                              prefix=['ip', 'netns', 'exec', ns[0]])
         sim.wait(timeout=120)
         with open(summary) as fh:
             return json.load(fh)

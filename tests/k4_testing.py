@@ -144,16 +144,18 @@ class Processes:
                     'PYTHONUNBUFFERED': '1', **(env or {})}
         self.procs: dict[str, subprocess.Popen] = {}
 
-    def agent(self, i: int, cfg: str, name: str | None = None) -> subprocess.Popen:
+    def agent(self, i: int, cfg: str, name: str | None = None,
+              prefix: list[str] | None = None) -> subprocess.Popen:
         return self.start(name or f'agent_{i}', [
             executable('k4_formation_agent', 'agent'), '--ros-args', '-r',
-            f'__ns:=/agent_{i}', '-p', f'agent_id:={i}', '--params-file', cfg])
+            f'__ns:=/agent_{i}', '-p', f'agent_id:={i}', '--params-file', cfg], prefix)
 
     def simulator(self, cfg: str, summary: str, name: str = 'simulator',
-                  extra: list[str] | None = None) -> subprocess.Popen:
+                  extra: list[str] | None = None,
+                  prefix: list[str] | None = None) -> subprocess.Popen:
         return self.start(name, [executable('k4_formation_sim', 'simulator'), '--ros-args',
                                  '--params-file', cfg, '-p', f'summary_file:={summary}',
-                                 *(extra or [])])
+                                 *(extra or [])], prefix)
 
     def start(self, name: str, args: list[str], prefix: list[str] | None = None):
         log = open(os.path.join(self.folder, f'{name}.log'), 'a')

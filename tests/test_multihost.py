@@ -41,14 +41,10 @@ def _run_split(tmp_path, ns, cfg, discovery, start_timeout):
     summary = tmp_path / f'summary_{discovery}.json'
     try:
         for i in range(1, 5):
-            procs.start(f'agent_{i}_{discovery}', [
-                executable('k4_formation_agent', 'agent'), '--ros-args', '-r',
-                f'__ns:=/agent_{i}', '-p', f'agent_id:={i}', '--params-file', cfg],
-                prefix=['ip', 'netns', 'exec', ns[1]])
-        sim = procs.start(f'simulator_{discovery}', [
-            executable('k4_formation_sim', 'simulator'), '--ros-args', '--params-file', cfg,
-            '-p', f'summary_file:={summary}', '-p', f'start_timeout:={start_timeout}'],
-            prefix=['ip', 'netns', 'exec', ns[0]])
+            procs.agent(i, cfg, f'agent_{i}_{discovery}', prefix=['ip', 'netns', 'exec', ns[1]])
+        sim = procs.simulator(cfg, str(summary), f'simulator_{discovery}',
+                              ['-p', f'start_timeout:={start_timeout}'],
+                              prefix=['ip', 'netns', 'exec', ns[0]])
         sim.wait(timeout=start_timeout + 60)
         return sim.returncode, json.loads(summary.read_text())
     finally:

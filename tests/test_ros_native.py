@@ -249,6 +249,13 @@ def test_live_gain_applies_from_the_next_command_and_bad_sets_change_nothing(ros
         assert agent.get_parameter('gain').value == 3.0
         assert set_('agent_gains', [0.5, 1.0, 1.0, 1.0]).successful
         np.testing.assert_allclose(probe.command_for(executor, rel, 3), 1.5 * u1, rtol=1e-12)
+        # parameters set together are checked together: each alone is inside the Euler bound
+        # (gain 10 with these agent_gains, or agent_gains 1.5 with gain 3), both are not
+        together = [Parameter('gain', value=10.0), Parameter('agent_gains', value=[1.5] * 4)]
+        r = spin_future(executor, client.set_parameters_atomically(together)).result
+        assert not r.successful and 'Euler' in r.reason, r.reason
+        assert agent.get_parameter('gain').value == 3.0
+        np.testing.assert_allclose(probe.command_for(executor, rel, 4), 1.5 * u1, rtol=1e-12)
 
 
 @pytest.mark.parametrize('exe', [('k4_formation_agent', 'agent'),

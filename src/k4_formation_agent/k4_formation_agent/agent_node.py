@@ -34,7 +34,8 @@ import numpy as np
 from rclpy.node import Node
 from std_msgs.msg import String
 
-from .core.config import apply_live, ConfigError, LIVE_KEYS, parse_agent, scenario_of
+from .core.config import (AgentSettings, apply_live, ConfigError, LIVE_KEYS, parse_agent,
+                          scenario_of)
 from .core.laws import agent_control
 from .params import (declare, declare_formation_parameters, live_parameters,
                      refuse_unknown_overrides)
@@ -69,7 +70,6 @@ class AgentNode(Node):
                 f'not end in agent_{agent_id}; start it with --ros-args -r '
                 f'__ns:={topics.agent_namespace(agent_id)} (or /NS/agent_{agent_id}) '
                 f'-p agent_id:={agent_id}')
-        self.formation = formation
         live = LIVE_KEYS & set(AGENT_KEYS)
         settings = parse_agent(declare_formation_parameters(self, AGENT_KEYS, live))
         self.agent_id = agent_id
@@ -131,17 +131,20 @@ class AgentNode(Node):
         self._k = self.spec.gain * self.spec.agent_gains[self.index]
         self._kz = self.spec.gain * self.spec.virtual_gain
 
-    def _validate_live(self, name: str, value: Any) -> None:
-        if name in LIVE_KEYS:
-            apply_live(self.settings, name, value)
+    def _validate_live(self, changes: dict[str, Any]) -> tuple[AgentSettings, dict[str, Any]]:
+        settings = self.settings
+        live = {k: v for k, v in changes.items() if k in LIVE_KEYS}
+        for name, value in live.items():      # together: the Euler check sees all of them
+            settings = apply_live(settings, name, value)
+        return settings, live
 
-    def _apply_live(self, name: str, value: Any) -> None:
-        if name not in LIVE_KEYS:
+    def _apply_live(self, state: tuple[AgentSettings, dict[str, Any]]) -> None:
+        self.settings, live = state
+        if not live:
             return
-        self.settings = apply_live(self.settings, name, value)
         self.spec = self.settings.spec
         self._apply_gains()
-        self.get_logger().info(f'{name} set to {value!r} (from the next command)')
+        self.get_logger().info(f'{live} set (from the next command)')
 
     def _now_ns(self) -> int:
         """Node-clock time [ns]: simulated time with use_sim_time, else the system clock."""

@@ -23,8 +23,8 @@ from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from .core.config import (ConfigError, KEY_DESCRIPTIONS, KEY_RANGES, KEY_TYPES, KNOWN_KEYS,
-                          RUNTIME_DESCRIPTIONS, RUNTIME_KEYS)
+from .core.config import (check_known_keys, ConfigError, KEY_DESCRIPTIONS, KEY_RANGES,
+                          KEY_TYPES, KNOWN_KEYS, RUNTIME_DESCRIPTIONS)
 
 __all__ = ['declare', 'declare_formation_parameters', 'live_parameters',
            'refuse_unknown_overrides']
@@ -109,16 +109,19 @@ def declare_formation_parameters(node: Node, keys: Iterable[str],
     return {k: declare(node, k, read_only=k not in live) for k in keys}
 
 
-def live_parameters(node: Node, validate: Callable[[str, Any], None],
-                    apply: Callable[[str, Any], None]) -> None:
+def live_parameters(node: Node, validate: Callable[[dict[str, Any]], Any],
+                    apply: Callable[[Any], None]) -> None:
     """
     Accept live sets of the writable parameters: convert ints, validate, then apply.
 
-    ``validate(name, value)`` raises ``ValueError`` (ConfigError, StabilityError) with the
-    reason, which the set's result carries (``successful=False``; nothing changes);
-    ``apply(name, value)`` runs after rclpy stored the new values.  rclpy itself refuses
-    read-only parameters and wrong types.
+    ``validate(changes)`` gets the whole set (name -> value) at once, so parameters set
+    together are checked together; it returns the new state or raises ``ValueError``
+    (ConfigError, StabilityError) with the reason, which the set's result carries
+    (``successful=False``; nothing changes).  ``apply(state)`` gets that state once rclpy
+    stored the new values.  rclpy itself refuses read-only parameters and wrong types.
     """
+    validated: list[Any] = []   # what check() accepted, for commit()
+
     def coerce(params: list[Parameter]) -> list[Parameter]:
         out = []
         for p in params:
@@ -133,16 +136,16 @@ def live_parameters(node: Node, validate: Callable[[str, Any], None],
         return out
 
     def check(params: list[Parameter]) -> SetParametersResult:
-        for p in params:
-            try:
-                validate(p.name, p.value)
-            except ValueError as err:
-                return SetParametersResult(successful=False, reason=str(err))
+        try:
+            state = validate({p.name: p.value for p in params})
+        except ValueError as err:
+            return SetParametersResult(successful=False, reason=str(err))
+        validated[:] = [state]
         return SetParametersResult(successful=True)
 
     def commit(params: list[Parameter]) -> None:
-        for p in params:
-            apply(p.name, p.value)
+        if validated:
+            apply(validated.pop())
 
     node.add_pre_set_parameters_callback(coerce)
     node.add_on_set_parameters_callback(check)
@@ -160,9 +163,4 @@ def refuse_unknown_overrides(node: Node) -> None:
     (rclcpp has ``get_parameter_overrides()``): they are read from the node's own table.
     """
     overrides = getattr(node, '_parameter_overrides', {})
-    for name in sorted(overrides):
-        if node.has_parameter(name) or name in KNOWN_KEYS or name in RUNTIME_KEYS:
-            continue
-        if name.startswith('qos_overrides.'):
-            continue
-        raise ConfigError(f'{name}: unknown key (known: {", ".join(sorted(KNOWN_KEYS))})')
+    check_known_keys(name for name in overrides if not node.has_parameter(name))

@@ -73,7 +73,6 @@ class SimulatorNode(Node):
         self.start_timeout = self._nonneg('start_timeout', 30.0)
         self.marker_rate = self._nonneg('marker_rate', 20.0)
         self.command_timeout = cfg.sim.command_timeout
-        self.formation = topics.formation_namespace(self.get_namespace())
         # wall-time durations: a steady clock, never the (possibly simulated) node clock
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         for warning in config_warnings(cfg.spec, cfg.sim.dt):  # raises StabilityError past 2
@@ -118,10 +117,9 @@ class SimulatorNode(Node):
                                      lambda m, i=i: self._on_command(i, m), cq, raw=True,
                                      qos_overriding_options=qos.overridable())
             for i in range(1, 5)]
-        self._scenario_subs = [
+        for i in range(1, 5):
             self.create_subscription(String, topics.agent_topic(i, topics.SCENARIO),
                                      lambda m, i=i: self._on_scenario(i, m), qos.latched_qos())
-            for i in range(1, 5)]
         self._z_sub = None
         if self._virtual is not None:
             self._z_sub = self.create_subscription(PointStamped, topics.VIRTUAL_Z, self._on_z,
@@ -163,14 +161,15 @@ class SimulatorNode(Node):
             raise ConfigError(f'{name}: must be a number >= 0, got {v!r}')
         return float(v)
 
-    def _validate_live(self, name: str, value: Any) -> None:
-        if name == 'command_timeout':
-            live_value(name, value)
+    def _validate_live(self, changes: dict[str, Any]) -> float | None:
+        if 'command_timeout' in changes:
+            return live_value('command_timeout', changes['command_timeout'])
+        return None
 
-    def _apply_live(self, name: str, value: Any) -> None:
-        if name == 'command_timeout':
-            self.command_timeout = float(value)
-            self.get_logger().info(f'command_timeout set to {value!r} s')
+    def _apply_live(self, command_timeout: float | None) -> None:
+        if command_timeout is not None:
+            self.command_timeout = command_timeout
+            self.get_logger().info(f'command_timeout set to {command_timeout:g} s')
 
     # --- FinishingNode protocol ------------------------------------------------------------
 

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 import math
-from typing import Any, Mapping
+from typing import Any, Iterable, Mapping
 
 import numpy as np
 
@@ -37,6 +37,7 @@ __all__ = [
     'RUNTIME_KEYS',
     'SCENARIO_KEYS',
     'apply_live',
+    'check_known_keys',
     'live_value',
     'first_difference',
     'scenario_of',
@@ -366,6 +367,20 @@ def _present(raw: Mapping[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in raw.items() if v is not None}
 
 
+def check_known_keys(keys: Iterable[str]) -> None:
+    """
+    Raise a one-line :class:`ConfigError` for the first key no node of the formation reads.
+
+    Known are :data:`KNOWN_KEYS`, :data:`RUNTIME_KEYS` and QoS overrides of the control
+    topics (``qos_overrides``, nested or flattened as rcl gives them; rclpy checks those).
+    """
+    for k in sorted(keys):
+        if k == 'qos_overrides' or k.startswith('qos_overrides.'):
+            continue
+        if k not in KNOWN_KEYS and k not in RUNTIME_KEYS:
+            raise ConfigError(f'{k}: unknown key (known: {", ".join(sorted(KNOWN_KEYS))})')
+
+
 def parse(raw: Mapping[str, Any], *, strict: bool = True) -> FormationConfig:
     """
     Validate a whole scenario dict (the merged ``ros__parameters`` of one node).
@@ -374,11 +389,7 @@ def parse(raw: Mapping[str, Any], *, strict: bool = True) -> FormationConfig:
     :param strict: reject keys not in :data:`KNOWN_KEYS` (typos such as ``alfa``).
     """
     if strict:
-        for k in raw:
-            if k == 'qos_overrides' or k.startswith('qos_overrides.'):
-                continue      # QoS overrides of the control topics (rclpy checks them)
-            if k not in KNOWN_KEYS and k not in RUNTIME_KEYS:
-                raise ConfigError(f'{k}: unknown key (known: {", ".join(sorted(KNOWN_KEYS))})')
+        check_known_keys(raw)
     spec = parse_spec(raw)
     merged = {**{k: v for k, v in KNOWN_KEYS.items() if v is not None}, **_present(raw)}
     if 'initial_positions' not in merged:
