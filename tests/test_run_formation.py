@@ -132,9 +132,11 @@ def test_timeout_stops_the_run_with_status_1(tmp_path):
 
 
 def test_bad_arguments_exit_2():
-    for args in (['--timeout', 'soon'], ['--bogus'], ['--config', '/nonexistent.yaml']):
+    for args in (['--timeout', 'soon'], ['--bogus'], ['--config', '/nonexistent.yaml'],
+                 ['--namespace', 'two words'], ['--namespace', '1lab'], ['--namespace']):
         rc, out, err = finish(start(args, uuid.uuid4().hex), timeout=60)
         assert rc == 2 and 'error' in err and 'Traceback' not in err
+        assert len([ln for ln in err.splitlines() if 'error' in ln]) == 1, err
 
 
 def test_centralized_mode_is_labelled_and_matches_the_distributed_steps(tmp_path):
