@@ -221,7 +221,7 @@ def test_hostile_measurements_never_reach_a_command(ros_context):
         cfg = parse(params)
         ref = simulate(cfg.spec, cfg.sim.initial_positions, cfg.sim.initial_virtual_z,
                        cfg.sim.dt, cfg.sim.max_steps, 0.0, record=True)
-        np.testing.assert_allclose(sim.trajectory.array()[:, 2:11], ref.trajectory, atol=1e-6)
+        np.testing.assert_allclose(sim.trajectory.array()[:, 2:11], ref.trajectory[:, :9], atol=1e-6)
 
 
 def test_delay_bound_formula_matches_the_linearisation():

@@ -51,7 +51,7 @@ def test_lockstep_with_and_without_sim_time_equals_the_model(ros_context, use_si
             executor.spin_once(timeout_sec=0.05)
         assert sim.finished(), f'stalled at step {sim.step}'
         ref = centralised(paper_params(**SHORT))
-        np.testing.assert_allclose(sim.trajectory.array()[:, 2:11], ref.trajectory, atol=1e-6)
+        np.testing.assert_allclose(sim.trajectory.array()[:, 2:11], ref.trajectory[:, :9], atol=1e-6)
         assert sim.summary['steps'] == 300 and sim.exit_code() == 1   # tolerance 0: no stop
         # one clock tick per published step, the same time as the stamps (step * dt)
         assert ticks, 'no /clock message'
@@ -117,7 +117,7 @@ def test_two_namespaced_formations_share_one_domain(tmp_path, domain_id):
         ref = centralised(params)
         assert s['steps'] == ref.steps
         traj = np.loadtxt(tmp_path / f'{ns}_trajectory.csv', delimiter=',', skiprows=1)
-        np.testing.assert_allclose(traj[:, 2:11], ref.trajectory, atol=1e-6)
+        np.testing.assert_allclose(traj[:, 2:11], ref.trajectory[:, :9], atol=1e-6)
     # the two formations reached two different shapes
     e1 = json.loads((tmp_path / 'f1.json').read_text())['positions']
     e2 = json.loads((tmp_path / 'f2.json').read_text())['positions']

@@ -21,9 +21,9 @@ def test_lockstep_equals_centralised_model_over_1200_steps(ros_context):
     run = run_system(ros_context, params, timeout=120)
     ref = centralised(params)
     assert run.summary['steps'] == 1200 == ref.steps
-    assert run.trajectory.shape == (1201, 17)
+    assert run.trajectory.shape == (1201, 21)
     # columns: step, t, p (8), z, errors (6); every step, not just the last one
-    np.testing.assert_allclose(run.trajectory[:, 2:11], ref.trajectory, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(run.trajectory[:, 2:11], ref.trajectory[:, :9], rtol=0, atol=1e-6)
     np.testing.assert_allclose(run.summary['positions'], ref.positions.ravel(), atol=1e-6)
     assert run.summary['virtual_z'] == pytest.approx(ref.virtual_z, abs=1e-6)
     # by step 1200 the paper example is essentially exact (and far from the start)
@@ -45,8 +45,10 @@ def test_world_trajectory_does_not_depend_on_the_agents_headings(ros_context):
     a = run_system(ros_context, paper_params(headings=[0.0, 0.0, 0.0, 0.0], **LONG), 120)
     b = run_system(ros_context, paper_params(headings=[0.3, -1.2, 2.5, 0.9], **LONG), 120)
     c = run_system(ros_context, paper_params(headings=[3.1, 1.0, -0.7, -2.9], **LONG), 120)
-    np.testing.assert_allclose(a.trajectory, b.trajectory, atol=1e-9)
-    np.testing.assert_allclose(a.trajectory, c.trajectory, atol=1e-9)
+    world = slice(0, 17)                       # everything but the headings themselves
+    np.testing.assert_allclose(a.trajectory[:, world], b.trajectory[:, world], atol=1e-9)
+    np.testing.assert_allclose(a.trajectory[:, world], c.trajectory[:, world], atol=1e-9)
+    np.testing.assert_array_equal(b.trajectory[:, 17:21], [[0.3, -1.2, 2.5, 0.9]] * len(b.trajectory))
 
 
 @pytest.mark.parametrize('law,virtual_agent', [('gradient', 4), ('virtual', 3)])
@@ -72,7 +74,7 @@ def test_per_agent_gains_run_distributed_equal_centralised(ros_context):
     ref = centralised(params)
     assert run.summary['converged'] and run.summary['steps'] == ref.steps
     assert run.summary['agent_gains'] == [0.372, 0.05, 0.637, 1.0]
-    np.testing.assert_allclose(run.trajectory[:, 2:11], ref.trajectory, atol=1e-6)
+    np.testing.assert_allclose(run.trajectory[:, 2:11], ref.trajectory[:, :9], atol=1e-6)
 
 
 @pytest.mark.parametrize('ns', ['/', '/lab/f1'])
@@ -140,7 +142,7 @@ def test_malformed_and_foreign_commands_are_ignored(ros_context):
         assert spin_until(executor, sim.finished, 120.0)
         assert sim.rejected >= 3
         ref = centralised(params)
-        np.testing.assert_allclose(sim.trajectory.array()[:, 2:11], ref.trajectory, atol=1e-6)
+        np.testing.assert_allclose(sim.trajectory.array()[:, 2:11], ref.trajectory[:, :9], atol=1e-6)
 
 
 def test_rviz_markers_show_agents_edges_and_the_virtual_apex(ros_context):

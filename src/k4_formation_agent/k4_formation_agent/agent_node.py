@@ -19,6 +19,13 @@ half).
 
 ``gain``, ``agent_gains`` (this agent's entry), ``virtual_gain`` and ``input_timeout`` can be
 set while it runs (``ros2 param set``); they apply from the next command.
+
+Robots (:mod:`.core.kinematics`): the law's velocity is scaled by one factor to ``max_speed``;
+for ``kinematics: unicycle`` the measurements are of hand points and the command is
+``(linear.x, angular.z) = (v, omega)`` (with ``max_turn_rate``).  In real time an agent whose
+measurements (or virtual z) are older than ``input_timeout`` commands zero once and holds
+still; an agent that stops (SIGINT, SIGTERM, node destroyed) publishes one zero command first,
+so a base without its own command timeout stops too.
 """
 
 from __future__ import annotations
@@ -31,11 +38,14 @@ from geometry_msgs.msg import PointStamped, PoseArray, TwistStamped
 from k4_formation_msgs_py import conversions as conv
 from k4_formation_msgs_py import qos, topics
 import numpy as np
+from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
 from rclpy.node import Node
 from std_msgs.msg import String
 
 from .core.config import (AgentSettings, apply_live, ConfigError, LIVE_KEYS, parse_agent,
                           scenario_of)
+from .core.kinematics import speed_factor, unicycle_factor
 from .core.laws import agent_control
 from .params import (declare, declare_formation_parameters, live_parameters,
                      refuse_unknown_overrides)
@@ -46,7 +56,8 @@ __all__ = ['AgentNode', 'main']
 #: The scenario keys an agent reads (the simulator reads them all).
 AGENT_KEYS = ('desired_squared_distances', 'desired_distances', 'alpha', 'control_law',
               'gain', 'agent_gains', 'virtual_gain', 'virtual_agent', 'dt',
-              'initial_virtual_z', 'lockstep', 'input_timeout')
+              'initial_virtual_z', 'lockstep', 'input_timeout', 'kinematics', 'max_speed',
+              'max_turn_rate', 'hand_offset')
 #: In real time, a measurement older than the newest one by at most this many steps arrived
 #: out of order (delay jitter) and is ignored; one further back means the simulator
 #: restarted (a restart within the first steps of a run looks like reordering).
@@ -94,6 +105,10 @@ class AgentNode(Node):
         self._uz = 0.0
         self.rejected = 0
         self.measurements_seen = 0
+        self._meas_arrival: int | None = None  # node-clock time [ns] of the latest measurement
+        self._meas_stale = False
+        self._stopped = False
+        self._last_command_stamp = 0           # stamp of the latest command sent [ns]
 
         cq = qos.control_qos()
         self._cmd_pub = self.create_publisher(TwistStamped, topics.CMD_VEL, cq,
@@ -119,10 +134,16 @@ class AgentNode(Node):
         self._scenario_pub.publish(String(data=json.dumps(scenario)))
         live_parameters(self, self._validate_live, self._apply_live)
         refuse_unknown_overrides(self)
+        if not settings.lockstep:
+            # watchdog on the measurements (a steady timer: it must run when inputs stop)
+            self.create_timer(0.05, self._watch_measurements,
+                              clock=Clock(clock_type=ClockType.STEADY_TIME))
         role = ' (virtual agent)' if self._is_virtual else ''
         self.get_logger().info(
             f'agent {agent_id}{role}: law={self.spec.law.value} gain={self.spec.gain:g} '
-            f'alpha={self.spec.alpha:g} lockstep={settings.lockstep}')
+            f'alpha={self.spec.alpha:g} lockstep={settings.lockstep} '
+            f'kinematics={self.spec.kinematics.value}'
+            + (f' max_speed={self.spec.max_speed:g}' if self.spec.max_speed > 0 else ''))
 
     # --- live parameters -------------------------------------------------------------------
 
@@ -173,6 +194,10 @@ class AgentNode(Node):
         if self.measurements_seen == 0:
             self.get_logger().info(f'first measurements (t = {stamp * 1e-9:.3f} s): commanding')
         self.measurements_seen += 1
+        self._meas_arrival = self._now_ns()
+        if self._meas_stale:
+            self._meas_stale = False
+            self.get_logger().info('measurements are fresh again: resuming')
         if self._is_virtual:
             self._step_virtual(stamp, rel)
             return
@@ -235,13 +260,75 @@ class AgentNode(Node):
             h = self.settings.dt if elapsed == self._dt_ns else elapsed * 1e-9
             z = self._z + h * self._kz * self._uz
         u, uz = agent_control(self.index, rel, z, self._target_d2, self._virtual)
-        self._z, self._z_stamp, self._uz = z, stamp, float(uz)
+        _, s = self.robot_command(u)            # the limits' factor slows z as well
+        self._z, self._z_stamp, self._uz = z, stamp, s * float(uz)
         z_next = z + self.settings.dt * self._kz * self._uz
         self._publish_z(z_next, stamp + self._dt_ns)
         self._publish_command(u, stamp)
 
-    def _publish_command(self, u: np.ndarray, stamp: int) -> None:
-        self._cmd_pub.publish(conv.command_to_cdr(self.agent_id, self._k * u, stamp))
+    def _watch_measurements(self) -> None:
+        """Real time: measurements older than input_timeout -> one zero command, hold still."""
+        timeout = self.settings.input_timeout
+        if self._meas_arrival is None or self._meas_stale or timeout <= 0 or self._stopped:
+            return
+        if (self._now_ns() - self._meas_arrival) * 1e-9 > timeout:
+            self._meas_stale = True
+            self.get_logger().warning(
+                f'measurements older than {timeout:g} s: commanding zero velocity')
+            self._publish_zero()
+
+    def robot_command(self, u: np.ndarray) -> tuple[np.ndarray, float]:
+        """
+        Return the command ``(2,)`` for the unit-gain law ``u`` ``(2,)`` [body frame], and s.
+
+        Single integrator: ``s k u`` [m/s] (linear.x, linear.y); unicycle: ``s (v, omega)``
+        [m/s, rad/s] of the hand-point velocity ``k u``; s is the limits' one factor (see
+        :mod:`.core.kinematics`), which the virtual agent also applies to the rate of z.
+        """
+        spec = self.spec
+        vel = self._k * np.asarray(u, dtype=float)
+        if spec.unicycle:
+            s = float(unicycle_factor(vel, spec.hand_offset, spec.max_speed,
+                                      spec.max_turn_rate))
+            return s * np.array([vel[0], vel[1] / spec.hand_offset]), s
+        if spec.max_speed <= 0:
+            return vel, 1.0
+        s = float(speed_factor(vel, spec.max_speed))
+        return s * vel, s
+
+    def _publish_command(self, u: np.ndarray, stamp: int) -> float:
+        """Publish the command for the unit-gain law ``u``; return the limits' factor."""
+        self._last_command_stamp = stamp
+        cmd, s = self.robot_command(u)
+        self._cmd_pub.publish(conv.command_to_cdr(self.agent_id, cmd, stamp,
+                                                  self.spec.unicycle))
+        return s
+
+    def _publish_zero(self) -> None:
+        self._cmd_pub.publish(conv.command_to_cdr(self.agent_id, np.zeros(2),
+                                                  self._last_command_stamp,
+                                                  self.spec.unicycle))
+
+    def stop_robot(self, timeout: float = 0.5) -> None:
+        """
+        Publish one zero command (stamped as the last one) and wait for it to be delivered.
+
+        Called once when the agent stops; a base without a command timeout then stops too.
+        Waits at most ``timeout`` [s] for reliable subscribers to acknowledge it.
+        """
+        if self._stopped or not self.context.ok():
+            return
+        self._stopped = True
+        try:
+            self._publish_zero()
+            self._cmd_pub.wait_for_all_acked(Duration(seconds=timeout))
+        except Exception as err:   # noqa: B902 - never fail a shutdown over the last message
+            self.get_logger().warning(f'zero command on stop failed: {err}')
+
+    def destroy_node(self) -> None:
+        """Stop the robot (one zero command), then destroy the node."""
+        self.stop_robot()
+        super().destroy_node()
 
     def _publish_z(self, z: float, stamp: int) -> None:
         self._z_pub.publish(conv.virtual_z_to_cdr(self.agent_id, z, stamp))

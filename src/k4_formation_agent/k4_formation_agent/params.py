@@ -32,10 +32,11 @@ __all__ = ['declare', 'declare_formation_parameters', 'live_parameters',
 _TYPES = {
     'double': Parameter.Type.DOUBLE, 'double_array': Parameter.Type.DOUBLE_ARRAY,
     'integer': Parameter.Type.INTEGER, 'bool': Parameter.Type.BOOL,
-    'string': Parameter.Type.STRING,
+    'string': Parameter.Type.STRING, 'string_array': Parameter.Type.STRING_ARRAY,
 }
 _WORDS = {'double': 'a number', 'double_array': 'a list of numbers', 'integer': 'an integer',
-          'bool': 'true or false', 'string': 'a string'}
+          'bool': 'true or false', 'string': 'a string',
+          'string_array': 'a list of strings'}
 
 
 def _descriptor(name: str, kind: str, description: str, read_only: bool) -> ParameterDescriptor:

@@ -16,7 +16,7 @@ import struct
 from typing import NamedTuple, Sequence
 
 from builtin_interfaces.msg import Time
-from geometry_msgs.msg import PointStamped, Pose, PoseArray, TwistStamped
+from geometry_msgs.msg import PointStamped, Pose, PoseArray, PoseStamped, TwistStamped
 import numpy as np
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
 
@@ -28,7 +28,8 @@ __all__ = [
     'virtual_z_from_cdr', 'virtual_z_to_cdr',
     'dt_to_ns', 'measurements_from_msg', 'measurements_to_msg', 'ns_to_time', 'set_time',
     'state_from_msg', 'state_to_msg', 'summary_from_msg', 'summary_to_msg', 'time_to_ns',
-    'virtual_z_from_msg', 'virtual_z_to_msg',
+    'virtual_z_from_msg', 'virtual_z_to_msg', 'pose_from_cdr', 'pose_from_msg', 'pose_to_cdr',
+    'quaternion_to_yaw', 'yaw_to_quaternion',
 ]
 
 _NS = 1_000_000_000
@@ -112,31 +113,59 @@ def measurements_from_msg(msg: PoseArray, agent_id: int) -> tuple[int, np.ndarra
 
 # --- velocity commands ---------------------------------------------------------------------
 
-def command_to_msg(agent_id: int, velocity: np.ndarray, stamp_ns: int) -> TwistStamped:
-    """Agent's velocity command ``(2,)`` [m/s; body frame] answering the step ``stamp_ns``."""
+#: Which of the six twist components (linear x y z, angular x y z) a command uses.
+_SINGLE = (0, 1)     # single integrator: linear.x, linear.y [m/s]
+_UNICYCLE = (0, 5)   # unicycle: linear.x [m/s] and angular.z [rad/s]
+
+
+def _twist(velocity: np.ndarray, unicycle: bool) -> list[float]:
     v = np.asarray(velocity, dtype=float).reshape(2)
+    out = [0.0] * 6
+    for slot, x in zip(_UNICYCLE if unicycle else _SINGLE, v):
+        out[slot] = float(x)
+    return out
+
+
+def _untwist(vals: Sequence[float], unicycle: bool, what: str) -> np.ndarray:
+    _finite(vals, what)
+    used = _UNICYCLE if unicycle else _SINGLE
+    if any(v != 0.0 for k, v in enumerate(vals) if k not in used):
+        names = 'linear.x and angular.z' if unicycle else 'linear.x and linear.y'
+        raise MessageError(f'{what}: only {names} may be nonzero, got {tuple(vals)!r}')
+    return np.array([vals[used[0]], vals[used[1]]], dtype=float)
+
+
+def command_to_msg(agent_id: int, velocity: np.ndarray, stamp_ns: int,
+                   unicycle: bool = False) -> TwistStamped:
+    """
+    Agent's command answering the step ``stamp_ns`` [body frame].
+
+    ``velocity`` ``(2,)`` is (linear.x, linear.y) [m/s] for a single integrator and
+    (v [m/s], omega [rad/s]) = (linear.x, angular.z) for a unicycle (``unicycle=True``), what
+    a differential-drive controller takes; every other component is zero.
+    """
+    t = _twist(velocity, unicycle)
     msg = TwistStamped()
     _set_stamp(msg.header, stamp_ns)
     msg.header.frame_id = body_frame(agent_id)
-    msg.twist.linear.x = float(v[0])
-    msg.twist.linear.y = float(v[1])
+    lin, ang = msg.twist.linear, msg.twist.angular
+    lin.x, lin.y, lin.z, ang.x, ang.y, ang.z = t
     return msg
 
 
-def command_from_msg(msg: TwistStamped, agent_id: int) -> tuple[int, np.ndarray]:
+def command_from_msg(msg: TwistStamped, agent_id: int,
+                     unicycle: bool = False) -> tuple[int, np.ndarray]:
     """
-    Return ``(stamp_ns, velocity (2,) [m/s; body frame])``; raise :class:`MessageError`.
+    Return ``(stamp_ns, command (2,))`` (see :func:`command_to_msg`); raise MessageError.
 
-    A planar robot cannot climb or turn on request: nonzero z or angular parts are rejected.
+    A planar robot cannot climb or roll on request, a single integrator does not turn and a
+    unicycle does not slide: components the kinematics does not use must be zero.
     """
     what = f'command of agent {agent_id}'
     _expect_frame(msg.header.frame_id, body_frame(agent_id), what)
     lin, ang = msg.twist.linear, msg.twist.angular
     vals = (lin.x, lin.y, lin.z, ang.x, ang.y, ang.z)
-    _finite(vals, what)
-    if lin.z != 0.0 or ang.x != 0.0 or ang.y != 0.0 or ang.z != 0.0:
-        raise MessageError(f'{what}: only linear.x and linear.y may be nonzero, got {vals!r}')
-    return time_to_ns(msg.header.stamp), np.array([lin.x, lin.y])
+    return time_to_ns(msg.header.stamp), _untwist(vals, unicycle, what)
 
 
 # --- virtual coordinate --------------------------------------------------------------------
@@ -346,29 +375,26 @@ def measurements_from_cdr(data: bytes, agent_id: int) -> tuple[int, np.ndarray]:
     return stamp, rel
 
 
-def command_to_cdr(agent_id: int, velocity: np.ndarray, stamp_ns: int) -> bytes:
+def command_to_cdr(agent_id: int, velocity: np.ndarray, stamp_ns: int,
+                   unicycle: bool = False) -> bytes:
     """Serialize :func:`command_to_msg` (geometry_msgs/TwistStamped, CDR)."""
-    v = np.asarray(velocity, dtype=float).reshape(2)
     w = _CdrWriter()
     w.header(stamp_ns, body_frame(agent_id))
-    w.doubles((float(v[0]), float(v[1]), 0.0, 0.0, 0.0, 0.0))
+    w.doubles(_twist(velocity, unicycle))
     return bytes(w.buf)
 
 
-def command_from_cdr(data: bytes, agent_id: int) -> tuple[int, np.ndarray]:
+def command_from_cdr(data: bytes, agent_id: int,
+                     unicycle: bool = False) -> tuple[int, np.ndarray]:
     """:func:`command_from_msg` for a serialized TwistStamped; raises MessageError."""
     what = f'command of agent {agent_id}'
     try:
         r = _CdrReader(data, what)
     except _OtherEncoding:
-        return command_from_msg(_fallback(data, TwistStamped, what), agent_id)
+        return command_from_msg(_fallback(data, TwistStamped, what), agent_id, unicycle)
     stamp, frame = r.header()
     _expect_frame(frame, body_frame(agent_id), what)
-    vals = r.doubles(6)
-    _finite(vals, what)
-    if any(vals[2:]):
-        raise MessageError(f'{what}: only linear.x and linear.y may be nonzero, got {vals!r}')
-    return stamp, np.array(vals[:2])
+    return stamp, _untwist(r.doubles(6), unicycle, what)
 
 
 def virtual_z_to_cdr(virtual_agent_id: int, z: float, stamp_ns: int) -> bytes:
@@ -393,3 +419,49 @@ def virtual_z_from_cdr(data: bytes, virtual_agent_id: int) -> tuple[int, float]:
     if z == 0.0:
         raise MessageError(f'{what}: z must be nonzero, got 0.0')
     return stamp, float(z)
+
+
+# --- robot poses (pose_bridge input; the simulator's publish_poses output) -----------------
+
+def yaw_to_quaternion(yaw: float) -> tuple[float, float, float, float]:
+    """Quaternion (x, y, z, w) of a rotation by ``yaw`` [rad] about the world z-axis."""
+    return 0.0, 0.0, math.sin(0.5 * yaw), math.cos(0.5 * yaw)
+
+
+def quaternion_to_yaw(x: float, y: float, z: float, w: float) -> float:
+    """Yaw [rad] of a quaternion (any norm > 0): the heading of the body x-axis in the plane."""
+    return math.atan2(2.0 * (w * z + x * y), w * w + x * x - y * y - z * z)
+
+
+def pose_to_cdr(frame_id: str, position: Sequence[float], yaw: float, stamp_ns: int) -> bytes:
+    """Serialize a planar pose as geometry_msgs/PoseStamped (CDR): (x, y) [m], yaw [rad]."""
+    w = _CdrWriter()
+    w.header(stamp_ns, frame_id)
+    w.doubles((float(position[0]), float(position[1]), 0.0) + yaw_to_quaternion(yaw))
+    return bytes(w.buf)
+
+
+def _planar_pose(frame: str, vals: Sequence[float], what: str) -> tuple[str, np.ndarray, float]:
+    _finite(vals, what)
+    qx, qy, qz, qw = vals[3:7]
+    if qx * qx + qy * qy + qz * qz + qw * qw < 1e-12:
+        raise MessageError(f'{what}: orientation is not a rotation (zero quaternion)')
+    return frame, np.array(vals[:2], dtype=float), quaternion_to_yaw(qx, qy, qz, qw)
+
+
+def pose_from_msg(msg: PoseStamped, what: str = 'pose') -> tuple[int, str, np.ndarray, float]:
+    """Return ``(stamp_ns, frame_id, (x, y) [m], yaw [rad])``; raise :class:`MessageError`."""
+    p, q = msg.pose.position, msg.pose.orientation
+    frame, xy, yaw = _planar_pose(msg.header.frame_id, (p.x, p.y, p.z, q.x, q.y, q.z, q.w), what)
+    return time_to_ns(msg.header.stamp), frame, xy, yaw
+
+
+def pose_from_cdr(data: bytes, what: str = 'pose') -> tuple[int, str, np.ndarray, float]:
+    """:func:`pose_from_msg` for a serialized PoseStamped; raises MessageError."""
+    try:
+        r = _CdrReader(data, what)
+    except _OtherEncoding:
+        return pose_from_msg(_fallback(data, PoseStamped, what), what)
+    stamp, frame = r.header()
+    frame, xy, yaw = _planar_pose(frame, r.doubles(7), what)
+    return stamp, frame, xy, yaw

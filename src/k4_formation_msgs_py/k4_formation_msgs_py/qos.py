@@ -5,7 +5,7 @@ from __future__ import annotations
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.qos_overriding_options import QoSOverridingOptions
 
-__all__ = ['clock_qos', 'control_qos', 'latched_qos', 'monitoring_qos', 'overridable',
+__all__ = ['clock_qos', 'control_qos', 'latched_qos', 'monitoring_qos', 'overridable', 'pose_qos',
            'virtual_z_qos']
 
 
@@ -59,6 +59,19 @@ def latched_qos() -> QoSProfile:
 
 def monitoring_qos() -> QoSProfile:
     """Ground truth and markers: best effort, high rate, never back-pressures the loop."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                      reliability=ReliabilityPolicy.BEST_EFFORT,
+                      durability=DurabilityPolicy.VOLATILE)
+
+
+def pose_qos() -> QoSProfile:
+    """
+    Robot poses: best-effort reader, depth 10, so any pose source matches.
+
+    Motion-capture drivers publish reliable or best effort; a best-effort reader matches both
+    (a reliable reader would silently never match a best-effort publisher).  The simulator
+    publishes its poses reliable.  Overridable like the control topics.
+    """
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                       reliability=ReliabilityPolicy.BEST_EFFORT,
                       durability=DurabilityPolicy.VOLATILE)

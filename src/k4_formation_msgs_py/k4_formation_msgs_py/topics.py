@@ -23,12 +23,18 @@ __all__ = [
     'SIM_NODE_NAME', 'STATE', 'SUMMARY', 'VIRTUAL_Z', 'WORLD_FRAME', 'agent_namespace',
     'agent_topic', 'body_frame', 'cmd_vel_topic', 'formation_namespace', 'formation_of_agent',
     'measurements_topic', 'node_name', 'parse_body_frame', 'resolve',
+    'BRIDGE_NODE_NAME', 'POSE', 'RECORDER_NODE_NAME', 'RECORDER_READY', 'robot_topic',
+    'pose_topic',
 ]
 
 #: Node name of every agent (each lives in its own namespace, see :func:`agent_namespace`).
 AGENT_NODE_NAME = 'agent'
 #: Node name of the simulator (in the formation namespace).
 SIM_NODE_NAME = 'simulator'
+#: Node name of the pose bridge (in the formation namespace): poses in, measurements out.
+BRIDGE_NODE_NAME = 'pose_bridge'
+#: Node name of the rosbag2 recorder (in the formation namespace).
+RECORDER_NODE_NAME = 'recorder'
 
 #: Relative topic names inside an agent's namespace.
 MEASUREMENTS = 'measurements'
@@ -41,6 +47,12 @@ VIRTUAL_Z = 'formation/virtual_z'
 STATE = 'formation/state'
 SUMMARY = 'formation/summary'
 MARKERS = 'formation/markers'
+#: Latched by the recorder once it hears every topic of the formation.
+RECORDER_READY = 'formation/recorder_ready'
+
+#: Relative pose topic inside a robot's namespace ``NS/robot_<i>`` (geometry_msgs/PoseStamped,
+#: world frame): the simulator's ``publish_poses`` output and the pose bridge's default input.
+POSE = 'pose'
 
 #: The simulated clock (absolute by ROS convention; remapped per formation by the script).
 CLOCK = '/clock'
@@ -116,3 +128,13 @@ def measurements_topic(agent_id: int, formation: str = '/') -> str:
 def cmd_vel_topic(agent_id: int, formation: str = '/') -> str:
     """Fully qualified command topic of an agent in ``formation``."""
     return resolve(formation, agent_topic(agent_id, CMD_VEL))
+
+
+def robot_topic(robot_id: int, name: str) -> str:
+    """Topic ``name`` of robot ``robot_id`` relative to the formation, e.g. ``robot_1/pose``."""
+    return f'robot_{_check_id(robot_id)}/{name}'
+
+
+def pose_topic(robot_id: int, formation: str = '/') -> str:
+    """Fully qualified pose topic of a robot in ``formation``."""
+    return resolve(formation, robot_topic(robot_id, POSE))

@@ -50,10 +50,10 @@ class ProgressBar:
               flush=True)
 
 
-def study(spec, p0, z0, tolerance, label):
+def study(spec, p0, z0, tolerance, label, theta0=None):
     """Classify one law; return (result, wall seconds)."""
     t0 = time.monotonic()
-    res = classify(spec, p0, z0, tolerance, progress=ProgressBar(label))
+    res = classify(spec, p0, z0, tolerance, progress=ProgressBar(label), theta0=theta0)
     return res, time.monotonic() - t0
 
 
@@ -134,10 +134,13 @@ def main(argv: list[str] | None = None) -> int:
         half = args.box * cfg.spec.scale
         p0 = rng.uniform(-half, half, (args.samples, 4, 2))
         z0 = np.full(args.samples, cfg.sim.initial_virtual_z)
+        # unicycles: the hand points are sampled, the headings uniformly (they set the limits)
+        theta0 = (rng.uniform(-np.pi, np.pi, (args.samples, 4)) if cfg.spec.unicycle
+                  else None)
         results = {}
         for law in laws:
             spec = cfg.spec.with_law(ControlLaw(law))
-            res, wall = study(spec, p0, z0, tol, law)
+            res, wall = study(spec, p0, z0, tol, law, theta0)
             results[law] = summarize(res, wall)
         print(render(results))
         out = {'config': args.config, 'seed': args.seed, 'box': args.box, 'tolerance': tol,

@@ -33,10 +33,12 @@ def main(argv: list[str] | None = None) -> int:
             print(f'{PROG}: warning: {warning}', file=sys.stderr)
         t0 = time.monotonic()
         res = simulate(cfg.spec, cfg.sim.initial_positions, cfg.sim.initial_virtual_z,
-                       cfg.sim.dt, cfg.sim.max_steps, cfg.sim.convergence_tolerance)
+                       cfg.sim.dt, cfg.sim.max_steps, cfg.sim.convergence_tolerance,
+                       headings=cfg.sim.headings)
         note = 'diverged: reduce dt' if res.diverged else ''
         summary = make_summary(cfg.spec, res.positions, res.virtual_z, res.steps, cfg.sim.dt,
                                res.converged, time.monotonic() - t0,
+                               headings=res.headings, robot_positions=res.robot_positions,
                                model='centralised (core, one process)', note=note)
         print('[centralised model of the core]')
         print(format_summary(summary))

@@ -15,7 +15,7 @@ import sys
 from k4_formation_agent.cli import fail, run_main
 from k4_formation_agent.core.config import load
 
-from .recording import read_csv
+from .recording import COLUMNS, read_csv
 
 PROG = 'plot_run'
 
@@ -36,8 +36,9 @@ def main(argv: list[str] | None = None) -> int:
             traj = read_csv(args.trajectory)
         except ValueError as err:
             return fail(f'--trajectory: not a trajectory CSV ({err})', PROG)
-        if traj.ndim != 2 or traj.shape[1] != 17 or traj.shape[0] < 2:
-            return fail(f'--trajectory: expected >= 2 rows of 17 columns, got {traj.shape}', PROG)
+        if traj.ndim != 2 or traj.shape[1] != len(COLUMNS) or traj.shape[0] < 2:
+            return fail(f'--trajectory: expected >= 2 rows of {len(COLUMNS)} columns (or 17 '
+                        f'without headings), got {traj.shape}', PROG)
         title, virtual = os.path.basename(args.trajectory), 3
         if args.config:
             spec = load(args.config).spec

@@ -34,8 +34,9 @@ def plot_run(trajectory: np.ndarray, path: str, title: str = '',
     """
     Three panels: trajectories in the plane, |e_ij(t)| (log), p_4z(t).
 
-    :param trajectory: ``(n, 17)`` rows (step, t, p1x..p4y, z, e12..e34) from
-        :class:`k4_formation_sim.recording.Trajectory`.
+    :param trajectory: ``(n, 21)`` rows (step, t, p1x..p4y, z, e12..e34, th1..th4) from
+        :class:`k4_formation_sim.recording.Trajectory`.  Headings that are not all zero are
+        drawn as arrows along the path (the robots' x-axes).
     :param path: PNG file to write.
     :param virtual_agent: 0-based, or None for the gradient law (no z panel content).
     """
@@ -44,12 +45,19 @@ def plot_run(trajectory: np.ndarray, path: str, title: str = '',
     p = trajectory[:, 2:10].reshape(-1, 4, 2)
     z = trajectory[:, 10]
     err = np.abs(trajectory[:, 11:17])
+    theta = trajectory[:, 17:21] if trajectory.shape[1] >= 21 else np.zeros((len(t), 4))
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.6))
     ax = axes[0]
+    span = float(np.ptp(p[:, :, :].reshape(-1, 2), axis=0).max()) or 1.0
+    marks = np.unique(np.linspace(0, len(t) - 1, 8).astype(int))
     for i in range(4):
         ax.plot(p[:, i, 0], p[:, i, 1], color=_COLORS[i], lw=1.2, label=f'agent {i + 1}')
         ax.plot(*p[0, i], 'o', color=_COLORS[i], mfc='none', ms=8)
         ax.plot(*p[-1, i], 's', color=_COLORS[i], ms=8)
+        if np.any(theta[:, i] != 0.0):       # headings: arrows along the path
+            ax.quiver(p[marks, i, 0], p[marks, i, 1], np.cos(theta[marks, i]),
+                      np.sin(theta[marks, i]), color=_COLORS[i], angles='xy',
+                      scale_units='xy', scale=1.0 / (0.08 * span), width=0.004)
     for i, j in EDGES:
         ax.plot(p[-1, [i, j], 0], p[-1, [i, j], 1], 'k:', lw=1)
     ax.set_aspect('equal', adjustable='datalim')

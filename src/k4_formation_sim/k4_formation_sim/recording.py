@@ -9,26 +9,30 @@ import numpy as np
 
 __all__ = ['COLUMNS', 'Trajectory', 'read_csv']
 
-#: CSV columns: step, sim time [s], world positions [m], virtual z [m], signed errors [m].
+#: CSV columns: step, sim time [s], controlled points [m; world] (hand points for unicycles),
+#: virtual z [m], signed errors [m], robot headings [rad].
 COLUMNS: tuple[str, ...] = (('step', 't') + tuple(f'p{i}{c}' for i in range(1, 5) for c in 'xy')
-                            + ('z',) + tuple(f'e{lab}' for lab in EDGE_LABELS))
+                            + ('z',) + tuple(f'e{lab}' for lab in EDGE_LABELS)
+                            + tuple(f'th{i}' for i in range(1, 5)))
 
 
 class Trajectory:
-    """Rows of (step, t, p (8), z, e (6)) appended once per step."""
+    """Rows of (step, t, p (8), z, e (6), headings (4)) appended once per step."""
 
     def __init__(self) -> None:
         self._rows: list[np.ndarray] = []
 
-    def append(self, step: int, t: float, p: np.ndarray, z: float, err: np.ndarray) -> None:
-        """Record one step."""
-        self._rows.append(np.concatenate([[step, t], np.ravel(p), [z], np.ravel(err)]))
+    def append(self, step: int, t: float, p: np.ndarray, z: float, err: np.ndarray,
+               headings: np.ndarray | None = None) -> None:
+        """Record one step (headings default to zero)."""
+        th = np.zeros(4) if headings is None else np.ravel(headings)
+        self._rows.append(np.concatenate([[step, t], np.ravel(p), [z], np.ravel(err), th]))
 
     def __len__(self) -> int:
         return len(self._rows)
 
     def array(self) -> np.ndarray:
-        """``(n, 17)`` array in :data:`COLUMNS` order."""
+        """``(n, 21)`` array in :data:`COLUMNS` order."""
         return np.array(self._rows).reshape(-1, len(COLUMNS))
 
     def write(self, path: str) -> None:
@@ -43,5 +47,12 @@ class Trajectory:
 
 
 def read_csv(path: str) -> np.ndarray:
-    """Read a trajectory CSV back as an ``(n, 17)`` array."""
-    return np.loadtxt(path, delimiter=',', skiprows=1, ndmin=2)
+    """
+    Read a trajectory CSV back as an ``(n, 21)`` array.
+
+    A CSV of 17 columns (written before headings were recorded) gets zero headings.
+    """
+    data = np.loadtxt(path, delimiter=',', skiprows=1, ndmin=2)
+    if data.shape[1] == len(COLUMNS) - 4:
+        data = np.hstack([data, np.zeros((data.shape[0], 4))])
+    return data

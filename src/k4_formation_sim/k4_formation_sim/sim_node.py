@@ -1,5 +1,5 @@
 """
-Simulator node: world state, hidden headings, single-integrator kinematics.
+Simulator node: world state, hidden headings, single-integrator or unicycle kinematics.
 
 Run as ``ros2 run k4_formation_sim simulator --ros-args --params-file config/paper_example.yaml``
 (in a formation namespace NS: add ``-r __ns:=/NS``; every name below is then under NS).
@@ -14,7 +14,13 @@ Run as ``ros2 run k4_formation_sim simulator --ros-args --params-file config/pap
   (``command_timeout``) is measured on the node clock (simulated time with ``use_sim_time``);
   wall-time durations (``wall_timeout``, start-up wait, re-send, real-time tick rate) use a
   steady clock, so nothing waits on a clock that only this node drives.
-* Integrates ``p_i += dt * R(theta_i) * v_i`` with the agents' body-frame commands.
+* Integrates ``p_i += dt * R(theta_i) * v_i`` with the agents' body-frame commands
+  (``kinematics: unicycle``: ``x += dt v cos theta``, ``y += dt v sin theta``,
+  ``theta += dt omega``, with the measurements taken of the hand points).
+* ``publish_poses: true``: publishes each robot's pose on ``robot_<i>/pose``
+  (``geometry_msgs/PoseStamped``, world frame) instead of the measurements, for
+  ``pose_bridge`` to turn into measurements as it would from motion capture.
+* ``wait_for_recorder: true``: step 0 also waits for the recorder's ready message.
 * ``lockstep: true``: step k is integrated only when all four commands answering step k (and the
   virtual agent's z(k+1)) have arrived, so the run is deterministic and equals the centralised
   model.  Measurements are re-sent when nothing arrives for ``resend_period`` seconds.
@@ -34,7 +40,7 @@ import sys
 import time
 from typing import Any
 
-from geometry_msgs.msg import PointStamped, PoseArray, TwistStamped
+from geometry_msgs.msg import PointStamped, PoseArray, PoseStamped, TwistStamped
 from k4_formation_agent.core.config import (ConfigError, first_difference, KNOWN_KEYS, live_value,
                                             parse, scenario_of)
 from k4_formation_agent.core.model import config_warnings
@@ -79,7 +85,11 @@ class SimulatorNode(Node):
             self.get_logger().warning(warning)
         self.spec = cfg.spec
         self.sim = cfg.sim
-        self.world = World(cfg.sim.initial_positions, cfg.sim.headings, cfg.spec.d2)
+        self.world = World(cfg.sim.initial_positions, cfg.sim.headings, cfg.spec.d2,
+                           cfg.spec.kinematics, cfg.spec.hand_offset)
+        self._unicycle = cfg.spec.unicycle
+        self.wait_for_recorder = bool(declare(self, 'wait_for_recorder', False))
+        self._recorder_ready = False
         self._virtual = cfg.spec.virtual_index
         self._dt_ns = conv.dt_to_ns(cfg.sim.dt)
         self.step = 0
@@ -108,10 +118,18 @@ class SimulatorNode(Node):
         self._agent_scenarios: dict[int, dict[str, Any]] = {}
 
         cq = qos.control_qos()
+        # The robots' poses for a pose bridge (publish_poses), or the agents' measurements.
+        self._publish_poses = cfg.sim.publish_poses
         self._meas_pubs = [
+            self.create_publisher(PoseStamped, topics.robot_topic(i, topics.POSE), cq,
+                                  qos_overriding_options=qos.overridable())
+            if self._publish_poses else
             self.create_publisher(PoseArray, topics.agent_topic(i, topics.MEASUREMENTS), cq,
                                   qos_overriding_options=qos.overridable())
             for i in range(1, 5)]
+        if self.wait_for_recorder:
+            self.create_subscription(String, topics.RECORDER_READY, self._on_recorder_ready,
+                                     qos.latched_qos())
         self._cmd_subs = [
             self.create_subscription(TwistStamped, topics.agent_topic(i, topics.CMD_VEL),
                                      lambda m, i=i: self._on_command(i, m), cq, raw=True,
@@ -191,9 +209,13 @@ class SimulatorNode(Node):
     def missing_agents(self) -> list[str]:
         """List what the simulator still waits for before step 0 (graph, scenarios)."""
         missing = []
+        if self.wait_for_recorder and not self._recorder_ready:
+            missing.append('recorder')
         for i in range(4):
             if self._meas_pubs[i].get_subscription_count() < 1:
-                missing.append(f'agent {i + 1} measurements subscriber')
+                missing.append(f'robot {i + 1} pose subscriber (pose_bridge)'
+                               if self._publish_poses else
+                               f'agent {i + 1} measurements subscriber')
             if self._cmd_subs[i].get_publisher_count() < 1:
                 missing.append(f'agent {i + 1} cmd_vel publisher')
         if self._z_sub is not None and self._z_sub.get_publisher_count() < 1:
@@ -202,6 +224,11 @@ class SimulatorNode(Node):
             if i not in self._agent_scenarios:
                 missing.append(f'agent {i} scenario')
         return missing
+
+    def _on_recorder_ready(self, msg: String) -> None:
+        if not self._recorder_ready:
+            self._recorder_ready = True
+            self.get_logger().info('recorder ready')
 
     def _on_scenario(self, agent_id: int, msg: String) -> None:
         """Check an agent's scenario (latched): it must be the simulator's own."""
@@ -260,7 +287,7 @@ class SimulatorNode(Node):
 
     def _on_command(self, agent_id: int, data: bytes) -> None:
         try:
-            stamp, v = conv.command_from_cdr(data, agent_id)
+            stamp, v = conv.command_from_cdr(data, agent_id, self._unicycle)
         except conv.MessageError as err:
             self._reject(err)
             return
@@ -338,7 +365,8 @@ class SimulatorNode(Node):
         self.world.step(v, self.sim.dt)
         self.step += 1
         self._t_activity = time.monotonic()
-        if not self.world.is_finite() or np.max(np.abs(self.world.p)) > 1e6 * self.spec.scale:
+        if not (self.world.is_finite()
+                and np.max(np.abs(self.world.p)) <= 1e6 * self.spec.scale):
             self._finish(False, f'integration diverged at step {self.step}: reduce dt '
                                 f'(dt*gain*lambda_max must stay well below 2)')
             return
@@ -348,7 +376,8 @@ class SimulatorNode(Node):
 
     def _converged_or_done(self) -> bool:
         err = self._err = self.world.errors()
-        self.trajectory.append(self.step, self.step * self.sim.dt, self.world.p, self.z, err)
+        self.trajectory.append(self.step, self.step * self.sim.dt, self.world.p, self.z, err,
+                               self.world.headings)
         max_err = float(np.max(np.abs(err)))
         now = time.monotonic()
         if self.progress_period > 0 and now - self._t_progress >= self.progress_period:
@@ -373,11 +402,15 @@ class SimulatorNode(Node):
         if self._clock_pub.get_subscription_count() > 0:
             conv.set_time(self._clock_msg.clock, stamp)      # /clock first: then the step
             self._clock_pub.publish(self._clock_msg)
-        rel = self.world.all_measurements()
-        if self._noise > 0:
-            rel = rel + self._rng.normal(0.0, self._noise, rel.shape)
         sim = self.sim
-        for i in self._publish_order:
+        if self._publish_poses:
+            self._publish_pose_step(stamp)
+            rel = None
+        else:
+            rel = self.world.all_measurements()
+            if self._noise > 0:
+                rel = rel + self._rng.normal(0.0, self._noise, rel.shape)
+        for i in self._publish_order if rel is not None else ():
             if sim.measurement_drop > 0 and self._rng.random() < sim.measurement_drop:
                 self.dropped += 1
                 continue
@@ -394,6 +427,18 @@ class SimulatorNode(Node):
                 self._state_msg)
             self._state_pub.publish(self._state_msg)
         self._publish_markers(stamp)
+
+    def _publish_pose_step(self, stamp: int) -> None:
+        """Publish every robot's pose (centre and heading, world frame) for a pose bridge."""
+        robots, headings = self.world.robots, self.world.headings
+        if self._noise > 0:
+            robots = robots + self._rng.normal(0.0, self._noise, robots.shape)
+        for i in self._publish_order:
+            if self.sim.measurement_drop > 0 and self._rng.random() < self.sim.measurement_drop:
+                self.dropped += 1
+                continue
+            self._meas_pubs[i].publish(conv.pose_to_cdr(topics.WORLD_FRAME, robots[i],
+                                                        float(headings[i]), stamp))
 
     def _publish_markers(self, stamp: int, force: bool = False) -> None:
         """Publish the RViz view, throttled to ``marker_rate``, only when someone listens."""
@@ -442,6 +487,7 @@ class SimulatorNode(Node):
                      'tick_lateness_p99_ms': float(np.percentile(late, 99) * 1e3)}
         self.summary = make_summary(
             self.spec, self.world.p, self.z, self.step, self.sim.dt, converged, wall,
+            headings=self.world.headings, robot_positions=self.world.robots,
             mode='lockstep' if self.sim.lockstep else 'realtime', note=note,
             rejected_messages=self.rejected, dropped_measurements=self.dropped,
             model='distributed (5 processes or nodes)',

@@ -79,29 +79,74 @@ BLOCK = 8192
 
 
 def integrate_batch(spec: FormationSpec, p: np.ndarray, z: np.ndarray, h: float, steps: int,
-                    max_move: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                    max_move: float | None = None, theta: np.ndarray | None = None
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """
     Integrate ``steps`` explicit-Euler steps of unit-gain size ``h`` for a batch.
 
-    :param spec: formation and law (its gain scales time only; ``h`` is dt * gain).
-    :param p: ``(B, 4, 2)`` positions [m]; z: ``(B,)`` virtual coordinates [m].
+    :param spec: formation and law (its gain scales time only; ``h`` is dt * gain), with the
+        robots' limits (``max_speed``; for unicycles also ``max_turn_rate``).
+    :param p: ``(B, 4, 2)`` controlled points [m]; z: ``(B,)`` virtual coordinates [m].
     :param h: unit-gain step dt * gain.
     :param steps: number of steps.
     :param max_move: cap on any agent's displacement per step [m] (None: no cap).
+    :param theta: ``(B, 4)`` headings [rad] of unicycles (their limits depend on them);
+        ignored for single integrators.
 
-    :returns: ``(p, z, t)`` after the steps; ``t`` ``(B,)`` is the unit-gain time travelled by each
-        sample (``steps * h`` without the cap).
+    :returns: ``(p, z, t, theta)`` after the steps; ``t`` ``(B,)`` is the unit-gain time
+        travelled by each sample (``steps * h`` without the cap).
+
+    Unicycles are integrated as the continuous flow of their hand points, an exact single
+    integrator scaled by the limits' factor, with the heading turning at the commanded rate.
     """
+    if theta is None:
+        theta = np.zeros(p.shape[:2])
     if p.shape[0] > BLOCK:
-        parts = [_integrate_block(spec, p[s:s + BLOCK], z[s:s + BLOCK], h, steps, max_move)
+        parts = [_integrate_block(spec, p[s:s + BLOCK], z[s:s + BLOCK], h, steps, max_move,
+                                  theta[s:s + BLOCK])
                  for s in range(0, p.shape[0], BLOCK)]
         return tuple(np.concatenate(a) for a in zip(*parts))  # type: ignore[return-value]
-    return _integrate_block(spec, p, z, h, steps, max_move)
+    return _integrate_block(spec, p, z, h, steps, max_move, theta)
 
 
-def _integrate_block(spec, p, z, h, steps, max_move):
+def _robot_factor(spec: FormationSpec, ux: np.ndarray, uy: np.ndarray, th: np.ndarray,
+                  gains: np.ndarray, turn: np.ndarray) -> np.ndarray:
+    """
+    Scale the unit-gain velocities ``ux, uy`` ``(4, B)`` by the robots' limit factor in place.
+
+    Returns the factor ``(4, B)`` (the virtual agent's also scales the rate of z).
+
+    For unicycles ``turn`` receives the unit-gain turn rate ``s * u_body_y / l`` [rad per
+    unit-gain second, before the agent gain]; see :mod:`.kinematics`.
+    """
+    k = spec.gain * gains[:, None]                       # unit gain -> [m/s]
+    if spec.unicycle:
+        c, s_ = np.cos(th), np.sin(th)
+        along = c * ux + s_ * uy                         # body x: v / k
+        across = c * uy - s_ * ux                        # body y: l omega / k
+        fac = np.ones_like(ux)
+        if spec.max_speed > 0:
+            v = np.abs(k * along)
+            fac = np.minimum(fac, np.where(v > spec.max_speed,
+                                           spec.max_speed / np.maximum(v, spec.max_speed), 1.0))
+        if spec.max_turn_rate > 0:
+            w = np.abs(k * across / spec.hand_offset)
+            fac = np.minimum(fac, np.where(w > spec.max_turn_rate, spec.max_turn_rate
+                                           / np.maximum(w, spec.max_turn_rate), 1.0))
+        np.multiply(fac * across, 1.0 / spec.hand_offset, out=turn)
+    else:
+        speed = k * np.hypot(ux, uy)
+        fac = np.where(speed > spec.max_speed,
+                       spec.max_speed / np.maximum(speed, spec.max_speed), 1.0)
+    ux *= fac
+    uy *= fac
+    return fac
+
+
+def _integrate_block(spec, p, z, h, steps, max_move, theta):
     x = np.ascontiguousarray(p[:, :, 0].T)
     y = np.ascontiguousarray(p[:, :, 1].T)
+    th = np.ascontiguousarray(np.asarray(theta, dtype=float).T)
     z = np.array(z, dtype=float)
     b = x.shape[1]
     ux, uy = np.empty_like(x), np.empty_like(y)
@@ -114,8 +159,14 @@ def _integrate_block(spec, p, z, h, steps, max_move):
     speed = np.empty((4, b))
     gains = np.asarray(spec.agent_gains, dtype=float)
     g = None if np.all(gains == 1.0) else gains[:, None]
+    limited = spec.max_speed > 0 or spec.unicycle
+    turn = np.zeros_like(x)
     for _ in range(steps):
         _velocity(x, y, z, target, v, ux, uy, uz, work)
+        if limited:
+            fac = _robot_factor(spec, ux, uy, th, gains, turn)
+            if v is not None:
+                uz *= fac[v]
         if max_move is not None:
             np.abs(ux, out=speed)
             speed += np.abs(uy, out=work)
@@ -129,13 +180,18 @@ def _integrate_block(spec, p, z, h, steps, max_move):
             uy *= g
         x += ux
         y += uy
+        if spec.unicycle:
+            turn *= hb
+            if g is not None:
+                turn *= g
+            th += turn
         if v is not None:
             uz *= hb
             if spec.virtual_gain != 1.0:
                 uz *= spec.virtual_gain
             z += uz
         t += hb
-    return np.stack([x.T, y.T], axis=-1), z, t
+    return np.stack([x.T, y.T], axis=-1), z, t, th.T.copy()
 
 
 def _max_abs_error(spec: FormationSpec, p: np.ndarray) -> np.ndarray:
@@ -195,7 +251,8 @@ def classify(spec: FormationSpec, p0: np.ndarray, z0: np.ndarray, tolerance: flo
              margin: float = 0.5, max_move: float = 0.02, horizon_factor: float = 3.0,
              max_extensions: int = 4, chunk: int = 50,
              progress: Callable[[float], None] | None = None,
-             horizon_steps: int | None = None) -> BasinResult:
+             horizon_steps: int | None = None,
+             theta0: np.ndarray | None = None) -> BasinResult:
     """
     Integrate every sample and classify it (see the module docstring).
 
@@ -211,6 +268,10 @@ def classify(spec: FormationSpec, p0: np.ndarray, z0: np.ndarray, tolerance: flo
     :param progress: called with the fraction done (0..1).
     :param horizon_steps: initial horizon in steps, instead of the one derived from lambda_min
         (needed when the target is not a rigid planar shape and lambda_min means nothing).
+    :param theta0: ``(B, 4)`` initial headings [rad] of unicycles (default 0).
+
+    The robots' limits of ``spec`` apply (see :func:`integrate_batch`); near the target they
+    are inactive, so the horizon from the linearisation still describes the last phase.
     """
     lin = linearize(spec)
     h = margin / lin.lambda_max
@@ -218,6 +279,7 @@ def classify(spec: FormationSpec, p0: np.ndarray, z0: np.ndarray, tolerance: flo
     b = p0.shape[0]
     p = np.array(p0, dtype=float)
     z = np.array(z0, dtype=float)
+    th = np.zeros((b, 4)) if theta0 is None else np.array(theta0, dtype=float).reshape(b, 4)
     t = np.zeros(b)
     outcome = np.full(b, UNSETTLED)
     settle = np.full(b, np.nan)
@@ -230,6 +292,9 @@ def classify(spec: FormationSpec, p0: np.ndarray, z0: np.ndarray, tolerance: flo
     else:
         raise ValueError('the target is not infinitesimally rigid (lambda_min <= 0): '
                          'give horizon_steps')
+    if spec.max_speed > 0:
+        # a distance changes at most 2 max_speed: the physical lower bound, in unit-gain steps
+        base_steps += horizon_factor * e0 / (2 * spec.max_speed) * spec.gain / h
     total_steps = int(math.ceil(base_steps / chunk)) * chunk
     active = np.arange(b)
     done_steps = 0
@@ -238,9 +303,10 @@ def classify(spec: FormationSpec, p0: np.ndarray, z0: np.ndarray, tolerance: flo
     grad_tol = 1e-9 * scale ** 3       # |grad V| [m^3] that counts as an equilibrium
     while active.size:
         while done_steps < total_steps and active.size:
-            pa, za, ta = integrate_batch(spec, p[active], z[active], h, chunk, max_move * scale)
+            pa, za, ta, tha = integrate_batch(spec, p[active], z[active], h, chunk,
+                                              max_move * scale, th[active])
             sample_steps += chunk * active.size
-            p[active], z[active] = pa, za
+            p[active], z[active], th[active] = pa, za, tha
             t[active] += ta
             done_steps += chunk
             conv = _max_abs_error(spec, pa) <= tolerance

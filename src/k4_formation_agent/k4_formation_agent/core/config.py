@@ -20,6 +20,7 @@ import numpy as np
 
 from .geometry import (check_realizable, RealizabilityError, triangle_is_degenerate, TRIANGLES,
                        virtual_squared_distances)
+from .kinematics import Kinematics
 from .laws import ControlLaw
 
 __all__ = [
@@ -69,6 +70,11 @@ KNOWN_KEYS: dict[str, Any] = {
     'dt': 0.01,
     'initial_virtual_z': None,          # None: alpha
     'lockstep': True,
+    # robots (read by every node: the agents apply them, the simulator integrates them)
+    'kinematics': 'single_integrator',
+    'max_speed': 0.0,
+    'max_turn_rate': 0.0,
+    'hand_offset': 0.1,
     # simulator
     'initial_positions': None,
     'headings': [0.0, 0.0, 0.0, 0.0],
@@ -82,8 +88,12 @@ KNOWN_KEYS: dict[str, Any] = {
     'measurement_drop': 0.0,
     'measurement_delay': 0.0,
     'measurement_jitter': 0.0,
+    'publish_poses': False,
     # agents
     'input_timeout': 0.5,
+    # pose bridge
+    'pose_topics': None,                # None: NS/robot_<i>/pose
+    'pose_timeout': 0.5,
 }
 
 #: One-line description of each key (used as the ROS parameter descriptors' text).
@@ -100,6 +110,14 @@ KEY_DESCRIPTIONS: dict[str, str] = {
     'dt': 'integration step [s], > 0; dt*gain*lambda_max < 2 required',
     'initial_virtual_z': 'initial virtual coordinate p_4z(0) [m], nonzero (default alpha)',
     'lockstep': 'true: deterministic lockstep; false: fixed-rate real time',
+    'kinematics': "'single_integrator' (default: cmd_vel linear.x/y) or 'unicycle' (a "
+                  'differential-drive base: linear.x and angular.z, the hand point is controlled)',
+    'max_speed': 'limit on the commanded speed [m/s] (unicycle: |v|), one factor keeping the '
+                 'direction; 0 = unlimited',
+    'max_turn_rate': 'unicycle only: limit on |angular.z| [rad/s], the same one factor; '
+                     '0 = unlimited',
+    'hand_offset': 'unicycle only: distance l [m] > 0 of the controlled hand point ahead of '
+                   'the robot centre',
     'initial_positions': 'x1 y1 ... x4 y4 [m; world frame], 8 values',
     'headings': "each agent's local x-axis in the world [rad], 4 values (hidden from agents)",
     'max_steps': 'step limit, >= 1',
@@ -112,14 +130,20 @@ KEY_DESCRIPTIONS: dict[str, str] = {
     'measurement_drop': 'real-time mode: probability that a measurement message is dropped',
     'measurement_delay': 'real-time mode: delay of every measurement message [s wall], >= 0',
     'measurement_jitter': 'real-time mode: the delay varies uniformly by +- this [s], >= 0',
-    'input_timeout': 'real-time mode: an agent whose virtual z is older than this [s, node '
-                     'clock] commands zero velocity; 0 disables',
+    'input_timeout': 'real-time mode: an agent whose measurements or virtual z are older than '
+                     'this [s, node clock] commands zero velocity; 0 disables',
+    'publish_poses': 'simulator: publish each robot pose on robot_<i>/pose (for pose_bridge) '
+                     'instead of the measurements',
+    'pose_topics': 'pose_bridge: the four geometry_msgs/PoseStamped topics (one world frame), '
+                   'default robot_<i>/pose in its namespace',
+    'pose_timeout': 'pose_bridge: publish measurements only from poses received within this '
+                    '[s, node clock], > 0',
 }
 
 #: Keys a node takes from the command line that are not part of a scenario (allowed in YAML).
 RUNTIME_KEYS: frozenset[str] = frozenset({
     'agent_id', 'summary_file', 'trajectory_file', 'wall_timeout', 'progress_period',
-    'resend_period', 'start_timeout', 'marker_rate', 'use_sim_time'})
+    'resend_period', 'start_timeout', 'marker_rate', 'use_sim_time', 'bag', 'wait_for_recorder'})
 
 #: The ROS parameter type of every key a node declares: ``double``, ``double_array``,
 #: ``integer``, ``bool`` or ``string``.  Integers are accepted wherever a double is expected
@@ -133,10 +157,14 @@ KEY_TYPES: dict[str, str] = {
     'rate_hz': 'double', 'command_timeout': 'double', 'seed': 'integer',
     'measurement_noise': 'double', 'measurement_drop': 'double', 'measurement_delay': 'double',
     'measurement_jitter': 'double', 'input_timeout': 'double',
+    'kinematics': 'string', 'max_speed': 'double', 'max_turn_rate': 'double',
+    'hand_offset': 'double', 'publish_poses': 'bool', 'pose_topics': 'string_array',
+    'pose_timeout': 'double',
     # runtime keys
     'agent_id': 'integer', 'summary_file': 'string', 'trajectory_file': 'string',
     'wall_timeout': 'double', 'progress_period': 'double', 'resend_period': 'double',
-    'start_timeout': 'double', 'marker_rate': 'double',
+    'start_timeout': 'double', 'marker_rate': 'double', 'bag': 'string',
+    'wait_for_recorder': 'bool',
 }
 
 #: Closed ranges ``(lo, hi)`` of the keys that have one (the descriptors carry them).  A key
@@ -147,7 +175,7 @@ KEY_RANGES: dict[str, tuple[float, float]] = {
         'alpha', 'gain', 'virtual_gain', 'dt', 'convergence_tolerance', 'rate_hz',
         'command_timeout', 'measurement_noise', 'measurement_delay', 'measurement_jitter',
         'input_timeout', 'wall_timeout', 'progress_period', 'resend_period', 'start_timeout',
-        'marker_rate')},
+        'marker_rate', 'max_speed', 'max_turn_rate', 'hand_offset', 'pose_timeout')},
     'measurement_drop': (0.0, 1.0),
     'virtual_agent': (1, 4), 'agent_id': (1, 4), 'max_steps': (1, 2**31 - 1),
     'seed': (0, 2**31 - 1),
@@ -168,12 +196,15 @@ RUNTIME_DESCRIPTIONS: dict[str, str] = {
     'resend_period': 'lockstep: re-send measurements after this idle wall time [s]',
     'start_timeout': 'give up if the agents are not up after this [s wall]; 0 = wait',
     'marker_rate': 'RViz markers per wall second (when subscribed); 0 = off',
+    'bag': 'recorder: write the rosbag2 (MCAP) into this new folder',
+    'wait_for_recorder': 'simulator: before step 0 wait until the recorder reports ready',
 }
 
 #: The scenario keys every node of one formation must agree on, in the order checked.
 SCENARIO_KEYS: tuple[str, ...] = (
     'desired_squared_distances', 'control_law', 'virtual_agent', 'alpha', 'dt', 'lockstep',
-    'initial_virtual_z', 'gain', 'agent_gains', 'virtual_gain')
+    'initial_virtual_z', 'gain', 'agent_gains', 'virtual_gain', 'kinematics', 'max_speed',
+    'max_turn_rate', 'hand_offset')
 
 
 @dataclass(frozen=True)
@@ -200,6 +231,17 @@ class FormationSpec:
     #: the gradient flow: equilibria and their stability types are unchanged.
     agent_gains: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
     virtual_gain: float = 1.0
+    #: The robots (see :mod:`.kinematics`): how a command is taken and its limits; the
+    #: defaults are the paper's single integrators without limits.
+    kinematics: Kinematics = Kinematics.SINGLE_INTEGRATOR
+    max_speed: float = 0.0          # [m/s], 0 = unlimited
+    max_turn_rate: float = 0.0      # [rad/s], unicycle only, 0 = unlimited
+    hand_offset: float = 0.1        # [m], unicycle only
+
+    @property
+    def unicycle(self) -> bool:
+        """Tell whether the robots are unicycles (the hand points are controlled)."""
+        return self.kinematics is Kinematics.UNICYCLE
 
     @property
     def virtual_index(self) -> int | None:
@@ -247,6 +289,7 @@ class SimSettings:
     measurement_drop: float = 0.0            # probability, real time only
     measurement_delay: float = 0.0           # [s wall], real time only
     measurement_jitter: float = 0.0          # [s wall], real time only
+    publish_poses: bool = False              # poses for pose_bridge instead of measurements
 
 
 @dataclass(frozen=True)
@@ -344,9 +387,22 @@ def parse_spec(raw: Mapping[str, Any]) -> FormationSpec:
     virtual_agent = _int(raw, 'virtual_agent', 1, 4) - 1
     agent_gains = tuple(float(g) for g in _vector(raw, 'agent_gains', 4, positive=True))
     virtual_gain = _float(raw, 'virtual_gain', positive=True)
+    kin_raw = raw['kinematics']
+    try:
+        kinematics = Kinematics(kin_raw)
+    except ValueError:
+        raise ConfigError(f"kinematics: expected 'single_integrator' or 'unicycle', "
+                          f'got {kin_raw!r}') from None
+    max_turn_rate = _float(raw, 'max_turn_rate', nonneg=True)
+    if max_turn_rate > 0 and kinematics is not Kinematics.UNICYCLE:
+        raise ConfigError(f'max_turn_rate: {max_turn_rate!r} applies to kinematics: unicycle '
+                          f'only (this is {kinematics.value}); remove it or set it to 0')
     spec = FormationSpec(d2=d2, alpha=alpha, law=law, gain=gain, virtual_agent=virtual_agent,
                          input_warning=realizability.warning, agent_gains=agent_gains,
-                         virtual_gain=virtual_gain)
+                         virtual_gain=virtual_gain, kinematics=kinematics,
+                         max_speed=_float(raw, 'max_speed', nonneg=True),
+                         max_turn_rate=max_turn_rate,
+                         hand_offset=_float(raw, 'hand_offset', positive=True))
     if law is ControlLaw.VIRTUAL:
         _check_virtual_base(spec, key)
     return spec
@@ -415,12 +471,16 @@ def parse(raw: Mapping[str, Any], *, strict: bool = True) -> FormationConfig:
         measurement_drop=_float(merged, 'measurement_drop', nonneg=True),
         measurement_delay=_float(merged, 'measurement_delay', nonneg=True),
         measurement_jitter=_float(merged, 'measurement_jitter', nonneg=True),
+        publish_poses=_bool(merged, 'publish_poses'),
     )
     if sim.measurement_drop >= 1.0:
         raise ConfigError(f'measurement_drop: must be in [0, 1), got {sim.measurement_drop!r}')
     if sim.measurement_jitter > sim.measurement_delay:
         raise ConfigError(f'measurement_jitter: must not exceed measurement_delay '
                           f'({sim.measurement_delay!r}), got {sim.measurement_jitter!r}')
+    if sim.publish_poses and sim.measurement_delay > 0:
+        raise ConfigError('measurement_delay: delays the measurements, which publish_poses '
+                          'replaces by poses; set one of them to 0 / false')
     if sim.lockstep and (sim.measurement_drop > 0 or sim.measurement_delay > 0):
         raise ConfigError('measurement_drop / measurement_delay: real-time mode only (lockstep '
                           'is the deterministic reference); set lockstep: false')
@@ -584,6 +644,10 @@ def scenario_of(spec: FormationSpec, dt: float, lockstep: bool,
         'gain': spec.gain,
         'agent_gains': [float(g) for g in spec.agent_gains],
         'virtual_gain': spec.virtual_gain,
+        'kinematics': spec.kinematics.value,
+        'max_speed': spec.max_speed,
+        'max_turn_rate': spec.max_turn_rate,
+        'hand_offset': spec.hand_offset,
     }
 
 

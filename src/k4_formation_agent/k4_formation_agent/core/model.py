@@ -22,7 +22,10 @@ import numpy as np
 
 from .config import FormationSpec
 from .geometry import classical_mds, distance_errors, EDGES
+from .kinematics import (hand_points, speed_factor, unicycle_command, unicycle_euler,
+                         unicycle_factor)
 from .laws import centralized_velocity
+from .world import rotation
 
 __all__ = [
     'Linearization',
@@ -36,6 +39,7 @@ __all__ = [
     'linearize',
     'simulate',
     'target_state',
+    'unicycle_step',
 ]
 
 
@@ -62,7 +66,42 @@ def euler_step(spec: FormationSpec, p: np.ndarray, z: np.ndarray | float,
     u, u_z = centralized_velocity(p, z, spec.target_d2, spec.virtual_index)
     k = dt * spec.gain
     g = np.asarray(spec.agent_gains, dtype=float)[:, None]
+    if spec.max_speed > 0:
+        # the robots' limit: one factor per agent; the virtual agent's also slows the rate of z
+        vel = spec.gain * g * u
+        s = speed_factor(vel, spec.max_speed)                               # (..., 4)
+        sz = s[..., spec.virtual_agent] if spec.virtual_index is not None else 1.0
+        return (p + dt * vel * s[..., None],
+                np.asarray(z, dtype=float) + k * spec.virtual_gain * sz * u_z)
     return p + k * g * u, np.asarray(z, dtype=float) + k * spec.virtual_gain * u_z
+
+
+def unicycle_step(spec: FormationSpec, p: np.ndarray, theta: np.ndarray, z: np.ndarray | float,
+                  dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """
+    One explicit-Euler step of unicycles driven through their hand points (batch-capable).
+
+    The law acts on the hand points ``h = p + l (cos theta, sin theta)``; each robot's
+    command is :func:`.kinematics.unicycle_command` of its hand-point velocity in its body
+    frame, integrated by :func:`.kinematics.unicycle_euler` (the simulator's order).
+
+    :param p: ``(..., 4, 2)`` robot centres [m; world]; theta: ``(..., 4)`` headings [rad].
+    :param z: ``(...)`` virtual coordinate [m].
+    :param dt: step [s].
+
+    :returns: ``(p_next, theta_next, z_next)``.
+    """
+    h = hand_points(p, theta, spec.hand_offset)
+    u, u_z = centralized_velocity(h, z, spec.target_d2, spec.virtual_index)
+    g = np.asarray(spec.agent_gains, dtype=float)[:, None]
+    vel = spec.gain * g * u                                           # world frame [m/s]
+    body = np.einsum('...iba,...ib->...ia', rotation(theta), vel)     # R(theta_i)^T vel_i
+    cmd = unicycle_command(body, spec.hand_offset, spec.max_speed, spec.max_turn_rate)
+    p_next, theta_next = unicycle_euler(p, theta, cmd, dt)
+    sz = (unicycle_factor(body, spec.hand_offset, spec.max_speed, spec.max_turn_rate)
+          [..., spec.virtual_agent] if spec.virtual_index is not None else 1.0)
+    z_next = np.asarray(z, dtype=float) + dt * spec.gain * spec.virtual_gain * sz * u_z
+    return p_next, theta_next, z_next
 
 
 @dataclass
@@ -71,11 +110,13 @@ class SimResult:
 
     converged: bool
     steps: int
-    positions: np.ndarray          # (4, 2) final [m; world frame]
+    positions: np.ndarray          # (4, 2) final controlled points [m; world frame]
     virtual_z: float               # final z [m]
-    distance_errors: np.ndarray    # (6,) signed ||p_i - p_j|| - d_ij [m]
-    trajectory: np.ndarray | None  # (steps + 1, 9): p flattened and z, if recorded
+    distance_errors: np.ndarray    # (6,) signed ||p_i - p_j|| - d_ij [m] (controlled points)
+    trajectory: np.ndarray | None  # (steps + 1, 13): points (8), z, headings (4), if recorded
     diverged: bool = False
+    headings: np.ndarray | None = None         # (4,) final [rad]
+    robot_positions: np.ndarray | None = None  # (4, 2) robot centres [m] (= positions, SI)
 
     @property
     def max_abs_distance_error(self) -> float:
@@ -84,17 +125,28 @@ class SimResult:
 
 
 def simulate(spec: FormationSpec, p0: np.ndarray, z0: float, dt: float, max_steps: int,
-             tolerance: float = 0.0, record: bool = False) -> SimResult:
+             tolerance: float = 0.0, record: bool = False,
+             headings: np.ndarray | None = None) -> SimResult:
     """
     Run the centralised model from ``(p0, z0)`` until converged or ``max_steps``.
 
-    Converged means max |d_ij(p) - d_ij| <= ``tolerance`` (checked before each step; a zero
-    tolerance disables the early stop).  A run whose state turns non-finite or grows beyond
-    1e6 times the formation's size stops with ``diverged=True``.
+    ``p0`` ``(4, 2)`` are the robots' positions [m; world] and ``headings`` ``(4,)`` their
+    headings [rad] (default 0; they change only for unicycles, whose controlled points are
+    the hand points).  Converged means max |d_ij(h) - d_ij| <= ``tolerance`` on the
+    controlled points h (checked before each step; a zero tolerance disables the early
+    stop).  A run whose state turns non-finite or grows beyond 1e6 times the formation's
+    size stops with ``diverged=True``.
     """
-    p = np.array(p0, dtype=float).reshape(4, 2)
+    robots = np.array(p0, dtype=float).reshape(4, 2)
+    theta = np.zeros(4) if headings is None else np.array(headings, dtype=float).reshape(4)
     z = float(z0)
-    traj = [np.append(p.ravel(), z)] if record else None
+    unicycle = spec.unicycle
+
+    def points() -> np.ndarray:
+        return hand_points(robots, theta, spec.hand_offset) if unicycle else robots
+
+    p = points()
+    traj = [np.concatenate([p.ravel(), [z], theta])] if record else None
     limit = 1e6 * spec.scale
     steps = 0
     converged = False
@@ -106,16 +158,21 @@ def simulate(spec: FormationSpec, p0: np.ndarray, z0: float, dt: float, max_step
             break
         if steps >= max_steps:
             break
-        p, zn = euler_step(spec, p, z, dt)
+        if unicycle:
+            robots, theta, zn = unicycle_step(spec, robots, theta, z, dt)
+        else:
+            robots, zn = euler_step(spec, robots, z, dt)
         z = float(zn)
+        p = points()
         steps += 1
         if traj is not None:
-            traj.append(np.append(p.ravel(), z))
+            traj.append(np.concatenate([p.ravel(), [z], theta]))
         if not (np.all(np.isfinite(p)) and np.isfinite(z)) or np.max(np.abs(p)) > limit:
             diverged = True
             break
     return SimResult(converged, steps, p, z, distance_errors(p, spec.d2),
-                     np.array(traj) if traj is not None else None, diverged)
+                     np.array(traj) if traj is not None else None, diverged,
+                     headings=theta.copy(), robot_positions=robots.copy())
 
 
 def target_state(spec: FormationSpec) -> tuple[np.ndarray, float]:

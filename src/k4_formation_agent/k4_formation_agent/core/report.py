@@ -15,16 +15,23 @@ __all__ = ['format_summary', 'make_summary', 'write_json']
 
 
 def make_summary(spec: FormationSpec, positions: np.ndarray, virtual_z: float, steps: int,
-                 dt: float, converged: bool, wall_time: float, **extra: Any) -> dict[str, Any]:
+                 dt: float, converged: bool, wall_time: float,
+                 headings: np.ndarray | None = None, robot_positions: np.ndarray | None = None,
+                 **extra: Any) -> dict[str, Any]:
     """
     Build the summary every run writes.
 
     Keys: ``converged`` (bool), ``steps``, ``sim_time`` [s], ``positions`` (8 floats
-    [m; world frame]), ``virtual_z`` [m], ``distance_errors`` (6 signed values
-    ||p_i - p_j|| - d_ij [m] in edge order 12 13 14 23 24 34), ``max_abs_distance_error``
-    [m], ``wall_time`` [s], plus ``extra``.
+    [m; world frame]: the controlled points, hand points for unicycles), ``virtual_z`` [m],
+    ``distance_errors`` (6 signed values ||p_i - p_j|| - d_ij [m] of the controlled points
+    in edge order 12 13 14 23 24 34), ``max_abs_distance_error`` [m], ``headings`` (4 final
+    headings [rad]), ``robot_positions`` (8 floats, robot centres [m; world]),
+    ``kinematics``, ``max_speed``, ``wall_time`` [s], plus ``extra``.
     """
     p = np.asarray(positions, dtype=float).reshape(4, 2)
+    robots = p if robot_positions is None else np.asarray(robot_positions,
+                                                          dtype=float).reshape(4, 2)
+    theta = np.zeros(4) if headings is None else np.asarray(headings, dtype=float).reshape(4)
     err = distance_errors(p, spec.d2)
     out: dict[str, Any] = {
         'converged': bool(converged),
@@ -43,7 +50,13 @@ def make_summary(spec: FormationSpec, positions: np.ndarray, virtual_z: float, s
         'agent_gains': list(spec.agent_gains),
         'virtual_gain': spec.virtual_gain,
         'dt': float(dt),
+        'kinematics': spec.kinematics.value,
+        'max_speed': spec.max_speed,
+        'headings': [float(x) for x in theta],
+        'robot_positions': [float(x) for x in robots.ravel()],
     }
+    if spec.unicycle:
+        out.update(max_turn_rate=spec.max_turn_rate, hand_offset=spec.hand_offset)
     out.update(extra)
     return out
 

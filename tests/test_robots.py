@@ -1,0 +1,181 @@
+"""Robots: speed limits, unicycles through hand points, zero on stop (issue: sim to robots)."""
+
+from __future__ import annotations
+
+import os
+
+from k4_testing import paper_params, PAPER_D2, ROOT, run_system
+import numpy as np
+import pytest
+
+from k4_formation_agent.core.config import ConfigError, load, parse
+from k4_formation_agent.core.kinematics import (hand_points, limit_speed, speed_factor,
+                                                unicycle_command, unicycle_euler)
+from k4_formation_agent.core.laws import centralized_velocity, potential
+from k4_formation_agent.core.model import euler_step, simulate, target_state
+from k4_formation_agent.core.world import rotation
+
+UNICYCLE_YAML = os.path.join(ROOT, 'config', 'paper_example_unicycle.yaml')
+
+
+def spec_of(**overrides):
+    return parse(paper_params(**overrides)).spec
+
+
+def test_limit_speed_keeps_direction_and_caps_the_norm():
+    rng = np.random.default_rng(1)
+    u = rng.normal(scale=3.0, size=(100, 4, 2))
+    lim = limit_speed(u, 1.5)
+    n, m = np.linalg.norm(u, axis=-1), np.linalg.norm(lim, axis=-1)
+    assert np.all(m <= 1.5 * (1 + 1e-12))
+    np.testing.assert_allclose(m, np.minimum(n, 1.5))
+    # one positive factor per agent: the same direction
+    np.testing.assert_allclose(lim, u * (m / n)[..., None])
+    assert np.all(speed_factor(u, 1.5) > 0)
+    assert limit_speed(u, 0.0) is not None and np.array_equal(limit_speed(u, 0.0), u)
+
+
+def test_unicycle_command_scales_v_and_omega_by_one_factor():
+    u = np.array([[2.0, 0.3], [0.1, 0.0], [-0.4, -0.5], [0.0, 0.0]])
+    cmd = unicycle_command(u, 0.1, max_speed=0.5, max_turn_rate=2.0)
+    raw = np.stack([u[:, 0], u[:, 1] / 0.1], axis=-1)
+    s = np.array([min(1, 0.5 / 2.0, 2.0 / 3.0), 1.0, min(1, 2.0 / 5.0), 1.0])
+    np.testing.assert_allclose(cmd, raw * s[:, None])
+    assert np.all(np.abs(cmd[:, 0]) <= 0.5 + 1e-12) and np.all(np.abs(cmd[:, 1]) <= 2 + 1e-12)
+
+
+def test_hand_point_is_a_single_integrator_in_continuous_time():
+    rng = np.random.default_rng(2)
+    p, theta = rng.normal(size=(4, 2)), rng.uniform(-np.pi, np.pi, 4)
+    u_body = rng.normal(size=(4, 2))
+    cmd = unicycle_command(u_body, 0.2)
+    h0 = hand_points(p, theta, 0.2)
+    for dt in (1e-4, 1e-5):
+        p1, t1 = unicycle_euler(p, theta, cmd, dt)
+        rate = (hand_points(p1, t1, 0.2) - h0) / dt
+        world = np.einsum('iab,ib->ia', rotation(theta), u_body)
+        np.testing.assert_allclose(rate, world, atol=20 * dt * np.max(np.abs(cmd)) ** 2)
+
+
+def test_speed_limit_keeps_every_equilibrium_and_the_descent():
+    spec, limited = spec_of(), spec_of(max_speed=0.3)
+    rng = np.random.default_rng(3)
+    p = rng.normal(scale=3.0, size=(200, 4, 2))
+    z = rng.normal(size=200)
+    # a positive factor per agent: limited motion is zero exactly where unlimited motion is
+    u, _ = centralized_velocity(p, z, spec.target_d2, spec.virtual_index)
+    step_u, _ = euler_step(spec, p, z, 0.01)
+    step_l, _ = euler_step(limited, p, z, 0.01)
+    move_u, move_l = step_u - p, step_l - p
+    ratio = np.linalg.norm(move_l, axis=-1) / np.linalg.norm(move_u, axis=-1)
+    assert np.all(ratio > 0) and np.all(ratio <= 1 + 1e-12)
+    cos = np.sum(move_l * move_u, -1) / (np.linalg.norm(move_l, axis=-1)
+                                         * np.linalg.norm(move_u, axis=-1))
+    np.testing.assert_allclose(cos, 1.0, atol=1e-12)
+    assert np.all(np.linalg.norm(move_l, axis=-1) <= 0.01 * 0.3 * (1 + 1e-12))
+    # at the target both stand still; near it the limit is inactive: the same map
+    p_star, z_star = target_state(limited)
+    for s in (spec, limited):
+        p1, z1 = euler_step(s, p_star, z_star, 0.01)
+        np.testing.assert_allclose(p1, p_star, atol=1e-12)
+    near = p_star + 1e-4 * rng.normal(size=(4, 2))
+    np.testing.assert_array_equal(euler_step(spec, near, z_star, 0.01)[0],
+                                  euler_step(limited, near, z_star, 0.01)[0])
+    # the potential never rises along a limited run (small dt)
+    cfg = parse(paper_params(max_speed=0.3))
+    res = simulate(limited, cfg.sim.initial_positions, 1.0, 0.002, 40000, 1e-3, record=True)
+    assert res.converged
+    traj = res.trajectory
+    v = potential(traj[:, :8].reshape(-1, 4, 2), traj[:, 8], limited.target_d2, 3)
+    assert np.all(np.diff(v) <= 1e-12 * v[0])
+
+
+@pytest.mark.parametrize('extra', [
+    {'max_speed': 0.5},
+    {'kinematics': 'unicycle', 'hand_offset': 0.1, 'max_speed': 0.5, 'max_turn_rate': 2.0}])
+def test_speed_limit_basin_study_still_converges_everywhere(extra):
+    from k4_formation_agent.core.basin import classify, CONVERGED
+    free, limited = spec_of(), spec_of(**extra)
+    rng = np.random.default_rng(4)
+    n = 300
+    p0 = rng.uniform(-5.8, 5.8, size=(n, 4, 2))
+    theta0 = rng.uniform(-np.pi, np.pi, size=(n, 4))
+    res = classify(limited, p0, np.ones(n), 1e-3, theta0=theta0)
+    assert res.fraction(CONVERGED) == 1.0
+    # the limit is applied: no sample settles before the physical bound, most settle later
+    ref = classify(free, p0, np.ones(n), 1e-3)
+    assert np.median(res.settling_time) > 2 * np.median(ref.settling_time)
+    d0 = np.linalg.norm(p0[:, [0, 0, 0, 1, 1, 2]] - p0[:, [1, 2, 3, 2, 3, 3]], axis=-1)
+    t_lb = np.max(np.abs(d0 - np.sqrt(PAPER_D2)), axis=-1) / (2 * 0.5)
+    assert np.all(res.settling_time >= t_lb - 0.5)   # resolved to a 50-step chunk
+
+
+def test_unicycle_example_converges_in_the_model_with_its_limits():
+    cfg = load(UNICYCLE_YAML)
+    spec = cfg.spec
+    assert spec.unicycle and spec.max_speed == 0.5 and spec.max_turn_rate == 2.0
+    res = simulate(spec, cfg.sim.initial_positions, cfg.sim.initial_virtual_z, cfg.sim.dt,
+                   cfg.sim.max_steps, cfg.sim.convergence_tolerance, record=True,
+                   headings=cfg.sim.headings)
+    assert res.converged and res.max_abs_distance_error <= 1e-3
+    # the formation is that of the hand points, 0.1 m ahead of the robots
+    np.testing.assert_allclose(res.positions, hand_points(res.robot_positions, res.headings,
+                                                          0.1), atol=1e-12)
+    # the robots turned (they start at the configured headings)
+    np.testing.assert_allclose(res.trajectory[0, 9:13], cfg.sim.headings)
+    assert not np.allclose(res.headings, cfg.sim.headings)
+    # every command respected the limits: |dp| <= dt v_max, |dtheta| <= dt w_max
+    centres = res.trajectory[:, :8].reshape(-1, 4, 2) - 0.1 * np.stack(
+        [np.cos(res.trajectory[:, 9:13]), np.sin(res.trajectory[:, 9:13])], -1)
+    assert np.max(np.linalg.norm(np.diff(centres, axis=0), axis=-1)) <= 0.01 * 0.5 + 1e-12
+    assert np.max(np.abs(np.diff(res.trajectory[:, 9:13], axis=0))) <= 0.01 * 2.0 + 1e-12
+
+
+@pytest.mark.parametrize('key,value,needle', [
+    ('kinematics', 'tank', "kinematics: expected 'single_integrator' or 'unicycle'"),
+    ('max_speed', -1.0, 'max_speed: must be >= 0'),
+    ('hand_offset', 0.0, 'hand_offset: must be > 0'),
+    ('max_turn_rate', 1.0, 'max_turn_rate: 1.0 applies to kinematics: unicycle only'),
+])
+def test_robot_keys_are_validated(key, value, needle):
+    with pytest.raises(ConfigError, match=needle.replace('(', r'\(')):
+        parse(paper_params(**{key: value}))
+
+
+def _centralised(params, **kw):
+    cfg = parse(params)
+    return simulate(cfg.spec, cfg.sim.initial_positions, cfg.sim.initial_virtual_z,
+                    cfg.sim.dt, cfg.sim.max_steps, cfg.sim.convergence_tolerance,
+                    record=True, headings=cfg.sim.headings)
+
+
+def test_lockstep_with_a_speed_limit_equals_the_centralised_model(ros_context):
+    params = paper_params(max_speed=0.8)
+    ref = _centralised(params)
+    run = run_system(ros_context, params, timeout=120)
+    assert run.summary['converged'] and run.summary['steps'] == ref.steps
+    np.testing.assert_allclose(run.trajectory[:, 2:11], ref.trajectory[:, :9], atol=1e-6)
+    speeds = np.linalg.norm(np.diff(run.trajectory[:, 2:10].reshape(-1, 4, 2), axis=0), axis=-1)
+    assert speeds.max() <= 0.01 * 0.8 * (1 + 1e-9)
+    assert run.summary['max_speed'] == 0.8
+
+
+@pytest.mark.parametrize('law', ['virtual', 'gradient'])
+def test_unicycle_lockstep_equals_the_centralised_model(ros_context, law):
+    rng = np.random.default_rng(5 if law == 'virtual' else 6)
+    from k4_formation_agent.core.config import load_yaml
+    params = {**load_yaml(UNICYCLE_YAML), 'control_law': law,
+              'headings': [float(x) for x in rng.uniform(-np.pi, np.pi, 4)]}
+    ref = _centralised(params)
+    run = run_system(ros_context, params, timeout=120)
+    s = run.summary
+    assert s['converged'] and s['steps'] == ref.steps and ref.converged
+    np.testing.assert_allclose(run.trajectory[:, 2:10], ref.trajectory[:, :8], atol=1e-6)
+    if law == 'virtual':
+        np.testing.assert_allclose(run.trajectory[:, 10], ref.trajectory[:, 8], atol=1e-6)
+    np.testing.assert_allclose(run.trajectory[:, 17:21], ref.trajectory[:, 9:13], atol=1e-6)
+    np.testing.assert_allclose(s['headings'], ref.headings, atol=1e-6)
+    np.testing.assert_allclose(s['robot_positions'], ref.robot_positions.ravel(), atol=1e-6)
+    np.testing.assert_allclose(s['positions'], ref.positions.ravel(), atol=1e-6)
+    assert s['kinematics'] == 'unicycle' and s['hand_offset'] == 0.1
+    assert len(s['headings']) == 4 and len(s['robot_positions']) == 8
