@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import time
 
 from k4_testing import paper_params, PAPER_D2, ROOT, run_system
 import numpy as np
@@ -179,3 +180,163 @@ def test_unicycle_lockstep_equals_the_centralised_model(ros_context, law):
     np.testing.assert_allclose(s['positions'], ref.positions.ravel(), atol=1e-6)
     assert s['kinematics'] == 'unicycle' and s['hand_offset'] == 0.1
     assert len(s['headings']) == 4 and len(s['robot_positions']) == 8
+
+
+# --- zero on stop, measurement watchdog ----------------------------------------------------
+
+class _Probe:
+    """Test node: publishes agent 1's measurements, records its commands (stamp, (2,))."""
+
+    def __init__(self, context, unicycle: bool = False) -> None:
+        from geometry_msgs.msg import PoseArray, TwistStamped
+        from k4_formation_agent.runtime import make_executor
+        from k4_formation_msgs_py import conversions as conv
+        from k4_formation_msgs_py import qos, topics
+        from rclpy.node import Node
+
+        self.conv = conv
+        self.node = Node('k4_test_probe', context=context)
+        self.commands: list[tuple[float, int, np.ndarray]] = []
+        self.pub = self.node.create_publisher(PoseArray, topics.measurements_topic(1),
+                                              qos.control_qos())
+        self.sub = self.node.create_subscription(
+            TwistStamped, topics.cmd_vel_topic(1),
+            lambda m: self.commands.append((time.monotonic(),
+                                            *conv.command_from_msg(m, 1, unicycle))),
+            qos.control_qos())
+        self.executor = make_executor(context)
+        self.executor.add_node(self.node)
+
+    def spin_until(self, predicate, timeout: float) -> bool:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if predicate():
+                return True
+            self.executor.spin_once(timeout_sec=0.02)
+        return bool(predicate())
+
+    def measure(self, stamp_ns: int) -> None:
+        rel = np.array([[2.0, 0.5], [1.0, 3.0], [-1.5, 2.0]])   # far from the target
+        self.pub.publish(self.conv.measurements_to_msg(1, rel, stamp_ns))
+
+    def first_command(self, timeout: float = 20.0) -> np.ndarray:
+        """Publish measurements until the agent answers (discovery); return its command."""
+        deadline = time.monotonic() + timeout
+        k = 0
+        while time.monotonic() < deadline and not self.commands:
+            if self.pub.get_subscription_count() > 0:
+                self.measure(k * 10_000_000)
+                k += 1
+            self.spin_until(lambda: bool(self.commands), 0.2)
+        assert self.commands, 'the agent never answered'
+        return self.commands[-1][2]
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+
+
+@pytest.mark.parametrize('signame', ['SIGINT', 'SIGTERM'])
+def test_agent_publishes_one_zero_command_when_signalled(ros_context, tmp_path, signame):
+    import signal
+    from k4_testing import Processes, write_config
+    cfg = write_config(tmp_path, control_law='gradient', max_speed=0.7, lockstep=False)
+    procs = Processes(tmp_path)
+    probe = _Probe(ros_context)
+    try:
+        agent = procs.agent(1, cfg)
+        u = probe.first_command()
+        assert np.linalg.norm(u) == pytest.approx(0.7)        # limited, nonzero
+        n = len(probe.commands)
+        agent.send_signal(getattr(signal, signame))
+        assert probe.spin_until(lambda: any(np.all(c[2] == 0) for c in probe.commands[n:]),
+                                10.0), procs.log('agent_1')
+        assert agent.wait(timeout=10) == 0
+        zeros = [c for c in probe.commands[n:] if np.all(c[2] == 0)]
+        assert len(zeros) == 1
+    finally:
+        probe.close()
+        procs.stop_all()
+
+
+def test_agent_publishes_zero_when_its_node_is_destroyed(ros_context):
+    from k4_formation_agent.agent_node import AgentNode
+    from k4_formation_agent.runtime import make_executor
+    from rclpy.parameter import Parameter
+    params = {**paper_params(control_law='gradient', kinematics='unicycle', lockstep=False),
+              'agent_id': 1}
+    probe = _Probe(ros_context, unicycle=True)
+    agent = AgentNode(context=ros_context, namespace='/agent_1',
+                      parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
+    ex = make_executor(ros_context)
+    ex.add_node(agent)
+    try:
+        deadline = time.monotonic() + 20
+        k = 0
+        while not probe.commands and time.monotonic() < deadline:
+            if probe.pub.get_subscription_count() > 0:
+                probe.measure(k)
+                k += 1
+            for _ in range(5):
+                ex.spin_once(timeout_sec=0.01)
+                probe.executor.spin_once(timeout_sec=0.01)
+        assert probe.commands and np.any(probe.commands[-1][2] != 0)
+        n = len(probe.commands)
+        ex.shutdown()
+        agent.destroy_node()
+        assert probe.spin_until(lambda: len(probe.commands) > n, 10.0)
+        assert np.all(probe.commands[n][2] == 0)
+    finally:
+        probe.close()
+
+
+def test_real_time_agent_holds_still_when_measurements_stop(ros_context):
+    """input_timeout guards the measurements too: one zero command, then silence."""
+    from k4_formation_agent.agent_node import AgentNode
+    from k4_formation_agent.runtime import make_executor
+    from rclpy.parameter import Parameter
+    params = {**paper_params(control_law='gradient', lockstep=False, input_timeout=0.3),
+              'agent_id': 1}
+    probe = _Probe(ros_context)
+    agent = AgentNode(context=ros_context, namespace='/agent_1',
+                      parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
+    ex = make_executor(ros_context)
+    ex.add_node(agent)
+    ex.add_node(probe.node)
+    try:
+        sent = 0
+        deadline = time.monotonic() + 20
+        while not probe.commands and time.monotonic() < deadline:
+            if probe.pub.get_subscription_count() > 0 and probe.sub.get_publisher_count() > 0:
+                probe.measure(sent)
+                sent += 1
+            end = time.monotonic() + 0.5
+            while time.monotonic() < end and not probe.commands:
+                ex.spin_once(timeout_sec=0.02)
+        # every measurement sent is answered once (and before the watchdog's 0.3 s)
+        while time.monotonic() < deadline and len(probe.commands) < sent:
+            ex.spin_once(timeout_sec=0.01)
+        t_last = time.monotonic()
+        assert probe.commands and np.any(probe.commands[-1][2] != 0)
+        n = len(probe.commands)
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and len(probe.commands) == n:
+            ex.spin_once(timeout_sec=0.02)
+        assert len(probe.commands) == n + 1, 'no zero command after the timeout'
+        t_zero, _, cmd = probe.commands[n]
+        assert np.all(cmd == 0) and t_zero - t_last >= 0.3 - 0.05
+        # once, not a stream: nothing more while the measurements stay away
+        end = time.monotonic() + 0.5
+        while time.monotonic() < end:
+            ex.spin_once(timeout_sec=0.02)
+        assert len(probe.commands) == n + 1
+        # fresh measurements again: it commands again
+        probe.measure(10**9)
+        deadline = time.monotonic() + 5
+        while time.monotonic() < deadline and len(probe.commands) == n + 1:
+            ex.spin_once(timeout_sec=0.02)
+        assert np.any(probe.commands[-1][2] != 0)
+    finally:
+        ex.shutdown()
+        agent.destroy_node()
+        probe.node.destroy_node()
