@@ -4,6 +4,7 @@
 #   ./run_formation.sh [--config FILE] [--summary FILE] [--trajectory FILE|--no-trajectory]
 #                      [--plot FILE] [--lockstep|--realtime] [--timeout S] [--domain-id N]
 #                      [--network] [--namespace NS] [--log-dir DIR] [--centralized]
+#                      [--pose-bridge] [--bag DIR]
 #
 # Default: the paper's example (config/paper_example.yaml) in lockstep mode.  --namespace NS
 # puts the whole formation under /NS (simulator /NS/simulator, agents /NS/agent_<i>/agent, the
@@ -13,13 +14,16 @@
 # distance error, z) is printed while it runs; on convergence, timeout or Ctrl-C every node is
 # stopped (SIGINT, then SIGTERM, then SIGKILL) and the summary is printed and written as JSON,
 # with the trajectory (CSV, or NPZ by extension) next to it: SUMMARY_trajectory.csv by default.
+# --pose-bridge: the simulator publishes robot poses and pose_bridge turns them into the
+# agents' measurements (the path real motion capture takes).  --bag DIR: record every topic
+# of the formation as a rosbag2 (MCAP) in the new folder DIR.
 # Exit status: 0 converged, 1 not converged, 2 bad configuration or arguments (or nodes started
 # with different scenarios).
 set -euo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
 cd "$here"
 
-usage() { sed -n '2,18p' "$0" | sed 's/^# \{0,1\}//'; }
+usage() { sed -n '2,22p' "$0" | sed 's/^# \{0,1\}//'; }
 die2() { echo "run_formation.sh: error: $*" >&2; exit 2; }
 
 config="config/paper_example.yaml"
@@ -34,6 +38,8 @@ network=0
 log_dir=""
 centralized=0
 namespace=""
+pose_bridge=0
+bag=""
 while [ $# -gt 0 ]; do
   case "$1" in
     --config) [ $# -ge 2 ] || die2 "--config needs a file"; config="$2"; shift 2 ;;
@@ -49,6 +55,8 @@ while [ $# -gt 0 ]; do
     --log-dir) [ $# -ge 2 ] || die2 "--log-dir needs a folder"; log_dir="$2"; shift 2 ;;
     --namespace) [ $# -ge 2 ] || die2 "--namespace needs a name"; namespace="$2"; shift 2 ;;
     --centralized) centralized=1; shift ;;
+    --pose-bridge) pose_bridge=1; shift ;;
+    --bag) [ $# -ge 2 ] || die2 "--bag needs a folder"; bag="$2"; shift 2 ;;
     -h|--help) usage; exit 0 ;;
     *) die2 "unknown argument '$1' (see --help)" ;;
   esac
@@ -69,6 +77,11 @@ abspath() { case "$1" in /*) echo "$1" ;; *) echo "$here/$1" ;; esac; }
 [ -n "$summary" ] && summary="$(abspath "$summary")"
 [ -n "$trajectory" ] && trajectory="$(abspath "$trajectory")"
 [ -n "$plot" ] && plot="$(abspath "$plot")"
+if [ -n "$bag" ]; then
+  bag="$(abspath "$bag")"
+  [ -e "$bag" ] && die2 "--bag: '$bag' exists (rosbag2 writes a new folder)"
+  [ -d "$(dirname "$bag")" ] || die2 "--bag: no folder '$(dirname "$bag")'"
+fi
 
 # shellcheck source=scripts/k4env.sh
 . scripts/k4env.sh
@@ -128,6 +141,23 @@ trap 'stop_all' EXIT
 
 agent_exe="$(k4_exe k4_formation_agent agent)"
 sim_exe="$(k4_exe k4_formation_sim simulator)"
+ns_args=()
+[ -n "$ns_root" ] && ns_args=(-r "__ns:=$ns_root")
+helper_pids=()   # the bridge and the recorder: a dead one ends the run
+helper_names=()
+if [ -n "$bag" ]; then
+  # first, so it hears the first message of every topic
+  rec_args=(--ros-args "${common[@]}" "${ns_args[@]}" -p "bag:=$bag")
+  [ "$pose_bridge" = 1 ] && rec_args+=(-p "publish_poses:=true")
+  "$(k4_exe k4_formation_sim recorder)" "${rec_args[@]}" > "$log_dir/recorder.log" 2>&1 &
+  recorder_pid=$!
+  pids+=($!); helper_pids+=($!); helper_names+=(recorder)
+fi
+if [ "$pose_bridge" = 1 ]; then
+  "$(k4_exe k4_formation_agent pose_bridge)" --ros-args "${common[@]}" "${ns_args[@]}" \
+    > "$log_dir/pose_bridge.log" 2>&1 &
+  pids+=($!); helper_pids+=($!); helper_names+=(pose_bridge)
+fi
 for i in 1 2 3 4; do
   "$agent_exe" --ros-args -r "__ns:=$ns_root/agent_$i" -p "agent_id:=$i" "${common[@]}" \
     > "$log_dir/agent_$i.log" 2>&1 &
@@ -135,6 +165,8 @@ for i in 1 2 3 4; do
 done
 sim_args=(--ros-args "${common[@]}" -p "summary_file:=$summary" -p "wall_timeout:=$timeout_s")
 [ -n "$ns_root" ] && sim_args+=(-r "__ns:=$ns_root")
+[ "$pose_bridge" = 1 ] && sim_args+=(-p "publish_poses:=true")
+[ -n "$bag" ] && sim_args+=(-p "wait_for_recorder:=true")
 [ -n "$trajectory" ] && sim_args+=(-p "trajectory_file:=$trajectory")
 # The simulator's log (progress lines, final summary) is shown and kept.
 "$sim_exe" "${sim_args[@]}" > >(tee "$log_dir/simulator.log" >&2) 2>&1 &
@@ -160,6 +192,20 @@ while kill -0 "$sim_pid" 2>/dev/null; do
       [ "$rc" = 2 ] && status=2
     fi
   done
+  for idx in "${!helper_pids[@]}"; do
+    pid="${helper_pids[$idx]}"; name="${helper_names[$idx]}"
+    # the recorder ends by itself once the summary is out; only an early exit is a failure
+    if [ -n "$pid" ] && ! kill -0 "$pid" 2>/dev/null; then
+      rc=0; wait "$pid" || rc=$?
+      helper_pids[$idx]=""
+      if [ "$rc" != 0 ]; then
+        k4_log "$name exited with status $rc (log: $log_dir/$name.log):"
+        tail -n 3 "$log_dir/$name.log" >&2 || true
+        kill -INT "$sim_pid" 2>/dev/null || true
+        [ "$rc" = 2 ] && status=2
+      fi
+    fi
+  done
   if [ "$(date +%s)" -gt "$deadline" ]; then
     k4_log "simulator did not stop by itself: stopping every node"; break
   fi
@@ -168,12 +214,17 @@ done
 sim_rc=0
 if kill -0 "$sim_pid" 2>/dev/null; then stop_all; fi
 wait "$sim_pid" 2>/dev/null || sim_rc=$?
+if [ -n "$bag" ]; then
+  # the recorder closes the bag once the summary is in it: give it a bounded moment
+  for _ in $(seq 1 100); do kill -0 "$recorder_pid" 2>/dev/null || break; sleep 0.1; done
+fi
 stop_all
 trap - EXIT
 sleep 0.1  # let tee flush the simulator's last lines
 if [ -f "$summary" ]; then
   k4_log "summary written to $summary"
   [ -n "$trajectory" ] && [ -f "$trajectory" ] && k4_log "trajectory written to $trajectory"
+  [ -n "$bag" ] && [ -f "$bag/metadata.yaml" ] && k4_log "rosbag2 (MCAP) written to $bag"
   if [ -n "$plot" ] && [ -n "$trajectory" ]; then
     "$(k4_exe k4_formation_sim plot_run)" --trajectory "$trajectory" --config "$config" \
       --out "$plot" || k4_log "warning: plotting failed"

@@ -340,3 +340,159 @@ def test_real_time_agent_holds_still_when_measurements_stop(ros_context):
         ex.shutdown()
         agent.destroy_node()
         probe.node.destroy_node()
+
+
+# --- pose bridge ---------------------------------------------------------------------------
+
+def _bridge(context, params, namespace='/'):
+    from k4_formation_agent.pose_bridge import BRIDGE_KEYS, PoseBridgeNode
+    from rclpy.parameter import Parameter
+    keys = {k: v for k, v in params.items() if k in BRIDGE_KEYS or k == 'use_sim_time'}
+    return PoseBridgeNode(context=context, namespace=namespace,
+                          parameter_overrides=[Parameter(k, value=v) for k, v in keys.items()])
+
+
+@pytest.mark.parametrize('kinematics', ['single_integrator', 'unicycle'])
+def test_lockstep_through_the_pose_bridge_equals_the_centralised_model(ros_context, kinematics):
+    """simulator -> poses -> pose_bridge -> agents -> simulator, exactly the model's run."""
+    from k4_testing import make_system, spinning
+    from k4_formation_agent.core.config import load_yaml
+    from k4_formation_agent.runtime import spin_until
+    rng = np.random.default_rng(7)
+    base = load_yaml(UNICYCLE_YAML) if kinematics == 'unicycle' else paper_params()
+    params = {**base, 'headings': [float(x) for x in rng.uniform(-np.pi, np.pi, 4)]}
+    ref = _centralised(params)
+    sim, agents = make_system(ros_context, params, {'publish_poses': True})
+    bridge = _bridge(ros_context, params)
+    with spinning(ros_context, [sim, bridge, *agents]) as ex:
+        assert spin_until(ex, sim.finished, 120), f'stalled at step {sim.step}'
+        traj = sim.trajectory.array()
+        assert sim.summary['converged'] and sim.summary['steps'] == ref.steps
+        np.testing.assert_allclose(traj[:, 2:11], ref.trajectory[:, :9], atol=1e-6)
+        np.testing.assert_allclose(traj[:, 17:21], ref.trajectory[:, 9:13], atol=1e-6)
+        assert bridge.rounds >= ref.steps and bridge.rejected == 0
+
+
+def test_pose_bridge_measurements_follow_the_simulator_contract(ros_context):
+    """Same frames, neighbour order and stamps as the simulator's own measurements."""
+    from geometry_msgs.msg import PoseArray, PoseStamped
+    from k4_formation_agent.core.world import World
+    from k4_formation_agent.runtime import make_executor
+    from k4_formation_msgs_py import conversions as conv
+    from k4_formation_msgs_py import qos, topics
+    from rclpy.node import Node
+    params = paper_params(kinematics='unicycle', hand_offset=0.25,
+                          pose_topics=[f'/mocap/body{i}/pose' for i in (1, 2, 3, 4)])
+    bridge = _bridge(ros_context, params, '/lab')
+    probe = Node('k4_test_mocap', context=ros_context)
+    got: dict[int, PoseArray] = {}
+    pubs = [probe.create_publisher(PoseStamped, f'/mocap/body{i}/pose', qos.control_qos())
+            for i in (1, 2, 3, 4)]
+    for i in (1, 2, 3, 4):
+        probe.create_subscription(PoseArray, topics.measurements_topic(i, '/lab'),
+                                  lambda m, i=i: got.__setitem__(i, m), qos.control_qos())
+    ex = make_executor(ros_context)
+    ex.add_node(bridge)
+    ex.add_node(probe)
+    rng = np.random.default_rng(8)
+    robots, yaws = rng.normal(scale=2.0, size=(4, 2)), rng.uniform(-np.pi, np.pi, 4)
+    world = World(robots, yaws, PAPER_D2, 'unicycle', 0.25)
+    try:
+        deadline = time.monotonic() + 20
+        while len(got) < 4 and time.monotonic() < deadline:
+            if all(p.get_subscription_count() for p in pubs):
+                for i, p in enumerate(pubs):   # stamps differ: the round takes the newest
+                    p.publish(_pose_msg(robots[i], yaws[i], 10**9 + 1000 * i))
+            end = time.monotonic() + 0.3
+            while time.monotonic() < end and len(got) < 4:
+                ex.spin_once(timeout_sec=0.02)
+        assert len(got) == 4
+        expected = world.all_measurements()
+        for i in (1, 2, 3, 4):
+            stamp, rel = conv.measurements_from_msg(got[i], i)
+            assert got[i].header.frame_id == topics.body_frame(i)
+            assert stamp == 10**9 + 3000
+            np.testing.assert_allclose(rel, expected[i - 1], atol=1e-12)
+        # a pose in another frame is refused, not used
+        bad = _pose_msg(robots[0] + 5.0, yaws[0], 2 * 10**9, frame='odom')
+        pubs[0].publish(bad)
+        end = time.monotonic() + 2
+        while time.monotonic() < end and bridge.rejected == 0:
+            ex.spin_once(timeout_sec=0.02)
+        assert bridge.rejected == 1
+    finally:
+        ex.shutdown()
+        bridge.destroy_node()
+        probe.destroy_node()
+
+
+def _pose_msg(xy, yaw, stamp_ns, frame='world'):
+    from geometry_msgs.msg import PoseStamped
+    from k4_formation_msgs_py import conversions as conv
+    m = PoseStamped()
+    m.header.frame_id = frame
+    conv.set_time(m.header.stamp, stamp_ns)
+    m.pose.position.x, m.pose.position.y = float(xy[0]), float(xy[1])
+    m.pose.position.z = 0.3                        # a mocap marker height: ignored
+    (m.pose.orientation.x, m.pose.orientation.y, m.pose.orientation.z,
+     m.pose.orientation.w) = conv.yaw_to_quaternion(float(yaw))
+    return m
+
+
+def test_a_stale_pose_holds_the_agents_still(ros_context):
+    """One robot's pose stops: no more measurements, every agent commands zero once."""
+    from geometry_msgs.msg import PoseStamped, TwistStamped
+    from k4_formation_agent.agent_node import AGENT_KEYS, AgentNode
+    from k4_formation_agent.runtime import make_executor
+    from k4_formation_msgs_py import conversions as conv
+    from k4_formation_msgs_py import qos, topics
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+    params = paper_params(control_law='gradient', lockstep=False, input_timeout=0.3)
+    bridge = _bridge(ros_context, params)
+    agents = [AgentNode(context=ros_context, namespace=topics.agent_namespace(i),
+                        parameter_overrides=[Parameter(k, value=v) for k, v in
+                                             {**{k: v for k, v in params.items()
+                                                 if k in AGENT_KEYS}, 'agent_id': i}.items()])
+              for i in (1, 2, 3, 4)]
+    mocap = Node('k4_test_mocap', context=ros_context)
+    pubs = [mocap.create_publisher(PoseStamped, topics.pose_topic(i), qos.control_qos())
+            for i in (1, 2, 3, 4)]
+    cmds: dict[int, list[np.ndarray]] = {i: [] for i in (1, 2, 3, 4)}
+    for i in (1, 2, 3, 4):
+        mocap.create_subscription(TwistStamped, topics.cmd_vel_topic(i),
+                                  lambda m, i=i: cmds[i].append(conv.command_from_msg(m, i)[1]),
+                                  qos.control_qos())
+    ex = make_executor(ros_context)
+    for n in (bridge, mocap, *agents):
+        ex.add_node(n)
+    cfg = parse(params)
+    robots = cfg.sim.initial_positions
+
+    def spin(seconds, publish=(0, 1, 2, 3)):
+        end = time.monotonic() + seconds
+        k = 0
+        while time.monotonic() < end:
+            for i in publish:
+                pubs[i].publish(_pose_msg(robots[i], 0.0, k * 10_000_000))
+            k += 1
+            t = time.monotonic() + 0.02
+            while time.monotonic() < t:
+                ex.spin_once(timeout_sec=0.005)
+
+    try:
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline and not all(cmds.values()):
+            spin(0.2)
+        assert all(cmds.values()) and all(np.any(c[-1] != 0) for c in cmds.values())
+        rounds = bridge.rounds
+        spin(1.0, publish=(0, 1, 3))           # robot 3's pose stops
+        assert bridge.rounds <= rounds + 1     # at most the round already under way
+        for i in (1, 2, 3, 4):
+            assert np.all(cmds[i][-1] == 0), f'agent {i} still commands {cmds[i][-1]}'
+        spin(0.5)                              # the pose returns: so do the commands
+        assert all(np.any(c[-1] != 0) for c in cmds.values())
+    finally:
+        ex.shutdown()
+        for n in (bridge, mocap, *agents):
+            n.destroy_node()

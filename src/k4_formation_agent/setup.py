@@ -23,6 +23,7 @@ setup(
         'console_scripts': [
             'agent = k4_formation_agent.agent_node:main',
             'check_config = k4_formation_agent.check_config:main',
+            'pose_bridge = k4_formation_agent.pose_bridge:main',
         ],
     },
 )

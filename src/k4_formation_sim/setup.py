@@ -37,6 +37,7 @@ setup(
             'analyze = k4_formation_sim.analyze:main',
             'basin_study = k4_formation_sim.basin_study:main',
             'plot_run = k4_formation_sim.plot_run:main',
+            'recorder = k4_formation_sim.recorder:main',
         ],
     },
 )

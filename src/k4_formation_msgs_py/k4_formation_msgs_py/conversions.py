@@ -197,7 +197,7 @@ STATE_FIELDS: tuple[str, ...] = (
     ('step', 'sim_time')
     + tuple(f'p{i}{c}' for i in range(1, 5) for c in 'xy')
     + ('z',) + tuple(f'e{a}' for a in ('12', '13', '14', '23', '24', '34'))
-    + ('max_abs_error',))
+    + ('max_abs_error',) + tuple(f'th{i}' for i in range(1, 5)))
 
 
 class State(NamedTuple):
@@ -208,14 +208,16 @@ class State(NamedTuple):
     positions: np.ndarray        # (4, 2) [m; world]
     virtual_z: float             # [m]
     distance_errors: np.ndarray  # (6,) [m] signed, edge order
+    headings: np.ndarray | None = None   # (4,) [rad] robot headings (None: zeros)
 
 
 def state_to_msg(state: State, out: Float64MultiArray | None = None) -> Float64MultiArray:
     """Pack a :class:`State` (layout :data:`STATE_FIELDS`, labelled in the message)."""
     err = np.asarray(state.distance_errors, dtype=float)
+    th = np.zeros(4) if state.headings is None else np.asarray(state.headings, dtype=float)
     data = np.concatenate([[state.step, state.sim_time],
                            np.asarray(state.positions, dtype=float).ravel(),
-                           [state.virtual_z], err, [np.max(np.abs(err))]])
+                           [state.virtual_z], err, [np.max(np.abs(err))], th.ravel()])
     msg = out
     if msg is None:
         msg = Float64MultiArray()
@@ -230,7 +232,8 @@ def state_from_msg(msg: Float64MultiArray) -> State:
     if len(msg.data) != len(STATE_FIELDS):
         raise MessageError(f'state: {len(msg.data)} values, expected {len(STATE_FIELDS)}')
     d = np.asarray(msg.data, dtype=float)
-    return State(int(d[0]), float(d[1]), d[2:10].reshape(4, 2), float(d[10]), d[11:17])
+    return State(int(d[0]), float(d[1]), d[2:10].reshape(4, 2), float(d[10]), d[11:17],
+                 d[18:22])
 
 
 def summary_to_msg(text: str) -> String:

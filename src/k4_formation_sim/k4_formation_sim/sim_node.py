@@ -209,7 +209,10 @@ class SimulatorNode(Node):
     def missing_agents(self) -> list[str]:
         """List what the simulator still waits for before step 0 (graph, scenarios)."""
         missing = []
-        if self.wait_for_recorder and not self._recorder_ready:
+        if self.wait_for_recorder and not (
+                self._recorder_ready and self._state_pub.get_subscription_count() > 0
+                and self._clock_pub.get_subscription_count() > 0
+                and all(p.get_subscription_count() > 1 for p in self._meas_pubs)):
             missing.append('recorder')
         for i in range(4):
             if self._meas_pubs[i].get_subscription_count() < 1:
@@ -421,12 +424,16 @@ class SimulatorNode(Node):
                                       conv.measurements_to_cdr(i + 1, rel[i], stamp)))
                 continue
             self._meas_pubs[i].publish(conv.measurements_to_cdr(i + 1, rel[i], stamp))
-        if self._state_pub.get_subscription_count() > 0:     # monitoring only: skip if unheard
-            self._state_msg = conv.state_to_msg(conv.State(
-                self.step, self.step * self.sim.dt, self.world.p, self.z, self._err),
-                self._state_msg)
-            self._state_pub.publish(self._state_msg)
+        self._publish_state()
         self._publish_markers(stamp)
+
+    def _publish_state(self) -> None:
+        """Publish the ground truth of the current step (monitoring only: skip if unheard)."""
+        if self._state_pub.get_subscription_count() > 0:
+            self._state_msg = conv.state_to_msg(conv.State(
+                self.step, self.step * self.sim.dt, self.world.p, self.z, self._err,
+                self.world.headings), self._state_msg)
+            self._state_pub.publish(self._state_msg)
 
     def _publish_pose_step(self, stamp: int) -> None:
         """Publish every robot's pose (centre and heading, world frame) for a pose bridge."""
@@ -493,6 +500,8 @@ class SimulatorNode(Node):
             model='distributed (5 processes or nodes)',
             **extra)
         self._exit_code = code if code is not None else (0 if converged else 1)
+        if self._started:
+            self._publish_state()            # the final step too: recorders see the whole run
         self._publish_markers(self.step * self._dt_ns, force=True)
         text = json.dumps(self.summary)
         self._summary_pub.publish(conv.summary_to_msg(text))

@@ -29,6 +29,8 @@ __all__ = [
     'SimSettings',
     'FormationConfig',
     'AgentSettings',
+    'BridgeSettings',
+    'parse_bridge',
     'KEY_DESCRIPTIONS',
     'KEY_RANGES',
     'KEY_TYPES',
@@ -547,6 +549,38 @@ def load_yaml(path: str, node_names: tuple[str, ...] = ('/simulator',)) -> dict[
     if not found:
         raise ConfigError(f"config file {path!r}: no '/**' section (nor {', '.join(node_names)})")
     return merged
+
+
+@dataclass(frozen=True)
+class BridgeSettings:
+    """What the pose bridge needs: the robots' kinematics, the pose topics, the timeout."""
+
+    kinematics: Kinematics
+    hand_offset: float                      # [m], unicycles
+    pose_topics: tuple[str, ...] | None     # four topics, or None for NS/robot_<i>/pose
+    pose_timeout: float                     # [s, node clock], > 0
+
+
+def parse_bridge(raw: Mapping[str, Any]) -> BridgeSettings:
+    """Validate the keys the pose bridge reads (one-line :class:`ConfigError` otherwise)."""
+    merged = {**{k: v for k, v in KNOWN_KEYS.items() if v is not None}, **_present(raw)}
+    kin_raw = merged['kinematics']
+    try:
+        kinematics = Kinematics(kin_raw)
+    except ValueError:
+        raise ConfigError(f"kinematics: expected 'single_integrator' or 'unicycle', "
+                          f'got {kin_raw!r}') from None
+    topics = merged.get('pose_topics')
+    if topics is not None:
+        if (isinstance(topics, str) or not hasattr(topics, '__len__') or len(topics) != 4
+                or not all(isinstance(t, str) and t.strip() for t in topics)):
+            raise ConfigError(f'pose_topics: expected 4 topic names (robots 1..4), '
+                              f'got {topics!r}')
+        if len(set(topics)) != 4:
+            raise ConfigError(f'pose_topics: each robot needs its own topic, got {topics!r}')
+        topics = tuple(str(t) for t in topics)
+    return BridgeSettings(kinematics, _float(merged, 'hand_offset', positive=True), topics,
+                          _float(merged, 'pose_timeout', positive=True))
 
 
 @dataclass(frozen=True)

@@ -13,7 +13,9 @@ import numpy as np
 from .geometry import distance_errors, neighbours
 from .kinematics import hand_points, Kinematics, unicycle_euler
 
-__all__ = ['World', 'rotation']
+__all__ = ['World', 'body_measurements', 'controlled_points', 'rotation']
+
+_NBR = np.array([neighbours(i) for i in range(4)])  # (4, 3)
 
 
 def rotation(theta: np.ndarray | float) -> np.ndarray:
@@ -21,6 +23,29 @@ def rotation(theta: np.ndarray | float) -> np.ndarray:
     t = np.asarray(theta, dtype=float)
     c, s = np.cos(t), np.sin(t)
     return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
+
+
+def controlled_points(robots: np.ndarray, headings: np.ndarray, kinematics: Kinematics,
+                      hand_offset: float) -> np.ndarray:
+    """Controlled points ``(4, 2)`` [m; world]: the robots, or their hand points (unicycle)."""
+    if Kinematics(kinematics) is Kinematics.UNICYCLE:
+        return hand_points(robots, headings, hand_offset)
+    return np.asarray(robots, dtype=float).reshape(4, 2)
+
+
+def body_measurements(points: np.ndarray, headings: np.ndarray) -> np.ndarray:
+    """
+    Every agent's measurements ``(4, 3, 2)`` [m; each agent's body frame].
+
+    :param points: ``(4, 2)`` controlled points [m; world frame].
+    :param headings: ``(4,)`` body-frame headings [rad].
+
+    Row i holds ``R(theta_i)^T (h_j - h_i)`` for agent i's neighbours j in ascending order:
+    the simulator's and the pose bridge's one contract.
+    """
+    p = np.asarray(points, dtype=float).reshape(4, 2)
+    rel = p[_NBR] - p[:, None, :]                                  # (4, 3, 2) world frame
+    return np.einsum('ikb,iba->ika', rel, rotation(headings))     # R_i^T applied to each row
 
 
 class World:
@@ -47,7 +72,6 @@ class World:
         self.hand_offset = float(hand_offset)
         self._rot = rotation(self.headings)               # (4, 2, 2) body -> world
         self.d2 = np.asarray(d2, dtype=float)
-        self._nbr = np.array([neighbours(i) for i in range(4)])  # (4, 3)
         self._update_points()
 
     def _update_points(self) -> None:
@@ -66,7 +90,7 @@ class World:
         Row i holds h_j - h_i (controlled points) for agent i's neighbours j in ascending
         order, rotated into agent i's frame.
         """
-        rel = self.p[self._nbr] - self.p[:, None, :]       # (4, 3, 2) world frame
+        rel = self.p[_NBR] - self.p[:, None, :]            # (4, 3, 2) world frame
         return np.einsum('ikb,iba->ika', rel, self._rot)   # R_i^T applied to each row
 
     def step(self, commands: np.ndarray, dt: float) -> None:

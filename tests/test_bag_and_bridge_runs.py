@@ -1,0 +1,96 @@
+"""run_formation.sh --bag (rosbag2, MCAP) and --pose-bridge, end to end."""
+
+from __future__ import annotations
+
+import json
+import os
+
+from k4_testing import ROOT, run_script, write_config
+import numpy as np
+import pytest
+import yaml
+
+
+def _read_bag(path):
+    from rosbags.highlevel import AnyReader
+    from pathlib import Path
+    out: dict[str, list] = {}
+    with AnyReader([Path(path)]) as reader:
+        for conn, t, raw in reader.messages():
+            out.setdefault(conn.topic, []).append((t, reader.deserialize(raw, conn.msgtype)))
+    return out
+
+
+def _stamp(msg) -> int:
+    return msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+
+
+def test_lockstep_bag_holds_every_message_of_the_run(tmp_path):
+    from k4_formation_sim.recording import read_csv
+    bag, summary = tmp_path / 'run_bag', tmp_path / 's.json'
+    proc = run_script(['./run_formation.sh', '--bag', str(bag), '--summary', str(summary),
+                       '--plot', str(tmp_path / 'csv.png')], timeout=180)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    meta = yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    assert meta['storage_identifier'] == 'mcap' and meta['version'] == 9
+    assert all(os.path.isfile(bag / f) for f in meta['relative_file_paths'])
+    s = json.loads(summary.read_text())
+    steps, dt_ns = s['steps'], 10_000_000
+    msgs = _read_bag(bag)
+    wanted = {f'/agent_{i}/{t}' for i in range(1, 5) for t in ('measurements', 'cmd_vel',
+                                                                 'scenario')}
+    wanted |= {'/formation/virtual_z', '/formation/state', '/formation/summary', '/clock'}
+    assert wanted <= set(msgs)
+    # every command of the run, from every agent: one per step (re-sends may repeat one)
+    for i in range(1, 5):
+        stamps = {_stamp(m) for _, m in msgs[f'/agent_{i}/cmd_vel']}
+        assert stamps == {k * dt_ns for k in range(steps)}, f'agent {i}'
+        assert {_stamp(m) for _, m in msgs[f'/agent_{i}/measurements']} == stamps
+    # every virtual z: z(0) latched, then z(k+1) with each step's answer
+    assert {_stamp(m) for _, m in msgs['/formation/virtual_z']} == {
+        k * dt_ns for k in range(steps + 1)}
+    assert {m.clock.sec * 10**9 + m.clock.nanosec for _, m in msgs['/clock']} == {
+        k * dt_ns for k in range(steps)}
+    assert json.loads(msgs['/formation/summary'][0][1].data)['steps'] == steps
+    # the trajectory in the bag is the CSV's
+    from k4_formation_sim.recorder import read_bag_states
+    rows, csv = read_bag_states(str(bag)), read_csv(str(summary).replace('.json',
+                                                                         '_trajectory.csv'))
+    assert rows.shape == csv.shape == (steps + 1, 21)
+    np.testing.assert_allclose(rows, csv, rtol=1e-9, atol=1e-9)
+    # plot_run draws a run from the bag
+    png = tmp_path / 'bag.png'
+    proc = run_script([_exe('k4_formation_sim', 'plot_run'), '--bag', str(bag), '--out',
+                       str(png), '--config', os.path.join(ROOT, 'config',
+                                                          'paper_example.yaml')])
+    assert proc.returncode == 0 and png.stat().st_size > 10_000, proc.stderr
+
+
+def _exe(pkg, name):
+    from k4_testing import executable
+    return executable(pkg, name)
+
+
+def test_bag_folder_that_exists_is_refused(tmp_path):
+    proc = run_script(['./run_formation.sh', '--bag', str(tmp_path)], timeout=60)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines()[-1].startswith('run_formation.sh: error: --bag:')
+
+
+@pytest.mark.parametrize('kinematics', ['single_integrator', 'unicycle'])
+def test_pose_bridge_real_time_run_converges(tmp_path, kinematics):
+    """simulator -> poses -> pose_bridge -> agents -> simulator in real time, recorded."""
+    extra = ({'kinematics': 'unicycle', 'hand_offset': 0.1, 'max_speed': 0.5,
+              'max_turn_rate': 2.0} if kinematics == 'unicycle' else {})
+    cfg = write_config(tmp_path, **extra)
+    bag, summary = tmp_path / 'bag', tmp_path / 's.json'
+    proc = run_script(['./run_formation.sh', '--config', cfg, '--pose-bridge', '--realtime',
+                       '--bag', str(bag), '--summary', str(summary), '--timeout', '120'],
+                      timeout=240)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    s = json.loads(summary.read_text())
+    assert s['converged'] and s['mode'] == 'realtime' and s['kinematics'] == kinematics
+    msgs = _read_bag(bag)
+    for i in range(1, 5):
+        assert len(msgs[f'/robot_{i}/pose']) >= s['steps'] // 2     # poses are in the bag
+        assert msgs[f'/robot_{i}/pose'][0][1].header.frame_id == 'world'
