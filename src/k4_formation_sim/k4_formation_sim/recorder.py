@@ -49,7 +49,7 @@ def _deep(profile: QoSProfile) -> QoSProfile:
 
 
 def _bag_qos(profile: QoSProfile):
-    """The rosbags description of a QoS profile (metadata ``offered_qos_profiles``)."""
+    """Describe a QoS profile for rosbags (metadata ``offered_qos_profiles``)."""
     from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness,
                                     QosReliability, QosTime)
     zero = QosTime(sec=0, nsec=0)

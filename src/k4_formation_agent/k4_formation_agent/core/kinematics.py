@@ -96,7 +96,7 @@ def unicycle_command(u_body: np.ndarray, hand_offset: float, max_speed: float = 
 
 def unicycle_factor(u_body: np.ndarray, hand_offset: float, max_speed: float = 0.0,
                     max_turn_rate: float = 0.0) -> np.ndarray:
-    """The one factor ``(...)`` of :func:`unicycle_command` (1 when no limit binds)."""
+    """Return the one factor ``(...)`` of :func:`unicycle_command` (1 when no limit binds)."""
     u = np.asarray(u_body, dtype=float)
     return np.minimum(_ratio(max_speed, np.abs(u[..., 0])),
                       _ratio(max_turn_rate, np.abs(u[..., 1] / hand_offset)))

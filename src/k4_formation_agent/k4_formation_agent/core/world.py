@@ -27,7 +27,7 @@ def rotation(theta: np.ndarray | float) -> np.ndarray:
 
 def controlled_points(robots: np.ndarray, headings: np.ndarray, kinematics: Kinematics,
                       hand_offset: float) -> np.ndarray:
-    """Controlled points ``(4, 2)`` [m; world]: the robots, or their hand points (unicycle)."""
+    """Return the controlled points ``(4, 2)`` [m; world]: robots or hand points (unicycle)."""
     if Kinematics(kinematics) is Kinematics.UNICYCLE:
         return hand_points(robots, headings, hand_offset)
     return np.asarray(robots, dtype=float).reshape(4, 2)
@@ -80,7 +80,7 @@ class World:
 
     @property
     def points(self) -> np.ndarray:
-        """Controlled points ``(4, 2)`` [m; world frame]."""
+        """Return the controlled points ``(4, 2)`` [m; world frame]."""
         return self.p
 
     def all_measurements(self) -> np.ndarray:
