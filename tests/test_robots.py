@@ -496,3 +496,22 @@ def test_a_stale_pose_holds_the_agents_still(ros_context):
         ex.shutdown()
         for n in (bridge, mocap, *agents):
             n.destroy_node()
+
+
+def test_analyze_reports_the_limited_model_against_the_physical_bound(tmp_path):
+    import json
+    from k4_testing import executable, run_script
+    from k4_formation_agent.core.analysis import time_lower_bound
+    out = tmp_path / 'a.json'
+    proc = run_script([executable('k4_formation_sim', 'analyze'), '--config', UNICYCLE_YAML,
+                       '--json', str(out)])
+    assert proc.returncode == 0, proc.stderr
+    rb = json.loads(out.read_text())['robots']
+    cfg = load(UNICYCLE_YAML)
+    h0 = hand_points(cfg.sim.initial_positions, cfg.sim.headings, 0.1)
+    assert rb['lower_bound_time'] == pytest.approx(time_lower_bound(cfg.spec, h0))
+    ref = simulate(cfg.spec, cfg.sim.initial_positions, 1.0, 0.01, 20000, 1e-3,
+                   headings=cfg.sim.headings)
+    assert rb['virtual']['steps'] == ref.steps and rb['virtual']['converged']
+    assert rb['virtual']['ratio_to_lower_bound'] >= 1.0 and rb['gradient']['ratio_to_lower_bound'] >= 1.0
+    assert 'physical lower bound T_lb' in proc.stdout

@@ -18,11 +18,12 @@ from typing import Any
 
 from k4_formation_agent.cli import run_main
 from k4_formation_agent.core.analysis import (predicted_steps, recommend, recommend_gains,
-                                              with_gains)
+                                              time_lower_bound, with_gains)
 from k4_formation_agent.core.config import load
 from k4_formation_agent.core.geometry import distance_errors
 from k4_formation_agent.core.laws import ControlLaw
-from k4_formation_agent.core.model import linearize
+from k4_formation_agent.core.model import linearize, simulate
+from k4_formation_agent.core.world import controlled_points
 from k4_formation_agent.core.report import write_json
 import numpy as np
 
@@ -35,7 +36,9 @@ def analyze(cfg) -> dict[str, Any]:
     """All the numbers ``analyze`` prints, as a JSON-ready dict."""
     spec, sim = cfg.spec, cfg.sim
     tol = sim.convergence_tolerance if sim.convergence_tolerance > 0 else 1e-3
-    e0 = float(np.max(np.abs(distance_errors(sim.initial_positions, spec.d2))))
+    points = controlled_points(sim.initial_positions, sim.headings, spec.kinematics,
+                               spec.hand_offset)                # hand points for unicycles
+    e0 = float(np.max(np.abs(distance_errors(points, spec.d2))))
     h = sim.dt * spec.gain
     out: dict[str, Any] = {'tolerance': tol, 'initial_max_abs_error': e0, 'dt': sim.dt,
                            'gain': spec.gain}
@@ -75,6 +78,32 @@ def analyze(cfg) -> dict[str, Any]:
         'speedup_over_configured': out['virtual']['kappa'] / gains.kappa,
     }
     out['comparison_margin'] = COMPARISON_MARGIN
+    if spec.max_speed > 0 or spec.unicycle:
+        out['robots'] = _robots(cfg)
+    return out
+
+
+def _robots(cfg) -> dict[str, Any]:
+    """
+    The robots' limits: the physical lower bound and the centralised model with the limits.
+
+    The linear prediction holds near the target, where the limits are inactive; far from it
+    the limits decide, so the limited model is run (both laws, up to ``max_steps``).
+    """
+    spec, sim = cfg.spec, cfg.sim
+    points = controlled_points(sim.initial_positions, sim.headings, spec.kinematics,
+                               spec.hand_offset)
+    t_lb = time_lower_bound(spec, points)
+    out: dict[str, Any] = {'kinematics': spec.kinematics.value, 'max_speed': spec.max_speed,
+                           'max_turn_rate': spec.max_turn_rate, 'lower_bound_time': t_lb}
+    tol = sim.convergence_tolerance if sim.convergence_tolerance > 0 else 1e-3
+    for law in (ControlLaw.GRADIENT, ControlLaw.VIRTUAL):
+        res = simulate(spec.with_law(law), sim.initial_positions, sim.initial_virtual_z,
+                       sim.dt, sim.max_steps, tol, headings=sim.headings)
+        t = res.steps * sim.dt
+        out[law.value] = {'converged': res.converged, 'steps': res.steps, 'sim_time': t,
+                          'ratio_to_lower_bound': t / t_lb if t_lb > 0 and res.converged
+                          else None}
     return out
 
 
@@ -114,6 +143,25 @@ def render(res: dict[str, Any], path: str) -> str:
         f"({g['speedup_over_configured']:.3g}x fewer steps than configured); to apply: "
         f"agent_gains: [{', '.join(f'{x:.3g}' for x in g['agent_gains'])}], "
         f"virtual_gain: {g['virtual_gain']:.3g} (each agent applies its own; same equilibria)")
+    rb = res.get('robots')
+    if rb is not None:
+        limits = (f"max_speed {rb['max_speed']:g} m/s" if rb['max_speed'] > 0
+                  else 'no speed limit')
+        if rb['max_turn_rate'] > 0:
+            limits += f", max_turn_rate {rb['max_turn_rate']:g} rad/s"
+        lines.append(f"robots ({rb['kinematics']}, {limits}): the predictions above hold near "
+                     'the target, where the limits are inactive; the limited model from the '
+                     'configured start:')
+        if rb['max_speed'] > 0:
+            lines.append(f"  physical lower bound T_lb = {rb['lower_bound_time']:.3g} s "
+                         '(a distance changes at most 2 max_speed)')
+        for law in ('gradient', 'virtual'):
+            d = rb[law]
+            ratio = (f", {d['ratio_to_lower_bound']:.3g} x T_lb"
+                     if d['ratio_to_lower_bound'] is not None else '')
+            state = 'converged' if d['converged'] else 'NOT converged'
+            lines.append(f"  {law:<9} {state} in {d['steps']} steps ({d['sim_time']:.3g} s"
+                         f"{ratio})")
     return '\n'.join(lines)
 
 

@@ -24,7 +24,21 @@ from .laws import ControlLaw
 from .model import Linearization, linearize
 
 __all__ = ['GainRecommendation', 'Recommendation', 'kappa_of', 'predicted_steps', 'recommend',
-           'recommend_gains', 'spectral_radius', 'with_gains']
+           'recommend_gains', 'spectral_radius', 'time_lower_bound', 'with_gains']
+
+
+def time_lower_bound(spec: FormationSpec, points: np.ndarray) -> float:
+    """
+    Physical lower bound [s] on the time to the formation with speed limit ``max_speed``.
+
+    ``T_lb = max_ij | |p_i - p_j| - d_ij | / (2 max_speed)`` from the controlled points
+    ``points`` ``(4, 2)`` [m]: a distance cannot change faster than twice the speed limit.
+    0 without a limit.
+    """
+    from .geometry import distance_errors
+    if spec.max_speed <= 0:
+        return 0.0
+    return float(np.max(np.abs(distance_errors(points, spec.d2)))) / (2.0 * spec.max_speed)
 
 
 def spectral_radius(lin: Linearization, h: float) -> float:
