@@ -515,3 +515,20 @@ def test_analyze_reports_the_limited_model_against_the_physical_bound(tmp_path):
     assert rb['virtual']['steps'] == ref.steps and rb['virtual']['converged']
     assert rb['virtual']['ratio_to_lower_bound'] >= 1.0 and rb['gradient']['ratio_to_lower_bound'] >= 1.0
     assert 'physical lower bound T_lb' in proc.stdout
+
+
+def test_unicycle_commands_use_linear_x_and_angular_z_only():
+    from k4_formation_msgs_py import conversions as conv
+    from rclpy.serialization import deserialize_message
+    from geometry_msgs.msg import TwistStamped
+    data = conv.command_to_cdr(2, np.array([0.4, -1.5]), 123, unicycle=True)
+    msg = deserialize_message(data, TwistStamped)
+    assert (msg.twist.linear.x, msg.twist.angular.z) == (0.4, -1.5)
+    assert (msg.twist.linear.y, msg.twist.linear.z, msg.twist.angular.x) == (0.0, 0.0, 0.0)
+    stamp, cmd = conv.command_from_cdr(data, 2, unicycle=True)
+    assert stamp == 123 and list(cmd) == [0.4, -1.5]
+    with pytest.raises(conv.MessageError, match='only linear.x and linear.y'):
+        conv.command_from_cdr(data, 2)                     # a single integrator does not turn
+    slide = conv.command_to_cdr(2, np.array([0.4, 0.3]), 0)
+    with pytest.raises(conv.MessageError, match='only linear.x and angular.z'):
+        conv.command_from_cdr(slide, 2, unicycle=True)     # a unicycle does not slide
