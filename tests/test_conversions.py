@@ -82,13 +82,17 @@ def test_virtual_z_round_trip_and_rejections():
 def test_state_round_trip_and_size_check():
     p = np.arange(8.0).reshape(4, 2)
     err = np.array([0.1, -0.2, 0.3, -0.4, 0.5, -0.6])
-    msg = conv.state_to_msg(conv.State(17, 0.17, p, 0.9, err))
+    th = np.array([0.1, 0.2, -3.0, 1.5])
+    msg = conv.state_to_msg(conv.State(17, 0.17, p, 0.9, err, th))
     assert msg.layout.dim[0].label.split(',') == list(conv.STATE_FIELDS)
     back = conv.state_from_msg(msg)
     assert back.step == 17 and back.virtual_z == 0.9
     np.testing.assert_array_equal(back.positions, p)
     np.testing.assert_array_equal(back.distance_errors, err)
-    assert msg.data[-1] == pytest.approx(0.6)
+    np.testing.assert_array_equal(back.headings, th)
+    assert msg.data[conv.STATE_FIELDS.index('max_abs_error')] == pytest.approx(0.6)
+    no_headings = conv.state_from_msg(conv.state_to_msg(conv.State(1, 0.01, p, 0.9, err)))
+    np.testing.assert_array_equal(no_headings.headings, np.zeros(4))
     msg.data = msg.data[:-1]
     with pytest.raises(conv.MessageError, match='values'):
         conv.state_from_msg(msg)

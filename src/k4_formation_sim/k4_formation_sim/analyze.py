@@ -23,8 +23,8 @@ from k4_formation_agent.core.config import load
 from k4_formation_agent.core.geometry import distance_errors
 from k4_formation_agent.core.laws import ControlLaw
 from k4_formation_agent.core.model import linearize, simulate
-from k4_formation_agent.core.world import controlled_points
 from k4_formation_agent.core.report import write_json
+from k4_formation_agent.core.world import controlled_points
 import numpy as np
 
 PROG = 'analyze'
@@ -85,7 +85,7 @@ def analyze(cfg) -> dict[str, Any]:
 
 def _robots(cfg) -> dict[str, Any]:
     """
-    The robots' limits: the physical lower bound and the centralised model with the limits.
+    Report the robots' limits: the physical lower bound, the centralised model with them.
 
     The linear prediction holds near the target, where the limits are inactive; far from it
     the limits decide, so the limited model is run (both laws, up to ``max_steps``).
@@ -161,7 +161,7 @@ def render(res: dict[str, Any], path: str) -> str:
                      if d['ratio_to_lower_bound'] is not None else '')
             state = 'converged' if d['converged'] else 'NOT converged'
             lines.append(f"  {law:<9} {state} in {d['steps']} steps ({d['sim_time']:.3g} s"
-                         f"{ratio})")
+                         + ratio + ')')
     return '\n'.join(lines)
 
 
