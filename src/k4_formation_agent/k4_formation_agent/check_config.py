@@ -43,6 +43,12 @@ def main(argv: list[str] | None = None) -> int:
             margin = cfg.sim.dt * spec.gain * lin.lambda_max
             print(f'  lambda_min={lin.lambda_min:.4g} lambda_max={lin.lambda_max:.4g} '
                   f'kappa={lin.kappa:.4g} dt*gain*lambda_max={margin:.3g} (< 2 required)')
+            limit = (lambda x, unit: f'{x:g} {unit}' if x > 0 else 'unlimited')
+            robots = f'  robots: {spec.kinematics.value}, max_speed {limit(spec.max_speed, "m/s")}'
+            if spec.unicycle:
+                robots += (f', max_turn_rate {limit(spec.max_turn_rate, "rad/s")}, '
+                           f'hand_offset {spec.hand_offset:g} m')
+            print(robots)
         return 0
 
     return run_main(body, PROG)
