@@ -23,6 +23,42 @@ set -euo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
 cd "$here"
 
+# Signals.  SIGINT or SIGTERM at any moment ends the run within seconds with exit status 1:
+# during set-up and the config check the step under way is stopped and the script exits; once
+# the nodes run, the simulator is stopped first (it writes its summary), then every node.
+# Long steps run in the background and are waited for, because bash runs a trap only after
+# a foreground child has finished.  The nodes are stopped with SIGTERM (background children
+# of a script start with SIGINT ignored), and they exit by themselves if this script dies
+# (K4_EXIT_WITH_PARENT: a parent-death signal, see k4_formation_agent.runtime).
+interrupted=0
+nodes_started=0
+bg_pid=""
+kill_tree() {  # kill_tree PID SIG: PID and all its descendants (children first found via /proc)
+  local pid="$1" sig="$2" child
+  for child in $(grep -l "^PPid:[[:space:]]*$pid\$" /proc/[0-9]*/status 2>/dev/null \
+                 | cut -d/ -f3); do
+    kill_tree "$child" "$sig"
+  done
+  kill "-$sig" "$pid" 2>/dev/null || true
+}
+on_signal() {
+  interrupted=1
+  if [ "$nodes_started" = 0 ]; then
+    [ -n "$bg_pid" ] && kill_tree "$bg_pid" TERM
+    echo "run_formation.sh: interrupted before the run began: nothing started" >&2
+    exit 1
+  fi
+}
+trap on_signal INT TERM
+run_step() {  # run a set-up step in the background and wait for it (signals stay prompt)
+  local rc=0
+  "$@" &
+  bg_pid=$!
+  wait "$bg_pid" || rc=$?
+  bg_pid=""
+  return "$rc"
+}
+
 usage() { sed -n '2,22p' "$0" | sed 's/^# \{0,1\}//'; }
 die2() { echo "run_formation.sh: error: $*" >&2; exit 2; }
 
@@ -85,10 +121,13 @@ fi
 
 # shellcheck source=scripts/k4env.sh
 . scripts/k4env.sh
+# Create the environment and build in a child (interruptible), then activate it here (quick).
+run_step bash -c '. scripts/k4env.sh && k4_setup' || exit $?
 k4_setup
 
 # Refuse a bad configuration before starting anything (one line, exit 2).
-"$(k4_exe k4_formation_agent check_config)" --quiet "$config" || exit $?
+k4_log "checking $config"
+run_step "$(k4_exe k4_formation_agent check_config)" --quiet "$config" || exit $?
 
 if [ "$centralized" = 1 ]; then
   args=(--config "$config")
@@ -107,6 +146,7 @@ if [ "$record" = 1 ] && [ -z "$trajectory" ]; then trajectory="${summary%.json}_
 [ "$record" = 0 ] && trajectory=""
 
 export RCUTILS_LOGGING_BUFFERED_STREAM="${RCUTILS_LOGGING_BUFFERED_STREAM:-0}"  # live logs
+export K4_EXIT_WITH_PARENT=$$  # every node exits if this script is killed (even by SIGKILL)
 common=(--params-file "$config")
 [ -n "$mode" ] && common+=(-p "lockstep:=$mode")
 ns_root=""
@@ -119,14 +159,15 @@ k4_log "domain ${ROS_DOMAIN_ID}, discovery ${ROS_AUTOMATIC_DISCOVERY_RANGE}, nam
 pids=()
 agent_pids=()
 stop_all() {
-  # SIGINT lets the simulator write its summary; escalate for processes that ignore it.
+  # SIGTERM lets every node finish (the simulator writes its summary, an agent sends its zero
+  # command); SIGKILL for a process that has not exited 3 s later.
   local sig pid alive
-  for sig in INT TERM KILL; do
+  for sig in TERM KILL; do
     alive=()
     for pid in "${pids[@]}"; do kill -0 "$pid" 2>/dev/null && alive+=("$pid"); done
     [ ${#alive[@]} -eq 0 ] && return 0
     kill "-$sig" "${alive[@]}" 2>/dev/null || true
-    [ "$sig" = KILL ] && { fastdds shm clean >/dev/null 2>&1 || true; return 0; }
+    [ "$sig" = KILL ] && { k4_shm_clean "$ROS_DOMAIN_ID"; return 0; }
     for _ in $(seq 1 30); do
       alive=()
       for pid in "${pids[@]}"; do kill -0 "$pid" 2>/dev/null && alive+=("$pid"); done
@@ -135,9 +176,8 @@ stop_all() {
     done
   done
 }
-interrupted=0
-trap 'interrupted=1' INT TERM
 trap 'stop_all' EXIT
+nodes_started=1
 
 agent_exe="$(k4_exe k4_formation_agent agent)"
 sim_exe="$(k4_exe k4_formation_sim simulator)"
@@ -178,7 +218,7 @@ deadline=$(( $(date +%s) + ${timeout_s%.*} + 30 ))
 status=""
 while kill -0 "$sim_pid" 2>/dev/null; do
   if [ "$interrupted" = 1 ]; then
-    k4_log "interrupted: stopping every node"; kill -INT "$sim_pid" 2>/dev/null || true
+    k4_log "interrupted: stopping every node"; kill -TERM "$sim_pid" 2>/dev/null || true
     interrupted=2
   fi
   for idx in 0 1 2 3; do
@@ -188,7 +228,7 @@ while kill -0 "$sim_pid" 2>/dev/null; do
       k4_log "agent $((idx + 1)) exited with status $rc (log: $log_dir/agent_$((idx + 1)).log):"
       tail -n 3 "$log_dir/agent_$((idx + 1)).log" >&2 || true
       agent_pids[$idx]=""
-      kill -INT "$sim_pid" 2>/dev/null || true
+      kill -TERM "$sim_pid" 2>/dev/null || true
       [ "$rc" = 2 ] && status=2
     fi
   done
@@ -201,7 +241,7 @@ while kill -0 "$sim_pid" 2>/dev/null; do
       if [ "$rc" != 0 ]; then
         k4_log "$name exited with status $rc (log: $log_dir/$name.log):"
         tail -n 3 "$log_dir/$name.log" >&2 || true
-        kill -INT "$sim_pid" 2>/dev/null || true
+        kill -TERM "$sim_pid" 2>/dev/null || true
         [ "$rc" = 2 ] && status=2
       fi
     fi
@@ -219,6 +259,7 @@ if [ -n "$bag" ]; then
   for _ in $(seq 1 100); do kill -0 "$recorder_pid" 2>/dev/null || break; sleep 0.1; done
 fi
 stop_all
+k4_shm_clean "$ROS_DOMAIN_ID"   # segments of nodes that had to be killed (this domain only)
 trap - EXIT
 sleep 0.1  # let tee flush the simulator's last lines
 if [ -f "$summary" ]; then
@@ -230,8 +271,13 @@ if [ -f "$summary" ]; then
       --out "$plot" || k4_log "warning: plotting failed"
   fi
 else
-  k4_log "error: the simulator wrote no summary (log: $log_dir/simulator.log)"
+  if [ "$interrupted" != 0 ]; then
+    k4_log "interrupted before the run began: no summary"
+  else
+    k4_log "error: the simulator wrote no summary (log: $log_dir/simulator.log)"
+  fi
   [ "$sim_rc" = 0 ] && sim_rc=1
 fi
 [ -n "$status" ] && exit "$status"
+[ "$interrupted" != 0 ] && exit 1      # a signal ended the run (the summary says where)
 case "$sim_rc" in 0|1|2) exit "$sim_rc" ;; *) exit 1 ;; esac

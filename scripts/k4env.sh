@@ -122,3 +122,8 @@ k4_claim_domain() {  # export a ROS_DOMAIN_ID no other k4 run on this host holds
   done
   k4_log "error: no free ROS domain id in 1..100"; return 1
 }
+
+k4_shm_clean() {  # remove the unused Fast DDS shared-memory files of domain $1 (never others')
+  [ -n "${1:-}" ] || return 0
+  python3 -m k4_formation_msgs_py.isolation clean-shm "$1" >/dev/null 2>&1 || true
+}

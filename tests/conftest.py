@@ -18,6 +18,8 @@ def domain_id():
     try:
         yield lease.domain_id
     finally:
+        from k4_formation_msgs_py.isolation import clean_shm
+        clean_shm(lease.domain_id)       # what SIGKILLed test processes left on this domain
         lease.release()
         for k, v in old.items():
             if v is None:

@@ -168,10 +168,12 @@ class Processes:
         with open(os.path.join(self.folder, f'{name}.log')) as fh:
             return fh.read()
 
-    @staticmethod
-    def shm_clean() -> None:
-        """Remove Fast DDS shared-memory files left by SIGKILLed processes (live ones stay)."""
-        subprocess.run(['fastdds', 'shm', 'clean'], capture_output=True, timeout=30)
+    def shm_clean(self) -> None:
+        """Remove the Fast DDS shared-memory files SIGKILLed processes of this domain left."""
+        from k4_formation_msgs_py.isolation import clean_shm
+        domain = self.env.get('ROS_DOMAIN_ID')
+        if domain is not None and domain.isdigit():
+            clean_shm(int(domain))
 
     def stop_all(self) -> None:
         import signal

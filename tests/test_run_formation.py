@@ -103,19 +103,95 @@ def test_two_concurrent_runs_do_not_interfere(tmp_path):
     assert len(domains) == 2
 
 
-def test_ctrl_c_stops_every_node_and_keeps_the_summary(tmp_path):
+def _file_has(path, text):
+    try:
+        with open(path) as fh:
+            return text in fh.read()
+    except OSError:
+        return False
+
+
+#: When each signal is sent, and the readiness line it waits for (file, text).
+MOMENTS = {
+    'set-up': None,                                   # 0.05 s after the start
+    'config check': ('err', '[k4] checking'),         # check_config is running
+    'discovery': ('err', '[k4] domain'),              # nodes starting, step 0 not taken
+    'run': ('sim', 'all agents up after'),            # the simulator's first step
+}
+
+
+@pytest.mark.parametrize('moment,signame', [
+    ('set-up', 'SIGINT'), ('config check', 'SIGINT'), ('config check', 'SIGTERM'),
+    ('discovery', 'SIGINT'), ('run', 'SIGINT'), ('run', 'SIGTERM')])
+def test_a_signal_at_any_moment_ends_the_run_within_5_s(tmp_path, moment, signame):
+    """Exit status 1, every process gone, the summary written once the run had begun."""
     tag = uuid.uuid4().hex
-    summary = tmp_path / 'summary.json'
+    summary, logs, err_path = tmp_path / 'summary.json', tmp_path / 'logs', tmp_path / 'err'
     cfg = write_cfg(tmp_path, convergence_tolerance=0.0, max_steps=10_000_000)
-    proc = start(['--config', cfg, '--summary', str(summary), '--realtime'], tag)
-    assert wait_for(lambda: len(tagged_processes(tag)) >= 6, 30.0)   # script + 5 nodes
-    time.sleep(2.0)
-    proc.send_signal(signal.SIGINT)
-    rc, out, err = finish(proc, timeout=60)
-    assert rc == 1
-    s = json.loads(summary.read_text())
-    assert s['converged'] is False and 'interrupted' in s['note'] and s['steps'] > 10
+    env = {**os.environ, 'K4_TEST_TAG': tag}
+    env.pop('ROS_DOMAIN_ID', None)
+    with open(err_path, 'w') as err:
+        proc = subprocess.Popen(['./run_formation.sh', '--config', cfg, '--summary',
+                                 str(summary), '--realtime', '--log-dir', str(logs)],
+                                cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=err)
+    try:
+        ready = MOMENTS[moment]
+        if ready is None:
+            time.sleep(0.05)
+        else:
+            path = err_path if ready[0] == 'err' else logs / 'simulator.log'
+            assert wait_for(lambda: _file_has(path, ready[1]) or proc.poll() is not None,
+                            90.0), f'never reached {moment}'
+            assert proc.poll() is None, err_path.read_text()[-2000:]
+        t0 = time.monotonic()
+        proc.send_signal(getattr(signal, signame))
+        rc = proc.wait(timeout=30)
+        took = time.monotonic() - t0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    text = err_path.read_text()
+    assert rc == 1, text[-3000:]
+    assert took <= 5.0, f'{took:.2f} s'
     assert wait_for(lambda: not tagged_processes(tag), 5.0), tagged_processes(tag)
+    if moment == 'run':
+        s = json.loads(summary.read_text())
+        assert s['converged'] is False and s['note'] == f'interrupted by {signame}'.replace(
+            'SIGINT', 'SIGTERM')   # the script stops the simulator with SIGTERM
+    elif moment in ('set-up', 'config check'):
+        assert 'interrupted before the run began' in text and not summary.exists()
+        assert not (logs / 'simulator.log').exists()      # no node was started
+
+
+def test_sigkill_of_the_script_stops_every_node_and_frees_the_domain(tmp_path):
+    """The nodes notice their parent's death (PR_SET_PDEATHSIG) and exit within 5 s."""
+    import fcntl
+    tag = uuid.uuid4().hex
+    logs, err_path = tmp_path / 'logs', tmp_path / 'err'
+    cfg = write_cfg(tmp_path, convergence_tolerance=0.0, max_steps=10_000_000)
+    env = {**os.environ, 'K4_TEST_TAG': tag}
+    env.pop('ROS_DOMAIN_ID', None)
+    with open(err_path, 'w') as err:
+        proc = subprocess.Popen(['./run_formation.sh', '--config', cfg, '--realtime',
+                                 '--log-dir', str(logs)], cwd=ROOT, env=env,
+                                stdout=subprocess.DEVNULL, stderr=err)
+    try:
+        assert wait_for(lambda: _file_has(logs / 'simulator.log', 'all agents up after'),
+                        90.0), err_path.read_text()[-2000:]
+        nodes = [p for p in tagged_processes(tag) if p != proc.pid]
+        assert len(nodes) >= 5
+        proc.kill()
+        proc.wait(timeout=10)
+        assert wait_for(lambda: not tagged_processes(tag), 5.0), tagged_processes(tag)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    domain = [ln for ln in err_path.read_text().splitlines() if '[k4] domain' in ln][0].split()[2]
+    lock = os.path.join(os.environ.get('TMPDIR', '/tmp'), 'k4_formation_domains',
+                        f'{domain.rstrip(",")}.lock')
+    with open(lock, 'w') as fh:                       # nobody holds the domain any more
+        fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        fcntl.flock(fh, fcntl.LOCK_UN)
 
 
 def test_timeout_stops_the_run_with_status_1(tmp_path):

@@ -8,10 +8,17 @@ Process plumbing shared by the node executables (rclpy).
   node finish (the simulator writes its summary) and shuts down cleanly.
 * A :class:`~core.config.ConfigError` raised while building a node is printed as one line and
   the process exits with status 2, without a traceback.
+* With ``K4_EXIT_WITH_PARENT=<pid>`` in the environment (``run_formation.sh`` sets its own
+  pid) the node asks Linux for SIGTERM when its parent dies (``prctl(PR_SET_PDEATHSIG)``), so
+  a script killed even by SIGKILL leaves no orphans holding the domain: they stop as on
+  SIGTERM.  A node whose parent is no longer that pid when it arms (the script died during
+  its start-up) stops at once.
 """
 
 from __future__ import annotations
 
+import ctypes
+import os
 import signal
 import sys
 import threading
@@ -67,9 +74,34 @@ def spin_until(executor, done: Callable[[], bool], timeout: float | None = None)
     return True
 
 
+#: prctl option: the signal delivered when the parent dies (linux/prctl.h).
+_PR_SET_PDEATHSIG = 1
+
+
+def exit_with_parent(parent: int) -> bool:
+    """
+    Ask for SIGTERM when the parent process dies (Linux); return whether it is armed.
+
+    ``parent`` is the pid the parent must have; if it is already gone (we were re-parented
+    before arming), SIGTERM is raised at once.
+    """
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        if libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0) != 0:
+            return False
+    except (OSError, AttributeError):   # not Linux
+        return False
+    if os.getppid() != parent:
+        os.kill(os.getpid(), signal.SIGTERM)
+    return True
+
+
 def run_node(factory: Callable[[], Node], prog: str, args: list[str] | None = None) -> int:
     """Create the node from ``factory`` and spin it until it finishes or is signalled."""
     argv = list(args if args is not None else sys.argv)
+    parent = os.environ.get('K4_EXIT_WITH_PARENT', '')
+    if parent.isdigit():
+        exit_with_parent(int(parent))    # before anything slow: SIGTERM kills until handled
     try:
         check_params_files(argv)
         rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)

@@ -4,16 +4,31 @@ DDS isolation for runs and tests sharing one host.
 Each run claims a ROS domain id with an exclusive lock file, so two concurrent runs (or test
 sessions) never share a domain; with localhost-only discovery their traffic never meets.
 ``run_formation.sh`` uses the same lock files (``scripts/k4env.sh: k4_claim_domain``).
+
+Shared memory.  Fast DDS's shared-memory transport keeps one segment per participant port in
+``/dev/shm`` (``fastrtps_port<P>`` and ``sem.fastrtps_port<P>_mutex``); a participant that is
+killed (SIGKILL) cannot remove its own, and the ``fastdds shm clean`` shipped with the PyPI
+wheels looks for another file prefix and removes none of them (measured: "0 zombie ports
+cleaned" with 60 stale files present).  :func:`clean_shm` removes exactly the segments of one
+domain's ports (``7400 + 250 d`` up to the next domain) that no live process maps, so a live
+run's files, or another domain's, are never touched.  ``python -m
+k4_formation_msgs_py.isolation clean-shm D`` does the same from a script.
 """
 
 from __future__ import annotations
 
 import fcntl
 import os
+import re
+import sys
 import tempfile
 from typing import IO
 
-__all__ = ['DomainLease', 'claim_domain_id', 'LOCALHOST_ENV']
+__all__ = ['DomainLease', 'claim_domain_id', 'clean_shm', 'domain_shm_files', 'LOCALHOST_ENV']
+
+#: Where Fast DDS keeps its shared-memory segments, and their names.
+SHM_DIR = '/dev/shm'
+_SHM_FILE = re.compile(r'^(?:sem\.)?fastrtps_port(\d+)(?:_mutex)?$')
 
 #: Environment that keeps discovery on this host (Jazzy's replacement of ROS_LOCALHOST_ONLY).
 LOCALHOST_ENV = {'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
@@ -50,3 +65,71 @@ def claim_domain_id(exclude: tuple[int, ...] = ()) -> DomainLease:
             continue
         return DomainLease(domain, handle)
     raise RuntimeError('no free ROS domain id in 1..100')
+
+
+def _domain_ports(domain_id: int) -> range:
+    base = 7400 + 250 * int(domain_id)
+    return range(base, base + 250)
+
+
+def domain_shm_files(domain_id: int, folder: str = SHM_DIR) -> list[str]:
+    """Names of the Fast DDS shared-memory files of ``domain_id``'s ports in ``folder``."""
+    ports = _domain_ports(domain_id)
+    try:
+        names = os.listdir(folder)
+    except OSError:
+        return []
+    return sorted(n for n in names if (m := _SHM_FILE.match(n)) and int(m.group(1)) in ports)
+
+
+def _mapped_paths() -> set[str]:
+    """Every /dev/shm path some live process maps (read from /proc/*/maps)."""
+    found: set[str] = set()
+    for pid in os.listdir('/proc'):
+        if not pid.isdigit():
+            continue
+        try:
+            with open(f'/proc/{pid}/maps', encoding='utf-8', errors='replace') as fh:
+                for line in fh:
+                    i = line.find(SHM_DIR + '/')
+                    if i >= 0:
+                        found.add(line[i:].strip().removesuffix(' (deleted)'))
+        except OSError:
+            continue
+    return found
+
+
+def clean_shm(domain_id: int, folder: str = SHM_DIR) -> list[str]:
+    """
+    Remove the unused Fast DDS shared-memory files of ``domain_id``; return their names.
+
+    A port's segment and its mutex go together, and only if no live process maps the segment.
+    """
+    mapped = _mapped_paths() if folder == SHM_DIR else set()
+    names = domain_shm_files(domain_id, folder)
+    busy = {m.group(1) for n in names if (m := _SHM_FILE.match(n))
+            and os.path.join(SHM_DIR, f'fastrtps_port{m.group(1)}') in mapped}
+    removed = []
+    for n in names:
+        if _SHM_FILE.match(n).group(1) in busy:
+            continue
+        try:
+            os.unlink(os.path.join(folder, n))
+            removed.append(n)
+        except OSError:
+            pass
+    return removed
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m k4_formation_msgs_py.isolation clean-shm DOMAIN``."""
+    args = sys.argv[1:] if argv is None else argv
+    if len(args) != 2 or args[0] != 'clean-shm' or not args[1].isdigit():
+        print('usage: python -m k4_formation_msgs_py.isolation clean-shm DOMAIN', file=sys.stderr)
+        return 2
+    clean_shm(int(args[1]))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
