@@ -1,0 +1,75 @@
+"""Nothing left behind in /dev/shm: the Fast DDS segments of SIGKILLed nodes are cleaned."""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+
+from k4_testing import Processes, write_config
+from k4_formation_msgs_py.isolation import clean_shm, domain_shm_files
+
+
+def _wait_log(procs, name, text, timeout=60.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if text in procs.log(name):
+            return
+        time.sleep(0.05)
+    raise AssertionError(f'{name} never logged {text!r}:\n{procs.log(name)[-2000:]}')
+
+
+def test_sigkilled_nodes_leave_segments_that_clean_shm_removes(tmp_path, domain_id):
+    before = set(domain_shm_files(domain_id))
+    cfg = write_config(tmp_path, lockstep=False, max_steps=10_000_000,
+                       convergence_tolerance=0.0)
+    procs = Processes(tmp_path)
+    try:
+        for i in range(1, 5):
+            procs.agent(i, cfg)
+        procs.simulator(cfg, str(tmp_path / 's.json'))
+        _wait_log(procs, 'simulator', 'all agents up')
+        for p in procs.procs.values():
+            p.send_signal(signal.SIGKILL)
+        for p in procs.procs.values():
+            p.wait(timeout=10)
+        left = set(domain_shm_files(domain_id)) - before
+        assert left, 'SIGKILLed participants left nothing: this test would not see a leak'
+        procs.shm_clean()                  # the domain's unused segments only
+        assert set(domain_shm_files(domain_id)) <= before
+    finally:
+        procs.stop_all()
+
+
+def test_clean_shm_touches_only_its_domain(tmp_path):
+    folder = tmp_path / 'shm'
+    folder.mkdir()
+    mine = ['fastrtps_port14661', 'sem.fastrtps_port14661_mutex']        # domain 29
+    others = ['fastrtps_port14911', 'sem.fastrtps_port14911_mutex',      # domain 30
+              'fastrtps_port7000', 'unrelated_file']
+    for n in mine + others:
+        (folder / n).write_text('x')
+    assert domain_shm_files(29, str(folder)) == sorted(mine)
+    assert sorted(clean_shm(29, str(folder))) == sorted(mine)
+    assert sorted(os.listdir(folder)) == sorted(others)
+
+
+def test_a_live_participants_segments_are_never_removed(ros_context, domain_id):
+    from rclpy.node import Node
+    from std_msgs.msg import String
+    node = Node('k4_test_shm_owner', context=ros_context)
+    node.create_publisher(String, '/k4_test_shm', 10)
+    try:
+        live = set(domain_shm_files(domain_id))
+        assert live, 'a live participant on this domain maps shared memory'
+        clean_shm(domain_id)
+        mapped = {n for n in live if n.startswith('fastrtps_port')
+                  and _mapped_by_me(n)}
+        assert mapped and mapped <= set(domain_shm_files(domain_id))
+    finally:
+        node.destroy_node()
+
+
+def _mapped_by_me(name: str) -> bool:
+    with open('/proc/self/maps') as fh:
+        return any(line.rstrip().endswith('/dev/shm/' + name) for line in fh)
