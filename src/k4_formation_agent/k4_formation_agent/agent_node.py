@@ -49,7 +49,7 @@ from .core.kinematics import speed_factor, unicycle_factor
 from .core.laws import agent_control
 from .params import (declare, declare_formation_parameters, live_parameters,
                      refuse_unknown_overrides)
-from .runtime import run_node
+from .runtime import RejectLog, run_node
 
 __all__ = ['AgentNode', 'main']
 
@@ -103,7 +103,7 @@ class AgentNode(Node):
         self._z = settings.initial_virtual_z
         self._z_stamp: int | None = None
         self._uz = 0.0
-        self.rejected = 0
+        self._rejections = RejectLog(self.get_logger())
         self.measurements_seen = 0
         self._meas_arrival: int | None = None  # node-clock time [ns] of the latest measurement
         self._meas_stale = False
@@ -114,8 +114,8 @@ class AgentNode(Node):
         self._cmd_pub = self.create_publisher(TwistStamped, topics.CMD_VEL, cq,
                                               qos_overriding_options=qos.overridable())
         # raw: the control loop reads and writes serialized messages (see conversions)
-        self.create_subscription(PoseArray, topics.MEASUREMENTS, self._on_measurement, cq,
-                                 raw=True, qos_overriding_options=qos.overridable())
+        self.create_subscription(PoseArray, topics.MEASUREMENTS, self._on_measurement,
+                                 qos.reader(cq), raw=True, qos_overriding_options=qos.overridable())
         self._z_pub = None
         z_topic = topics.resolve(formation, topics.VIRTUAL_Z)
         if self._virtual is not None:
@@ -125,7 +125,7 @@ class AgentNode(Node):
                 self._publish_z(self._z, 0)   # z(0), latched for late joiners
             else:
                 self.create_subscription(PointStamped, z_topic, self._on_z,
-                                         qos.virtual_z_qos(), raw=True,
+                                         qos.reader(qos.virtual_z_qos()), raw=True,
                                          qos_overriding_options=qos.overridable())
         # The scenario this agent started with, for the simulator's consistency check.
         scenario = scenario_of(self.spec, settings.dt, settings.lockstep,
@@ -174,8 +174,12 @@ class AgentNode(Node):
     # --- callbacks -------------------------------------------------------------------------
 
     def _reject(self, err: conv.MessageError) -> None:
-        self.rejected += 1
-        self.get_logger().warning(f'ignored message: {err}', throttle_duration_sec=1.0)
+        self._rejections(err)
+
+    @property
+    def rejected(self) -> int:
+        """Messages ignored so far (malformed, wrong frame, ...)."""
+        return self._rejections.count
 
     def _on_measurement(self, data: bytes) -> None:
         try:
@@ -254,7 +258,8 @@ class AgentNode(Node):
             z = self.settings.initial_virtual_z           # first step, or simulator restarted
             self.get_logger().info(f'virtual z initialised to {z:g} at t = {stamp * 1e-9:.3f} s')
         elif stamp == self._z_stamp:
-            z = self._z                                   # the same step again (resend)
+            z = self._z                                   # the same step again (resend):
+            self._publish_z(z, stamp)                     # z(k) too, in case it was lost
         else:
             elapsed = stamp - self._z_stamp
             h = self.settings.dt if elapsed == self._dt_ns else elapsed * 1e-9

@@ -37,7 +37,7 @@ from rclpy.node import Node
 from .core.config import BridgeSettings, parse_bridge
 from .core.world import body_measurements, controlled_points
 from .params import declare_formation_parameters, refuse_unknown_overrides
-from .runtime import run_node
+from .runtime import RejectLog, run_node
 
 __all__ = ['PoseBridgeNode', 'main']
 
@@ -55,7 +55,7 @@ class PoseBridgeNode(Node):
         refuse_unknown_overrides(self)
         names = self.settings.pose_topics or tuple(
             topics.robot_topic(i, topics.POSE) for i in range(1, 5))
-        self.rejected = 0
+        self._rejections = RejectLog(self.get_logger(), 'pose')
         self.rounds = 0
         self.held_back = 0
         self._frame: str | None = None
@@ -69,7 +69,7 @@ class PoseBridgeNode(Node):
             for i in range(1, 5)]
         self._subs = [
             self.create_subscription(PoseStamped, name, lambda m, i=i: self._on_pose(i, m),
-                                     qos.pose_qos(), raw=True,
+                                     qos.reader(qos.pose_qos()), raw=True,
                                      qos_overriding_options=qos.overridable())
             for i, name in enumerate(names)]
         self.pose_topics = [s.topic_name for s in self._subs]
@@ -82,8 +82,12 @@ class PoseBridgeNode(Node):
         return self.get_clock().now().nanoseconds
 
     def _reject(self, text: str) -> None:
-        self.rejected += 1
-        self.get_logger().warning(f'ignored pose: {text}', throttle_duration_sec=1.0)
+        self._rejections(text)
+
+    @property
+    def rejected(self) -> int:
+        """Poses ignored so far."""
+        return self._rejections.count
 
     def _on_pose(self, index: int, data: bytes) -> None:
         what = f'pose of robot {index + 1} ({self.pose_topics[index]})'

@@ -39,7 +39,7 @@ from .core.model import StabilityError
 RCLError = _rclpy.RCLError
 UnknownROSArgsError = _rclpy.UnknownROSArgsError
 
-__all__ = ['FinishingNode', 'make_executor', 'run_node', 'spin_until']
+__all__ = ['FinishingNode', 'RejectLog', 'make_executor', 'run_node', 'spin_until']
 
 #: Longest time [s] one spin_once may block.
 POLL = 0.05
@@ -51,6 +51,37 @@ class FinishingNode(Protocol):
     def finished(self) -> bool: ...
     def exit_code(self) -> int: ...
     def request_stop(self, reason: str) -> None: ...
+
+
+class RejectLog:
+    """
+    Count ignored messages and log at most one line per ``period`` seconds about them.
+
+    Cheap when it does not log (a counter and a clock read): rclpy's own throttled logging
+    costs about 170 us per call here even when it prints nothing, which a flood of junk
+    turns into most of a core (measured).
+    """
+
+    def __init__(self, logger, what: str = 'message', period: float = 1.0) -> None:
+        self.count = 0
+        self._logger = logger
+        self._what = what
+        self._period = period
+        self._next = 0.0
+        self._quiet = 0          # ignored since the last line
+
+    def __call__(self, reason: object) -> None:
+        """Count one ignored message; log its reason if the last line is old enough."""
+        import time
+        self.count += 1
+        now = time.monotonic()
+        if now < self._next:
+            self._quiet += 1
+            return
+        self._next = now + self._period
+        more = f' ({self._quiet} more ignored since the last report)' if self._quiet else ''
+        self._quiet = 0
+        self._logger.warning(f'ignored {self._what}: {reason}{more}')
 
 
 def make_executor(context: Context | None = None):

@@ -5,7 +5,8 @@ from __future__ import annotations
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.qos_overriding_options import QoSOverridingOptions
 
-__all__ = ['clock_qos', 'control_qos', 'latched_qos', 'monitoring_qos', 'overridable', 'pose_qos',
+__all__ = ['READER_DEPTH', 'clock_qos', 'control_qos', 'latched_qos', 'monitoring_qos',
+           'overridable', 'pose_qos', 'reader',
            'virtual_z_qos']
 
 
@@ -62,6 +63,20 @@ def monitoring_qos() -> QoSProfile:
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                       reliability=ReliabilityPolicy.BEST_EFFORT,
                       durability=DurabilityPolicy.VOLATILE)
+
+
+#: History depth of every control-loop *reader*.  A flood of junk on an input topic (any node
+#: on the domain can publish there) must not push a genuine sample out of the reader's
+#: history before the executor takes it: with depth 10 a flood of 1,500 messages/s on
+#: ``virtual_z`` lost a genuine z (the run stayed at step 0 for 20 s, measured); 1000 samples
+#: cover a quarter of a second of a 4,000 messages/s flood.  Writers keep depth 10.
+READER_DEPTH = 1000
+
+
+def reader(profile: QoSProfile) -> QoSProfile:
+    """Return the reader side of ``profile``: its policies with :data:`READER_DEPTH`."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=READER_DEPTH,
+                      reliability=profile.reliability, durability=profile.durability)
 
 
 def pose_qos() -> QoSProfile:

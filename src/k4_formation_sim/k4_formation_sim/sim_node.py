@@ -48,7 +48,7 @@ from k4_formation_agent.core.report import format_summary, make_summary, write_j
 from k4_formation_agent.core.world import World
 from k4_formation_agent.params import (declare, declare_formation_parameters, live_parameters,
                                        refuse_unknown_overrides)
-from k4_formation_agent.runtime import run_node
+from k4_formation_agent.runtime import RejectLog, run_node
 from k4_formation_msgs_py import conversions as conv
 from k4_formation_msgs_py import qos, topics
 from k4_formation_msgs_py.markers import formation_markers
@@ -95,7 +95,8 @@ class SimulatorNode(Node):
         self.step = 0
         self.z = cfg.sim.initial_virtual_z if self._virtual is not None else 0.0
         self.trajectory = Trajectory()
-        self.rejected = 0
+        self._rejections = RejectLog(self.get_logger())
+        self.resends = 0                 # lockstep: steps re-sent after resend_period idle
         self.summary: dict[str, Any] | None = None
         self._exit_code = 1
         self._started = False
@@ -132,7 +133,8 @@ class SimulatorNode(Node):
                                      qos.latched_qos())
         self._cmd_subs = [
             self.create_subscription(TwistStamped, topics.agent_topic(i, topics.CMD_VEL),
-                                     lambda m, i=i: self._on_command(i, m), cq, raw=True,
+                                     lambda m, i=i: self._on_command(i, m), qos.reader(cq),
+                                     raw=True,
                                      qos_overriding_options=qos.overridable())
             for i in range(1, 5)]
         for i in range(1, 5):
@@ -141,7 +143,7 @@ class SimulatorNode(Node):
         self._z_sub = None
         if self._virtual is not None:
             self._z_sub = self.create_subscription(PointStamped, topics.VIRTUAL_Z, self._on_z,
-                                                   qos.virtual_z_qos(), raw=True,
+                                                   qos.reader(qos.virtual_z_qos()), raw=True,
                                                    qos_overriding_options=qos.overridable())
         self._clock_pub = self.create_publisher(ClockMsg, topics.CLOCK, qos.clock_qos())
         self._clock_msg = ClockMsg()
@@ -285,8 +287,12 @@ class SimulatorNode(Node):
     # --- subscriptions ---------------------------------------------------------------------
 
     def _reject(self, err: conv.MessageError) -> None:
-        self.rejected += 1
-        self.get_logger().warning(f'ignored message: {err}', throttle_duration_sec=1.0)
+        self._rejections(err)
+
+    @property
+    def rejected(self) -> int:
+        """Messages ignored so far (malformed, wrong frame, ...)."""
+        return self._rejections.count
 
     def _on_command(self, agent_id: int, data: bytes) -> None:
         try:
@@ -479,6 +485,7 @@ class SimulatorNode(Node):
                                 f'(stalled at step {self.step}: waiting for agents)')
         elif now - self._t_activity > self.resend_period:
             self._t_activity = now
+            self.resends += 1            # a lost message, or an agent that is not there
             self._publish_step()
 
     # --- the end ---------------------------------------------------------------------------
@@ -497,6 +504,7 @@ class SimulatorNode(Node):
             headings=self.world.headings, robot_positions=self.world.robots,
             mode='lockstep' if self.sim.lockstep else 'realtime', note=note,
             rejected_messages=self.rejected, dropped_measurements=self.dropped,
+            resends=self.resends,
             model='distributed (5 processes or nodes)',
             **extra)
         self._exit_code = code if code is not None else (0 if converged else 1)
