@@ -115,7 +115,8 @@ class AgentNode(Node):
                                               qos_overriding_options=qos.overridable())
         # raw: the control loop reads and writes serialized messages (see conversions)
         self.create_subscription(PoseArray, topics.MEASUREMENTS, self._on_measurement,
-                                 qos.reader(cq), raw=True, qos_overriding_options=qos.overridable())
+                                 qos.reader(cq), raw=True,
+                                 qos_overriding_options=qos.overridable())
         self._z_pub = None
         z_topic = topics.resolve(formation, topics.VIRTUAL_Z)
         if self._virtual is not None:
