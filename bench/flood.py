@@ -43,6 +43,7 @@ def main() -> int:
     pubs.append((node.create_publisher(PointStamped, topics.resolve(ns, topics.VIRTUAL_Z),
                                        qos.virtual_z_qos()),
                  conv.virtual_z_to_cdr(1, 1.0, 0)))
+    print('flood: publishing', file=sys.stderr, flush=True)
     t0 = time.monotonic()
     sent = 0
     batch = max(1, int(args.rate / 100)) if args.rate > 0 else 1000

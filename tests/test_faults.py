@@ -100,7 +100,8 @@ def _start_all(procs, cfg, summary, sim_cfg=None):
         procs.agent(i, cfg)
     procs.simulator(sim_cfg or cfg, summary)
     _wait_log(procs, 'simulator', 'all agents up')
-    time.sleep(0.5)                                    # about 50 steps into the run
+    for i in range(1, 5):                              # the loop runs: every agent commands
+        _wait_log(procs, f'agent_{i}', 'first measurements')
     assert procs.procs['simulator'].poll() is None
 
 
@@ -119,12 +120,12 @@ def test_agent_killed_and_restarted_rejoins(tmp_path):
     try:
         _start_all(procs, cfg, summary)
         procs.procs['agent_2'].send_signal(signal.SIGKILL)
-        time.sleep(1.0)
+        procs.procs['agent_2'].wait(timeout=10)
         procs.shm_clean()          # what a supervisor does after a SIGKILL
-        # the others keep running; the simulator's watchdog holds agent 2 still
+        # the simulator's watchdog holds agent 2 still; the others keep running
+        _wait_log(procs, 'simulator', 'agent 2 silent')
         assert all(procs.procs[n].poll() is None for n in ('agent_1', 'agent_3', 'agent_4',
                                                            'simulator'))
-        _wait_log(procs, 'simulator', 'agent 2 silent')
         restarted = time.time()
         procs.agent(2, cfg, name='agent_2_again')
         rejoin = _wait_log(procs, 'agent_2_again', 'first measurements') - restarted

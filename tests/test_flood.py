@@ -6,7 +6,6 @@ import json
 import os
 import subprocess
 import sys
-import time
 
 from k4_testing import ROOT, run_script, write_config
 import numpy as np
@@ -25,7 +24,7 @@ def test_lockstep_run_under_a_flood_completes_and_equals_the_model(tmp_path, dom
                               '--rate', '2000', '--seconds', '300'], env=env,
                              stderr=subprocess.PIPE, text=True)
     try:
-        time.sleep(1.0)
+        assert flood.stderr.readline().startswith('flood: publishing')   # it is under way
         assert flood.poll() is None, flood.stderr.read()
         summary = tmp_path / 's.json'
         cfg = write_config(tmp_path, convergence_tolerance=0.0, max_steps=STEPS)

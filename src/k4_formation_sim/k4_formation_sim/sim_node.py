@@ -499,6 +499,22 @@ class SimulatorNode(Node):
                      'achieved_rate_hz': len(late) / wall if wall > 0 else 0.0,
                      'tick_lateness_p50_ms': float(np.percentile(late, 50) * 1e3),
                      'tick_lateness_p99_ms': float(np.percentile(late, 99) * 1e3)}
+            # lateness is against the schedule anchored at the first tick: a tick the timer
+            # skips (it runs late past a whole period) adds one period to every later one
+            period = 1.0 / self.sim.rate_hz
+            extra['ticks_behind_schedule'] = int(round(late[-1] / period))
+            minute = int(60 * self.sim.rate_hz)
+            if len(late) >= 2 * minute:   # long runs: does the loop get later as it runs?
+                gaps = period + np.diff(late)            # wall time between ticks [s]
+                extra.update(
+                    tick_lateness_first_minute_p99_ms=float(np.percentile(late[:minute], 99)
+                                                            * 1e3),
+                    tick_lateness_last_minute_p99_ms=float(np.percentile(late[-minute:], 99)
+                                                           * 1e3),
+                    tick_interval_first_minute_p99_ms=float(np.percentile(gaps[:minute], 99)
+                                                            * 1e3),
+                    tick_interval_last_minute_p99_ms=float(np.percentile(gaps[-minute:], 99)
+                                                           * 1e3))
         self.summary = make_summary(
             self.spec, self.world.p, self.z, self.step, self.sim.dt, converged, wall,
             headings=self.world.headings, robot_positions=self.world.robots,
