@@ -100,8 +100,9 @@ def _start_all(procs, cfg, summary, sim_cfg=None):
         procs.agent(i, cfg)
     procs.simulator(sim_cfg or cfg, summary)
     _wait_log(procs, 'simulator', 'all agents up')
-    for i in range(1, 5):                              # the loop runs: every agent commands
-        _wait_log(procs, f'agent_{i}', 'first measurements')
+    # well into the run (the faults below need it past the first 20 steps, and every agent
+    # holding a z): the simulator's first progress line comes progress_period (1 s) in
+    _wait_log(procs, 'simulator', ' max|e|=')
     assert procs.procs['simulator'].poll() is None
 
 

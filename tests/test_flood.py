@@ -19,6 +19,17 @@ STEPS = 1500
 
 
 def test_lockstep_run_under_a_flood_completes_and_equals_the_model(tmp_path, domain_id):
+    # a domain of its own, with no participants of earlier tests on it (in one full run the
+    # flooder's writers never reached the simulator on the session's domain)
+    from k4_formation_msgs_py.isolation import claim_domain_id
+    lease = claim_domain_id(exclude=(domain_id,))
+    try:
+        _flooded_run(tmp_path, lease.domain_id)
+    finally:
+        lease.release()
+
+
+def _flooded_run(tmp_path, domain_id):
     env = {**os.environ, 'ROS_DOMAIN_ID': str(domain_id)}
     flood = subprocess.Popen([sys.executable, os.path.join(ROOT, 'bench', 'flood.py'),
                               '--rate', '2000', '--seconds', '300'], env=env,

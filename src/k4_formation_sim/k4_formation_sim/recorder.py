@@ -16,8 +16,10 @@ formation namespace NS: add ``-r __ns:=/NS``); ``run_formation.sh --bag DIR`` st
   simulator started with ``wait_for_recorder: true`` takes step 0 only after that, so in
   lockstep the bag holds every command and every virtual-z message of the run.  Readers keep
   up to 1000 samples per topic, so a busy recorder falls behind without losing any.
-* Ends by itself (status 0) once the summary is in the bag; SIGINT / SIGTERM close the bag
-  with what it has (status 1 if no summary came).  A folder that exists is refused (exit 2).
+* Ends by itself (status 0) once the summary is in the bag and the run's last messages from
+  the other publishers, which can arrive after it, are in too (lockstep: every agent's last
+  command and the last z; at most 2 s); SIGINT / SIGTERM close the bag with what it has
+  (status 1 if no summary came).  A folder that exists is refused (exit 2).
 """
 
 from __future__ import annotations
@@ -41,6 +43,23 @@ __all__ = ['RecorderNode', 'main', 'read_bag_states']
 
 #: Samples each reader keeps: the recorder may fall this far behind without a loss.
 DEPTH = 1000
+#: Longest wait [s] after the summary for the run's last messages from other publishers.
+DRAIN = 2.0
+
+
+def _stamp_of(data: bytes) -> int:
+    """Header stamp [ns] of a serialized stamped message (CDR: encapsulation, sec, nanosec)."""
+    import struct
+    if len(data) < 12:
+        return -1
+    sec, nsec = struct.unpack_from('<iI' if data[1] == 1 else '>iI', data, 4)
+    return sec * 1_000_000_000 + nsec
+
+
+def _string_of(data: bytes) -> str:
+    """Return the text of a serialized std_msgs/String."""
+    from rclpy.serialization import deserialize_message
+    return deserialize_message(bytes(data), String).data
 
 
 def _deep(profile: QoSProfile) -> QoSProfile:
@@ -89,6 +108,7 @@ class RecorderNode(Node):
         self.counts: dict[str, int] = {}
         self._summary = False
         self._closed = False
+        self._last_stamp: dict[str, int] = {}   # newest header stamp per cmd_vel / z topic
         self._scenarios: set[int] = set()
         cq, lq = qos.control_qos(), qos.latched_qos()
         wanted: list[tuple[str, type, QoSProfile, bool]] = []   # (topic, type, qos, required)
@@ -117,6 +137,11 @@ class RecorderNode(Node):
         self._ready = False
         self._ready_pub = self.create_publisher(String, topics.RECORDER_READY, lq)
         self._ready_timer = self.create_timer(0.05, self._check_ready)
+        # created with the node (a timer created in a callback may never fire under the
+        # EventsExecutor); idle until the summary is in
+        self._want: dict[str, int] = {}
+        self._drain_end = 0.0
+        self.create_timer(0.02, self._check_drained)
         self.get_logger().info(f'recording into {path}')
 
     # --- FinishingNode protocol ------------------------------------------------------------
@@ -162,10 +187,48 @@ class RecorderNode(Node):
         self.counts[topic] = self.counts.get(topic, 0) + 1
         if entry['agent'] is not None:
             self._scenarios.add(entry['agent'])
-        if entry['name'] == topics.SUMMARY:
+        if entry['name'].endswith(topics.CMD_VEL) or entry['name'] == topics.VIRTUAL_Z:
+            self._last_stamp[topic] = max(self._last_stamp.get(topic, -1), _stamp_of(data))
+        if entry['name'] == topics.SUMMARY and not self._summary:
             self._summary = True
-            self.get_logger().info('summary recorded: closing the bag')
-            self.close()
+            self._drain(data)
+
+    def _drain(self, data: bytes) -> None:
+        """
+        After the summary, wait (at most DRAIN s) for the messages still in flight.
+
+        Other publishers' last messages can arrive after the simulator's summary.  In lockstep
+        the run's last command of every agent (stamp (N-1) dt) and z(N) are waited for; in
+        real time a short quiet period.  Then the bag is closed.
+        """
+        import json
+        import time
+        self._want: dict[str, int] = {}
+        try:
+            s = json.loads(_string_of(data))
+            steps, dt_ns = int(s['steps']), int(round(float(s['dt']) * 1e9))
+            if s.get('mode') == 'lockstep' and steps > 0:
+                for i in range(1, 5):
+                    self._want[self.resolve_topic_name(topics.agent_topic(i, topics.CMD_VEL))] \
+                        = (steps - 1) * dt_ns
+                if s.get('control_law') == 'virtual':
+                    self._want[self.resolve_topic_name(topics.VIRTUAL_Z)] = steps * dt_ns
+        except (ValueError, KeyError, TypeError):
+            pass
+        self._drain_end = time.monotonic() + (DRAIN if self._want else 0.3)
+        self.get_logger().info('summary recorded: closing the bag once in-flight messages are in')
+
+    def _check_drained(self) -> None:
+        import time
+        if not self._summary or self._closed:
+            return
+        missing = [t for t, stamp in self._want.items()
+                   if self._last_stamp.get(t, -1) < stamp]
+        if missing and time.monotonic() < self._drain_end:
+            return
+        if missing:
+            self.get_logger().warning('closing without the last message on ' + ', '.join(missing))
+        self.close()
 
     def close(self) -> None:
         """Write metadata.yaml and close the storage (once)."""

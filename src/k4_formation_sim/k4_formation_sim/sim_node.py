@@ -167,7 +167,14 @@ class SimulatorNode(Node):
                                                  qos.monitoring_qos())
         self._t_markers = 0.0
         self._wait_timer = self.create_timer(0.02, self._wait_for_agents, clock=self._steady)
-        self._tick_timer = None
+        # The loop's timer is created here, with the node, and idles until step 0: a timer
+        # created inside another timer's callback sometimes never fired under the
+        # EventsExecutor (a real-time run then stopped after step 0; seen in full test runs).
+        if not self.sim.lockstep:
+            self._tick_timer = self.create_timer(1.0 / self.sim.rate_hz, self._tick,
+                                                 clock=self._steady)
+        elif self.resend_period > 0:
+            self.create_timer(min(self.resend_period, 0.1), self._watchdog, clock=self._steady)
         live_parameters(self, self._validate_live, self._apply_live)
         refuse_unknown_overrides(self)
         mode = 'lockstep' if self.sim.lockstep else f'real time at {self.sim.rate_hz:g} Hz'
@@ -275,14 +282,7 @@ class SimulatorNode(Node):
         if self._converged_or_done():
             return
         self._publish_step()
-        if self.sim.lockstep:
-            if self.resend_period > 0:
-                self.create_timer(min(self.resend_period, 0.1), self._watchdog,
-                                  clock=self._steady)
-        else:
-            self._next_tick = now
-            self._tick_timer = self.create_timer(1.0 / self.sim.rate_hz, self._tick,
-                                                 clock=self._steady)
+        self._next_tick = now
 
     # --- subscriptions ---------------------------------------------------------------------
 
@@ -338,6 +338,8 @@ class SimulatorNode(Node):
         self._advance(v)
 
     def _tick(self) -> None:
+        if not self._started:
+            return                       # idle until step 0
         now = time.monotonic()
         if not self.tick_lateness:
             self._next_tick = now        # the schedule is anchored at the first tick
@@ -477,7 +479,7 @@ class SimulatorNode(Node):
 
     def _watchdog(self) -> None:
         """Lockstep: re-send a step nobody answered; end a stalled run at wall_timeout."""
-        if self.summary is not None:
+        if self.summary is not None or not self._started:
             return
         now = time.monotonic()
         if self.wall_timeout > 0 and now - self._t_start > self.wall_timeout:
