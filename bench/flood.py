@@ -46,6 +46,8 @@ def main() -> int:
     print('flood: publishing', file=sys.stderr, flush=True)
     t0 = time.monotonic()
     sent = 0
+    matched = False
+    z_pub = pubs[-1][0]
     batch = max(1, int(args.rate / 100)) if args.rate > 0 else 1000
     try:
         while time.monotonic() - t0 < args.seconds:
@@ -53,6 +55,10 @@ def main() -> int:
                 pub, data = pubs[sent % len(pubs)]
                 pub.publish(data)
                 sent += 1
+            if not matched and all(p.get_subscription_count() > 0 for p, _ in pubs) \
+                    and z_pub.get_subscription_count() >= 4:
+                matched = True     # every target reads the flood: 3 agents + simulator on z
+                print('flood: matched', file=sys.stderr, flush=True)
             if args.rate > 0:
                 wake = t0 + sent / args.rate
                 time.sleep(max(0.0, wake - time.monotonic()))

@@ -116,6 +116,7 @@ k4_claim_domain() {  # export a ROS_DOMAIN_ID no other k4 run on this host holds
     exec {K4_DOMAIN_FD}>"$dir/$id.lock"
     if flock -n "$K4_DOMAIN_FD"; then
       export ROS_DOMAIN_ID="$id"
+      k4_shm_clean "$id"   # an earlier run's leftovers on this domain (never a live one's)
       return 0
     fi
     exec {K4_DOMAIN_FD}>&-

@@ -49,7 +49,11 @@ class DomainLease:
 
 
 def claim_domain_id(exclude: tuple[int, ...] = ()) -> DomainLease:
-    """Claim a free domain id in 1..100 (raises RuntimeError if all are taken)."""
+    """
+    Claim a free domain id in 1..100 (raises RuntimeError if all are taken).
+
+    The claimed domain's unused Fast DDS shared-memory files are removed first.
+    """
     folder = os.path.join(os.environ.get('TMPDIR', tempfile.gettempdir()), 'k4_formation_domains')
     os.makedirs(folder, exist_ok=True)
     start = os.getpid() % 100
@@ -63,6 +67,9 @@ def claim_domain_id(exclude: tuple[int, ...] = ()) -> DomainLease:
         except OSError:
             handle.close()
             continue
+        # the domain is ours now: segments no process maps are an earlier run's leftovers,
+        # and a new participant reusing such a port can lose its shared-memory traffic
+        clean_shm(domain)
         return DomainLease(domain, handle)
     raise RuntimeError('no free ROS domain id in 1..100')
 
