@@ -208,12 +208,8 @@ class _Probe:
         self.executor.add_node(self.node)
 
     def spin_until(self, predicate, timeout: float) -> bool:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if predicate():
-                return True
-            self.executor.spin_once(timeout_sec=0.02)
-        return bool(predicate())
+        from k4_testing import Monitor
+        return Monitor.spin_until(self, predicate, timeout)    # the same bounded loop
 
     def measure(self, stamp_ns: int) -> None:
         rel = np.array([[2.0, 0.5], [1.0, 3.0], [-1.5, 2.0]])   # far from the target

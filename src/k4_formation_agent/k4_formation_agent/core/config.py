@@ -389,12 +389,7 @@ def parse_spec(raw: Mapping[str, Any]) -> FormationSpec:
     virtual_agent = _int(raw, 'virtual_agent', 1, 4) - 1
     agent_gains = tuple(float(g) for g in _vector(raw, 'agent_gains', 4, positive=True))
     virtual_gain = _float(raw, 'virtual_gain', positive=True)
-    kin_raw = raw['kinematics']
-    try:
-        kinematics = Kinematics(kin_raw)
-    except ValueError:
-        raise ConfigError(f"kinematics: expected 'single_integrator' or 'unicycle', "
-                          f'got {kin_raw!r}') from None
+    kinematics = _kinematics(raw)
     max_turn_rate = _float(raw, 'max_turn_rate', nonneg=True)
     if max_turn_rate > 0 and kinematics is not Kinematics.UNICYCLE:
         raise ConfigError(f'max_turn_rate: {max_turn_rate!r} applies to kinematics: unicycle '
@@ -408,6 +403,15 @@ def parse_spec(raw: Mapping[str, Any]) -> FormationSpec:
     if law is ControlLaw.VIRTUAL:
         _check_virtual_base(spec, key)
     return spec
+
+
+def _kinematics(raw: Mapping[str, Any]) -> Kinematics:
+    value = raw['kinematics']
+    try:
+        return Kinematics(value)
+    except ValueError:
+        raise ConfigError(f"kinematics: expected 'single_integrator' or 'unicycle', "
+                          f'got {value!r}') from None
 
 
 def _check_virtual_base(spec: FormationSpec, key: str) -> None:
@@ -564,12 +568,7 @@ class BridgeSettings:
 def parse_bridge(raw: Mapping[str, Any]) -> BridgeSettings:
     """Validate the keys the pose bridge reads (one-line :class:`ConfigError` otherwise)."""
     merged = {**{k: v for k, v in KNOWN_KEYS.items() if v is not None}, **_present(raw)}
-    kin_raw = merged['kinematics']
-    try:
-        kinematics = Kinematics(kin_raw)
-    except ValueError:
-        raise ConfigError(f"kinematics: expected 'single_integrator' or 'unicycle', "
-                          f'got {kin_raw!r}') from None
+    kinematics = _kinematics(merged)
     topics = merged.get('pose_topics')
     if topics is not None:
         if (isinstance(topics, str) or not hasattr(topics, '__len__') or len(topics) != 4
