@@ -45,7 +45,7 @@ from std_msgs.msg import String
 
 from .core.config import (AgentSettings, apply_live, ConfigError, LIVE_KEYS, parse_agent,
                           scenario_of)
-from .core.kinematics import speed_factor, unicycle_factor
+from .core.kinematics import speed_factor, unicycle_limited
 from .core.laws import agent_control
 from .params import (declare, declare_formation_parameters, live_parameters,
                      refuse_unknown_overrides)
@@ -266,11 +266,11 @@ class AgentNode(Node):
             h = self.settings.dt if elapsed == self._dt_ns else elapsed * 1e-9
             z = self._z + h * self._kz * self._uz
         u, uz = agent_control(self.index, rel, z, self._target_d2, self._virtual)
-        _, s = self.robot_command(u)            # the limits' factor slows z as well
+        cmd, s = self.robot_command(u)          # the limits' factor slows z as well
         self._z, self._z_stamp, self._uz = z, stamp, s * float(uz)
         z_next = z + self.settings.dt * self._kz * self._uz
         self._publish_z(z_next, stamp + self._dt_ns)
-        self._publish_command(u, stamp)
+        self._send(cmd, stamp)
 
     def _watch_measurements(self) -> None:
         """Real time: measurements older than input_timeout -> one zero command, hold still."""
@@ -294,26 +294,25 @@ class AgentNode(Node):
         spec = self.spec
         vel = self._k * np.asarray(u, dtype=float)
         if spec.unicycle:
-            s = float(unicycle_factor(vel, spec.hand_offset, spec.max_speed,
-                                      spec.max_turn_rate))
-            return s * np.array([vel[0], vel[1] / spec.hand_offset]), s
+            cmd, s = unicycle_limited(vel, spec.hand_offset, spec.max_speed,
+                                      spec.max_turn_rate)
+            return cmd, float(s)
         if spec.max_speed <= 0:
             return vel, 1.0
         s = float(speed_factor(vel, spec.max_speed))
         return s * vel, s
 
-    def _publish_command(self, u: np.ndarray, stamp: int) -> float:
-        """Publish the command for the unit-gain law ``u``; return the limits' factor."""
+    def _publish_command(self, u: np.ndarray, stamp: int) -> None:
+        """Publish the command for the unit-gain law ``u`` answering ``stamp``."""
+        self._send(self.robot_command(u)[0], stamp)
+
+    def _send(self, cmd: np.ndarray, stamp: int) -> None:
         self._last_command_stamp = stamp
-        cmd, s = self.robot_command(u)
         self._cmd_pub.publish(conv.command_to_cdr(self.agent_id, cmd, stamp,
                                                   self.spec.unicycle))
-        return s
 
     def _publish_zero(self) -> None:
-        self._cmd_pub.publish(conv.command_to_cdr(self.agent_id, np.zeros(2),
-                                                  self._last_command_stamp,
-                                                  self.spec.unicycle))
+        self._send(np.zeros(2), self._last_command_stamp)
 
     def stop_robot(self, timeout: float = 0.5) -> None:
         """

@@ -22,6 +22,7 @@ import os
 import signal
 import sys
 import threading
+import time
 from typing import Callable, Protocol
 
 import rclpy
@@ -72,7 +73,6 @@ class RejectLog:
 
     def __call__(self, reason: object) -> None:
         """Count one ignored message; log its reason if the last line is old enough."""
-        import time
         self.count += 1
         now = time.monotonic()
         if now < self._next:
@@ -96,7 +96,6 @@ def make_executor(context: Context | None = None):
 
 def spin_until(executor, done: Callable[[], bool], timeout: float | None = None) -> bool:
     """Spin ``executor`` until ``done()`` or ``timeout`` seconds; return ``done()``."""
-    import time
     deadline = None if timeout is None else time.monotonic() + timeout
     while not done():
         if deadline is not None and time.monotonic() >= deadline:

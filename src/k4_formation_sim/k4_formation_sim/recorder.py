@@ -24,9 +24,12 @@ formation namespace NS: add ``-r __ns:=/NS``); ``run_formation.sh --bag DIR`` st
 
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
+import struct
 import sys
+import time
 from typing import Any
 
 from geometry_msgs.msg import PointStamped, PoseArray, PoseStamped, TwistStamped
@@ -49,7 +52,6 @@ DRAIN = 2.0
 
 def _stamp_of(data: bytes) -> int:
     """Header stamp [ns] of a serialized stamped message (CDR: encapsulation, sec, nanosec)."""
-    import struct
     if len(data) < 12:
         return -1
     sec, nsec = struct.unpack_from('<iI' if data[1] == 1 else '>iI', data, 4)
@@ -201,9 +203,7 @@ class RecorderNode(Node):
         the run's last command of every agent (stamp (N-1) dt) and z(N) are waited for; in
         real time a short quiet period.  Then the bag is closed.
         """
-        import json
-        import time
-        self._want: dict[str, int] = {}
+        self._want = {}
         try:
             s = json.loads(_string_of(data))
             steps, dt_ns = int(s['steps']), int(round(float(s['dt']) * 1e9))
@@ -219,7 +219,6 @@ class RecorderNode(Node):
         self.get_logger().info('summary recorded: closing the bag once in-flight messages are in')
 
     def _check_drained(self) -> None:
-        import time
         if not self._summary or self._closed:
             return
         missing = [t for t, stamp in self._want.items()

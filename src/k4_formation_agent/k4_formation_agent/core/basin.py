@@ -32,6 +32,7 @@ import numpy as np
 
 from .config import FormationSpec
 from .geometry import EDGES
+from .kinematics import limit_factor
 from .model import hessian, linearize
 
 __all__ = ['BasinResult', 'Equilibrium', 'classify', 'integrate_batch', 'wilson_interval']
@@ -124,20 +125,11 @@ def _robot_factor(spec: FormationSpec, ux: np.ndarray, uy: np.ndarray, th: np.nd
         c, s_ = np.cos(th), np.sin(th)
         along = c * ux + s_ * uy                         # body x: v / k
         across = c * uy - s_ * ux                        # body y: l omega / k
-        fac = np.ones_like(ux)
-        if spec.max_speed > 0:
-            v = np.abs(k * along)
-            fac = np.minimum(fac, np.where(v > spec.max_speed,
-                                           spec.max_speed / np.maximum(v, spec.max_speed), 1.0))
-        if spec.max_turn_rate > 0:
-            w = np.abs(k * across / spec.hand_offset)
-            fac = np.minimum(fac, np.where(w > spec.max_turn_rate, spec.max_turn_rate
-                                           / np.maximum(w, spec.max_turn_rate), 1.0))
+        fac = np.minimum(limit_factor(spec.max_speed, np.abs(k * along)),
+                         limit_factor(spec.max_turn_rate, np.abs(k * across / spec.hand_offset)))
         np.multiply(fac * across, 1.0 / spec.hand_offset, out=turn)
     else:
-        speed = k * np.hypot(ux, uy)
-        fac = np.where(speed > spec.max_speed,
-                       spec.max_speed / np.maximum(speed, spec.max_speed), 1.0)
+        fac = limit_factor(spec.max_speed, k * np.hypot(ux, uy))
     ux *= fac
     uy *= fac
     return fac

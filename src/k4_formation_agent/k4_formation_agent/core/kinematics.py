@@ -37,8 +37,8 @@ from enum import Enum
 
 import numpy as np
 
-__all__ = ['Kinematics', 'hand_points', 'limit_speed', 'speed_factor', 'unicycle_command',
-           'unicycle_euler', 'unicycle_factor']
+__all__ = ['Kinematics', 'hand_points', 'limit_factor', 'limit_speed', 'speed_factor',
+           'unicycle_command', 'unicycle_euler', 'unicycle_factor', 'unicycle_limited']
 
 
 class Kinematics(str, Enum):
@@ -48,8 +48,8 @@ class Kinematics(str, Enum):
     UNICYCLE = 'unicycle'
 
 
-def _ratio(limit: float, magnitude: np.ndarray) -> np.ndarray:
-    """min(1, limit/magnitude) elementwise; 1 where the limit is off (0) or magnitude is 0."""
+def limit_factor(limit: float, magnitude: np.ndarray) -> np.ndarray:
+    """Return min(1, limit/magnitude) elementwise; 1 where the limit is off (0)."""
     m = np.asarray(magnitude, dtype=float)
     if limit <= 0:
         return np.ones_like(m)
@@ -63,7 +63,7 @@ def speed_factor(u: np.ndarray, max_speed: float) -> np.ndarray:
     ``max_speed`` [m/s]; 0 means unlimited (factor 1).
     """
     u = np.asarray(u, dtype=float)
-    return _ratio(max_speed, np.hypot(u[..., 0], u[..., 1]))
+    return limit_factor(max_speed, np.hypot(u[..., 0], u[..., 1]))
 
 
 def limit_speed(u: np.ndarray, max_speed: float) -> np.ndarray:
@@ -87,19 +87,23 @@ def unicycle_command(u_body: np.ndarray, hand_offset: float, max_speed: float = 
     :returns: ``(v, omega) * s`` with the one factor
         ``s = min(1, max_speed/|v|, max_turn_rate/|omega|)``.
     """
-    u = np.asarray(u_body, dtype=float)
-    v = u[..., 0]
-    w = u[..., 1] / hand_offset
-    s = unicycle_factor(u, hand_offset, max_speed, max_turn_rate)
-    return np.stack([s * v, s * w], axis=-1)
+    return unicycle_limited(u_body, hand_offset, max_speed, max_turn_rate)[0]
 
 
 def unicycle_factor(u_body: np.ndarray, hand_offset: float, max_speed: float = 0.0,
                     max_turn_rate: float = 0.0) -> np.ndarray:
     """Return the one factor ``(...)`` of :func:`unicycle_command` (1 when no limit binds)."""
+    return unicycle_limited(u_body, hand_offset, max_speed, max_turn_rate)[1]
+
+
+def unicycle_limited(u_body: np.ndarray, hand_offset: float, max_speed: float = 0.0,
+                     max_turn_rate: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Return ``(command (..., 2), factor (...))`` of :func:`unicycle_command` at once."""
     u = np.asarray(u_body, dtype=float)
-    return np.minimum(_ratio(max_speed, np.abs(u[..., 0])),
-                      _ratio(max_turn_rate, np.abs(u[..., 1] / hand_offset)))
+    v = u[..., 0]
+    w = u[..., 1] / hand_offset
+    s = np.minimum(limit_factor(max_speed, np.abs(v)), limit_factor(max_turn_rate, np.abs(w)))
+    return np.stack([s * v, s * w], axis=-1), s
 
 
 def hand_points(p: np.ndarray, theta: np.ndarray, hand_offset: float) -> np.ndarray:

@@ -22,10 +22,9 @@ import numpy as np
 
 from .config import FormationSpec
 from .geometry import classical_mds, distance_errors, EDGES
-from .kinematics import (hand_points, speed_factor, unicycle_command, unicycle_euler,
-                         unicycle_factor)
+from .kinematics import hand_points, speed_factor, unicycle_euler, unicycle_limited
 from .laws import centralized_velocity
-from .world import rotation
+from .world import controlled_points, rotation
 
 __all__ = [
     'Linearization',
@@ -96,10 +95,9 @@ def unicycle_step(spec: FormationSpec, p: np.ndarray, theta: np.ndarray, z: np.n
     g = np.asarray(spec.agent_gains, dtype=float)[:, None]
     vel = spec.gain * g * u                                           # world frame [m/s]
     body = np.einsum('...iba,...ib->...ia', rotation(theta), vel)     # R(theta_i)^T vel_i
-    cmd = unicycle_command(body, spec.hand_offset, spec.max_speed, spec.max_turn_rate)
+    cmd, s = unicycle_limited(body, spec.hand_offset, spec.max_speed, spec.max_turn_rate)
     p_next, theta_next = unicycle_euler(p, theta, cmd, dt)
-    sz = (unicycle_factor(body, spec.hand_offset, spec.max_speed, spec.max_turn_rate)
-          [..., spec.virtual_agent] if spec.virtual_index is not None else 1.0)
+    sz = s[..., spec.virtual_agent] if spec.virtual_index is not None else 1.0
     z_next = np.asarray(z, dtype=float) + dt * spec.gain * spec.virtual_gain * sz * u_z
     return p_next, theta_next, z_next
 
@@ -143,7 +141,7 @@ def simulate(spec: FormationSpec, p0: np.ndarray, z0: float, dt: float, max_step
     unicycle = spec.unicycle
 
     def points() -> np.ndarray:
-        return hand_points(robots, theta, spec.hand_offset) if unicycle else robots
+        return controlled_points(robots, theta, spec.kinematics, spec.hand_offset)
 
     p = points()
     traj = [np.concatenate([p.ravel(), [z], theta])] if record else None

@@ -68,15 +68,16 @@ class World:
                  hand_offset: float = 0.1) -> None:
         self.robots = np.array(positions, dtype=float).reshape(4, 2)
         self.headings = np.array(headings, dtype=float).reshape(4)
-        self.unicycle = Kinematics(kinematics) is Kinematics.UNICYCLE
+        self.kinematics = Kinematics(kinematics)
+        self.unicycle = self.kinematics is Kinematics.UNICYCLE
         self.hand_offset = float(hand_offset)
         self._rot = rotation(self.headings)               # (4, 2, 2) body -> world
         self.d2 = np.asarray(d2, dtype=float)
         self._update_points()
 
     def _update_points(self) -> None:
-        self.p = (hand_points(self.robots, self.headings, self.hand_offset) if self.unicycle
-                  else self.robots)
+        self.p = controlled_points(self.robots, self.headings, self.kinematics,
+                                   self.hand_offset)
 
     @property
     def points(self) -> np.ndarray:
