@@ -511,12 +511,21 @@ def check_ros_types(params: Mapping[str, Any]) -> None:
 
 
 def _read_yaml(path: str) -> Any:
-    """Parse a YAML file; unreadable or malformed files raise a one-line ConfigError."""
+    """
+    Parse a YAML file as rcl does (:mod:`.rosyaml`: ``1e-9`` is a double, ``'1'`` text).
+
+    Unreadable or malformed files raise a one-line :class:`ConfigError`.
+    """
     import yaml  # local import: only file-reading tools need PyYAML
+
+    from . import rosyaml
 
     try:
         with open(path, encoding='utf-8') as fh:
-            return yaml.safe_load(fh)
+            return rosyaml.load(fh)
+    except rosyaml.EmptyValueError as err:
+        raise ConfigError(f'config file {path!r}: {err} (rcl refuses a key without a value; '
+                          'delete the key to take its default)') from None
     except OSError as err:
         raise ConfigError(f'config file {path!r}: {err.strerror}') from None
     except yaml.YAMLError as err:
