@@ -12,9 +12,10 @@ import sys
 import numpy as np
 
 from .cli import run_main
+from .core.analysis import format_kappa
 from .core.config import load
 from .core.geometry import EDGE_LABELS
-from .core.model import config_warnings, linearize
+from .core.model import linearize, scenario_warnings
 
 PROG = 'check_config'
 
@@ -30,7 +31,7 @@ def main(argv: list[str] | None = None) -> int:
 
     def body() -> int:
         cfg = load(args.config, (args.node,))
-        for warning in config_warnings(cfg.spec, cfg.sim.dt):
+        for warning in scenario_warnings(cfg):
             print(f'{PROG}: warning: {warning}', file=sys.stderr)
         if not args.quiet:
             spec = cfg.spec
@@ -42,7 +43,8 @@ def main(argv: list[str] | None = None) -> int:
                   f'virtual_agent={spec.virtual_agent + 1} dt={cfg.sim.dt:g}')
             margin = cfg.sim.dt * spec.gain * lin.lambda_max
             print(f'  lambda_min={lin.lambda_min:.4g} lambda_max={lin.lambda_max:.4g} '
-                  f'kappa={lin.kappa:.4g} dt*gain*lambda_max={margin:.3g} (< 2 required)')
+                  f'kappa={format_kappa(lin.kappa)} dt*gain*lambda_max={margin:.3g} '
+                  '(< 2 required)')
             limit = (lambda x, unit: f'{x:g} {unit}' if x > 0 else 'unlimited')
             robots = f'  robots: {spec.kinematics.value}, max_speed {limit(spec.max_speed, "m/s")}'
             if spec.unicycle:

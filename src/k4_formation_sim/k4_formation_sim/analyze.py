@@ -2,10 +2,12 @@
 ``analyze --config FILE [--json OUT]``: convergence rates at the target, and tuning.
 
 Reports lambda_min (smallest nonzero) and lambda_max of the linearisation for both laws, kappa,
-the largest stable dt for the configured gain, and the predicted steps and simulated time to
-settle from the configured initial positions to the configured tolerance.  Then recommends
-the virtual agent and alpha minimising kappa, with the predicted speed-up at the same
-stability margin.  Exit status 0, or 2 on a bad configuration.
+the largest stable dt for the configured gain and the steps per tenfold error reduction.
+With ``initial_positions`` also the predicted steps to the tolerance, checked against the
+centralised model (the lockstep run's exact twin) and flagged where a plateau makes the
+linear prediction unreliable.  Then recommends the virtual agent and alpha minimising kappa,
+with the predicted speed-up at the same stability margin.  Needs only the formation; exit
+status 0, or 2 on a bad configuration.
 """
 
 from __future__ import annotations
@@ -17,12 +19,13 @@ import sys
 from typing import Any
 
 from k4_formation_agent.cli import run_main
-from k4_formation_agent.core.analysis import (predicted_steps, recommend, recommend_gains,
-                                              time_lower_bound, with_gains)
-from k4_formation_agent.core.config import load
+from k4_formation_agent.core.analysis import (conditioning_warnings, format_kappa,
+                                              predicted_steps, recommend, recommend_gains,
+                                              steps_per_decade, time_lower_bound, with_gains)
+from k4_formation_agent.core.config import default_tolerance, load, tolerance_warnings
 from k4_formation_agent.core.geometry import distance_errors
 from k4_formation_agent.core.laws import ControlLaw
-from k4_formation_agent.core.model import linearize, simulate
+from k4_formation_agent.core.model import hessian, linearize, simulate
 from k4_formation_agent.core.report import write_json
 from k4_formation_agent.core.world import controlled_points
 import numpy as np
@@ -30,40 +33,90 @@ import numpy as np
 PROG = 'analyze'
 #: Stability margin dt * gain * lambda_max at which speed-ups are compared.
 COMPARISON_MARGIN = 1.0
+#: A simulated step count beyond this many times the prediction flags the prediction.
+PREDICTION_FLAG_RATIO = 2.0
+
+
+def _num(x: float) -> float | None:
+    """Return a JSON-safe number: None for inf and nan (the text says why)."""
+    return float(x) if math.isfinite(x) else None
+
+
+def _path_min_curvature(spec, trajectory: np.ndarray, lambda_max: float) -> float:
+    """Smallest Hessian eigenvalue / lambda_max at 50 points of the second half of a path."""
+    half = trajectory[len(trajectory) // 2:]
+    idx = np.unique(np.linspace(0, len(half) - 1, 50).astype(int))
+    z_used = spec.virtual_index is not None
+    return min(float(np.linalg.eigvalsh(hessian(spec, half[i, :8].reshape(4, 2),
+                                                half[i, 8] if z_used else 0.0))[0])
+               for i in idx) / lambda_max
+
+
+def _simulated(spec, sim, tol: float, predicted: float, lambda_max: float) -> dict[str, Any]:
+    """Run the centralised model (the lockstep run's twin) and judge the prediction."""
+    res = simulate(spec, sim.initial_positions, sim.initial_virtual_z, sim.dt, sim.max_steps,
+                   tol, record=True, headings=sim.headings)
+    out: dict[str, Any] = {'converged': res.converged, 'steps': res.steps,
+                           'sim_time': res.steps * sim.dt, 'diverged': res.diverged}
+    ratio = res.steps / predicted if res.converged and predicted > 0 else math.nan
+    out['ratio_to_prediction'] = _num(ratio)
+    late = (res.converged and ratio > PREDICTION_FLAG_RATIO) or (
+        not res.converged and not res.diverged and predicted < sim.max_steps)
+    out['prediction_reliable'] = not late and not res.diverged
+    out['path_min_hessian_eigenvalue'] = (
+        _path_min_curvature(spec, res.trajectory, lambda_max) if late else None)
+    return out
 
 
 def analyze(cfg) -> dict[str, Any]:
-    """All the numbers ``analyze`` prints, as a JSON-ready dict."""
+    """All the numbers ``analyze`` prints, as a JSON-ready dict (None where there is none)."""
     spec, sim = cfg.spec, cfg.sim
-    tol = sim.convergence_tolerance if sim.convergence_tolerance > 0 else 1e-3
-    points = controlled_points(sim.initial_positions, sim.headings, spec.kinematics,
-                               spec.hand_offset)                # hand points for unicycles
-    e0 = float(np.max(np.abs(distance_errors(points, spec.d2))))
+    tol = sim.convergence_tolerance if sim.convergence_tolerance > 0 else default_tolerance(spec)
+    start = sim.initial_positions is not None
+    e0 = None
+    if start:
+        points = controlled_points(sim.initial_positions, sim.headings, spec.kinematics,
+                                   spec.hand_offset)            # hand points for unicycles
+        e0 = float(np.max(np.abs(distance_errors(points, spec.d2))))
     h = sim.dt * spec.gain
+    warnings = ([spec.input_warning] if spec.input_warning else []) + tolerance_warnings(
+        spec, tol) + conditioning_warnings(spec)
     out: dict[str, Any] = {'tolerance': tol, 'initial_max_abs_error': e0, 'dt': sim.dt,
-                           'gain': spec.gain}
+                           'gain': spec.gain, 'has_initial_positions': start,
+                           'warnings': warnings}
     for law in (ControlLaw.GRADIENT, ControlLaw.VIRTUAL):
-        lin = linearize(spec.with_law(law))
-        steps = predicted_steps(lin, h, e0, tol)
-        out[law.value] = {
-            'lambda_min': lin.lambda_min, 'lambda_max': lin.lambda_max, 'kappa': lin.kappa,
+        law_spec = spec.with_law(law)
+        lin = linearize(law_spec)
+        entry: dict[str, Any] = {
+            'lambda_min': lin.lambda_min, 'lambda_max': lin.lambda_max,
+            'kappa': _num(lin.kappa), 'degenerate': lin.degenerate,
+            'unstable': h * lin.lambda_max >= 2.0,
             'max_stable_dt': lin.max_stable_dt(spec.gain),
-            'predicted_steps': steps, 'predicted_sim_time': steps * sim.dt,
-            'predicted_steps_at_margin': predicted_steps(
-                lin, COMPARISON_MARGIN / lin.lambda_max, e0, tol),
+            'steps_per_decade': _num(steps_per_decade(lin, h)),
         }
+        if start:
+            steps = predicted_steps(lin, h, e0, tol)
+            entry.update(predicted_steps=_num(steps), predicted_sim_time=_num(steps * sim.dt),
+                         predicted_steps_at_margin=_num(predicted_steps(
+                             lin, COMPARISON_MARGIN / lin.lambda_max, e0, tol)))
+            if not entry['unstable']:
+                entry['simulated'] = _simulated(law_spec, sim, tol, steps, lin.lambda_max)
+        out[law.value] = entry
     out['virtual'].update(virtual_agent=spec.virtual_agent + 1, alpha=spec.alpha)
     rec = recommend(spec)
     rec_lin = linearize(replace(spec, law=ControlLaw.VIRTUAL, virtual_agent=rec.virtual_agent,
                                 alpha=rec.alpha, input_warning=None))
-    rec_steps = predicted_steps(rec_lin, COMPARISON_MARGIN / rec_lin.lambda_max, e0, tol)
+    rec_h = COMPARISON_MARGIN / rec_lin.lambda_max
+    configured = out['virtual']['kappa']
     out['recommended'] = {
         'virtual_agent': rec.virtual_agent + 1, 'alpha': rec.alpha, 'kappa': rec.kappa,
         'lambda_min': rec.lambda_min, 'lambda_max': rec.lambda_max,
         'max_stable_dt': rec_lin.max_stable_dt(spec.gain),
-        'predicted_steps_at_margin': rec_steps,
-        'speedup_over_configured': out['virtual']['kappa'] / rec.kappa,
-        'kappa_by_agent': {str(i + 1): k for i, k in enumerate(rec.kappa_by_agent)},
+        'steps_per_decade_at_margin': _num(steps_per_decade(rec_lin, rec_h)),
+        'predicted_steps_at_margin': (_num(predicted_steps(rec_lin, rec_h, e0, tol))
+                                      if start else None),
+        'speedup_over_configured': configured / rec.kappa if configured else None,
+        'kappa_by_agent': {str(i + 1): _num(k) for i, k in enumerate(rec.kappa_by_agent)},
         'alpha_by_agent': {str(i + 1): a for i, a in enumerate(rec.alpha_by_agent)},
     }
     # going further: per-agent gains at the recommended virtual agent and alpha
@@ -75,20 +128,21 @@ def analyze(cfg) -> dict[str, Any]:
         'virtual_agent': rec.virtual_agent + 1, 'alpha': rec.alpha,
         'agent_gains': list(gains.agent_gains), 'virtual_gain': gains.virtual_gain,
         'kappa': gains.kappa, 'max_stable_dt': gain_lin.max_stable_dt(spec.gain),
-        'speedup_over_configured': out['virtual']['kappa'] / gains.kappa,
+        'speedup_over_configured': configured / gains.kappa if configured else None,
     }
     out['comparison_margin'] = COMPARISON_MARGIN
-    if spec.max_speed > 0 or spec.unicycle:
-        out['robots'] = _robots(cfg)
+    if start and (spec.max_speed > 0 or spec.unicycle):
+        out['robots'] = _robots(cfg, out)
     return out
 
 
-def _robots(cfg) -> dict[str, Any]:
+def _robots(cfg, res: dict[str, Any]) -> dict[str, Any]:
     """
-    Report the robots' limits: the physical lower bound, the centralised model with them.
+    Report the robots' limits: the physical lower bound against the limited model.
 
     The linear prediction holds near the target, where the limits are inactive; far from it
-    the limits decide, so the limited model is run (both laws, up to ``max_steps``).
+    the limits decide: the centralised model (with the limits, both laws, up to
+    ``max_steps``) already ran for the prediction's check, and its time is compared here.
     """
     spec, sim = cfg.spec, cfg.sim
     points = controlled_points(sim.initial_positions, sim.headings, spec.kinematics,
@@ -96,53 +150,98 @@ def _robots(cfg) -> dict[str, Any]:
     t_lb = time_lower_bound(spec, points)
     out: dict[str, Any] = {'kinematics': spec.kinematics.value, 'max_speed': spec.max_speed,
                            'max_turn_rate': spec.max_turn_rate, 'lower_bound_time': t_lb}
-    tol = sim.convergence_tolerance if sim.convergence_tolerance > 0 else 1e-3
-    for law in (ControlLaw.GRADIENT, ControlLaw.VIRTUAL):
-        res = simulate(spec.with_law(law), sim.initial_positions, sim.initial_virtual_z,
-                       sim.dt, sim.max_steps, tol, headings=sim.headings)
-        t = res.steps * sim.dt
-        out[law.value] = {'converged': res.converged, 'steps': res.steps, 'sim_time': t,
-                          'ratio_to_lower_bound': t / t_lb if t_lb > 0 and res.converged
-                          else None}
+    for law in ('gradient', 'virtual'):
+        run = res[law].get('simulated')
+        if run is None:
+            continue
+        t = run['sim_time']
+        out[law] = {'converged': run['converged'], 'steps': run['steps'], 'sim_time': t,
+                    'ratio_to_lower_bound': t / t_lb if t_lb > 0 and run['converged']
+                    else None}
     return out
 
 
-def _fmt_steps(x: float) -> str:
-    return 'unstable' if math.isinf(x) else f'{x:.0f}'
+def _fmt(x: float | None, fmt: str = '.0f', none: str = 'none') -> str:
+    return format(x, fmt) if x is not None else none
+
+
+def _steps_cell(d: dict[str, Any], key: str) -> str:
+    if d['unstable']:
+        return 'unstable'
+    if d.get(key) is None:
+        return 'none' if d['degenerate'] else '-'
+    return f'{d[key]:.0f}'
 
 
 def render(res: dict[str, Any], path: str) -> str:
-    """Human-readable report."""
+    """Human-readable report (no negative or non-finite kappa is ever printed)."""
     g, v, r = res['gradient'], res['virtual'], res['recommended']
-    lines = [
-        f"{path}: tolerance {res['tolerance']:g} m, dt {res['dt']:g} s, gain {res['gain']:g}, "
-        f"initial max |error| {res['initial_max_abs_error']:.3g} m",
+    start = res['has_initial_positions']
+    e0 = (f"initial max |error| {res['initial_max_abs_error']:.3g} m" if start
+          else 'no initial_positions: rates and the recommendation only')
+    lines = [f'{PROG}: warning: {w}' for w in res['warnings']]
+    lines += [
+        f"{path}: tolerance {res['tolerance']:.3g} m, dt {res['dt']:g} s, gain {res['gain']:g}, "
+        + e0,
         f"{'law':<10}{'agent':>6}{'alpha':>8}{'lambda_min':>12}{'lambda_max':>12}{'kappa':>10}"
-        f"{'max dt':>10}{'pred. steps':>13}{'sim time':>10}",
+        f"{'max dt':>10}{'steps/10x':>11}"
+        + (f"{'pred. steps':>13}{'simulated':>11}" if start else ''),
     ]
     for name, d, agent, alpha in (('gradient', g, '-', '-'),
-                                  ('virtual', v, str(v['virtual_agent']), f"{v['alpha']:g}")):
-        lines.append(
-            f"{name:<10}{agent:>6}{alpha:>8}{d['lambda_min']:>12.4g}{d['lambda_max']:>12.4g}"
-            f"{d['kappa']:>10.4g}{d['max_stable_dt']:>10.4g}{_fmt_steps(d['predicted_steps']):>13}"
-            f"{d['predicted_sim_time']:>9.3g}s")
+                                  ('virtual', v, str(v['virtual_agent']), f"{v['alpha']:.3g}")):
+        kappa = format_kappa(d['kappa'] if d['kappa'] is not None else math.inf)
+        row = (f"{name:<10}{agent:>6}{alpha:>8}{d['lambda_min']:>12.4g}{d['lambda_max']:>12.4g}"
+               f"{kappa.split(' ')[0]:>10}{d['max_stable_dt']:>10.4g}"
+               f"{_steps_cell(d, 'steps_per_decade'):>11}")
+        if start:
+            run = d.get('simulated')
+            sim_cell = ('-' if run is None else f"{run['steps']}" if run['converged']
+                        else 'diverged' if run['diverged'] else f">{run['steps']}")
+            row += f"{_steps_cell(d, 'predicted_steps'):>13}{sim_cell:>11}"
+        lines.append(row)
+    for name, d in (('gradient', g), ('virtual', v)):
+        if d['unstable']:
+            margin = res['dt'] * res['gain'] * d['lambda_max']
+            lines.append(f'  {name}: dt*gain*lambda_max = {margin:.3g} >= 2: explicit Euler is '
+                         f"unstable here; use dt < {d['max_stable_dt']:.4g}")
+        elif d['degenerate']:
+            lines.append(f'  {name}: lambda_min is zero to working precision '
+                         f'({d["lambda_min"] / d["lambda_max"]:.1g} lambda_max): no linear rate, '
+                         'no prediction')
+        run = d.get('simulated')
+        if run is not None and not run['prediction_reliable'] and not run['diverged']:
+            curv = run['path_min_hessian_eigenvalue']
+            why = (f', near a saddle (Hessian eigenvalue down to {curv:.2g} lambda_max on '
+                   'the way)' if curv is not None and curv < 0 else '')
+            seen = (f"{run['steps']} steps" if run['converged']
+                    else f"not converged in max_steps {run['steps']}")
+            lines.append(f'  {name}: the prediction is unreliable here: the path lingers on a '
+                         f'plateau{why}; the centralised model took {seen} against '
+                         f"{_fmt(d['predicted_steps'])} predicted: trust the simulation")
+        elif run is not None and run['diverged']:
+            lines.append(f'  {name}: the centralised model diverged from this start: the '
+                         'transient is stiffer than the target; reduce dt')
+    speed = (f"about {r['speedup_over_configured']:.3g}x fewer steps than the configured virtual "
+             'law' if r['speedup_over_configured'] is not None
+             else 'the configured virtual law has no linear rate to compare with')
     lines.append(
         f"recommended: virtual_agent {r['virtual_agent']}, alpha {r['alpha']:.4g}: kappa "
-        f"{r['kappa']:.4g}, about {r['speedup_over_configured']:.3g}x fewer steps than the "
-        'configured virtual law at the same stability margin '
+        f"{r['kappa']:.4g}, {speed} at the same stability margin "
         f"(dt*gain*lambda_max = {res['comparison_margin']:g}; "
         f"max stable dt {r['max_stable_dt']:.4g})")
     lines.append('  best kappa per virtual agent: ' + ', '.join(
-        f"{a}: {k:.4g} (alpha {r['alpha_by_agent'][a]:.3g})"
+        f"{a}: {k:.4g} (alpha {r['alpha_by_agent'][a]:.3g})" if k is not None
+        else f'{a}: none (degenerate for any alpha)'
         for a, k in r['kappa_by_agent'].items()))
     lines.append(f"  to apply: virtual_agent: {r['virtual_agent']}, alpha: {r['alpha']:.4g} "
                  '(no robot is renamed: the paper\'s "agent 4" is a label)')
-    g = res['recommended_gains']
+    gr = res['recommended_gains']
+    speed = (f"{gr['speedup_over_configured']:.3g}x fewer steps than configured"
+             if gr['speedup_over_configured'] is not None else 'configured: no linear rate')
     lines.append(
-        f"going further, per-agent gains there: kappa {g['kappa']:.4g} "
-        f"({g['speedup_over_configured']:.3g}x fewer steps than configured); to apply: "
-        f"agent_gains: [{', '.join(f'{x:.3g}' for x in g['agent_gains'])}], "
-        f"virtual_gain: {g['virtual_gain']:.3g} (each agent applies its own; same equilibria)")
+        f"going further, per-agent gains there: kappa {gr['kappa']:.4g} ({speed}); to apply: "
+        f"agent_gains: [{', '.join(f'{x:.3g}' for x in gr['agent_gains'])}], "
+        f"virtual_gain: {gr['virtual_gain']:.3g} (each agent applies its own; same equilibria)")
     rb = res.get('robots')
     if rb is not None:
         limits = (f"max_speed {rb['max_speed']:g} m/s" if rb['max_speed'] > 0
@@ -156,7 +255,9 @@ def render(res: dict[str, Any], path: str) -> str:
             lines.append(f"  physical lower bound T_lb = {rb['lower_bound_time']:.3g} s "
                          '(a distance changes at most 2 max_speed)')
         for law in ('gradient', 'virtual'):
-            d = rb[law]
+            d = rb.get(law)
+            if d is None:
+                continue
             ratio = (f", {d['ratio_to_lower_bound']:.3g} x T_lb"
                      if d['ratio_to_lower_bound'] is not None else '')
             state = 'converged' if d['converged'] else 'NOT converged'
@@ -173,7 +274,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     def body() -> int:
-        cfg = load(args.config)
+        cfg = load(args.config, positions_required=False)
         res = analyze(cfg)
         print(render(res, args.config))
         if args.json:

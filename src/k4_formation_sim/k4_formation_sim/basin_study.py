@@ -2,7 +2,8 @@
 ``basin_study``: basin of attraction of each law over random initial conditions.
 
     basin_study --config FILE --law virtual|gradient|both --samples N --seed S
-                [--box L] [--json OUT] [--plot PNG] [--slice N]
+                [--box L] [--tolerance T] [--max-horizon STEPS] [--json OUT] [--plot PNG]
+                [--slice N]
 
 Draws N initial conditions (positions uniform in a square of half-side L times the formation's
 size, centred on the origin; z as configured), integrates them all at once with the vectorised
@@ -10,21 +11,32 @@ centralised model and classifies each as converged, incorrect (stalled at a loca
 than the target, checked by the Hessian) or unsettled (see ``k4_formation_agent.core.basin``).
 Prints a progress bar and a table per law with 95% confidence intervals; writes JSON; with
 ``--plot`` draws the outcomes over a slice (one agent's initial position on an N x N grid, the
-others fixed at their configured initial positions).  Exit status 0, or 2 on bad input.
+others fixed at their configured initial positions; only the plot needs initial_positions).
+The horizon follows from the slowest mode; a law that would need more than ``--max-horizon``
+steps per sample is refused up front with the kappa behind it and the recommended setting,
+and extensions stop at that budget.  With distances planar only to rounding, each law is
+judged against its own limit (the tolerance is raised to it, with a warning).  Exit status 0,
+or 2 on bad input or a refused horizon.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from typing import Any
 
 from k4_formation_agent.cli import fail, run_main
-from k4_formation_agent.core.basin import (classify, CONVERGED, INCORRECT, OUTCOME_NAMES,
-                                           UNSETTLED, wilson_interval)
-from k4_formation_agent.core.config import load
+from k4_formation_agent.core.analysis import recommend
+from k4_formation_agent.core.basin import (classify, CONVERGED, DEFAULT_MARGIN,
+                                           DEFAULT_MAX_HORIZON_STEPS,
+                                           horizon_steps_needed, HorizonError, INCORRECT,
+                                           OUTCOME_NAMES, UNSETTLED, wilson_interval)
+from k4_formation_agent.core.config import default_tolerance, load
+from k4_formation_agent.core.geometry import distance_errors
 from k4_formation_agent.core.laws import ControlLaw
+from k4_formation_agent.core.model import fit_tolerance, linearize
 from k4_formation_agent.core.report import write_json
 import numpy as np
 
@@ -50,11 +62,38 @@ class ProgressBar:
               flush=True)
 
 
-def study(spec, p0, z0, tolerance, label, theta0=None):
+def study(spec, p0, z0, tolerance, label, theta0=None, budget=DEFAULT_MAX_HORIZON_STEPS):
     """Classify one law; return (result, wall seconds)."""
     t0 = time.monotonic()
-    res = classify(spec, p0, z0, tolerance, progress=ProgressBar(label), theta0=theta0)
+    res = classify(spec, p0, z0, tolerance, progress=ProgressBar(label), theta0=theta0,
+                   max_horizon_steps=budget)
     return res, time.monotonic() - t0
+
+
+def horizon_refusal(spec, law: str, e0: float, tol: float, budget: float) -> str | None:
+    """Return the one-line refusal when ``law`` needs a horizon past ``budget``, else None."""
+    needed = horizon_steps_needed(spec, e0, tol, DEFAULT_MARGIN)
+    if needed <= budget:
+        return None
+    err = HorizonError(needed, budget, linearize(spec).kappa)
+    hint = ''
+    if spec.virtual_index is not None:
+        try:
+            rec = recommend(spec)
+            hint = (f'; recommended: virtual_agent: {rec.virtual_agent + 1}, alpha: '
+                    f'{rec.alpha:.4g} (kappa {rec.kappa:.4g})')
+        except ValueError:
+            pass
+    more = ' (raise --max-horizon to run it anyway)' if math.isfinite(needed) else ''
+    return f'--law {law}: {err}{more}{hint}'
+
+
+def law_tolerance(spec, tol: float) -> float:
+    """Return the tolerance the law can reach (rounded distances raise it, with a warning)."""
+    tol_law, warning = fit_tolerance(spec, tol)
+    if warning:
+        print(f'{PROG}: warning: {warning}', file=sys.stderr)
+    return tol_law
 
 
 def summarize(res, wall: float) -> dict[str, Any]:
@@ -74,6 +113,7 @@ def summarize(res, wall: float) -> dict[str, Any]:
          'hessian_inertia': {'negative': e.inertia[0], 'zero': e.inertia[1],
                              'positive': e.inertia[2]}, 'count': e.count}
         for e in res.equilibria]
+    out['budget_reached'] = res.budget_reached
     out['sample_steps'] = res.sample_steps
     out['wall_time'] = wall
     out['sample_steps_per_second'] = res.sample_steps / wall if wall > 0 else 0.0
@@ -96,8 +136,12 @@ def render(results: dict[str, dict[str, Any]]) -> str:
                          + f", potential {e['potential']:.4g}, Hessian inertia "
                          f"(-,0,+) = ({e['hessian_inertia']['negative']}, "
                          f"{e['hessian_inertia']['zero']}, {e['hessian_inertia']['positive']})")
+        if r['budget_reached']:
+            lines.append('  the step budget (--max-horizon) ended the extensions: the unsettled '
+                         'samples were not classified')
         lines.append(f"  {r['samples']} samples, {r['sample_steps']:.3g} sample-steps in "
-                     f"{r['wall_time']:.2f} s ({r['sample_steps_per_second']:.3g}/s)")
+                     f"{r['wall_time']:.2f} s ({r['sample_steps_per_second']:.3g}/s), "
+                     f"tolerance {r['tolerance']:.3g} m")
     return '\n'.join(lines)
 
 
@@ -112,6 +156,9 @@ def main(argv: list[str] | None = None) -> int:
                         help='half-side of the initial square / formation size (default 1.5)')
     parser.add_argument('--tolerance', type=float, default=None,
                         help="convergence tolerance [m] (default: the config's, or 1e-3)")
+    parser.add_argument('--max-horizon', type=float, default=DEFAULT_MAX_HORIZON_STEPS,
+                        help='budget of steps per sample, extensions included (default '
+                        f'{DEFAULT_MAX_HORIZON_STEPS:g}); a law that needs more is refused')
     parser.add_argument('--json')
     parser.add_argument('--plot', help='PNG of outcomes over a slice of initial conditions')
     parser.add_argument('--slice', type=int, default=60, help='slice grid size (default 60)')
@@ -124,11 +171,19 @@ def main(argv: list[str] | None = None) -> int:
             return fail(f'--box: must be > 0, got {args.box}', PROG)
         if args.slice < 2:
             return fail(f'--slice: must be >= 2, got {args.slice}', PROG)
-        cfg = load(args.config)
+        if not args.max_horizon >= 1:
+            return fail(f'--max-horizon: must be >= 1, got {args.max_horizon}', PROG)
+        cfg = load(args.config, positions_required=False)
+        if args.plot and cfg.sim.initial_positions is None:
+            return fail('--plot: the slice holds the other agents at initial_positions, which '
+                        f'{args.config} does not give', PROG)
+        if args.tolerance is not None and not (args.tolerance > 0
+                                               and np.isfinite(args.tolerance)):
+            return fail(f'--tolerance: must be > 0, got {args.tolerance}', PROG)
         tol = args.tolerance if args.tolerance is not None else (
-            cfg.sim.convergence_tolerance or 1e-3)
-        if not (tol > 0 and np.isfinite(tol)):
-            return fail(f'--tolerance: must be > 0, got {tol}', PROG)
+            cfg.sim.convergence_tolerance or default_tolerance(cfg.spec))
+        if cfg.spec.input_warning:
+            print(f'{PROG}: warning: {cfg.spec.input_warning}', file=sys.stderr)
         laws = ['virtual', 'gradient'] if args.law == 'both' else [args.law]
         rng = np.random.default_rng(args.seed)
         half = args.box * cfg.spec.scale
@@ -137,11 +192,17 @@ def main(argv: list[str] | None = None) -> int:
         # unicycles: the hand points are sampled, the headings uniformly (they set the limits)
         theta0 = (rng.uniform(-np.pi, np.pi, (args.samples, 4)) if cfg.spec.unicycle
                   else None)
+        e0 = float(np.max(np.abs(distance_errors(p0, cfg.spec.d2))))
+        specs = {law: cfg.spec.with_law(ControlLaw(law)) for law in laws}
+        tols = {law: law_tolerance(spec, tol) for law, spec in specs.items()}
+        for law, spec in specs.items():       # refuse up front: nothing is run in vain
+            refusal = horizon_refusal(spec, law, e0, tols[law], args.max_horizon)
+            if refusal:
+                return fail(refusal, PROG)
         results = {}
-        for law in laws:
-            spec = cfg.spec.with_law(ControlLaw(law))
-            res, wall = study(spec, p0, z0, tol, law, theta0)
-            results[law] = summarize(res, wall)
+        for law, spec in specs.items():
+            res, wall = study(spec, p0, z0, tols[law], law, theta0, args.max_horizon)
+            results[law] = {**summarize(res, wall), 'tolerance': tols[law]}
         print(render(results))
         out = {'config': args.config, 'seed': args.seed, 'box': args.box, 'tolerance': tol,
                **results}
@@ -167,7 +228,8 @@ def slice_plot(cfg, laws, tol, half, n, path) -> dict[str, Any]:
     z0 = np.full(n * n, cfg.sim.initial_virtual_z)
     panels, fractions = [], {}
     for law in laws:
-        res = classify(cfg.spec.with_law(ControlLaw(law)), p0, z0, tol,
+        spec = cfg.spec.with_law(ControlLaw(law))
+        res = classify(spec, p0, z0, fit_tolerance(spec, tol)[0],
                        progress=ProgressBar(f'slice {law[:4]}'))
         grid = res.outcome.reshape(n, n)
         panels.append((law, grid))

@@ -14,7 +14,7 @@ import time
 
 from k4_formation_agent.cli import run_main
 from k4_formation_agent.core.config import load
-from k4_formation_agent.core.model import config_warnings, simulate
+from k4_formation_agent.core.model import scenario_warnings, simulate
 from k4_formation_agent.core.report import format_summary, make_summary, write_json
 
 PROG = 'centralized'
@@ -29,7 +29,7 @@ def main(argv: list[str] | None = None) -> int:
 
     def body() -> int:
         cfg = load(args.config)
-        for warning in config_warnings(cfg.spec, cfg.sim.dt):
+        for warning in scenario_warnings(cfg):
             print(f'{PROG}: warning: {warning}', file=sys.stderr)
         t0 = time.monotonic()
         res = simulate(cfg.spec, cfg.sim.initial_positions, cfg.sim.initial_virtual_z,

@@ -43,7 +43,7 @@ from typing import Any
 from geometry_msgs.msg import PointStamped, PoseArray, PoseStamped, TwistStamped
 from k4_formation_agent.core.config import (ConfigError, first_difference, KNOWN_KEYS, live_value,
                                             parse, scenario_of)
-from k4_formation_agent.core.model import config_warnings
+from k4_formation_agent.core.model import scenario_warnings
 from k4_formation_agent.core.report import format_summary, make_summary, write_json
 from k4_formation_agent.core.world import World
 from k4_formation_agent.params import (declare, declare_formation_parameters, live_parameters,
@@ -81,7 +81,8 @@ class SimulatorNode(Node):
         self.command_timeout = cfg.sim.command_timeout
         # wall-time durations: a steady clock, never the (possibly simulated) node clock
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
-        for warning in config_warnings(cfg.spec, cfg.sim.dt):  # raises StabilityError past 2
+        # raises StabilityError past dt*gain*lambda_max = 2
+        for warning in scenario_warnings(cfg):
             self.get_logger().warning(warning)
         self.spec = cfg.spec
         self.sim = cfg.sim

@@ -23,8 +23,10 @@ from .config import FormationSpec
 from .laws import ControlLaw
 from .model import Linearization, linearize
 
-__all__ = ['GainRecommendation', 'Recommendation', 'kappa_of', 'predicted_steps', 'recommend',
-           'recommend_gains', 'spectral_radius', 'time_lower_bound', 'with_gains']
+__all__ = ['ALPHA_NEGLIGIBLE', 'GainRecommendation', 'KAPPA_WARN_ABSOLUTE', 'KAPPA_WARN_RATIO',
+           'Recommendation', 'conditioning_warnings', 'format_kappa', 'kappa_of',
+           'predicted_steps', 'recommend', 'recommend_gains', 'spectral_radius',
+           'steps_per_decade', 'time_lower_bound', 'with_gains', 'working_virtual_agents']
 
 
 def time_lower_bound(spec: FormationSpec, points: np.ndarray) -> float:
@@ -51,22 +53,61 @@ def predicted_steps(lin: Linearization, h: float, initial_error: float,
     """
     Count the steps for a distance error of ``initial_error`` [m] to decay to ``tolerance``.
 
-    Linear prediction: ``ln(initial_error / tolerance) / -ln(rho)``.  Returns ``inf`` when the
-    step is unstable (rho >= 1) and 0 when already within tolerance.
+    Linear prediction: ``ln(initial_error / tolerance) / -ln(rho)``, with the rate from
+    :meth:`Linearization.decay_rate` (no rounding of rho to 1).  Returns ``inf`` only when the
+    step is unstable (``h lambda_max >= 2``), ``nan`` when there is no linear prediction (a
+    degenerate target: lambda_min at rounding level) and 0 when already within tolerance.
     """
+    if h * lin.lambda_max >= 2.0:
+        return math.inf
     if initial_error <= tolerance:
         return 0.0
-    rho = spectral_radius(lin, h)
-    if rho >= 1.0:
+    if lin.degenerate:
+        return math.nan
+    return math.log(initial_error / tolerance) / lin.decay_rate(h)
+
+
+def steps_per_decade(lin: Linearization, h: float) -> float:
+    """Count the steps for the slowest mode to shrink tenfold (no start needed); inf/nan alike."""
+    if h * lin.lambda_max >= 2.0:
         return math.inf
-    return math.log(initial_error / tolerance) / -math.log(rho)
+    if lin.degenerate:
+        return math.nan
+    return math.log(10.0) / lin.decay_rate(h)
 
 
 def kappa_of(spec: FormationSpec, virtual_agent: int, alpha: float) -> float:
-    """Compute kappa of the virtual law with ``virtual_agent`` (0-based) and ``alpha`` [m]."""
-    s = replace(spec, law=ControlLaw.VIRTUAL, virtual_agent=virtual_agent, alpha=alpha,
-                input_warning=None, agent_gains=(1.0, 1.0, 1.0, 1.0), virtual_gain=1.0)
-    return linearize(s).kappa
+    """
+    Compute kappa of the virtual law with ``virtual_agent`` (0-based) and ``alpha`` [m].
+
+    ``inf`` when that virtual tetrahedron is degenerate (lambda_min at rounding level).
+    """
+    return _virtual_lin(spec, virtual_agent, alpha).kappa
+
+
+def _virtual_lin(spec: FormationSpec, virtual_agent: int, alpha: float) -> Linearization:
+    return linearize(replace(spec, law=ControlLaw.VIRTUAL, virtual_agent=virtual_agent,
+                             alpha=alpha, input_warning=None,
+                             agent_gains=(1.0, 1.0, 1.0, 1.0), virtual_gain=1.0))
+
+
+def working_virtual_agents(spec: FormationSpec) -> tuple[list[int], dict[int, float]]:
+    """
+    Find the agents (0-based) that can carry the virtual coordinate of this formation.
+
+    An agent cannot when its three partners are collinear to within rounding: its virtual
+    tetrahedron is then flat for any alpha (measured at alpha = the formation's size, where
+    no alpha effect masks it).  Returns the working agents and, for every agent, the ratio
+    lambda_min / lambda_max found there.
+    """
+    lins = {v: _virtual_lin(spec, v, spec.scale) for v in range(4)}
+    return ([v for v, lin in lins.items() if not lin.degenerate],
+            {v: lin.lambda_min / lin.lambda_max for v, lin in lins.items()})
+
+
+def format_kappa(kappa: float) -> str:
+    """Print kappa, or say why there is none (never a negative or non-finite number)."""
+    return f'{kappa:.4g}' if math.isfinite(kappa) and kappa > 0 else 'none (degenerate)'
 
 
 @dataclass(frozen=True)
@@ -107,7 +148,9 @@ def recommend(spec: FormationSpec, grid: int = 60) -> Recommendation:
     Search every virtual agent and alpha in [0.01, 30] x the formation's size.
 
     A log-spaced grid brackets the minimum of kappa(alpha) for each agent and a golden-section
-    search refines it.  Cost: about 4 * (grid + 40) eigen-decompositions of a 9x9 matrix.
+    search refines it.  A degenerate choice (kappa ``inf``: lambda_min at rounding level) is
+    never recommended; ValueError when every agent is degenerate.  Cost: about
+    4 * (grid + 40) eigen-decompositions of a 9x9 matrix.
     """
     scale = spec.scale
     alphas = np.geomspace(0.01 * scale, 30.0 * scale, grid)
@@ -121,6 +164,9 @@ def recommend(spec: FormationSpec, grid: int = 60) -> Recommendation:
             a, k = float(alphas[i]), float(ks[i])
         best_k.append(float(k))
         best_a.append(float(a))
+    if not any(math.isfinite(k) for k in best_k):
+        raise ValueError('no agent can carry the virtual coordinate: every virtual tetrahedron '
+                         'is flat to working precision (the formation is nearly collinear)')
     v = int(np.argmin(best_k))
     lin = linearize(replace(spec, law=ControlLaw.VIRTUAL, virtual_agent=v, alpha=best_a[v],
                             input_warning=None, agent_gains=(1.0, 1.0, 1.0, 1.0),
@@ -179,3 +225,55 @@ def recommend_gains(spec: FormationSpec, sweeps: int = 6) -> GainRecommendation:
     g = g / np.max(g)
     return GainRecommendation(tuple(float(x) for x in g[:4]),  # type: ignore[arg-type]
                               float(g[4]) if n > 4 else 1.0, float(k_of(g)))
+
+
+#: A virtual-law config whose kappa exceeds the recommendation's by this factor, or exceeds
+#: :data:`KAPPA_WARN_ABSOLUTE`, gets a warning naming the recommended setting.
+KAPPA_WARN_RATIO = 100.0
+KAPPA_WARN_ABSOLUTE = 1e8
+#: alpha below this fraction of the shortest desired distance makes the virtual coordinate
+#: negligible: the law is then the gradient law in all but name.
+ALPHA_NEGLIGIBLE = 1e-3
+#: alpha above this many times the formation's size is outside the range ``recommend``
+#: searches; kappa grows about as alpha^2 there.
+ALPHA_LARGE = 30.0
+
+
+def conditioning_warnings(spec: FormationSpec) -> list[str]:
+    """
+    Warnings about the virtual law's conditioning (one line each; none for the gradient law).
+
+    * alpha negligible (< ALPHA_NEGLIGIBLE x the shortest desired distance): the
+      almost-global guarantee is then nominal only;
+    * alpha large (> ALPHA_LARGE x the formation's size);
+    * kappa degenerate, above KAPPA_WARN_ABSOLUTE, or KAPPA_WARN_RATIO times the recommended
+      setting's: names the recommended ``virtual_agent`` and ``alpha``.
+
+    Cost: one :func:`recommend` (about 60 ms).
+    """
+    if spec.virtual_index is None:
+        return []
+    out = []
+    d_min = float(np.sqrt(np.min(spec.d2)))
+    if spec.alpha < ALPHA_NEGLIGIBLE * d_min:
+        out.append(f'alpha: {spec.alpha:.3g} m is below {ALPHA_NEGLIGIBLE:g} x the shortest '
+                   f'desired distance ({d_min:.3g} m): the virtual coordinate is negligible, '
+                   'the law is the gradient law in all but name and its almost-global '
+                   'guarantee holds only nominally')
+    if spec.alpha > ALPHA_LARGE * spec.scale:
+        out.append(f'alpha: {spec.alpha:.3g} m is more than {ALPHA_LARGE:g} x the formation '
+                   f'size ({spec.scale:.3g} m): kappa grows about as alpha^2 there')
+    lin = linearize(spec)
+    try:
+        rec = recommend(spec)
+    except ValueError:
+        return out
+    if (lin.degenerate or lin.kappa > KAPPA_WARN_ABSOLUTE
+            or lin.kappa > KAPPA_WARN_RATIO * rec.kappa):
+        what = (f'lambda_min is at rounding level ({lin.lambda_min / lin.lambda_max:.1g} '
+                'lambda_max): no linear convergence rate' if lin.degenerate
+                else f'kappa {lin.kappa:.3g} is {lin.kappa / rec.kappa:.3g} x the best')
+        out.append(f'virtual_agent {spec.virtual_agent + 1}, alpha {spec.alpha:.4g}: {what}; '
+                   f'recommended: virtual_agent: {rec.virtual_agent + 1}, '
+                   f'alpha: {rec.alpha:.4g} (kappa {rec.kappa:.4g}; see analyze)')
+    return out

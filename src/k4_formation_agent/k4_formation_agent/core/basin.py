@@ -35,7 +35,9 @@ from .geometry import EDGES
 from .kinematics import limit_factor
 from .model import hessian, linearize
 
-__all__ = ['BasinResult', 'Equilibrium', 'classify', 'integrate_batch', 'wilson_interval']
+__all__ = ['BasinResult', 'DEFAULT_MARGIN', 'DEFAULT_MAX_HORIZON_STEPS',
+           'Equilibrium', 'HorizonError', 'classify',
+           'horizon_steps_needed', 'integrate_batch', 'wilson_interval']
 
 CONVERGED, INCORRECT, UNSETTLED = 0, 1, 2
 OUTCOME_NAMES = ('converged', 'incorrect', 'unsettled')
@@ -222,6 +224,8 @@ class BasinResult:
     extensions: int
     equilibria: list[Equilibrium] = field(default_factory=list)
     sample_steps: int = 0
+    #: True when an extension would have passed ``max_horizon_steps`` (unsettled remain).
+    budget_reached: bool = False
 
     def fraction(self, kind: int) -> float:
         """Fraction of samples with outcome ``kind``."""
@@ -239,12 +243,56 @@ def wilson_interval(k: int, n: int, zq: float = 1.96) -> tuple[float, float]:
     return (max(0.0, centre - half), min(1.0, centre + half))
 
 
+#: Default stability margin h * lambda_max of :func:`classify`.
+DEFAULT_MARGIN = 0.5
+#: Default budget of explicit-Euler steps per sample (about a minute for 10,000 samples).
+DEFAULT_MAX_HORIZON_STEPS = 1_000_000
+
+
+class HorizonError(ValueError):
+    """The horizon the classification needs exceeds the step budget (or does not exist)."""
+
+    def __init__(self, needed: float, budget: float, kappa: float) -> None:
+        self.needed, self.budget, self.kappa = needed, budget, kappa
+        what = (f'{needed:.3g} steps per sample' if math.isfinite(needed)
+                else 'an unbounded horizon')
+        cause = (f'kappa {kappa:.3g}' if math.isfinite(kappa)
+                 else 'lambda_min at rounding level (no linear rate)')
+        super().__init__(f'the slowest mode needs {what}, beyond the budget of {budget:.3g} '
+                         f'({cause})')
+
+
+def horizon_steps_needed(spec: FormationSpec, e0: float, tolerance: float, margin: float,
+                         horizon_factor: float = 3.0,
+                         horizon_steps: int | None = None) -> float:
+    """
+    Return the initial horizon [steps] of :func:`classify`: ``horizon_factor`` settling times.
+
+    From the largest initial error ``e0`` [m] to ``tolerance`` [m] at the slowest mode's rate
+    with ``h = margin / lambda_max``, plus the speed limit's travel time; ``inf`` when the
+    target is degenerate (lambda_min at rounding level) and no ``horizon_steps`` is given.
+    """
+    lin = linearize(spec)
+    h = margin / lin.lambda_max
+    if horizon_steps is not None:
+        base = float(horizon_steps)
+    elif lin.degenerate:
+        return math.inf
+    else:
+        base = horizon_factor * math.log(max(e0, 10 * tolerance) / tolerance) / lin.decay_rate(h)
+    if spec.max_speed > 0:
+        # a distance changes at most 2 max_speed: the physical lower bound, in unit-gain steps
+        base += horizon_factor * e0 / (2 * spec.max_speed) * spec.gain / h
+    return base
+
+
 def classify(spec: FormationSpec, p0: np.ndarray, z0: np.ndarray, tolerance: float,
-             margin: float = 0.5, max_move: float = 0.02, horizon_factor: float = 3.0,
+             margin: float = DEFAULT_MARGIN, max_move: float = 0.02, horizon_factor: float = 3.0,
              max_extensions: int = 4, chunk: int = 50,
              progress: Callable[[float], None] | None = None,
              horizon_steps: int | None = None,
-             theta0: np.ndarray | None = None) -> BasinResult:
+             theta0: np.ndarray | None = None,
+             max_horizon_steps: float = DEFAULT_MAX_HORIZON_STEPS) -> BasinResult:
     """
     Integrate every sample and classify it (see the module docstring).
 
@@ -261,6 +309,9 @@ def classify(spec: FormationSpec, p0: np.ndarray, z0: np.ndarray, tolerance: flo
     :param horizon_steps: initial horizon in steps, instead of the one derived from lambda_min
         (needed when the target is not a rigid planar shape and lambda_min means nothing).
     :param theta0: ``(B, 4)`` initial headings [rad] of unicycles (default 0).
+    :param max_horizon_steps: budget of steps per sample, extensions included: a horizon
+        beyond it raises :class:`HorizonError` before anything runs, and an extension that
+        would pass it is not made (``budget_reached``).
 
     The robots' limits of ``spec`` apply (see :func:`integrate_batch`); near the target they
     are inactive, so the horizon from the linearisation still describes the last phase.
@@ -276,19 +327,13 @@ def classify(spec: FormationSpec, p0: np.ndarray, z0: np.ndarray, tolerance: flo
     outcome = np.full(b, UNSETTLED)
     settle = np.full(b, np.nan)
     e0 = float(np.max(_max_abs_error(spec, p))) if b else 1.0
-    if horizon_steps is not None:
-        base_steps = float(horizon_steps)
-    elif lin.lambda_min > 0:
-        base_steps = horizon_factor * math.log(max(e0, 10 * tolerance) / tolerance) / (
-            -math.log(1.0 - h * lin.lambda_min))
-    else:
-        raise ValueError('the target is not infinitesimally rigid (lambda_min <= 0): '
-                         'give horizon_steps')
-    if spec.max_speed > 0:
-        # a distance changes at most 2 max_speed: the physical lower bound, in unit-gain steps
-        base_steps += horizon_factor * e0 / (2 * spec.max_speed) * spec.gain / h
+    base_steps = horizon_steps_needed(spec, e0, tolerance, margin, horizon_factor,
+                                      horizon_steps)
+    if base_steps > max_horizon_steps:
+        raise HorizonError(base_steps, max_horizon_steps, lin.kappa)
     total_steps = int(math.ceil(base_steps / chunk)) * chunk
     active = np.arange(b)
+    budget_reached = False
     done_steps = 0
     extensions = 0
     sample_steps = 0
@@ -324,13 +369,16 @@ def classify(spec: FormationSpec, p0: np.ndarray, z0: np.ndarray, tolerance: flo
         active = active[outcome[active] == UNSETTLED]
         if not active.size or extensions >= max_extensions:
             break
+        if 2 * total_steps > max_horizon_steps:
+            budget_reached = True
+            break
         extensions += 1
         total_steps *= 2
     equilibria = _distinct_equilibria(spec, p, z, outcome, lin.lambda_max)
     if progress is not None:
         progress(1.0)
     return BasinResult(outcome, settle, total_steps * h / spec.gain, extensions, equilibria,
-                       sample_steps)
+                       sample_steps, budget_reached)
 
 
 def _distinct_equilibria(spec: FormationSpec, p: np.ndarray, z: np.ndarray, outcome: np.ndarray,

@@ -18,8 +18,8 @@ from typing import Any, Iterable, Mapping
 
 import numpy as np
 
-from .geometry import (check_realizable, RealizabilityError, triangle_is_degenerate, TRIANGLES,
-                       virtual_squared_distances)
+from .geometry import (check_realizable, RealizabilityError, rounding_of,
+                       triangle_is_degenerate, TRIANGLES, virtual_squared_distances)
 from .kinematics import Kinematics
 from .laws import ControlLaw
 
@@ -46,6 +46,12 @@ __all__ = [
     'scenario_of',
     'check_params_files',
     'check_ros_types',
+    'default_tolerance',
+    'DEFAULT_TOLERANCE_RTOL',
+    'tolerance_warnings',
+    'TOLERANCE_MAX_RTOL',
+    'TOLERANCE_WARN_RTOL',
+    'ALPHA_MAX_FACTOR',
     'parse_agent',
     'load',
     'load_yaml',
@@ -63,7 +69,7 @@ KNOWN_KEYS: dict[str, Any] = {
     # formation (read by every node)
     'desired_squared_distances': None,
     'desired_distances': None,
-    'alpha': 1.0,
+    'alpha': None,                      # None: the formation's size (rms d_ij)
     'control_law': 'virtual',
     'gain': 1.0,
     'agent_gains': [1.0, 1.0, 1.0, 1.0],
@@ -81,7 +87,7 @@ KNOWN_KEYS: dict[str, Any] = {
     'initial_positions': None,
     'headings': [0.0, 0.0, 0.0, 0.0],
     'max_steps': 20000,
-    'convergence_tolerance': 1e-3,
+    'convergence_tolerance': None,      # None: 1e-4 x the shortest d_ij
     'rate_hz': 100.0,
     'command_timeout': 0.2,
     'seed': 0,
@@ -102,7 +108,7 @@ KNOWN_KEYS: dict[str, Any] = {
 KEY_DESCRIPTIONS: dict[str, str] = {
     'desired_squared_distances': 'd_ij^2 [m^2], 6 values, edges 12 13 14 23 24 34',
     'desired_distances': 'd_ij [m], 6 values, edges 12 13 14 23 24 34 (instead of squared)',
-    'alpha': 'virtual tetrahedron height [m], > 0',
+    'alpha': 'virtual tetrahedron height [m], > 0 (default: the formation size, rms d_ij)',
     'control_law': "'virtual' (Park et al., default) or 'gradient' (Krick et al.)",
     'gain': 'scalar gain multiplying the law, > 0',
     'agent_gains': "each agent's own extra gain, 4 values > 0 (a diagonal metric: the same "
@@ -123,7 +129,8 @@ KEY_DESCRIPTIONS: dict[str, str] = {
     'initial_positions': 'x1 y1 ... x4 y4 [m; world frame], 8 values',
     'headings': "each agent's local x-axis in the world [rad], 4 values (hidden from agents)",
     'max_steps': 'step limit, >= 1',
-    'convergence_tolerance': 'stop when max |d_ij(p) - d_ij| <= this [m]; 0 disables',
+    'convergence_tolerance': 'stop when max |d_ij(p) - d_ij| <= this [m]; 0 disables '
+                             '(default: 1e-4 x the shortest desired distance)',
     'rate_hz': 'real-time mode: wall-clock step rate [Hz], > 0',
     'command_timeout': 'real-time mode: commands older than this [s, node clock] count as zero',
     'seed': 'random seed of the simulator (noise, drops), >= 0',
@@ -277,12 +284,16 @@ class FormationSpec:
 class SimSettings:
     """What the simulator (and the centralised model) needs beyond :class:`FormationSpec`."""
 
-    initial_positions: np.ndarray            # (4, 2) [m; world frame]
+    initial_positions: np.ndarray | None     # (4, 2) [m; world frame]; None: not given
     headings: np.ndarray = field(default_factory=lambda: np.zeros(4))  # (4,) [rad]
     initial_virtual_z: float = 1.0           # [m], nonzero
     dt: float = 0.01                         # [s]
     max_steps: int = 20000
     convergence_tolerance: float = 1e-3      # [m] on max |d_ij(p) - d_ij|; 0 disables
+    #: True when ``convergence_tolerance`` was computed (:data:`DEFAULT_TOLERANCE_RTOL`).
+    default_tolerance: bool = False
+    #: Set when the tolerance was raised to what the law can reach (rounded distances).
+    tolerance_warning: str | None = field(default=None, compare=False)
     lockstep: bool = True
     rate_hz: float = 100.0                   # [Hz] wall-clock rate in real-time mode
     command_timeout: float = 0.2             # [s wall] older commands count as zero velocity
@@ -371,14 +382,21 @@ def parse_spec(raw: Mapping[str, Any]) -> FormationSpec:
     if has_sq:
         key = 'desired_squared_distances'
         d2 = _vector(raw, key, 6, positive=True)
+        rounding = rounding_of(d2, squared=True)
     else:
         key = 'desired_distances'
-        d2 = _vector(raw, key, 6, positive=True) ** 2
+        given = _vector(raw, key, 6, positive=True)
+        d2 = given ** 2
+        rounding = rounding_of(given, squared=False)
     try:
-        realizability = check_realizable(d2, key)
+        realizability = check_realizable(d2, key, rounding, _least_squares_residual)
     except RealizabilityError as err:
         raise ConfigError(str(err)) from None
-    alpha = _float(raw, 'alpha', positive=True)
+    # default alpha: the formation's size.  Measured on 60 random shapes: the kappa-minimising
+    # alpha is a median 0.92 x the size, and kappa at the size is a median 1.01 x (90 %:
+    # 1.07 x) the best.  The paper's example sets alpha: 1 itself.
+    alpha = (_float(raw, 'alpha', positive=True) if 'alpha' in raw
+             else float(np.sqrt(np.mean(d2))))
     gain = _float(raw, 'gain', positive=True)
     law_raw = raw['control_law']
     try:
@@ -405,6 +423,13 @@ def parse_spec(raw: Mapping[str, Any]) -> FormationSpec:
     return spec
 
 
+def _least_squares_residual(d2: np.ndarray) -> float:
+    """Residual [m] of the gradient law's fit: the least-squares planar shape."""
+    from .model import law_fit   # local: model imports this module
+
+    return law_fit(FormationSpec(d2=np.asarray(d2, dtype=float), law=ControlLaw.GRADIENT))[2]
+
+
 def _kinematics(raw: Mapping[str, Any]) -> Kinematics:
     value = raw['kinematics']
     try:
@@ -414,14 +439,46 @@ def _kinematics(raw: Mapping[str, Any]) -> Kinematics:
                           f'got {value!r}') from None
 
 
+#: The virtual targets D^2 = d^2 + alpha^2 are stored in doubles: alpha beyond this many times
+#: the shortest desired distance leaves d^2 fewer than six significant digits in D^2
+#: (relative rounding eps alpha^2 / d_min^2 > 1e-6), far less than the planar check needs.
+ALPHA_MAX_FACTOR = float(np.sqrt(1e-6 / np.finfo(float).eps))
+
+
 def _check_virtual_base(spec: FormationSpec, key: str) -> None:
-    """Refuse a degenerate base (the three non-virtual agents) of the virtual tetrahedron."""
-    base = next(t for t in TRIANGLES if spec.virtual_agent not in t)
-    if triangle_is_degenerate(spec.d2, base):
-        labels = ''.join(str(v + 1) for v in base)
+    """
+    Refuse a virtual law that cannot work: a flat virtual tetrahedron, or an alpha too large.
+
+    The virtual tetrahedron with apex ``virtual_agent`` is flat when the other three agents
+    are collinear, exactly or to within rounding (its lambda_min is then zero to working
+    precision for any alpha); the message names the agents that would work.
+    """
+    d_min = float(np.sqrt(np.min(spec.d2)))
+    if spec.alpha > ALPHA_MAX_FACTOR * d_min:
         raise ConfigError(
-            f'{key}: agents {labels} are collinear, so the virtual tetrahedron with apex agent '
-            f'{spec.virtual_agent + 1} is flat (not rigid); choose another virtual_agent')
+            f'alpha: {spec.alpha!r} m makes d^2 + alpha^2 lose the desired distances to '
+            f'rounding (bound: {ALPHA_MAX_FACTOR:.3g} x the shortest distance = '
+            f'{ALPHA_MAX_FACTOR * d_min:.3g} m); choose alpha near the formation size '
+            f'({spec.scale:.3g} m)')
+    from .analysis import recommend, working_virtual_agents   # local: analysis imports us
+
+    base = next(t for t in TRIANGLES if spec.virtual_agent not in t)
+    working, ratios = working_virtual_agents(spec)
+    if spec.virtual_agent in working and not triangle_is_degenerate(spec.d2, base):
+        return
+    labels = ' '.join(str(v + 1) for v in base)
+    how = ('collinear' if triangle_is_degenerate(spec.d2, base) else
+           f'collinear to within rounding (lambda_min/lambda_max = '
+           f'{ratios[spec.virtual_agent]:.1g} for any alpha)')
+    if working:
+        rec = recommend(spec)
+        others = (f'virtual agents that work: {", ".join(str(v + 1) for v in working)} '
+                  f'(best: virtual_agent: {rec.virtual_agent + 1}, alpha: {rec.alpha:.4g})')
+    else:
+        others = 'no agent works (the formation is nearly collinear)'
+    raise ConfigError(
+        f'virtual_agent: {spec.virtual_agent + 1} is degenerate for the virtual law: agents '
+        f'{labels} are {how}, so its virtual tetrahedron is flat; {others}')
 
 
 def _present(raw: Mapping[str, Any]) -> dict[str, Any]:
@@ -443,20 +500,68 @@ def check_known_keys(keys: Iterable[str]) -> None:
             raise ConfigError(f'{k}: unknown key (known: {", ".join(sorted(KNOWN_KEYS))})')
 
 
-def parse(raw: Mapping[str, Any], *, strict: bool = True) -> FormationConfig:
+#: The default ``convergence_tolerance``, relative to the shortest desired distance.
+DEFAULT_TOLERANCE_RTOL = 1e-4
+#: An explicit tolerance above this fraction of the shortest desired distance gets a warning
+#: (:func:`tolerance_warnings`), above :data:`TOLERANCE_MAX_RTOL` it is refused: a formation
+#: with an edge that far off is not the formation asked for.
+TOLERANCE_WARN_RTOL = 0.01
+TOLERANCE_MAX_RTOL = 0.1
+
+
+def default_tolerance(spec: FormationSpec) -> float:
+    """Return the default convergence tolerance [m]: 1e-4 x the shortest desired distance."""
+    return DEFAULT_TOLERANCE_RTOL * float(np.sqrt(np.min(spec.d2)))
+
+
+def tolerance_warnings(spec: FormationSpec, tolerance: float) -> list[str]:
+    """Warn about a tolerance above 1 % of the shortest desired distance (one line)."""
+    d_min = float(np.sqrt(np.min(spec.d2)))
+    if tolerance > TOLERANCE_WARN_RTOL * d_min:
+        return [f'convergence_tolerance: {tolerance:.3g} m is {tolerance / d_min:.1%} of the '
+                f'shortest desired distance ({d_min:.3g} m): "converged" then allows an edge '
+                f'that far off (the default is {DEFAULT_TOLERANCE_RTOL:g} x, '
+                f'{default_tolerance(spec):.3g} m)']
+    return []
+
+
+def _tolerance(merged: Mapping[str, Any], spec: FormationSpec) -> tuple[float, bool]:
+    if 'convergence_tolerance' not in merged:
+        return default_tolerance(spec), True
+    tol = _float(merged, 'convergence_tolerance', nonneg=True)
+    d_min = float(np.sqrt(np.min(spec.d2)))
+    if tol > TOLERANCE_MAX_RTOL * d_min:
+        raise ConfigError(
+            f'convergence_tolerance: {merged["convergence_tolerance"]!r} m is '
+            f'{tol / d_min:.3g} x the shortest desired distance ({d_min:.3g} m), above the '
+            f'bound {TOLERANCE_MAX_RTOL:g} x: the formation would count as converged with an '
+            f'edge that far off; leave it out for the default ({default_tolerance(spec):.3g} m)')
+    return tol, False
+
+
+def parse(raw: Mapping[str, Any], *, strict: bool = True,
+          positions_required: bool = True) -> FormationConfig:
     """
     Validate a whole scenario dict (the merged ``ros__parameters`` of one node).
 
     :param raw: key -> value, as read from YAML or from ROS parameters.
     :param strict: reject keys not in :data:`KNOWN_KEYS` (typos such as ``alfa``).
+    :param positions_required: refuse a scenario without ``initial_positions`` (the
+        analysis tools pass False: they need only the formation).
     """
     if strict:
         check_known_keys(raw)
     spec = parse_spec(raw)
     merged = {**{k: v for k, v in KNOWN_KEYS.items() if v is not None}, **_present(raw)}
-    if 'initial_positions' not in merged:
+    if 'initial_positions' in merged:
+        p0 = _vector(merged, 'initial_positions', 8).reshape(4, 2)
+    elif positions_required:
         raise ConfigError('initial_positions: required (8 values x1 y1 ... x4 y4, world frame)')
-    p0 = _vector(merged, 'initial_positions', 8).reshape(4, 2)
+    else:
+        p0 = None
+    tolerance, tolerance_is_default = _tolerance(merged, spec)
+    from .model import fit_tolerance   # local: model imports this module
+    tolerance, tolerance_warning = fit_tolerance(spec, tolerance)
     headings = _vector(merged, 'headings', 4)
     if 'initial_virtual_z' in merged:
         z0 = _float(merged, 'initial_virtual_z', nonzero=True)
@@ -468,7 +573,9 @@ def parse(raw: Mapping[str, Any], *, strict: bool = True) -> FormationConfig:
         initial_virtual_z=z0,
         dt=_float(merged, 'dt', positive=True),
         max_steps=_int(merged, 'max_steps', 1),
-        convergence_tolerance=_float(merged, 'convergence_tolerance', nonneg=True),
+        convergence_tolerance=tolerance,
+        default_tolerance=tolerance_is_default,
+        tolerance_warning=tolerance_warning,
         lockstep=_bool(merged, 'lockstep'),
         rate_hz=_float(merged, 'rate_hz', positive=True),
         command_timeout=_float(merged, 'command_timeout', positive=True),
@@ -614,9 +721,10 @@ def parse_agent(raw: Mapping[str, Any]) -> AgentSettings:
 
 
 def load(path: str, node_names: tuple[str, ...] = ('/simulator',),
-         strict: bool = True) -> FormationConfig:
+         strict: bool = True, positions_required: bool = True) -> FormationConfig:
     """:func:`load_yaml` then :func:`parse`: the validated scenario of one node."""
-    return parse(load_yaml(path, node_names), strict=strict)
+    return parse(load_yaml(path, node_names), strict=strict,
+                 positions_required=positions_required)
 
 
 def check_params_files(args: list[str]) -> None:
@@ -668,7 +776,7 @@ def apply_live(settings: AgentSettings, key: str, value: Any) -> AgentSettings:
     if key not in ('gain', 'virtual_gain', 'agent_gains'):
         return settings                   # command_timeout: the simulator's
     spec = replace(settings.spec, **{key: v})
-    config_warnings(spec, settings.dt)     # raises StabilityError past dt*gain*lambda_max = 2
+    config_warnings(spec, settings.dt, conditioning=False)  # StabilityError past the bound
     return replace(settings, spec=spec)
 
 

@@ -11,7 +11,7 @@ Conventions used throughout the core:
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Callable, NamedTuple
 
 import numpy as np
 
@@ -23,6 +23,8 @@ __all__ = [
     'Realizability',
     'cayley_menger_determinant',
     'check_realizable',
+    'decimals_of',
+    'rounding_of',
     'classical_mds',
     'distance_errors',
     'edge_index',
@@ -52,6 +54,12 @@ _CAYLEY_MENGER_RTOL = 1e-8
 # (classical MDS) reproduces every distance to 1e-4 of the formation's size is accepted with a
 # warning; beyond that it is reported as 3-D (det > 0) or not realisable (det < 0).
 PLANAR_RESIDUAL_RTOL = 1e-4
+# Distances typed with k decimals carry rounding errors up to 0.5e-k.  A least-squares planar
+# fit of a planar set so rounded misses a distance by at most 2.7 rounding units (measured on
+# 400 random shapes rounded to 2 decimals; 99 %: 2.1), so up to 3 units are read as rounding,
+# never more than ROUNDING_MAX_RTOL of the shortest distance.
+ROUNDING_SLACK = 3.0
+ROUNDING_MAX_RTOL = 0.01
 
 
 class RealizabilityError(ValueError):
@@ -68,14 +76,17 @@ class Realizability(NamedTuple):
     #: max |d_ij(MDS fit) - d_ij| [m]: how far the best planar shape is from the distances.
     planar_residual: float
 
+    #: Distance error [m] that the rounding of the given values explains (0: exact input).
+    rounding: float = 0.0
+
     @property
     def warning(self) -> str | None:
         """Return a one-line warning for slightly inconsistent (rounded) input, else None."""
         if abs(self.normalized_cayley_menger) <= _CAYLEY_MENGER_RTOL:
             return None
         return (f'the distances are planar only to {self.planar_residual:.2g} m (rounded '
-                'input?): the formation settles to the nearest planar shape, so keep '
-                'convergence_tolerance above that')
+                'input): the formation settles to its best planar fit, and convergence is '
+                "judged against that fit's residual")
 
 
 def edge_index(i: int, j: int) -> int:
@@ -154,7 +165,10 @@ def triangle_is_degenerate(d2: np.ndarray, triangle: tuple[int, int, int]) -> bo
     return abs(_normalized_triangle_area(d2[a], d2[b], d2[c])) <= _DEGENERACY_RTOL
 
 
-def check_realizable(d2: np.ndarray, key: str = 'desired_squared_distances') -> Realizability:
+def check_realizable(d2: np.ndarray, key: str = 'desired_squared_distances',
+                     rounding: float = 0.0,
+                     fit_residual: Callable[[np.ndarray], float] | None = None
+                     ) -> Realizability:
     """
     Check that six squared distances describe a rigid planar K4 formation.
 
@@ -162,6 +176,12 @@ def check_realizable(d2: np.ndarray, key: str = 'desired_squared_distances') -> 
     inequality fails, a triangle or the whole shape is degenerate (collinear), or the
     Cayley-Menger determinant says the distances need three dimensions.  All tolerances are
     relative (the tests scale shapes by 1000), so the verdict does not depend on units.
+
+    ``rounding`` [m] is the largest distance error the rounding of the given values can
+    explain (see :func:`rounding_of`); ``fit_residual`` returns the least-squares planar fit's
+    residual [m].  A set whose fit is within ``ROUNDING_SLACK`` roundings (and 1 % of the
+    shortest distance) is accepted as planar to rounding; beyond, the error says how far from
+    planar it is, relative to its size.
     """
     d2 = np.asarray(d2, dtype=float)
     areas = []
@@ -185,13 +205,49 @@ def check_realizable(d2: np.ndarray, key: str = 'desired_squared_distances') -> 
     cm = cayley_menger_determinant(d2) / scale ** 3
     fit = classical_mds(d2)
     residual = float(np.max(np.abs(np.sqrt(pairwise_squared_distances(fit)) - np.sqrt(d2))))
+    d_min = float(np.sqrt(np.min(d2)))
     if abs(cm) > _CAYLEY_MENGER_RTOL and residual > PLANAR_RESIDUAL_RTOL * np.sqrt(scale):
+        allowed = min(ROUNDING_SLACK * rounding, ROUNDING_MAX_RTOL * d_min)
+        if fit_residual is not None and allowed > 0:
+            residual = min(residual, fit_residual(d2))
+            if residual <= allowed:
+                return Realizability(cm, tuple(areas), residual, rounding)  # type: ignore
         what = ('realisable only in 3-D, not in the plane' if cm > 0
                 else 'not realisable in any dimension')
+        explained = (f'rounding of the given digits explains {rounding:.2g} m, accepted up to '
+                     f'{ROUNDING_SLACK:g} x that' if rounding > 0
+                     else 'the values carry no rounding: integers or full precision')
         raise RealizabilityError(
-            f'{key}: distances are {what} (normalised Cayley-Menger determinant {cm:.3g}, '
-            f'best planar fit misses a distance by {residual:.3g} m)')
+            f'{key}: distances are {what}: the best planar fit misses a distance by '
+            f'{residual:.3g} m = {residual / d_min:.3g} of the shortest distance ({explained}; '
+            f'normalised Cayley-Menger determinant {cm:.3g})')
     return Realizability(cm, tuple(areas), residual)  # type: ignore[arg-type]
+
+
+def decimals_of(x: float) -> int | None:
+    """Digits after the point of the shortest decimal form of ``x``; None for integers."""
+    for k in range(18):
+        if float(f'{x:.{k}f}') == x:
+            return k or None
+    return 17
+
+
+def rounding_of(values: np.ndarray, squared: bool) -> float:
+    """
+    Largest distance error [m] explained by rounding the given values to their digits.
+
+    A value with k decimals (its shortest form) is within 0.5e-k of what was meant; an
+    integer counts as exact.  ``squared``: the values are d^2, so the distance error is
+    0.5e-k / (2 d).
+    """
+    out = 0.0
+    for v in np.asarray(values, dtype=float):
+        k = decimals_of(float(v))
+        if k is None:
+            continue
+        unit = 0.5 * 10.0 ** -k
+        out = max(out, unit / (2.0 * np.sqrt(v)) if squared else unit)
+    return out
 
 
 def classical_mds(d2: np.ndarray) -> np.ndarray:

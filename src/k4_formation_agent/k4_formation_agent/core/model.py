@@ -17,10 +17,11 @@ with the square of the formation's size.  :func:`euler_stability` reports the ma
 from __future__ import annotations
 
 from dataclasses import dataclass
+import math
 
 import numpy as np
 
-from .config import FormationSpec
+from .config import FormationSpec, tolerance_warnings
 from .geometry import classical_mds, distance_errors, EDGES
 from .kinematics import hand_points, speed_factor, unicycle_euler, unicycle_limited
 from .laws import centralized_velocity
@@ -29,12 +30,18 @@ from .world import controlled_points, rotation
 __all__ = [
     'Linearization',
     'SimResult',
+    'SLOW_WARN_MARGIN',
     'STABILITY_WARN_MARGIN',
+    'ZERO_EIGEN_RTOL',
     'StabilityError',
     'config_warnings',
+    'scenario_warnings',
     'euler_step',
     'euler_stability',
+    'FIT_TOLERANCE_FACTOR',
+    'fit_tolerance',
     'hessian',
+    'law_fit',
     'linearize',
     'simulate',
     'target_state',
@@ -44,6 +51,8 @@ __all__ = [
 
 #: Margin dt * gain * lambda_max above which a config gets a warning (error at 2).
 STABILITY_WARN_MARGIN = 1.8
+#: Margin below which a config gets a warning that it is needlessly slow.
+SLOW_WARN_MARGIN = 0.01
 
 
 class StabilityError(ValueError):
@@ -178,6 +187,56 @@ def target_state(spec: FormationSpec) -> tuple[np.ndarray, float]:
     return classical_mds(spec.d2), (spec.alpha if spec.virtual_index is not None else 0.0)
 
 
+def law_fit(spec: FormationSpec, iterations: int = 30) -> tuple[np.ndarray, float, float]:
+    """
+    Return the shape the law converges to near the target: ``(p (4, 2) [m], z [m], residual)``.
+
+    For exactly planar distances that is the target itself (residual at rounding level).  For
+    distances planar only to rounding the law's potential has no zero: Newton's method on it,
+    from the MDS realisation (and z = alpha), finds its minimum, and ``residual`` is the
+    largest distance error max |d_ij(p) - d_ij| [m] left there, which no run can beat.
+    """
+    p, z = target_state(spec)
+    virtual = spec.virtual_index is not None
+    x = np.append(p.ravel(), z) if virtual else p.ravel().copy()
+    for _ in range(iterations):
+        q = x[:8].reshape(4, 2)
+        zq = float(x[8]) if virtual else 0.0
+        u, u_z = centralized_velocity(q, zq, spec.target_d2, spec.virtual_index)
+        grad = -np.append(u.ravel(), u_z) if virtual else -u.ravel()
+        step = np.linalg.lstsq(hessian(spec, q, zq), -grad, rcond=1e-10)[0]
+        x = x + step
+        if np.max(np.abs(step)) <= 1e-15 * spec.scale:
+            break
+    q = x[:8].reshape(4, 2)
+    residual = float(np.max(np.abs(distance_errors(q, spec.d2))))
+    return q, (float(x[8]) if virtual else 0.0), residual
+
+
+#: A tolerance below the law's fit residual (rounded distances) is raised to this many times it:
+#: the run approaches the fit, so the residual itself is reached only in the limit.
+FIT_TOLERANCE_FACTOR = 1.1
+
+
+def fit_tolerance(spec: FormationSpec, tolerance: float) -> tuple[float, str | None]:
+    """
+    Return the tolerance [m] a run can meet, and a warning if it had to be raised.
+
+    Exact distances: ``tolerance`` unchanged.  Distances planar only to rounding: the law
+    settles on its fit (:func:`law_fit`), which misses a distance by its residual; a tolerance
+    below that is raised to :data:`FIT_TOLERANCE_FACTOR` x the residual.  0 stays 0.
+    """
+    if spec.input_warning is None or tolerance <= 0:
+        return tolerance, None
+    residual = law_fit(spec)[2]
+    if tolerance >= FIT_TOLERANCE_FACTOR * residual:
+        return tolerance, None
+    raised = FIT_TOLERANCE_FACTOR * residual
+    return raised, (f'convergence_tolerance: {tolerance:.3g} m is below what the {spec.law.value}'
+                    f' law can reach with these rounded distances (its limit misses a distance '
+                    f'by {residual:.3g} m): raised to {raised:.3g} m')
+
+
 def hessian(spec: FormationSpec, p: np.ndarray, z: float = 0.0) -> np.ndarray:
     """
     Analytic Hessian of the law's potential at ``(p, z)``.
@@ -210,6 +269,14 @@ def hessian(spec: FormationSpec, p: np.ndarray, z: float = 0.0) -> np.ndarray:
     return h
 
 
+#: An eigenvalue of the Hessian within this fraction of lambda_max is zero to working
+#: precision: the Hessian is assembled from squared distances carrying relative rounding
+#: errors of about 1e-16, so eigenvalues below about 1e-15 lambda_max are noise (measured:
+#: a virtual base of height 1e-3 over length 4 gives 5e-16 lambda_max, of either sign);
+#: 1e-12 leaves a factor 1000 of margin.
+ZERO_EIGEN_RTOL = 1e-12
+
+
 @dataclass(frozen=True)
 class Linearization:
     """
@@ -224,9 +291,45 @@ class Linearization:
     eigenvalues: np.ndarray
 
     @property
+    def degenerate(self) -> bool:
+        """
+        Tell whether lambda_min is zero to working precision (<= ZERO_EIGEN_RTOL lambda_max).
+
+        The target is then not infinitesimally rigid for this law as far as floating point
+        can tell: no linear rate, no kappa, no prediction.
+        """
+        return not self.lambda_min > ZERO_EIGEN_RTOL * self.lambda_max
+
+    @property
     def kappa(self) -> float:
-        """lambda_max / lambda_min: the steps to settle at a fixed Euler margin scale with it."""
-        return self.lambda_max / self.lambda_min
+        """
+        Return lambda_max / lambda_min: the steps to settle at a fixed Euler margin scale with it.
+
+        ``inf`` when :attr:`degenerate` (never a negative or rounding-level ratio).
+        """
+        return math.inf if self.degenerate else self.lambda_max / self.lambda_min
+
+    def decay_rate(self, h: float) -> float:
+        """
+        Return -ln(rho) per step of the linearised Euler map with ``h = dt * gain``.
+
+        rho = max(|1 - h lambda_min|, |1 - h lambda_max|) (the extreme modes).  Computed with
+        ``log1p`` so that a slow mode (h lambda_min near rounding) still gives its small
+        positive rate instead of a rho that rounds to 1.  The rate is <= 0 exactly when the
+        step is unstable (h lambda_max >= 2) and 0 for a degenerate target.
+        """
+        if h * self.lambda_max >= 2.0:
+            return -math.log(h * self.lambda_max - 1.0) if h * self.lambda_max > 2.0 else 0.0
+        if self.degenerate:
+            return 0.0
+
+        def rate(lam: float) -> float:
+            x = h * lam
+            if x < 1.0:
+                return -math.log1p(-x)
+            return math.inf if x == 1.0 else -math.log(x - 1.0)
+
+        return min(rate(self.lambda_min), rate(self.lambda_max))
 
     def max_stable_dt(self, gain: float) -> float:
         """Largest dt [s] with dt * gain * lambda_max < 2."""
@@ -266,10 +369,35 @@ def euler_stability(spec: FormationSpec, dt: float) -> tuple[float, Linearizatio
     return margin, lin
 
 
-def config_warnings(spec: FormationSpec, dt: float) -> list[str]:
-    """Warnings about a valid config; raises :class:`StabilityError` past the Euler bound."""
+def scenario_warnings(cfg) -> list[str]:
+    """Every warning about a parsed scenario (:class:`.config.FormationConfig`), one line each."""
+    out = config_warnings(cfg.spec, cfg.sim.dt, tolerance=cfg.sim.convergence_tolerance)
+    return out + ([cfg.sim.tolerance_warning] if cfg.sim.tolerance_warning else [])
+
+
+def config_warnings(spec: FormationSpec, dt: float, conditioning: bool = True,
+                    tolerance: float | None = None) -> list[str]:
+    """
+    Warnings about a valid config; raises :class:`StabilityError` past the Euler bound.
+
+    With ``conditioning`` also :func:`.analysis.conditioning_warnings` (alpha's range and a
+    kappa far above the recommended setting's; about 60 ms); with a ``tolerance`` [m] also
+    :func:`.config.tolerance_warnings`.
+    """
     out = [spec.input_warning] if spec.input_warning else []
+    if tolerance is not None:
+        out += tolerance_warnings(spec, tolerance)
     margin, lin = euler_stability(spec, dt)
+    if conditioning:
+        from .analysis import conditioning_warnings   # local: analysis imports this module
+        out += conditioning_warnings(spec)
+    if margin < SLOW_WARN_MARGIN and not lin.degenerate:
+        per_decade = math.log(10.0) / lin.decay_rate(dt * spec.gain)
+        out.append(f'dt*gain*lambda_max = {margin:.3g}: the rates of the law scale with gain and '
+                   f'the square of the formation size, so the slowest mode needs about '
+                   f'{per_decade:.3g} steps per tenfold error reduction; gain '
+                   f'{spec.gain / margin:.3g} (margin 1) would need '
+                   f'{math.log(10.0) / lin.decay_rate(1.0 / lin.lambda_max):.3g}')
     if margin > STABILITY_WARN_MARGIN:
         out.append(f'dt*gain*lambda_max = {margin:.3g} is close to the explicit-Euler bound 2 '
                    f'(lambda_max = {lin.lambda_max:.4g}); transients far from the target may '

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 from typing import Any
 
@@ -11,7 +12,7 @@ import numpy as np
 from .config import FormationSpec
 from .geometry import distance_errors, EDGE_LABELS
 
-__all__ = ['format_summary', 'make_summary', 'write_json']
+__all__ = ['format_summary', 'make_summary', 'position_decimals', 'write_json']
 
 
 def make_summary(spec: FormationSpec, positions: np.ndarray, virtual_z: float, steps: int,
@@ -26,7 +27,8 @@ def make_summary(spec: FormationSpec, positions: np.ndarray, virtual_z: float, s
     ``distance_errors`` (6 signed values ||p_i - p_j|| - d_ij [m] of the controlled points
     in edge order 12 13 14 23 24 34), ``max_abs_distance_error`` [m], ``headings`` (4 final
     headings [rad]), ``robot_positions`` (8 floats, robot centres [m; world]),
-    ``kinematics``, ``max_speed``, ``wall_time`` [s], plus ``extra``.
+    ``kinematics``, ``max_speed``, ``shortest_desired_distance`` [m], ``wall_time`` [s],
+    plus ``extra``.
     """
     p = np.asarray(positions, dtype=float).reshape(4, 2)
     robots = p if robot_positions is None else np.asarray(robot_positions,
@@ -54,6 +56,7 @@ def make_summary(spec: FormationSpec, positions: np.ndarray, virtual_z: float, s
         'max_speed': spec.max_speed,
         'headings': [float(x) for x in theta],
         'robot_positions': [float(x) for x in robots.ravel()],
+        'shortest_desired_distance': float(np.sqrt(np.min(spec.d2))),
     }
     if spec.unicycle:
         out.update(max_turn_rate=spec.max_turn_rate, hand_offset=spec.hand_offset)
@@ -61,17 +64,29 @@ def make_summary(spec: FormationSpec, positions: np.ndarray, virtual_z: float, s
     return out
 
 
+def position_decimals(shortest_distance: float | None) -> int:
+    """
+    Decimals that print positions [m] of a formation to 1e-4 of its shortest distance.
+
+    4 for formations of 1 to 10 m (the paper's example), more for smaller ones, never fewer.
+    """
+    if shortest_distance is None or not shortest_distance > 0:
+        return 4
+    return max(4, 4 - math.floor(math.log10(shortest_distance)))
+
+
 def format_summary(s: dict[str, Any]) -> str:
-    """Multi-line human-readable summary."""
+    """Multi-line human-readable summary (positions to 1e-4 of the shortest distance)."""
     verdict = 'CONVERGED' if s['converged'] else 'NOT converged'
+    nd = position_decimals(s.get('shortest_desired_distance'))
     lines = [
         f"{verdict} after {s['steps']} steps ({s['sim_time']:.3f} s simulated, "
         f"{s['wall_time']:.2f} s wall), law={s['control_law']}"
         + (f", virtual agent {s['virtual_agent']}" if s['control_law'] == 'virtual' else ''),
         f"  max |distance error| = {s['max_abs_distance_error']:.3e} m,"
-        f"  virtual z = {s['virtual_z']:.6f} m",
+        f"  virtual z = {s['virtual_z']:.{nd + 2}f} m",
         '  positions [m, world]: ' + '  '.join(
-            f'{i + 1}:({s["positions"][2 * i]:.4f}, {s["positions"][2 * i + 1]:.4f})'
+            f'{i + 1}:({s["positions"][2 * i]:.{nd}f}, {s["positions"][2 * i + 1]:.{nd}f})'
             for i in range(4)),
         '  distance errors [m]: ' + '  '.join(
             f'e{lab}={e:+.2e}' for lab, e in zip(s['edge_order'], s['distance_errors'])),
