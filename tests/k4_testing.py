@@ -31,7 +31,7 @@ class SystemRun:
     """What an in-process run of the five nodes produced."""
 
     summary: dict
-    trajectory: np.ndarray        # (steps + 1, 21), recording.COLUMNS
+    trajectory: np.ndarray        # (steps + 1, 22), recording.COLUMNS
     sim: Any
     agents: list
 

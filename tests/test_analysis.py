@@ -168,7 +168,7 @@ def test_run_formation_writes_trajectory_and_plot(tmp_path):
     assert proc.returncode == 0, proc.stderr[-2000:]
     rows = np.loadtxt(traj, delimiter=',', skiprows=1)
     s = json.loads(summary.read_text())
-    assert rows.shape == (s['steps'] + 1, 21)
+    assert rows.shape == (s['steps'] + 1, 22)
     np.testing.assert_allclose(rows[-1, 2:10], s['positions'], atol=1e-8)
     assert_png_not_blank(png)
 
@@ -181,8 +181,8 @@ def test_trajectory_recording_csv_and_npz_round_trip(tmp_path):
     for k in range(5):
         p, z, e = rng.normal(size=(4, 2)), float(rng.normal()), rng.normal(size=6)
         th = rng.normal(size=4)
-        traj.append(k, 0.01 * k, p, z, e, th)
-        rows.append(np.concatenate([[k, 0.01 * k], p.ravel(), [z], e, th]))
+        traj.append(k, 0.01 * k, p, z, e, th, float(k >= 3))
+        rows.append(np.concatenate([[k, 0.01 * k], p.ravel(), [z], e, th, [float(k >= 3)]]))
     traj.write(str(tmp_path / 't.csv'))
     traj.write(str(tmp_path / 't.npz'))
     np.testing.assert_allclose(read_csv(str(tmp_path / 't.csv')), rows, rtol=1e-9)

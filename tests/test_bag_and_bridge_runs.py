@@ -56,7 +56,7 @@ def test_lockstep_bag_holds_every_message_of_the_run(tmp_path):
     from k4_formation_sim.recorder import read_bag_states
     rows, csv = read_bag_states(str(bag)), read_csv(str(summary).replace('.json',
                                                                          '_trajectory.csv'))
-    assert rows.shape == csv.shape == (steps + 1, 21)
+    assert rows.shape == csv.shape == (steps + 1, 22)
     np.testing.assert_allclose(rows, csv, rtol=1e-9, atol=1e-9)
     # plot_run draws a run from the bag
     png = tmp_path / 'bag.png'

@@ -21,7 +21,8 @@ def test_lockstep_equals_centralised_model_over_1200_steps(ros_context):
     run = run_system(ros_context, params, timeout=120)
     ref = centralised(params)
     assert run.summary['steps'] == 1200 == ref.steps
-    assert run.trajectory.shape == (1201, 21)
+    assert run.trajectory.shape == (1201, 22)
+    assert np.all(run.trajectory[:, 21] == 0.0)              # the virtual law throughout
     # columns: step, t, p (8), z, errors (6); every step, not just the last one
     np.testing.assert_allclose(run.trajectory[:, 2:11], ref.trajectory[:, :9], rtol=0, atol=1e-6)
     np.testing.assert_allclose(run.summary['positions'], ref.positions.ravel(), atol=1e-6)
@@ -60,6 +61,7 @@ def test_law_and_virtual_agent_are_selectable(ros_context, law, virtual_agent):
     ref = centralised(params)
     assert run.summary['converged'] and run.summary['steps'] == ref.steps
     assert run.summary['control_law'] == law
+    assert np.all(run.trajectory[:, 21] == (1.0 if law == 'gradient' else 0.0))   # the law
     np.testing.assert_allclose(run.trajectory[:, 2:10], ref.trajectory[:, :8], atol=1e-6)
     if law == 'gradient':
         assert np.all(run.trajectory[:, 10] == 0.0)      # no virtual coordinate at all

@@ -45,6 +45,7 @@ from std_msgs.msg import String
 
 from .core.config import (AgentSettings, apply_live, ConfigError, LIVE_KEYS, parse_agent,
                           scenario_of)
+from .core.geometry import edge_index, neighbours
 from .core.kinematics import speed_factor, unicycle_limited
 from .core.laws import agent_control
 from .params import (declare, declare_formation_parameters, live_parameters,
@@ -57,7 +58,7 @@ __all__ = ['AgentNode', 'main']
 AGENT_KEYS = ('desired_squared_distances', 'desired_distances', 'alpha', 'control_law',
               'gain', 'agent_gains', 'virtual_gain', 'virtual_agent', 'dt',
               'initial_virtual_z', 'lockstep', 'input_timeout', 'kinematics', 'max_speed',
-              'max_turn_rate', 'hand_offset')
+              'max_turn_rate', 'hand_offset', 'switch_margin', 'critical_value')
 #: In real time, a measurement older than the newest one by at most this many steps arrived
 #: out of order (delay jitter) and is ignored; one further back means the simulator
 #: restarted (a restart within the first steps of a run looks like reordering).
@@ -92,9 +93,10 @@ class AgentNode(Node):
         self._virtual = self.spec.virtual_index
         self._is_virtual = self._virtual is not None and self._virtual == self.index
         self._dt_ns = conv.dt_to_ns(settings.dt)
-        # Non-virtual agents: z samples by stamp, the latest arrival, the pending measurement.
-        self._z_by_stamp: dict[int, float] = {}
-        self._z_latest: float | None = None
+        # Non-virtual agents: z samples (z, gradient flag) by stamp, the latest, the pending
+        # measurement.
+        self._z_by_stamp: dict[int, tuple[float, bool]] = {}
+        self._z_latest: tuple[float, bool] | None = None
         self._z_arrival = 0                   # node-clock time [ns] the latest z arrived
         self._stale_zero = False
         self._pending: tuple[int, np.ndarray] | None = None
@@ -103,6 +105,14 @@ class AgentNode(Node):
         self._z = settings.initial_virtual_z
         self._z_stamp: int | None = None
         self._uz = 0.0
+        # Hybrid law: the step the gradient law starts at (virtual agent), the shares of v
+        # received by stamp (agent id -> share), and z(k+1) held until step k's shares are in.
+        self._hybrid = self.spec.hybrid
+        self._switch_at: int | None = None
+        self._shares: dict[int, dict[int, float]] = {}
+        self._held_z: tuple[int, float] | None = None
+        self._gradient_d2 = np.array(self.spec.d2, dtype=float)
+        self._own_edges = [edge_index(self.index, j) for j in neighbours(self.index)]
         self._rejections = RejectLog(self.get_logger())
         self.measurements_seen = 0
         self._meas_arrival: int | None = None  # node-clock time [ns] of the latest measurement
@@ -128,6 +138,13 @@ class AgentNode(Node):
                 self.create_subscription(PointStamped, z_topic, self._on_z,
                                          qos.reader(qos.virtual_z_qos()), raw=True,
                                          qos_overriding_options=qos.overridable())
+        share_topic = topics.resolve(formation, topics.EDGE_POTENTIAL)
+        self._share_pub = None
+        if self._hybrid and self._is_virtual:
+            self.create_subscription(PointStamped, share_topic, self._on_share,
+                                     qos.reader(qos.control_qos()), raw=True)
+        elif self._hybrid:
+            self._share_pub = self.create_publisher(PointStamped, share_topic, cq)
         # The scenario this agent started with, for the simulator's consistency check.
         scenario = scenario_of(self.spec, settings.dt, settings.lockstep,
                                settings.initial_virtual_z)
@@ -196,6 +213,7 @@ class AgentNode(Node):
             if not self._is_virtual:
                 # forget z samples of the old run's future
                 self._z_by_stamp = {t: z for t, z in self._z_by_stamp.items() if t <= stamp}
+            self._switch_at, self._shares, self._held_z = None, {}, None
         if self.measurements_seen == 0:
             self.get_logger().info(f'first measurements (t = {stamp * 1e-9:.3f} s): commanding')
         self.measurements_seen += 1
@@ -208,14 +226,34 @@ class AgentNode(Node):
             return
         self._last_stamp = stamp
         self._pending = (stamp, rel)
+        if self._share_pub is not None and not self._gradient_at(stamp):
+            self._share_pub.publish(conv.edge_potential_to_cdr(
+                self.agent_id, self._share(rel), stamp))
         self._try_command()
+
+    def _share(self, rel: np.ndarray) -> float:
+        """Return this agent's share of v [m^4]: 1/4 sum (|r_ij|^2 - d_ij^2)^2, own edges."""
+        e = np.einsum('jd,jd->j', rel, rel) - self._gradient_d2[self._own_edges]
+        return 0.25 * float(e @ e)
+
+    def _gradient_at(self, stamp: int) -> bool:
+        """Tell whether the hybrid law is in its gradient phase at ``stamp`` (as known)."""
+        if self._is_virtual:
+            return self._switch_at is not None and stamp >= self._switch_at
+        held = (self._z_by_stamp.get(stamp) if self.settings.lockstep else self._z_latest)
+        return held is not None and held[1]
 
     def _on_z(self, data: bytes) -> None:
         try:
-            stamp, z = conv.virtual_z_from_cdr(data, self._virtual + 1)
+            stamp, z, gradient = conv.virtual_z_law_from_cdr(data, self._virtual + 1)
         except conv.MessageError as err:
             self._reject(err)
             return
+        if gradient and not self._hybrid:
+            self._reject(conv.MessageError('virtual z: a law switch, but this formation runs '
+                                           f'the {self.spec.law.value} law'))
+            return
+        z = (z, gradient)
         self._z_by_stamp[stamp] = z
         if len(self._z_by_stamp) > _Z_BUFFER:
             del self._z_by_stamp[min(self._z_by_stamp)]
@@ -233,9 +271,10 @@ class AgentNode(Node):
         if self._virtual is not None:
             # Lockstep pairs exactly: z(k) with the measurements of step k.  In real time the
             # newest z is the zero-order hold of the virtual agent's state.
-            z = self._z_by_stamp.get(stamp) if self.settings.lockstep else self._z_latest
-            if z is None:
+            held = self._z_by_stamp.get(stamp) if self.settings.lockstep else self._z_latest
+            if held is None:
                 return            # wait for the virtual agent
+            z, gradient = held
             timeout = self.settings.input_timeout
             if (not self.settings.lockstep and timeout > 0
                     and (self._now_ns() - self._z_arrival) * 1e-9 > timeout):
@@ -250,6 +289,11 @@ class AgentNode(Node):
             if self._stale_zero:
                 self.get_logger().info('virtual z is fresh again: resuming')
                 self._stale_zero = False
+            if gradient:          # hybrid, after the switch: the gradient law, no z
+                u, _ = agent_control(self.index, rel, None, self._gradient_d2, None)
+                self._pending = None
+                self._publish_command(u, stamp)
+                return
         u, _ = agent_control(self.index, rel, z, self._target_d2, self._virtual)
         self._pending = None
         self._publish_command(u, stamp)
@@ -260,17 +304,81 @@ class AgentNode(Node):
             self.get_logger().info(f'virtual z initialised to {z:g} at t = {stamp * 1e-9:.3f} s')
         elif stamp == self._z_stamp:
             z = self._z                                   # the same step again (resend):
-            self._publish_z(z, stamp)                     # z(k) too, in case it was lost
+            self._publish_z(z, stamp, self._gradient_at(stamp))   # z(k) too, if it was lost
         else:
             elapsed = stamp - self._z_stamp
             h = self.settings.dt if elapsed == self._dt_ns else elapsed * 1e-9
             z = self._z + h * self._kz * self._uz
+        if self._gradient_at(stamp):
+            # hybrid, after the switch: the gradient law; z stays as it was at the switch
+            u, _ = agent_control(self.index, rel, None, self._gradient_d2, None)
+            self._z, self._z_stamp, self._uz = z, stamp, 0.0
+            self._publish_z(z, stamp + self._dt_ns, gradient=True)
+            self._send(self.robot_command(u)[0], stamp)
+            return
         u, uz = agent_control(self.index, rel, z, self._target_d2, self._virtual)
         cmd, s = self.robot_command(u)          # the limits' factor slows z as well
         self._z, self._z_stamp, self._uz = z, stamp, s * float(uz)
         z_next = z + self.settings.dt * self._kz * self._uz
-        self._publish_z(z_next, stamp + self._dt_ns)
         self._send(cmd, stamp)
+        if not self._hybrid:
+            self._publish_z(z_next, stamp + self._dt_ns)
+            return
+        # hybrid: v(p(k)) from the four shares decides the law of step k + 1
+        self._shares.setdefault(stamp, {})[self.agent_id] = self._share(rel)
+        self._held_z = (stamp, z_next)
+        if self.settings.lockstep:
+            self._try_decide()
+        else:
+            self._decide_latest()
+
+    def _on_share(self, data: bytes) -> None:
+        try:
+            agent_id, stamp, share = conv.edge_potential_from_cdr(data)
+        except conv.MessageError as err:
+            self._reject(err)
+            return
+        if agent_id == self.agent_id:
+            self._reject(conv.MessageError(f'edge potential: agent {agent_id} is this agent'))
+            return
+        if not self.settings.lockstep:
+            self._shares.setdefault(-1, {})[agent_id] = share     # real time: the latest
+            return
+        if self._z_stamp is not None and stamp < self._z_stamp:
+            return                                                # an old step's share
+        self._shares.setdefault(stamp, {})[agent_id] = share
+        self._try_decide()
+
+    def _try_decide(self) -> None:
+        """Lockstep: once step k's four shares are in, publish z(k+1) with the law of k+1."""
+        if self._held_z is None:
+            return
+        stamp, z_next = self._held_z
+        shares = self._shares.get(stamp, {})
+        if len(shares) < 4:
+            return
+        self._held_z = None
+        self._shares = {t: s for t, s in self._shares.items() if t >= stamp}
+        self._decide(stamp, 0.5 * sum(shares.values()), z_next)
+
+    def _decide_latest(self) -> None:
+        """Real time: decide on the latest share of every agent (each at its own step)."""
+        stamp, z_next = self._held_z
+        self._held_z = None
+        latest = {**self._shares.get(-1, {}), self.agent_id: self._shares[stamp][self.agent_id]}
+        self._shares = {-1: self._shares.get(-1, {})}
+        total = 0.5 * sum(latest.values()) if len(latest) == 4 else None
+        self._decide(stamp, total, z_next)
+
+    def _decide(self, stamp: int, potential: float | None, z_next: float) -> None:
+        level = self.spec.switch_potential
+        if self._switch_at is None and potential is not None and potential < level:
+            self._switch_at = stamp + self._dt_ns
+            self.get_logger().info(
+                f'hybrid: v = {potential:.4g} m^4 < {self.spec.switch_margin:g} x c* = '
+                f'{level:.4g} at t = {stamp * 1e-9:.3f} s: the gradient law from the next step')
+        self._publish_z(z_next, stamp + self._dt_ns,
+                        gradient=self._gradient_at(stamp + self._dt_ns))
 
     def _watch_measurements(self) -> None:
         """Real time: measurements older than input_timeout -> one zero command, hold still."""
@@ -335,8 +443,8 @@ class AgentNode(Node):
         self.stop_robot()
         super().destroy_node()
 
-    def _publish_z(self, z: float, stamp: int) -> None:
-        self._z_pub.publish(conv.virtual_z_to_cdr(self.agent_id, z, stamp))
+    def _publish_z(self, z: float, stamp: int, gradient: bool = False) -> None:
+        self._z_pub.publish(conv.virtual_z_to_cdr(self.agent_id, z, stamp, gradient))
 
 
 def main(args: list[str] | None = None) -> int:

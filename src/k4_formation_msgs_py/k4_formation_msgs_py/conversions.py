@@ -20,12 +20,13 @@ from geometry_msgs.msg import PointStamped, Pose, PoseArray, PoseStamped, TwistS
 import numpy as np
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
 
-from .topics import body_frame
+from .topics import body_frame, parse_body_frame
 
 __all__ = [
     'MessageError', 'STATE_FIELDS', 'State', 'command_from_cdr', 'command_from_msg',
     'command_to_cdr', 'command_to_msg', 'measurements_from_cdr', 'measurements_to_cdr',
-    'virtual_z_from_cdr', 'virtual_z_to_cdr',
+    'virtual_z_from_cdr', 'virtual_z_to_cdr', 'edge_potential_from_cdr', 'edge_potential_to_cdr',
+    'virtual_z_law_from_cdr',
     'dt_to_ns', 'measurements_from_msg', 'measurements_to_msg', 'ns_to_time', 'set_time',
     'state_from_msg', 'state_to_msg', 'summary_from_msg', 'summary_to_msg', 'time_to_ns',
     'virtual_z_from_msg', 'virtual_z_to_msg', 'pose_from_cdr', 'pose_from_msg', 'pose_to_cdr',
@@ -197,7 +198,7 @@ STATE_FIELDS: tuple[str, ...] = (
     ('step', 'sim_time')
     + tuple(f'p{i}{c}' for i in range(1, 5) for c in 'xy')
     + ('z',) + tuple(f'e{a}' for a in ('12', '13', '14', '23', '24', '34'))
-    + ('max_abs_error',) + tuple(f'th{i}' for i in range(1, 5)))
+    + ('max_abs_error',) + tuple(f'th{i}' for i in range(1, 5)) + ('law',))
 
 
 class State(NamedTuple):
@@ -209,6 +210,7 @@ class State(NamedTuple):
     virtual_z: float             # [m]
     distance_errors: np.ndarray  # (6,) [m] signed, edge order
     headings: np.ndarray | None = None   # (4,) [rad] robot headings (None: zeros)
+    law: float = 0.0             # 0 virtual law (hybrid: before the switch), 1 gradient law
 
 
 def state_to_msg(state: State, out: Float64MultiArray | None = None) -> Float64MultiArray:
@@ -217,7 +219,8 @@ def state_to_msg(state: State, out: Float64MultiArray | None = None) -> Float64M
     th = np.zeros(4) if state.headings is None else np.asarray(state.headings, dtype=float)
     data = np.concatenate([[state.step, state.sim_time],
                            np.asarray(state.positions, dtype=float).ravel(),
-                           [state.virtual_z], err, [np.max(np.abs(err))], th.ravel()])
+                           [state.virtual_z], err, [np.max(np.abs(err))], th.ravel(),
+                           [state.law]])
     msg = out
     if msg is None:
         msg = Float64MultiArray()
@@ -233,7 +236,7 @@ def state_from_msg(msg: Float64MultiArray) -> State:
         raise MessageError(f'state: {len(msg.data)} values, expected {len(STATE_FIELDS)}')
     d = np.asarray(msg.data, dtype=float)
     return State(int(d[0]), float(d[1]), d[2:10].reshape(4, 2), float(d[10]), d[11:17],
-                 d[18:22])
+                 d[18:22], float(d[22]))
 
 
 def summary_to_msg(text: str) -> String:
@@ -400,28 +403,79 @@ def command_from_cdr(data: bytes, agent_id: int,
     return stamp, _untwist(r.doubles(6), unicycle, what)
 
 
-def virtual_z_to_cdr(virtual_agent_id: int, z: float, stamp_ns: int) -> bytes:
-    """Serialize :func:`virtual_z_to_msg` (geometry_msgs/PointStamped, CDR)."""
+def virtual_z_to_cdr(virtual_agent_id: int, z: float, stamp_ns: int,
+                     gradient: bool = False) -> bytes:
+    """
+    Serialize :func:`virtual_z_to_msg` (geometry_msgs/PointStamped, CDR).
+
+    point.z is z; point.x is the hybrid law's flag: 1.0 when the gradient law is in force at
+    this step (the switch rides on the per-step token every agent already waits for), else 0.
+    """
     w = _CdrWriter()
     w.header(stamp_ns, body_frame(virtual_agent_id))
-    w.doubles((0.0, 0.0, float(z)))
+    w.doubles((1.0 if gradient else 0.0, 0.0, float(z)))
     return bytes(w.buf)
+
+
+def virtual_z_law_from_cdr(data: bytes, virtual_agent_id: int) -> tuple[int, float, bool]:
+    """Return ``(stamp_ns, z, gradient)`` of a virtual-z message; raises MessageError."""
+    what = 'virtual z'
+    try:
+        r = _CdrReader(data, what)
+        stamp, frame = r.header()
+        x, y, z = r.doubles(3)
+    except _OtherEncoding:
+        msg = _fallback(data, PointStamped, what)
+        stamp, frame = time_to_ns(msg.header.stamp), msg.header.frame_id
+        x, y, z = msg.point.x, msg.point.y, msg.point.z
+    _expect_frame(frame, body_frame(virtual_agent_id), what)
+    _finite((x, y, z), what)
+    if z == 0.0:
+        raise MessageError(f'{what}: z must be nonzero, got 0.0')
+    if x not in (0.0, 1.0):
+        raise MessageError(f'{what}: point.x is the law flag (0 or 1), got {x!r}')
+    return stamp, float(z), x == 1.0
 
 
 def virtual_z_from_cdr(data: bytes, virtual_agent_id: int) -> tuple[int, float]:
     """:func:`virtual_z_from_msg` for a serialized PointStamped; raises MessageError."""
-    what = 'virtual z'
+    stamp, z, _ = virtual_z_law_from_cdr(data, virtual_agent_id)
+    return stamp, z
+
+
+# --- hybrid law: edge potentials and the switch ----------------------------------------------
+
+def edge_potential_to_cdr(agent_id: int, value: float, stamp_ns: int) -> bytes:
+    """
+    Serialize agent ``agent_id``'s share of v at a step: PointStamped, point.x [m^4].
+
+    The share is ``1/4 sum_j (|r_ij|^2 - d_ij^2)^2`` over the agent's three edges (frame
+    ``agent_<id>``); the four shares sum to 2 v (every edge has two ends).
+    """
+    w = _CdrWriter()
+    w.header(stamp_ns, body_frame(agent_id))
+    w.doubles((float(value), 0.0, 0.0))
+    return bytes(w.buf)
+
+
+def edge_potential_from_cdr(data: bytes) -> tuple[int, int, float]:
+    """Return ``(agent_id, stamp_ns, share)`` of an edge-potential message; MessageError."""
+    what = 'edge potential'
     try:
         r = _CdrReader(data, what)
+        stamp, frame = r.header()
+        x, y, z = r.doubles(3)
     except _OtherEncoding:
-        return virtual_z_from_msg(_fallback(data, PointStamped, what), virtual_agent_id)
-    stamp, frame = r.header()
-    _expect_frame(frame, body_frame(virtual_agent_id), what)
-    x, y, z = r.doubles(3)
+        msg = _fallback(data, PointStamped, what)
+        stamp, frame = time_to_ns(msg.header.stamp), msg.header.frame_id
+        x, y, z = msg.point.x, msg.point.y, msg.point.z
+    agent_id = parse_body_frame(frame)
+    if agent_id is None:
+        raise MessageError(f'{what}: frame_id {frame!r} is not an agent frame')
     _finite((x, y, z), what)
-    if z == 0.0:
-        raise MessageError(f'{what}: z must be nonzero, got 0.0')
-    return stamp, float(z)
+    if x < 0.0:
+        raise MessageError(f'{what}: a potential is >= 0, got {x!r}')
+    return agent_id, stamp, float(x)
 
 
 # --- robot poses (pose_bridge input; the simulator's publish_poses output) -----------------

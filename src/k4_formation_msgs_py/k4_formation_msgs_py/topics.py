@@ -19,7 +19,7 @@ With no namespace, names are ``/agent_1/measurements``, ``/formation/virtual_z``
 from __future__ import annotations
 
 __all__ = [
-    'AGENT_NODE_NAME', 'CLOCK', 'CMD_VEL', 'MARKERS', 'MEASUREMENTS', 'SCENARIO',
+    'AGENT_NODE_NAME', 'CLOCK', 'CMD_VEL', 'EDGE_POTENTIAL', 'MARKERS', 'MEASUREMENTS', 'SCENARIO',
     'SIM_NODE_NAME', 'STATE', 'SUMMARY', 'VIRTUAL_Z', 'WORLD_FRAME', 'agent_namespace',
     'agent_topic', 'body_frame', 'cmd_vel_topic', 'formation_namespace', 'formation_of_agent',
     'measurements_topic', 'node_name', 'parse_body_frame', 'resolve',
@@ -44,6 +44,9 @@ SCENARIO = 'scenario'
 
 #: Relative topics shared by the whole formation (resolved in the formation namespace).
 VIRTUAL_Z = 'formation/virtual_z'
+#: Hybrid law: each agent's share of the gradient potential at a step (PointStamped, x); the
+#: switch itself rides on VIRTUAL_Z (see conversions.virtual_z_to_cdr).
+EDGE_POTENTIAL = 'formation/edge_potential'
 STATE = 'formation/state'
 SUMMARY = 'formation/summary'
 MARKERS = 'formation/markers'

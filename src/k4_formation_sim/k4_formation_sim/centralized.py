@@ -14,7 +14,7 @@ import time
 
 from k4_formation_agent.cli import run_main
 from k4_formation_agent.core.config import load
-from k4_formation_agent.core.model import scenario_warnings, simulate
+from k4_formation_agent.core.model import hybrid_summary, scenario_warnings, simulate
 from k4_formation_agent.core.report import format_summary, make_summary, write_json
 
 PROG = 'centralized'
@@ -39,7 +39,8 @@ def main(argv: list[str] | None = None) -> int:
         summary = make_summary(cfg.spec, res.positions, res.virtual_z, res.steps, cfg.sim.dt,
                                res.converged, time.monotonic() - t0,
                                headings=res.headings, robot_positions=res.robot_positions,
-                               model='centralised (core, one process)', note=note)
+                               model='centralised (core, one process)', note=note,
+                               **hybrid_summary(cfg.spec, res.switched_at_step))
         print('[centralised model of the core]')
         print(format_summary(summary))
         if args.summary:

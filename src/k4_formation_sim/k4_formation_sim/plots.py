@@ -34,9 +34,10 @@ def plot_run(trajectory: np.ndarray, path: str, title: str = '',
     """
     Three panels: trajectories in the plane, |e_ij(t)| (log), p_4z(t).
 
-    :param trajectory: ``(n, 21)`` rows (step, t, p1x..p4y, z, e12..e34, th1..th4) from
+    :param trajectory: ``(n, 22)`` rows (step, t, p1x..p4y, z, e12..e34, th1..th4, law) from
         :class:`k4_formation_sim.recording.Trajectory`.  Headings that are not all zero are
-        drawn as arrows along the path (the robots' x-axes).
+        drawn as arrows along the path (the robots' x-axes).  A hybrid run's switch (the law
+        column going from 0 to 1) is marked in every panel.
     :param path: PNG file to write.
     :param virtual_agent: 0-based, or None for the gradient law (no z panel content).
     """
@@ -46,6 +47,9 @@ def plot_run(trajectory: np.ndarray, path: str, title: str = '',
     z = trajectory[:, 10]
     err = np.abs(trajectory[:, 11:17])
     theta = trajectory[:, 17:21] if trajectory.shape[1] >= 21 else np.zeros((len(t), 4))
+    law = trajectory[:, 21] if trajectory.shape[1] >= 22 else np.full(len(t), np.nan)
+    switch = np.flatnonzero((law[1:] == 1.0) & (law[:-1] == 0.0))
+    k_switch = int(switch[0]) + 1 if switch.size else None
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.6))
     ax = axes[0]
     span = float(np.ptp(p[:, :, :].reshape(-1, 2), axis=0).max()) or 1.0
@@ -54,6 +58,8 @@ def plot_run(trajectory: np.ndarray, path: str, title: str = '',
         ax.plot(p[:, i, 0], p[:, i, 1], color=_COLORS[i], lw=1.2, label=f'agent {i + 1}')
         ax.plot(*p[0, i], 'o', color=_COLORS[i], mfc='none', ms=8)
         ax.plot(*p[-1, i], 's', color=_COLORS[i], ms=8)
+        if k_switch is not None:
+            ax.plot(*p[k_switch, i], 'x', color=_COLORS[i], ms=9, mew=2)
         if np.any(theta[:, i] != 0.0):       # headings: arrows along the path
             ax.quiver(p[marks, i, 0], p[marks, i, 1], np.cos(theta[marks, i]),
                       np.sin(theta[marks, i]), color=_COLORS[i], angles='xy',
@@ -63,7 +69,8 @@ def plot_run(trajectory: np.ndarray, path: str, title: str = '',
     ax.set_aspect('equal', adjustable='datalim')
     ax.set_xlabel('x [m]')
     ax.set_ylabel('y [m]')
-    ax.set_title('trajectories (o start, \u25a0 final, dotted: final edges)')
+    ax.set_title('trajectories (o start, \u25a0 final, dotted: final edges'
+                 + (', x switch)' if k_switch is not None else ')'))
     ax.legend(fontsize=8, loc='best')
     ax.grid(alpha=0.3)
     ax = axes[1]
@@ -72,6 +79,11 @@ def plot_run(trajectory: np.ndarray, path: str, title: str = '',
     ax.set_xlabel('t [s]')
     ax.set_ylabel('|d_ij(p) - d_ij| [m]')
     ax.set_title('distance errors')
+    if k_switch is not None:
+        for a in (axes[1], axes[2]):
+            a.axvline(t[k_switch], color='k', ls='--', lw=1)
+        ax.text(t[k_switch], ax.get_ylim()[1], ' switch to the gradient law', va='top',
+                fontsize=8)
     ax.legend(fontsize=8, ncol=2)
     ax.grid(alpha=0.3, which='both')
     ax = axes[2]

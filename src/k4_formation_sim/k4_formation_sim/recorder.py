@@ -121,7 +121,8 @@ class RecorderNode(Node):
                 (topics.agent_topic(i, topics.SCENARIO), String, lq, True),
                 (topics.robot_topic(i, topics.POSE), PoseStamped, cq, poses)]
         wanted += [
-            (topics.VIRTUAL_Z, PointStamped, qos.virtual_z_qos(), law == 'virtual'),
+            (topics.VIRTUAL_Z, PointStamped, qos.virtual_z_qos(), law in ('virtual', 'hybrid')),
+            (topics.EDGE_POTENTIAL, PointStamped, qos.control_qos(), law == 'hybrid'),
             (topics.STATE, Float64MultiArray, qos.monitoring_qos(), True),
             (topics.SUMMARY, String, lq, False),
             (topics.CLOCK, ClockMsg, qos.clock_qos(), True)]
@@ -247,10 +248,11 @@ class RecorderNode(Node):
 
 def read_bag_states(path: str):
     """
-    Read a bag's ``formation/state`` messages back as trajectory rows ``(n, 21)``.
+    Read a bag's ``formation/state`` messages back as trajectory rows ``(n, 22)``.
 
     Rows are in :data:`k4_formation_sim.recording.COLUMNS` order (step, t, points, z, errors,
-    headings), one per step (a repeated step keeps its first message), sorted by step.
+    headings, law), one per step (a repeated step keeps its first message), sorted by step;
+    states of 22 values (recorded before the law was) get a law of NaN.
     """
     import numpy as np
     from rosbags.highlevel import AnyReader
@@ -264,7 +266,8 @@ def read_bag_states(path: str):
             d = np.asarray(reader.deserialize(raw, conn.msgtype).data, dtype=float)
             if d.size < 22:
                 raise ValueError(f'state message of {d.size} values, expected 22')
-            rows.setdefault(int(d[0]), np.concatenate([d[:17], d[18:22]]))
+            law = d[22:23] if d.size >= 23 else [np.nan]
+            rows.setdefault(int(d[0]), np.concatenate([d[:17], d[18:22], law]))
     return np.array([rows[k] for k in sorted(rows)])
 
 

@@ -43,7 +43,7 @@ from typing import Any
 from geometry_msgs.msg import PointStamped, PoseArray, PoseStamped, TwistStamped
 from k4_formation_agent.core.config import (ConfigError, first_difference, KNOWN_KEYS, live_value,
                                             parse, scenario_of)
-from k4_formation_agent.core.model import scenario_warnings
+from k4_formation_agent.core.model import hybrid_summary, scenario_warnings
 from k4_formation_agent.core.report import format_summary, make_summary, write_json
 from k4_formation_agent.core.world import World
 from k4_formation_agent.params import (declare, declare_formation_parameters, live_parameters,
@@ -96,6 +96,8 @@ class SimulatorNode(Node):
         self.step = 0
         self.z = cfg.sim.initial_virtual_z if self._virtual is not None else 0.0
         self.trajectory = Trajectory()
+        self._gradient_phase = False          # hybrid: the gradient law is in force
+        self.switched_at_step: int | None = None
         self._rejections = RejectLog(self.get_logger())
         self.resends = 0                 # lockstep: steps re-sent after resend_period idle
         self.summary: dict[str, Any] | None = None
@@ -113,8 +115,8 @@ class SimulatorNode(Node):
         self._fresh = [False] * 4         # real time: whose command is currently fresh
         self._went_silent = [False] * 4
         self._never_warned = [False] * 4
-        self._z_by_stamp: dict[int, float] = {}
-        self._z_latest: float | None = None
+        self._z_by_stamp: dict[int, tuple[float, bool]] = {}   # z and the law flag
+        self._z_latest: tuple[float, bool] | None = None
         self._scenario = scenario_of(cfg.spec, cfg.sim.dt, cfg.sim.lockstep,
                                      cfg.sim.initial_virtual_z)
         self._agent_scenarios: dict[int, dict[str, Any]] = {}
@@ -312,16 +314,20 @@ class SimulatorNode(Node):
 
     def _on_z(self, data: bytes) -> None:
         try:
-            stamp, z = conv.virtual_z_from_cdr(data, self._virtual + 1)
+            stamp, z, gradient = conv.virtual_z_law_from_cdr(data, self._virtual + 1)
         except conv.MessageError as err:
             self._reject(err)
             return
+        if gradient and not self.spec.hybrid:
+            self._reject(conv.MessageError('virtual z: a law switch, but this formation runs '
+                                           f'the {self.spec.law.value} law'))
+            return
         if self.sim.lockstep:
             if stamp > self.step * self._dt_ns:
-                self._z_by_stamp[stamp] = z
+                self._z_by_stamp[stamp] = (z, gradient)
                 self._try_advance()
         else:
-            self._z_latest = z
+            self._z_latest = (z, gradient)
 
     # --- stepping --------------------------------------------------------------------------
 
@@ -334,9 +340,17 @@ class SimulatorNode(Node):
         v = np.array([self._cmds[i] for i in range(1, 5)])
         self._cmds.clear()
         if self._virtual is not None:
-            self.z = self._z_by_stamp.pop(next_stamp)
+            self._take_z(*self._z_by_stamp.pop(next_stamp), self.step + 1)
             self._z_by_stamp = {t: z for t, z in self._z_by_stamp.items() if t > next_stamp}
         self._advance(v)
+
+    def _take_z(self, z: float, gradient: bool, step: int) -> None:
+        """Hold z (and the hybrid law's flag) for ``step``; note the switch once."""
+        self.z = z
+        if gradient and not self._gradient_phase:
+            self._gradient_phase = True
+            self.switched_at_step = step
+            self.get_logger().info(f'hybrid: the gradient law from step {step}')
 
     def _tick(self) -> None:
         if not self._started:
@@ -369,7 +383,7 @@ class SimulatorNode(Node):
                 self.get_logger().warning(f'agent {i} has not sent a command 1 s into the run '
                                           '(it is held still)')
         if self._virtual is not None and self._z_latest is not None:
-            self.z = self._z_latest
+            self._take_z(*self._z_latest, self.step + 1)
         self._advance(v)
 
     def _advance(self, v: np.ndarray) -> None:
@@ -389,7 +403,7 @@ class SimulatorNode(Node):
     def _converged_or_done(self) -> bool:
         err = self._err = self.world.errors()
         self.trajectory.append(self.step, self.step * self.sim.dt, self.world.p, self.z, err,
-                               self.world.headings)
+                               self.world.headings, self._law_code())
         max_err = float(np.max(np.abs(err)))
         now = time.monotonic()
         if self.progress_period > 0 and now - self._t_progress >= self.progress_period:
@@ -436,12 +450,16 @@ class SimulatorNode(Node):
         self._publish_state()
         self._publish_markers(stamp)
 
+    def _law_code(self) -> float:
+        """Return the law in force at the current step: 0 virtual, 1 gradient."""
+        return 1.0 if self._virtual is None or self._gradient_phase else 0.0
+
     def _publish_state(self) -> None:
         """Publish the ground truth of the current step (monitoring only: skip if unheard)."""
         if self._state_pub.get_subscription_count() > 0:
             self._state_msg = conv.state_to_msg(conv.State(
                 self.step, self.step * self.sim.dt, self.world.p, self.z, self._err,
-                self.world.headings), self._state_msg)
+                self.world.headings, self._law_code()), self._state_msg)
             self._state_pub.publish(self._state_msg)
 
     def _publish_pose_step(self, stamp: int) -> None:
@@ -525,7 +543,7 @@ class SimulatorNode(Node):
             rejected_messages=self.rejected, dropped_measurements=self.dropped,
             resends=self.resends,
             model='distributed (5 processes or nodes)',
-            **extra)
+            **extra, **hybrid_summary(self.spec, self.switched_at_step))
         self._exit_code = code if code is not None else (0 if converged else 1)
         if self._started:
             self._publish_state()            # the final step too: recorders see the whole run

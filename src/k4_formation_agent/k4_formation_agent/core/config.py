@@ -71,6 +71,8 @@ KNOWN_KEYS: dict[str, Any] = {
     'desired_distances': None,
     'alpha': None,                      # None: the formation's size (rms d_ij)
     'control_law': 'virtual',
+    'switch_margin': 0.9,
+    'critical_value': None,             # None: searched (core/critical)
     'gain': 1.0,
     'agent_gains': [1.0, 1.0, 1.0, 1.0],
     'virtual_gain': 1.0,
@@ -109,7 +111,11 @@ KEY_DESCRIPTIONS: dict[str, str] = {
     'desired_squared_distances': 'd_ij^2 [m^2], 6 values, edges 12 13 14 23 24 34',
     'desired_distances': 'd_ij [m], 6 values, edges 12 13 14 23 24 34 (instead of squared)',
     'alpha': 'virtual tetrahedron height [m], > 0 (default: the formation size, rms d_ij)',
-    'control_law': "'virtual' (Park et al., default) or 'gradient' (Krick et al.)",
+    'control_law': "'virtual' (Park et al., default), 'gradient' (Krick et al.) or 'hybrid' "
+                   '(virtual until the gradient potential is below switch_margin x c*)',
+    'switch_margin': 'hybrid: switch to the gradient law once v(p) < this x c*, in (0, 1]',
+    'critical_value': 'hybrid: c* [m^4], the smallest incorrect critical value of the gradient '
+                      'potential (default: searched at start-up; analyze prints it)',
     'gain': 'scalar gain multiplying the law, > 0',
     'agent_gains': "each agent's own extra gain, 4 values > 0 (a diagonal metric: the same "
                    'equilibria and stability types, other convergence rates)',
@@ -159,7 +165,8 @@ RUNTIME_KEYS: frozenset[str] = frozenset({
 #: (the paper writes ``[16, 25, 10, 17, 18, 5]`` and ``alpha: 1``): the nodes convert them.
 KEY_TYPES: dict[str, str] = {
     'desired_squared_distances': 'double_array', 'desired_distances': 'double_array',
-    'alpha': 'double', 'control_law': 'string', 'gain': 'double', 'agent_gains': 'double_array',
+    'alpha': 'double', 'control_law': 'string', 'switch_margin': 'double',
+    'critical_value': 'double', 'gain': 'double', 'agent_gains': 'double_array',
     'virtual_gain': 'double', 'virtual_agent': 'integer', 'dt': 'double',
     'initial_virtual_z': 'double', 'lockstep': 'bool', 'initial_positions': 'double_array',
     'headings': 'double_array', 'max_steps': 'integer', 'convergence_tolerance': 'double',
@@ -182,6 +189,7 @@ KEY_TYPES: dict[str, str] = {
 KEY_RANGES: dict[str, tuple[float, float]] = {
     **{k: (0.0, float(np.finfo(float).max)) for k in (
         'alpha', 'gain', 'virtual_gain', 'dt', 'convergence_tolerance', 'rate_hz',
+        'switch_margin', 'critical_value',
         'command_timeout', 'measurement_noise', 'measurement_delay', 'measurement_jitter',
         'input_timeout', 'wall_timeout', 'progress_period', 'resend_period', 'start_timeout',
         'marker_rate', 'max_speed', 'max_turn_rate', 'hand_offset', 'pose_timeout')},
@@ -213,7 +221,7 @@ RUNTIME_DESCRIPTIONS: dict[str, str] = {
 SCENARIO_KEYS: tuple[str, ...] = (
     'desired_squared_distances', 'control_law', 'virtual_agent', 'alpha', 'dt', 'lockstep',
     'initial_virtual_z', 'gain', 'agent_gains', 'virtual_gain', 'kinematics', 'max_speed',
-    'max_turn_rate', 'hand_offset')
+    'max_turn_rate', 'hand_offset', 'switch_margin', 'critical_value')
 
 
 @dataclass(frozen=True)
@@ -246,6 +254,19 @@ class FormationSpec:
     max_speed: float = 0.0          # [m/s], 0 = unlimited
     max_turn_rate: float = 0.0      # [rad/s], unicycle only, 0 = unlimited
     hand_offset: float = 0.1        # [m], unicycle only
+    #: Hybrid law: switch once v(p) < switch_margin * critical_value (c* [m^4]).
+    switch_margin: float = 0.9
+    critical_value: float | None = None
+
+    @property
+    def hybrid(self) -> bool:
+        """Tell whether the law is the hybrid one (virtual first, gradient after the switch)."""
+        return self.law is ControlLaw.HYBRID
+
+    @property
+    def switch_potential(self) -> float:
+        """Return the gradient potential [m^4] below which the hybrid law switches."""
+        return self.switch_margin * (self.critical_value or 0.0)
 
     @property
     def unicycle(self) -> bool:
@@ -254,13 +275,13 @@ class FormationSpec:
 
     @property
     def virtual_index(self) -> int | None:
-        """0-based virtual agent for the virtual law, None for the gradient law."""
-        return self.virtual_agent if self.law is ControlLaw.VIRTUAL else None
+        """0-based virtual agent for the virtual (and hybrid) law, None for the gradient law."""
+        return self.virtual_agent if self.law is not ControlLaw.GRADIENT else None
 
     @property
     def target_d2(self) -> np.ndarray:
-        """``(6,)`` squared lengths the law drives to [m^2]: D^2 (virtual) or d^2 (gradient)."""
-        if self.law is ControlLaw.VIRTUAL:
+        """``(6,)`` squared lengths the law drives to [m^2]: D^2 (virtual, hybrid) or d^2."""
+        if self.virtual_index is not None:
             return virtual_squared_distances(self.d2, self.alpha, self.virtual_agent)
         return np.array(self.d2, dtype=float)
 
@@ -403,7 +424,7 @@ def parse_spec(raw: Mapping[str, Any]) -> FormationSpec:
         law = ControlLaw(law_raw)
     except ValueError:
         raise ConfigError(
-            f"control_law: expected 'virtual' or 'gradient', got {law_raw!r}") from None
+            f"control_law: expected 'virtual', 'gradient' or 'hybrid', got {law_raw!r}") from None
     virtual_agent = _int(raw, 'virtual_agent', 1, 4) - 1
     agent_gains = tuple(float(g) for g in _vector(raw, 'agent_gains', 4, positive=True))
     virtual_gain = _float(raw, 'virtual_gain', positive=True)
@@ -418,9 +439,31 @@ def parse_spec(raw: Mapping[str, Any]) -> FormationSpec:
                          max_speed=_float(raw, 'max_speed', nonneg=True),
                          max_turn_rate=max_turn_rate,
                          hand_offset=_float(raw, 'hand_offset', positive=True))
-    if law is ControlLaw.VIRTUAL:
+    if law is not ControlLaw.GRADIENT:
         _check_virtual_base(spec, key)
+    if law is ControlLaw.HYBRID:
+        spec = _hybrid(spec, raw)
     return spec
+
+
+def _hybrid(spec: FormationSpec, raw: Mapping[str, Any]) -> FormationSpec:
+    """Resolve the hybrid law's switch: its margin and c* (given, or searched here)."""
+    margin = _float(raw, 'switch_margin', positive=True)
+    if margin > 1.0:
+        raise ConfigError(f'switch_margin: must be in (0, 1] (a fraction of c*), got {margin!r}')
+    if 'critical_value' in raw:
+        c_star = _float(raw, 'critical_value', positive=True)
+    else:
+        from .critical import find_critical_points   # local: only the hybrid law needs it
+
+        search = find_critical_points(spec.d2)
+        c_star = search.critical_value
+        if c_star is None:
+            raise ConfigError(
+                f'control_law: hybrid needs an incorrect critical point of the gradient '
+                f'potential to switch below, and none was found from {search.starts} starts; '
+                'use control_law: virtual')
+    return replace(spec, switch_margin=margin, critical_value=c_star)
 
 
 def _least_squares_residual(d2: np.ndarray) -> float:
@@ -798,6 +841,8 @@ def scenario_of(spec: FormationSpec, dt: float, lockstep: bool,
         'max_speed': spec.max_speed,
         'max_turn_rate': spec.max_turn_rate,
         'hand_offset': spec.hand_offset,
+        'switch_margin': spec.switch_margin,
+        'critical_value': spec.critical_value,
     }
 
 
@@ -819,10 +864,14 @@ def first_difference(mine: Mapping[str, Any],
     The virtual-law keys (``virtual_agent``, ``alpha``, ``initial_virtual_z``,
     ``virtual_gain``) are compared only when both run the virtual law.
     """
-    virtual = mine.get('control_law') == 'virtual' and theirs.get('control_law') == 'virtual'
+    virtual = (mine.get('control_law') in ('virtual', 'hybrid')
+               and theirs.get('control_law') in ('virtual', 'hybrid'))
+    hybrid = mine.get('control_law') == 'hybrid' and theirs.get('control_law') == 'hybrid'
     for key in SCENARIO_KEYS:
         if not virtual and key in ('virtual_agent', 'alpha', 'initial_virtual_z',
                                    'virtual_gain'):
+            continue
+        if not hybrid and key in ('switch_margin', 'critical_value'):
             continue
         a, b = mine.get(key), theirs.get(key)
         if not _same(a, b):

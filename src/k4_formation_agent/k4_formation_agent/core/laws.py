@@ -44,6 +44,9 @@ class ControlLaw(str, Enum):
 
     VIRTUAL = 'virtual'
     GRADIENT = 'gradient'
+    #: The virtual law until the gradient potential falls below switch_margin * c*, then the
+    #: gradient law for good (see :mod:`.critical`).
+    HYBRID = 'hybrid'
 
 
 def _virtual_mask(virtual_agent: int) -> np.ndarray:

@@ -22,9 +22,10 @@ import math
 import numpy as np
 
 from .config import FormationSpec, tolerance_warnings
+from .critical import gradient_potential
 from .geometry import classical_mds, distance_errors, EDGES
 from .kinematics import hand_points, speed_factor, unicycle_euler, unicycle_limited
-from .laws import centralized_velocity
+from .laws import centralized_velocity, ControlLaw
 from .world import controlled_points, rotation
 
 __all__ = [
@@ -41,6 +42,10 @@ __all__ = [
     'FIT_TOLERANCE_FACTOR',
     'fit_tolerance',
     'hessian',
+    'hybrid_summary',
+    'hybrid_dt_bound',
+    'hybrid_warnings',
+    'law_code',
     'law_fit',
     'linearize',
     'simulate',
@@ -120,10 +125,12 @@ class SimResult:
     positions: np.ndarray          # (4, 2) final controlled points [m; world frame]
     virtual_z: float               # final z [m]
     distance_errors: np.ndarray    # (6,) signed ||p_i - p_j|| - d_ij [m] (controlled points)
-    trajectory: np.ndarray | None  # (steps + 1, 13): points (8), z, headings (4), if recorded
+    trajectory: np.ndarray | None  # (steps + 1, 14): points (8), z, headings (4), law
     diverged: bool = False
     headings: np.ndarray | None = None         # (4,) final [rad]
     robot_positions: np.ndarray | None = None  # (4, 2) robot centres [m] (= positions, SI)
+    #: Hybrid law: the first step run with the gradient law (None: never switched).
+    switched_at_step: int | None = None
 
     @property
     def max_abs_distance_error(self) -> float:
@@ -143,6 +150,12 @@ def simulate(spec: FormationSpec, p0: np.ndarray, z0: float, dt: float, max_step
     controlled points h (checked before each step; a zero tolerance disables the early
     stop).  A run whose state turns non-finite or grows beyond 1e6 times the formation's
     size stops with ``diverged=True``.
+
+    The hybrid law runs the virtual law until the gradient potential of step k's controlled
+    points falls below :attr:`FormationSpec.switch_potential`, and the gradient law from step
+    k + 1 on (the distributed agents decide with the same one-step delay: the edge errors of
+    step k reach the virtual agent with the commands of step k); ``switched_at_step`` is that
+    k + 1, and the trajectory's last column the law in force at each step.
     """
     robots = np.array(p0, dtype=float).reshape(4, 2)
     theta = np.zeros(4) if headings is None else np.array(headings, dtype=float).reshape(4)
@@ -153,33 +166,69 @@ def simulate(spec: FormationSpec, p0: np.ndarray, z0: float, dt: float, max_step
         return controlled_points(robots, theta, spec.kinematics, spec.hand_offset)
 
     p = points()
-    traj = [np.concatenate([p.ravel(), [z], theta])] if record else None
+    gradient = spec.with_law(ControlLaw.GRADIENT)
+    switched_at = None
+
+    def law_at(k: int) -> FormationSpec:
+        if spec.hybrid:
+            return gradient if switched_at is not None and k >= switched_at else spec
+        return spec
+
+    def row(k: int) -> np.ndarray:
+        return np.concatenate([p.ravel(), [z], theta, [law_code(law_at(k))]])
+
     limit = 1e6 * spec.scale
     steps = 0
     converged = False
     diverged = False
+    traj = []
     while True:
         err = distance_errors(p, spec.d2)
         if tolerance > 0 and np.max(np.abs(err)) <= tolerance:
             converged = True
             break
+        if (spec.hybrid and switched_at is None
+                and gradient_potential(p, spec.d2) < spec.switch_potential):
+            switched_at = steps + 1          # decided on p(k), in force from step k + 1
+        if record:
+            traj.append(row(steps))
         if steps >= max_steps:
             break
+        active = law_at(steps)
         if unicycle:
-            robots, theta, zn = unicycle_step(spec, robots, theta, z, dt)
+            robots, theta, zn = unicycle_step(active, robots, theta, z, dt)
         else:
-            robots, zn = euler_step(spec, robots, z, dt)
+            robots, zn = euler_step(active, robots, z, dt)
         z = float(zn)
         p = points()
         steps += 1
-        if traj is not None:
-            traj.append(np.concatenate([p.ravel(), [z], theta]))
         if not (np.all(np.isfinite(p)) and np.isfinite(z)) or np.max(np.abs(p)) > limit:
             diverged = True
             break
+    if record and (converged or diverged):
+        traj.append(row(steps))
     return SimResult(converged, steps, p, z, distance_errors(p, spec.d2),
-                     np.array(traj) if traj is not None else None, diverged,
-                     headings=theta.copy(), robot_positions=robots.copy())
+                     np.array(traj) if record else None, diverged,
+                     headings=theta.copy(), robot_positions=robots.copy(),
+                     switched_at_step=switched_at)
+
+
+def hybrid_summary(spec: FormationSpec, switched_at_step: int | None) -> dict:
+    """
+    Return the summary keys of a hybrid run (none for the other laws).
+
+    ``switched_at_step`` (the first gradient-law step, None if it never switched),
+    ``switch_level`` (the c* used [m^4]) and ``switch_margin``.
+    """
+    if not spec.hybrid:
+        return {}
+    return {'switched_at_step': switched_at_step, 'switch_level': spec.critical_value,
+            'switch_margin': spec.switch_margin}
+
+
+def law_code(spec: FormationSpec) -> float:
+    """Return the trajectory's ``law`` value: 0 virtual (hybrid before the switch), 1 gradient."""
+    return 1.0 if spec.virtual_index is None else 0.0
 
 
 def target_state(spec: FormationSpec) -> tuple[np.ndarray, float]:
@@ -375,6 +424,31 @@ def scenario_warnings(cfg) -> list[str]:
     return out + ([cfg.sim.tolerance_warning] if cfg.sim.tolerance_warning else [])
 
 
+def hybrid_dt_bound(spec: FormationSpec) -> tuple[float, float]:
+    """
+    Return ``(L, dt_max)``: the sampled largest curvature of v in the switch's sublevel set.
+
+    L [m^2] is :func:`.critical.sublevel_curvature` below :attr:`switch_potential`; v keeps
+    falling under Euler steps there while ``dt * gain * max(agent_gains) * L < 2``, i.e.
+    ``dt < dt_max`` [s].
+    """
+    from .critical import sublevel_curvature   # local: costs about 0.3 s
+
+    curvature = sublevel_curvature(spec.d2, spec.switch_potential)
+    return curvature, 2.0 / (spec.gain * max(spec.agent_gains) * curvature)
+
+
+def hybrid_warnings(spec: FormationSpec, dt: float) -> list[str]:
+    """Warn when dt is past the hybrid switch's discrete-time bound (see hybrid_dt_bound)."""
+    curvature, dt_max = hybrid_dt_bound(spec)
+    if dt < dt_max:
+        return []
+    return [f'dt: {dt:g} s is past the discrete-time bound of the hybrid switch: the gradient '
+            f'potential may rise under Euler steps below the switch level (largest curvature '
+            f'sampled there {curvature:.4g} m^2), so the certificate does not cover this step; '
+            f'largest safe dt {dt_max:.4g} s']
+
+
 def config_warnings(spec: FormationSpec, dt: float, conditioning: bool = True,
                     tolerance: float | None = None) -> list[str]:
     """
@@ -387,6 +461,10 @@ def config_warnings(spec: FormationSpec, dt: float, conditioning: bool = True,
     out = [spec.input_warning] if spec.input_warning else []
     if tolerance is not None:
         out += tolerance_warnings(spec, tolerance)
+    if spec.hybrid:
+        euler_stability(spec.with_law(ControlLaw.GRADIENT), dt)   # the phase after the switch
+        if conditioning:
+            out += hybrid_warnings(spec, dt)
     margin, lin = euler_stability(spec, dt)
     if conditioning:
         from .analysis import conditioning_warnings   # local: analysis imports this module
