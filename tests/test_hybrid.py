@@ -56,3 +56,151 @@ def test_hybrid_lockstep_equals_the_centralised_model_switch_step_included(ros_c
     k = ref.switched_at_step
     assert run.trajectory[k - 1, 21] == 0.0 and run.trajectory[k, 21] == 1.0
     assert np.all(run.trajectory[k:, 10] == run.trajectory[k, 10])    # z frozen after it
+
+
+def test_hybrid_config_resolves_c_star_or_takes_it_given():
+    spec = parse(paper_params(control_law='hybrid')).spec
+    assert spec.hybrid and spec.virtual_index == 3           # the virtual phase first
+    assert spec.critical_value == pytest.approx(81.583, abs=1e-3)
+    assert spec.switch_potential == pytest.approx(0.9 * spec.critical_value)
+    given = parse(paper_params(control_law='hybrid', critical_value=50.0,
+                               switch_margin=0.5)).spec
+    assert given.critical_value == 50.0 and given.switch_potential == 25.0
+
+
+@pytest.mark.parametrize('margin', [0.0, 1.5, -0.2])
+def test_switch_margin_outside_0_1_is_refused(margin):
+    with pytest.raises(ConfigError, match='switch_margin'):
+        parse(paper_params(control_law='hybrid', switch_margin=margin))
+
+
+def test_hybrid_is_refused_where_no_incorrect_critical_point_is_found(monkeypatch):
+    from k4_formation_agent.core import critical
+    monkeypatch.setattr(critical, 'find_critical_points',
+                        lambda d2: critical.CriticalSearch(536, ()))
+    with pytest.raises(ConfigError, match=r'control_law: hybrid needs an incorrect critical '
+                                          r'point .* none was found from 536 starts'):
+        parse(paper_params(control_law='hybrid'))
+
+
+def test_dt_past_the_certified_bound_is_warned_with_the_largest_safe_dt():
+    from k4_formation_agent.core.model import config_warnings, hybrid_dt_bound
+    spec = parse(paper_params(control_law='hybrid')).spec
+    curvature, dt_max = hybrid_dt_bound(spec)
+    # the bound is real: below the level there are points of that curvature
+    assert curvature > 144.0 and dt_max == pytest.approx(2.0 / curvature)
+    assert any('largest safe dt' in w for w in config_warnings(spec, 1.01 * dt_max))
+    assert not any('largest safe dt' in w for w in config_warnings(spec, 0.99 * dt_max))
+    # ... and v keeps falling under the gradient law's Euler steps below the level there
+    p = np.array(_saddle_start()).reshape(4, 2)
+    res = simulate(spec, p, 1.0, 0.99 * dt_max, 3000, 1e-9, record=True)
+    k = res.switched_at_step
+    v = gradient_potential(res.trajectory[k:, :8].reshape(-1, 4, 2), PAPER_D2)
+    assert np.all(np.diff(v) <= 1e-12)
+
+
+def test_the_model_switches_once_from_the_step_after_v_falls_below_the_level():
+    spec = parse(paper_params(control_law='hybrid')).spec
+    cfg = parse(paper_params(control_law='hybrid'))
+    res = simulate(spec, cfg.sim.initial_positions, 1.0, 0.01, 20000, 1e-3, record=True)
+    v = gradient_potential(res.trajectory[:, :8].reshape(-1, 4, 2), PAPER_D2)
+    k = res.switched_at_step
+    assert np.all(v[:k - 1] >= spec.switch_potential) and v[k - 1] < spec.switch_potential
+    law = res.trajectory[:, 13]
+    assert np.all(law[:k] == 0.0) and np.all(law[k:] == 1.0)      # once, for good
+
+
+def test_basin_study_of_the_hybrid_law_converges_everywhere_and_reports_the_switch(tmp_path):
+    from k4_formation_sim.basin_study import main as basin_main
+    from k4_testing import PAPER_YAML
+    out = tmp_path / 'b.json'
+    assert basin_main(['--config', PAPER_YAML, '--law', 'all', '--samples', '1000',
+                       '--json', str(out)]) == 0
+    res = json.loads(out.read_text())
+    assert res['hybrid']['converged_fraction'] == 1.0
+    assert res['hybrid']['switched_fraction'] == 1.0
+    # the hybrid settles about as fast as the gradient law, far faster than the virtual law
+    med = {law: res[law]['median_settling_time'] for law in ('gradient', 'virtual', 'hybrid')}
+    assert med['hybrid'] < 1.2 * med['gradient'] and med['hybrid'] < med['virtual'] / 3
+
+
+def test_analyze_reports_the_critical_points_and_the_hybrid_steps(tmp_path):
+    from k4_formation_sim.analyze import main as analyze_main
+    from k4_testing import PAPER_YAML
+    out = tmp_path / 'a.json'
+    assert analyze_main(['--config', PAPER_YAML, '--json', str(out)]) == 0
+    hy = json.loads(out.read_text())['hybrid']
+    assert hy['critical_value'] == pytest.approx(81.583, abs=1e-3) and hy['starts'] == 536
+    assert len(hy['critical_points']) >= 5
+    for c in hy['critical_points']:
+        assert len(c['distances']) == 6 and c['v'] >= hy['critical_value']
+        assert sum(c['hessian_inertia'].values()) == 8
+    assert hy['simulated']['converged'] and hy['simulated']['steps'] == 27
+    assert hy['simulated']['switched_at_step'] == 6
+
+
+def test_plot_marks_the_switch(tmp_path):
+    from k4_formation_sim.plots import plot_run
+    from k4_formation_sim.recording import Trajectory
+    cfg = parse(paper_params(control_law='hybrid'))
+    res = simulate(cfg.spec, cfg.sim.initial_positions, 1.0, 0.01, 200, 1e-3, record=True)
+    traj = Trajectory()
+    for k, row in enumerate(res.trajectory):
+        p = row[:8].reshape(4, 2)
+        traj.append(k, 0.01 * k, p, row[8], np.zeros(6) + 1e-3, row[9:13], row[13])
+    png = tmp_path / 'h.png'
+    plot_run(traj.array(), str(png), 'hybrid', 3)
+    assert png.stat().st_size > 10_000
+
+
+def test_edge_potential_and_law_flag_messages_round_trip():
+    from geometry_msgs.msg import PointStamped
+    from k4_formation_msgs_py import conversions as conv
+    from rclpy.serialization import deserialize_message
+    data = conv.edge_potential_to_cdr(2, 12.5, 123)
+    msg = deserialize_message(data, PointStamped)
+    assert msg.header.frame_id == 'agent_2' and msg.point.x == 12.5
+    assert conv.edge_potential_from_cdr(data) == (2, 123, 12.5)
+    with pytest.raises(conv.MessageError, match='>= 0'):
+        conv.edge_potential_from_cdr(conv.edge_potential_to_cdr(2, -1.0, 0))
+    z = conv.virtual_z_to_cdr(4, 1.5, 77, gradient=True)
+    assert conv.virtual_z_law_from_cdr(z, 4) == (77, 1.5, True)
+    assert conv.virtual_z_from_cdr(z, 4) == (77, 1.5)
+    assert deserialize_message(z, PointStamped).point.x == 1.0
+    assert conv.virtual_z_law_from_cdr(conv.virtual_z_to_cdr(4, 1.5, 77), 4)[2] is False
+
+
+def test_the_agents_shares_sum_to_twice_the_potential():
+    from k4_formation_agent.core.geometry import EDGES, neighbours
+    rng = np.random.default_rng(0)
+    p = rng.normal(size=(4, 2))
+    total = 0.0
+    for i in range(4):
+        rel = np.array([p[j] - p[i] for j in neighbours(i)])
+        d2 = [PAPER_D2[EDGES.index(tuple(sorted((i, j))))] for j in neighbours(i)]
+        e = np.sum(rel * rel, axis=1) - d2
+        total += 0.25 * float(e @ e)
+    assert 0.5 * total == pytest.approx(float(gradient_potential(p, PAPER_D2)))
+
+
+@pytest.mark.parametrize('mode', ['--lockstep', '--realtime'])
+def test_run_formation_runs_the_hybrid_config(tmp_path, mode):
+    import os
+    from k4_testing import ROOT, run_script
+    summary, png = tmp_path / 's.json', tmp_path / 'run.png'
+    cfg = os.path.join(ROOT, 'config', 'paper_example_hybrid.yaml')
+    proc = run_script(['./run_formation.sh', '--config', cfg, mode, '--summary', str(summary),
+                       '--plot', str(png)], timeout=180)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    s = json.loads(summary.read_text())
+    assert s['converged'] and s['control_law'] == 'hybrid'
+    assert 0 < s['switched_at_step'] < s['steps'] and s['switch_margin'] == 0.9
+    traj = np.loadtxt(str(summary).replace('.json', '_trajectory.csv'), delimiter=',',
+                      skiprows=1)
+    law = traj[:, 21]
+    assert law[0] == 0.0 and law[-1] == 1.0
+    assert int(traj[np.argmax(law == 1.0), 0]) == s['switched_at_step']
+    if mode == '--lockstep':
+        ref = centralised(paper_params(control_law='hybrid', dt=0.008))
+        assert s['steps'] == ref.steps and s['switched_at_step'] == ref.switched_at_step
+    assert png.stat().st_size > 10_000

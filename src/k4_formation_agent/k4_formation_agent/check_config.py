@@ -51,6 +51,10 @@ def main(argv: list[str] | None = None) -> int:
                 robots += (f', max_turn_rate {limit(spec.max_turn_rate, "rad/s")}, '
                            f'hand_offset {spec.hand_offset:g} m')
             print(robots)
+            if spec.hybrid:
+                print(f'  hybrid: switch to the gradient law once v < {spec.switch_margin:g} x '
+                      f'c* = {spec.switch_potential:.4g} m^4 (c* = {spec.critical_value:.4g} '
+                      'm^4; analyze lists the critical points behind it)')
         return 0
 
     return run_main(body, PROG)

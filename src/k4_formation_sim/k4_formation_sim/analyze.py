@@ -22,10 +22,12 @@ from k4_formation_agent.cli import run_main
 from k4_formation_agent.core.analysis import (conditioning_warnings, format_kappa,
                                               predicted_steps, recommend, recommend_gains,
                                               steps_per_decade, time_lower_bound, with_gains)
-from k4_formation_agent.core.config import default_tolerance, load, tolerance_warnings
+from k4_formation_agent.core.config import (default_tolerance, load, tolerance_warnings,
+                                            with_hybrid)
+from k4_formation_agent.core.critical import find_critical_points
 from k4_formation_agent.core.geometry import distance_errors
 from k4_formation_agent.core.laws import ControlLaw
-from k4_formation_agent.core.model import hessian, linearize, simulate
+from k4_formation_agent.core.model import hessian, hybrid_dt_bound, linearize, simulate
 from k4_formation_agent.core.report import write_json
 from k4_formation_agent.core.world import controlled_points
 import numpy as np
@@ -131,8 +133,45 @@ def analyze(cfg) -> dict[str, Any]:
         'speedup_over_configured': configured / gains.kappa if configured else None,
     }
     out['comparison_margin'] = COMPARISON_MARGIN
+    out['hybrid'] = _hybrid(cfg, tol)
     if start and (spec.max_speed > 0 or spec.unicycle):
         out['robots'] = _robots(cfg, out)
+    return out
+
+
+def _hybrid(cfg, tol: float) -> dict[str, Any]:
+    """
+    Report the hybrid law: c* with its search effort, the switch level, dt bound, steps.
+
+    Every incorrect critical point found is listed (six edge lengths, v, Hessian inertia).
+    Without one the hybrid law is refused (``available`` False).
+    """
+    spec, sim = cfg.spec, cfg.sim
+    search = find_critical_points(spec.d2)
+    out: dict[str, Any] = {
+        'available': search.critical_value is not None, 'starts': search.starts,
+        'distinct_critical_points': len(search.points),
+        'critical_value': search.critical_value,
+        'critical_points': [
+            {'distances': list(c.distances), 'v': c.value,
+             'hessian_inertia': {'negative': c.inertia[0], 'zero': c.inertia[1],
+                                 'positive': c.inertia[2]}, 'found': c.found}
+            for c in search.incorrect],
+        'certificate': 'numerical: Newton from the starts above; a critical point no start '
+                       'reaches is missed'}
+    if not out['available']:
+        return out
+    hyb = spec if spec.hybrid else with_hybrid(spec)
+    curvature, dt_max = hybrid_dt_bound(hyb)
+    out.update(switch_margin=hyb.switch_margin, switch_potential=hyb.switch_potential,
+               configured_critical_value=hyb.critical_value,
+               sublevel_curvature=curvature, max_certified_dt=dt_max)
+    if sim.initial_positions is not None:
+        res = simulate(hyb, sim.initial_positions, sim.initial_virtual_z, sim.dt,
+                       sim.max_steps, tol, headings=sim.headings)
+        out['simulated'] = {'converged': res.converged, 'steps': res.steps,
+                            'switched_at_step': res.switched_at_step,
+                            'diverged': res.diverged}
     return out
 
 
@@ -242,6 +281,29 @@ def render(res: dict[str, Any], path: str) -> str:
         f"going further, per-agent gains there: kappa {gr['kappa']:.4g} ({speed}); to apply: "
         f"agent_gains: [{', '.join(f'{x:.3g}' for x in gr['agent_gains'])}], "
         f"virtual_gain: {gr['virtual_gain']:.3g} (each agent applies its own; same equilibria)")
+    hy = res['hybrid']
+    if not hy['available']:
+        lines.append(f"hybrid: no incorrect critical point of v found from {hy['starts']} "
+                     'starts: the hybrid law is refused here')
+    else:
+        lines.append(
+            f"hybrid: c* = {hy['critical_value']:.4g} m^4 (smallest of "
+            f"{len(hy['critical_points'])} incorrect critical points of v, Newton from "
+            f"{hy['starts']} starts; numerical); switch below {hy['switch_margin']:g} x "
+            f"{hy['configured_critical_value']:.4g} = {hy['switch_potential']:.4g} m^4; "
+            f"certified dt < {hy['max_certified_dt']:.4g} s (curvature "
+            f"{hy['sublevel_curvature']:.4g} sampled below the level)")
+        run = hy.get('simulated')
+        if run is not None:
+            g = res['gradient'].get('simulated')
+            v = res['virtual'].get('simulated')
+            steps = (f"{run['steps']} steps" if run['converged']
+                     else f"not converged in {run['steps']}")
+            lines.append(
+                f'  from the configured start: hybrid {steps} (switch at step '
+                f"{run['switched_at_step']}), gradient "
+                f"{g['steps'] if g and g['converged'] else '-'}, virtual "
+                f"{v['steps'] if v and v['converged'] else '-'}")
     rb = res.get('robots')
     if rb is not None:
         limits = (f"max_speed {rb['max_speed']:g} m/s" if rb['max_speed'] > 0

@@ -33,7 +33,7 @@ from k4_formation_agent.core.basin import (classify, CONVERGED, DEFAULT_MARGIN,
                                            DEFAULT_MAX_HORIZON_STEPS,
                                            horizon_steps_needed, HorizonError, INCORRECT,
                                            OUTCOME_NAMES, UNSETTLED, wilson_interval)
-from k4_formation_agent.core.config import default_tolerance, load
+from k4_formation_agent.core.config import default_tolerance, load, with_hybrid
 from k4_formation_agent.core.geometry import distance_errors
 from k4_formation_agent.core.laws import ControlLaw
 from k4_formation_agent.core.model import fit_tolerance, linearize
@@ -88,6 +88,13 @@ def horizon_refusal(spec, law: str, e0: float, tol: float, budget: float) -> str
     return f'--law {law}: {err}{more}{hint}'
 
 
+def law_spec(spec, law: str):
+    """Return ``spec`` under ``law``; the hybrid law gets c* (the config's, or searched)."""
+    if law == 'hybrid':
+        return spec if spec.hybrid else with_hybrid(spec)
+    return spec.with_law(ControlLaw(law))
+
+
 def law_tolerance(spec, tol: float) -> float:
     """Return the tolerance the law can reach (rounded distances raise it, with a warning)."""
     tol_law, warning = fit_tolerance(spec, tol)
@@ -114,6 +121,8 @@ def summarize(res, wall: float) -> dict[str, Any]:
                              'positive': e.inertia[2]}, 'count': e.count}
         for e in res.equilibria]
     out['budget_reached'] = res.budget_reached
+    if res.switched is not None:
+        out['switched_fraction'] = float(np.mean(res.switched))
     out['sample_steps'] = res.sample_steps
     out['wall_time'] = wall
     out['sample_steps_per_second'] = res.sample_steps / wall if wall > 0 else 0.0
@@ -149,7 +158,8 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point."""
     parser = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
     parser.add_argument('--config', required=True)
-    parser.add_argument('--law', choices=('virtual', 'gradient', 'both'), default='both')
+    parser.add_argument('--law', choices=('virtual', 'gradient', 'hybrid', 'both', 'all'),
+                        default='both', help='both: virtual and gradient; all: and hybrid')
     parser.add_argument('--samples', type=int, default=10000)
     parser.add_argument('--seed', type=int, default=0)
     parser.add_argument('--box', type=float, default=1.5,
@@ -184,7 +194,8 @@ def main(argv: list[str] | None = None) -> int:
             cfg.sim.convergence_tolerance or default_tolerance(cfg.spec))
         if cfg.spec.input_warning:
             print(f'{PROG}: warning: {cfg.spec.input_warning}', file=sys.stderr)
-        laws = ['virtual', 'gradient'] if args.law == 'both' else [args.law]
+        laws = {'both': ['virtual', 'gradient'],
+                'all': ['virtual', 'gradient', 'hybrid']}.get(args.law, [args.law])
         rng = np.random.default_rng(args.seed)
         half = args.box * cfg.spec.scale
         p0 = rng.uniform(-half, half, (args.samples, 4, 2))
@@ -193,7 +204,7 @@ def main(argv: list[str] | None = None) -> int:
         theta0 = (rng.uniform(-np.pi, np.pi, (args.samples, 4)) if cfg.spec.unicycle
                   else None)
         e0 = float(np.max(np.abs(distance_errors(p0, cfg.spec.d2))))
-        specs = {law: cfg.spec.with_law(ControlLaw(law)) for law in laws}
+        specs = {law: law_spec(cfg.spec, law) for law in laws}
         tols = {law: law_tolerance(spec, tol) for law, spec in specs.items()}
         for law, spec in specs.items():       # refuse up front: nothing is run in vain
             refusal = horizon_refusal(spec, law, e0, tols[law], args.max_horizon)
@@ -228,7 +239,7 @@ def slice_plot(cfg, laws, tol, half, n, path) -> dict[str, Any]:
     z0 = np.full(n * n, cfg.sim.initial_virtual_z)
     panels, fractions = [], {}
     for law in laws:
-        spec = cfg.spec.with_law(ControlLaw(law))
+        spec = law_spec(cfg.spec, law)
         res = classify(spec, p0, z0, fit_tolerance(spec, tol)[0],
                        progress=ProgressBar(f'slice {law[:4]}'))
         grid = res.outcome.reshape(n, n)

@@ -31,8 +31,10 @@ from typing import Callable
 import numpy as np
 
 from .config import FormationSpec
+from .critical import gradient_potential
 from .geometry import EDGES
 from .kinematics import limit_factor
+from .laws import ControlLaw
 from .model import hessian, linearize
 
 __all__ = ['BasinResult', 'DEFAULT_MARGIN', 'DEFAULT_MAX_HORIZON_STEPS',
@@ -226,6 +228,8 @@ class BasinResult:
     sample_steps: int = 0
     #: True when an extension would have passed ``max_horizon_steps`` (unsettled remain).
     budget_reached: bool = False
+    #: Hybrid law: ``(B,)`` True where the sample switched to the gradient law.
+    switched: np.ndarray | None = None
 
     def fraction(self, kind: int) -> float:
         """Fraction of samples with outcome ``kind``."""
@@ -262,6 +266,21 @@ class HorizonError(ValueError):
                          f'({cause})')
 
 
+def _step_of(spec: FormationSpec, margin: float):
+    """
+    Return the linearisation that sets the horizon, and the unit-gain step h.
+
+    ``h = margin / lambda_max``.  The hybrid law ends in the gradient law, whose slowest mode
+    sets its horizon (the virtual phase only has to reach the switch level; extensions
+    cover samples that linger there); h takes the larger lambda_max of its two phases.
+    """
+    lin = linearize(spec)
+    if not spec.hybrid:
+        return lin, margin / lin.lambda_max
+    final = linearize(spec.with_law(ControlLaw.GRADIENT))
+    return final, margin / max(lin.lambda_max, final.lambda_max)
+
+
 def horizon_steps_needed(spec: FormationSpec, e0: float, tolerance: float, margin: float,
                          horizon_factor: float = 3.0,
                          horizon_steps: int | None = None) -> float:
@@ -272,8 +291,7 @@ def horizon_steps_needed(spec: FormationSpec, e0: float, tolerance: float, margi
     with ``h = margin / lambda_max``, plus the speed limit's travel time; ``inf`` when the
     target is degenerate (lambda_min at rounding level) and no ``horizon_steps`` is given.
     """
-    lin = linearize(spec)
-    h = margin / lin.lambda_max
+    lin, h = _step_of(spec, margin)
     if horizon_steps is not None:
         base = float(horizon_steps)
     elif lin.degenerate:
@@ -316,8 +334,7 @@ def classify(spec: FormationSpec, p0: np.ndarray, z0: np.ndarray, tolerance: flo
     The robots' limits of ``spec`` apply (see :func:`integrate_batch`); near the target they
     are inactive, so the horizon from the linearisation still describes the last phase.
     """
-    lin = linearize(spec)
-    h = margin / lin.lambda_max
+    lin, h = _step_of(spec, margin)
     scale = spec.scale
     b = p0.shape[0]
     p = np.array(p0, dtype=float)
@@ -333,6 +350,10 @@ def classify(spec: FormationSpec, p0: np.ndarray, z0: np.ndarray, tolerance: flo
         raise HorizonError(base_steps, max_horizon_steps, lin.kappa)
     total_steps = int(math.ceil(base_steps / chunk)) * chunk
     active = np.arange(b)
+    # hybrid: each sample runs the virtual law until its v is below the switch level (checked
+    # every chunk), the gradient law after
+    gradient = spec.with_law(ControlLaw.GRADIENT) if spec.hybrid else None
+    switched = np.zeros(b, dtype=bool)
     budget_reached = False
     done_steps = 0
     extensions = 0
@@ -340,12 +361,18 @@ def classify(spec: FormationSpec, p0: np.ndarray, z0: np.ndarray, tolerance: flo
     grad_tol = 1e-9 * scale ** 3       # |grad V| [m^3] that counts as an equilibrium
     while active.size:
         while done_steps < total_steps and active.size:
-            pa, za, ta, tha = integrate_batch(spec, p[active], z[active], h, chunk,
-                                              max_move * scale, th[active])
+            for law_spec, idx in _law_groups(spec, gradient, active, switched):
+                pi, zi, ti, thi = integrate_batch(law_spec, p[idx], z[idx], h, chunk,
+                                                  max_move * scale, th[idx])
+                p[idx], z[idx], th[idx] = pi, zi, thi
+                t[idx] += ti
             sample_steps += chunk * active.size
-            p[active], z[active], th[active] = pa, za, tha
-            t[active] += ta
             done_steps += chunk
+            if gradient is not None:
+                cand = active[~switched[active]]
+                below = gradient_potential(p[cand], spec.d2) < spec.switch_potential
+                switched[cand[below]] = True
+            pa = p[active]
             conv = _max_abs_error(spec, pa) <= tolerance
             idx = active[conv]
             outcome[idx] = CONVERGED
@@ -358,11 +385,14 @@ def classify(spec: FormationSpec, p0: np.ndarray, z0: np.ndarray, tolerance: flo
             break
         # Stalled samples: negligible gradient, error not small.  Local minima are incorrect
         # equilibria; saddles are left to escape during an extension.
-        g = _gradient_norm(spec, p[active], z[active])
+        g = np.empty(active.size)
+        for law_spec, idx in _law_groups(spec, gradient, active, switched):
+            g[np.isin(active, idx)] = _gradient_norm(law_spec, p[idx], z[idx])
         stalled = active[g < grad_tol]
         for s in stalled:
-            w = np.linalg.eigvalsh(hessian(spec, p[s], z[s] if spec.virtual_index is not None
-                                           else 0.0))
+            law_spec = gradient if switched[s] else spec
+            w = np.linalg.eigvalsh(hessian(law_spec, p[s], z[s] if law_spec.virtual_index
+                                           is not None else 0.0))
             tol_w = 1e-7 * lin.lambda_max
             if np.sum(w < -tol_w) == 0:
                 outcome[s] = INCORRECT
@@ -378,7 +408,16 @@ def classify(spec: FormationSpec, p0: np.ndarray, z0: np.ndarray, tolerance: flo
     if progress is not None:
         progress(1.0)
     return BasinResult(outcome, settle, total_steps * h / spec.gain, extensions, equilibria,
-                       sample_steps, budget_reached)
+                       sample_steps, budget_reached, switched if gradient is not None else None)
+
+
+def _law_groups(spec: FormationSpec, gradient: FormationSpec | None, active: np.ndarray,
+                switched: np.ndarray) -> list[tuple[FormationSpec, np.ndarray]]:
+    """Split the active samples by the law they run (one group unless hybrid)."""
+    if gradient is None:
+        return [(spec, active)]
+    return [(law, idx) for law, idx in ((spec, active[~switched[active]]),
+                                        (gradient, active[switched[active]])) if idx.size]
 
 
 def _distinct_equilibria(spec: FormationSpec, p: np.ndarray, z: np.ndarray, outcome: np.ndarray,

@@ -40,6 +40,7 @@ __all__ = [
     'RUNTIME_KEYS',
     'SCENARIO_KEYS',
     'apply_live',
+    'with_hybrid',
     'check_known_keys',
     'live_value',
     'first_difference',
@@ -451,19 +452,32 @@ def _hybrid(spec: FormationSpec, raw: Mapping[str, Any]) -> FormationSpec:
     margin = _float(raw, 'switch_margin', positive=True)
     if margin > 1.0:
         raise ConfigError(f'switch_margin: must be in (0, 1] (a fraction of c*), got {margin!r}')
-    if 'critical_value' in raw:
-        c_star = _float(raw, 'critical_value', positive=True)
-    else:
+    c_star = (_float(raw, 'critical_value', positive=True) if 'critical_value' in raw
+              else None)
+    return with_hybrid(spec, margin, c_star)
+
+
+def with_hybrid(spec: FormationSpec, switch_margin: float | None = None,
+                critical_value: float | None = None) -> FormationSpec:
+    """
+    Return ``spec`` under the hybrid law, c* given or searched (:mod:`.critical`, cached).
+
+    Raises a one-line :class:`ConfigError` when the search finds no incorrect critical point
+    (the switch would certify nothing).
+    """
+    if critical_value is None:
         from .critical import find_critical_points   # local: only the hybrid law needs it
 
         search = find_critical_points(spec.d2)
-        c_star = search.critical_value
-        if c_star is None:
+        critical_value = search.critical_value
+        if critical_value is None:
             raise ConfigError(
                 f'control_law: hybrid needs an incorrect critical point of the gradient '
                 f'potential to switch below, and none was found from {search.starts} starts; '
                 'use control_law: virtual')
-    return replace(spec, switch_margin=margin, critical_value=c_star)
+    margin = spec.switch_margin if switch_margin is None else switch_margin
+    return replace(spec, law=ControlLaw.HYBRID, switch_margin=margin,
+                   critical_value=critical_value)
 
 
 def _least_squares_residual(d2: np.ndarray) -> float:

@@ -1,0 +1,119 @@
+"""Benchmark of the hybrid law (not a test): steps against the gradient law, and its basin.
+
+    .venv/bin/python bench/bench_hybrid.py [--shapes 40] [--starts 5] [--samples 1000]
+
+For the paper example and random shapes (four points uniform in a square, rescaled to the
+paper's size, refused as by ``check_config``): the centralised model (the lockstep run's
+twin) from random starts (uniform in a square of half-side 1.5 x the size) to the tolerance
+1e-3 m with the gradient law, the virtual law (agent 4, alpha 1 m, as the paper) and the
+hybrid law (the same virtual law until v < 0.9 c*), at ``dt = 0.5 / lambda_max`` (the larger
+of the two laws' lambda_max).  Prints the median and 90th percentile of hybrid / gradient
+steps over the runs where both converged within 200,000 steps, the same against the virtual
+law, the share of starts where the gradient law failed; then a basin study per shape
+(``classify``, ``--samples`` starts) of all three laws; and the c* search time (what a node
+pays at start-up).
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import replace
+import sys
+import time
+
+import numpy as np
+from k4_formation_agent.core.basin import classify, CONVERGED
+from k4_formation_agent.core.config import ConfigError, parse_spec, with_hybrid
+from k4_formation_agent.core.critical import _search, find_critical_points
+from k4_formation_agent.core.geometry import pairwise_squared_distances
+from k4_formation_agent.core.laws import ControlLaw
+from k4_formation_agent.core.model import linearize, simulate
+
+MAX_STEPS = 200_000
+PAPER_D2 = [16.0, 25.0, 10.0, 17.0, 18.0, 5.0]
+PAPER_SIZE = float(np.sqrt(np.mean(PAPER_D2)))
+TOL = 1e-3
+
+
+def shapes(n: int, rng: np.random.Generator):
+    """Yield ('paper', spec) and n random ('random', spec) of the paper's size."""
+    yield 'paper', parse_spec({'desired_squared_distances': PAPER_D2, 'alpha': 1.0})
+    k = 0
+    while k < n:
+        d2 = pairwise_squared_distances(rng.uniform(-1, 1, (4, 2)))
+        d2 = d2 * (PAPER_SIZE ** 2 / np.mean(d2))
+        try:
+            spec = parse_spec({'desired_squared_distances': [float(x) for x in d2],
+                               'alpha': 1.0})
+        except ConfigError:
+            continue
+        k += 1
+        yield 'random', spec
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--shapes', type=int, default=40)
+    parser.add_argument('--starts', type=int, default=5)
+    parser.add_argument('--samples', type=int, default=1000)
+    parser.add_argument('--seed', type=int, default=3)
+    args = parser.parse_args(argv)
+    rng = np.random.default_rng(args.seed)
+    ratios: dict[str, list[tuple[float, float]]] = {'paper': [], 'random': []}
+    gradient_failed = {'paper': 0, 'random': 0}
+    runs = {'paper': 0, 'random': 0}
+    basin = {law: [] for law in ('gradient', 'virtual', 'hybrid')}
+    search_times = []
+    t0 = time.monotonic()
+    for label, spec in shapes(args.shapes, rng):
+        _search.cache_clear()
+        ts = time.monotonic()
+        find_critical_points(spec.d2)
+        search_times.append(time.monotonic() - ts)
+        hybrid = with_hybrid(spec)
+        gradient = spec.with_law(ControlLaw.GRADIENT)
+        dt = 0.5 / max(linearize(gradient).lambda_max, linearize(spec).lambda_max)
+        for _ in range(args.starts):
+            p0 = rng.uniform(-1.5, 1.5, (4, 2)) * spec.scale
+            res = {name: simulate(s, p0, 1.0, dt, MAX_STEPS, TOL)
+                   for name, s in (('gradient', gradient), ('virtual', spec),
+                                   ('hybrid', hybrid))}
+            runs[label] += 1
+            if not res['gradient'].converged:
+                gradient_failed[label] += 1
+            if res['hybrid'].converged and res['gradient'].converged:
+                ratios[label].append((res['hybrid'].steps / res['gradient'].steps,
+                                      res['hybrid'].steps / res['virtual'].steps
+                                      if res['virtual'].converged else np.nan))
+        p0 = rng.uniform(-1.5, 1.5, (args.samples, 4, 2)) * spec.scale
+        z0 = np.full(args.samples, 1.0)
+        for name, s in (('gradient', gradient), ('virtual', spec), ('hybrid', hybrid)):
+            try:
+                out = classify(replace(s), p0, z0, TOL, max_horizon_steps=2e5)
+                basin[name].append(out.fraction(CONVERGED))
+            except ValueError:
+                basin[name].append(np.nan)           # horizon beyond the budget
+    wall = time.monotonic() - t0
+    print(f'{args.shapes} random shapes + the paper example, {args.starts} starts each, '
+          f'tolerance {TOL:g} m, dt = 0.5 / lambda_max, {wall:.0f} s')
+    for label, rs in ratios.items():
+        r = np.array(rs)
+        if not r.size:
+            continue
+        print(f'{label:>7}: hybrid / gradient steps: median {np.median(r[:, 0]):.3f}, '
+              f'90 % {np.quantile(r[:, 0], 0.9):.3f}, max {r[:, 0].max():.3f} '
+              f'({len(r)} runs); hybrid / virtual: median {np.nanmedian(r[:, 1]):.3f}; '
+              f'gradient law failed from {gradient_failed[label]} of {runs[label]} starts')
+    for name, fr in basin.items():
+        f = np.array(fr, dtype=float)
+        print(f'basin ({args.samples} starts per shape), {name:>8}: 100 % on '
+              f'{int(np.sum(f == 1.0))} of {np.sum(np.isfinite(f))} shapes, worst '
+              f'{np.nanmin(f):.2%} (not run past the budget: {int(np.sum(~np.isfinite(f)))})')
+    st = np.array(search_times)
+    print(f'c* search (536 starts): median {np.median(st) * 1e3:.0f} ms, max '
+          f'{st.max() * 1e3:.0f} ms per shape')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
