@@ -63,6 +63,9 @@ AGENT_KEYS = ('desired_squared_distances', 'desired_distances', 'alpha', 'contro
 #: out of order (delay jitter) and is ignored; one further back means the simulator
 #: restarted (a restart within the first steps of a run looks like reordering).
 REORDER_WINDOW_STEPS = 20
+#: Real time, hybrid law: the oldest share of v (in steps behind the virtual agent's own) that
+#: still counts; the switch is never decided on an older picture of the formation.
+SHARE_MAX_AGE_STEPS = 2
 #: How many virtual-z samples an agent keeps for exact lockstep pairing.
 _Z_BUFFER = 64
 
@@ -110,6 +113,7 @@ class AgentNode(Node):
         self._hybrid = self.spec.hybrid
         self._switch_at: int | None = None
         self._shares: dict[int, dict[int, float]] = {}
+        self._latest_shares: dict[int, tuple[int, float]] = {}   # real time: id -> (stamp, s)
         self._held_z: tuple[int, float] | None = None
         self._gradient_d2 = np.array(self.spec.d2, dtype=float)
         self._own_edges = [edge_index(self.index, j) for j in neighbours(self.index)]
@@ -214,6 +218,7 @@ class AgentNode(Node):
                 # forget z samples of the old run's future
                 self._z_by_stamp = {t: z for t, z in self._z_by_stamp.items() if t <= stamp}
             self._switch_at, self._shares, self._held_z = None, {}, None
+            self._latest_shares = {}
         if self.measurements_seen == 0:
             self.get_logger().info(f'first measurements (t = {stamp * 1e-9:.3f} s): commanding')
         self.measurements_seen += 1
@@ -342,7 +347,7 @@ class AgentNode(Node):
             self._reject(conv.MessageError(f'edge potential: agent {agent_id} is this agent'))
             return
         if not self.settings.lockstep:
-            self._shares.setdefault(-1, {})[agent_id] = share     # real time: the latest
+            self._latest_shares[agent_id] = (stamp, share)         # real time: the latest
             return
         if self._z_stamp is not None and stamp < self._z_stamp:
             return                                                # an old step's share
@@ -362,12 +367,19 @@ class AgentNode(Node):
         self._decide(stamp, 0.5 * sum(shares.values()), z_next)
 
     def _decide_latest(self) -> None:
-        """Real time: decide on the latest share of every agent (each at its own step)."""
+        """
+        Real time: decide on the latest share of every agent, if none is stale.
+
+        A share older than :data:`SHARE_MAX_AGE_STEPS` steps (a silent or lagging agent) is
+        not used: no switch is decided on an old picture of the formation.
+        """
         stamp, z_next = self._held_z
         self._held_z = None
-        latest = {**self._shares.get(-1, {}), self.agent_id: self._shares[stamp][self.agent_id]}
-        self._shares = {-1: self._shares.get(-1, {})}
-        total = 0.5 * sum(latest.values()) if len(latest) == 4 else None
+        own = self._shares.pop(stamp)[self.agent_id]
+        self._shares = {}
+        fresh = [s for t, s in self._latest_shares.values()
+                 if stamp - t <= SHARE_MAX_AGE_STEPS * self._dt_ns]
+        total = 0.5 * (own + sum(fresh)) if len(fresh) == 3 else None
         self._decide(stamp, total, z_next)
 
     def _decide(self, stamp: int, potential: float | None, z_next: float) -> None:
