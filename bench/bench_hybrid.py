@@ -23,31 +23,20 @@ import time
 
 import numpy as np
 from k4_formation_agent.core.basin import classify, CONVERGED
-from k4_formation_agent.core.config import ConfigError, parse_spec, with_hybrid
+from k4_formation_agent.core.config import parse_spec, with_hybrid
 from k4_formation_agent.core.critical import _search, find_critical_points
-from k4_formation_agent.core.geometry import pairwise_squared_distances
 from k4_formation_agent.core.laws import ControlLaw
 from k4_formation_agent.core.model import linearize, simulate
+from paper_size import PAPER_D2, random_specs
 
 MAX_STEPS = 200_000
-PAPER_D2 = [16.0, 25.0, 10.0, 17.0, 18.0, 5.0]
-PAPER_SIZE = float(np.sqrt(np.mean(PAPER_D2)))
 TOL = 1e-3
 
 
 def shapes(n: int, rng: np.random.Generator):
     """Yield ('paper', spec) and n random ('random', spec) of the paper's size."""
     yield 'paper', parse_spec({'desired_squared_distances': PAPER_D2, 'alpha': 1.0})
-    k = 0
-    while k < n:
-        d2 = pairwise_squared_distances(rng.uniform(-1, 1, (4, 2)))
-        d2 = d2 * (PAPER_SIZE ** 2 / np.mean(d2))
-        try:
-            spec = parse_spec({'desired_squared_distances': [float(x) for x in d2],
-                               'alpha': 1.0})
-        except ConfigError:
-            continue
-        k += 1
+    for spec in random_specs(n, rng):
         yield 'random', spec
 
 

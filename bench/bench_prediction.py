@@ -25,30 +25,14 @@ import time
 
 import numpy as np
 from k4_formation_agent.core.analysis import predicted_steps, recommend
-from k4_formation_agent.core.config import ConfigError, parse_spec
-from k4_formation_agent.core.geometry import distance_errors, pairwise_squared_distances
+from k4_formation_agent.core.geometry import distance_errors
 from k4_formation_agent.core.laws import ControlLaw
 from k4_formation_agent.core.model import linearize, simulate
+from paper_size import random_specs
 
 MAX_STEPS = 200_000
-PAPER_SIZE = float(np.sqrt(np.mean([16, 25, 10, 17, 18, 5])))
 TOL = 1e-3
 MARGIN = 0.5
-
-
-def shapes(n: int, rng: np.random.Generator):
-    """Yield n valid random FormationSpecs of the paper's size."""
-    k = 0
-    while k < n:
-        d2 = pairwise_squared_distances(rng.uniform(-1, 1, (4, 2)))
-        d2 = d2 * (PAPER_SIZE ** 2 / np.mean(d2))
-        try:
-            spec = parse_spec({'desired_squared_distances': [float(x) for x in d2],
-                               'alpha': 1.0})
-        except ConfigError:
-            continue            # e.g. a virtual base collinear to rounding
-        k += 1
-        yield spec
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -60,7 +44,7 @@ def main(argv: list[str] | None = None) -> int:
     rng = np.random.default_rng(args.seed)
     rows: dict[str, list[dict]] = {'gradient': [], 'paper': [], 'recommended': []}
     t0 = time.monotonic()
-    for spec in shapes(args.shapes, rng):
+    for spec in random_specs(args.shapes, rng):
         p0 = rng.uniform(-1.5, 1.5, (4, 2)) * spec.scale
         e0 = float(np.max(np.abs(distance_errors(p0, spec.d2))))
         rec = recommend(spec)

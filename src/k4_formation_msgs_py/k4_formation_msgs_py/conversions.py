@@ -417,17 +417,22 @@ def virtual_z_to_cdr(virtual_agent_id: int, z: float, stamp_ns: int,
     return bytes(w.buf)
 
 
-def virtual_z_law_from_cdr(data: bytes, virtual_agent_id: int) -> tuple[int, float, bool]:
-    """Return ``(stamp_ns, z, gradient)`` of a virtual-z message; raises MessageError."""
-    what = 'virtual z'
+def _point_stamped(data: bytes, what: str) -> tuple[int, str, tuple[float, float, float]]:
+    """Read a serialized PointStamped: ``(stamp_ns, frame_id, (x, y, z))``; MessageError."""
     try:
         r = _CdrReader(data, what)
         stamp, frame = r.header()
-        x, y, z = r.doubles(3)
+        return stamp, frame, r.doubles(3)
     except _OtherEncoding:
         msg = _fallback(data, PointStamped, what)
-        stamp, frame = time_to_ns(msg.header.stamp), msg.header.frame_id
-        x, y, z = msg.point.x, msg.point.y, msg.point.z
+        return (time_to_ns(msg.header.stamp), msg.header.frame_id,
+                (msg.point.x, msg.point.y, msg.point.z))
+
+
+def virtual_z_law_from_cdr(data: bytes, virtual_agent_id: int) -> tuple[int, float, bool]:
+    """Return ``(stamp_ns, z, gradient)`` of a virtual-z message; raises MessageError."""
+    what = 'virtual z'
+    stamp, frame, (x, y, z) = _point_stamped(data, what)
     _expect_frame(frame, body_frame(virtual_agent_id), what)
     _finite((x, y, z), what)
     if z == 0.0:
@@ -461,14 +466,7 @@ def edge_potential_to_cdr(agent_id: int, value: float, stamp_ns: int) -> bytes:
 def edge_potential_from_cdr(data: bytes) -> tuple[int, int, float]:
     """Return ``(agent_id, stamp_ns, share)`` of an edge-potential message; MessageError."""
     what = 'edge potential'
-    try:
-        r = _CdrReader(data, what)
-        stamp, frame = r.header()
-        x, y, z = r.doubles(3)
-    except _OtherEncoding:
-        msg = _fallback(data, PointStamped, what)
-        stamp, frame = time_to_ns(msg.header.stamp), msg.header.frame_id
-        x, y, z = msg.point.x, msg.point.y, msg.point.z
+    stamp, frame, (x, y, z) = _point_stamped(data, what)
     agent_id = parse_body_frame(frame)
     if agent_id is None:
         raise MessageError(f'{what}: frame_id {frame!r} is not an agent frame')
