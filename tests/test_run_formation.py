@@ -189,9 +189,20 @@ def test_sigkill_of_the_script_stops_every_node_and_frees_the_domain(tmp_path):
     domain = [ln for ln in err_path.read_text().splitlines() if '[k4] domain' in ln][0].split()[2]
     lock = os.path.join(os.environ.get('TMPDIR', '/tmp'), 'k4_formation_domains',
                         f'{domain.rstrip(",")}.lock')
-    with open(lock, 'w') as fh:                       # nobody holds the domain any more
-        fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        fcntl.flock(fh, fcntl.LOCK_UN)
+    def free() -> bool:
+        with open(lock, 'w') as fh:
+            try:
+                fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                return False
+            fcntl.flock(fh, fcntl.LOCK_UN)
+            return True
+
+    # nobody holds the domain any more.  Bounded wait: an exiting process drops its memory
+    # (and so its environment, which tagged_processes reads) before it closes its files, so
+    # under load the lock can outlive the last visible process by a moment (seen once).
+    assert wait_for(free, 5.0), f'domain lock {lock} still held'
+
 
 
 def test_timeout_stops_the_run_with_status_1(tmp_path):
