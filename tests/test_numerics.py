@@ -242,3 +242,26 @@ def test_analyze_flags_a_prediction_the_simulation_contradicts():
     assert run['ratio_to_prediction'] > 5 and not run['prediction_reliable']
     assert 'the prediction is unreliable here' in render(res, 'x')
     assert res['gradient']['simulated']['prediction_reliable']
+
+
+def test_a_slow_valley_is_unsettled_never_an_incorrect_equilibrium():
+    """kappa 3.3e9: the flow crawls with a gradient below any fixed threshold, yet no
+    equilibrium is near; only a point where Newton's method converges counts as one."""
+    from k4_formation_agent.core.basin import (_equilibrium_near, _gradient_norm,
+                                               integrate_batch, UNSETTLED)
+    d2 = pairwise_squared_distances(np.array([[0, 0], [4, 0], [2, 0.03], [1, 3]]))
+    spec = FormationSpec(d2, alpha=1.0)
+    lin = linearize(spec)
+    assert lin.kappa > 1e9
+    rng = np.random.default_rng(0)
+    p0 = rng.uniform(-6, 6, (300, 4, 2))
+    # the premise: most samples end with a gradient below the stall threshold and a
+    # Hessian without negative eigenvalues (the old test called them incorrect)
+    p, z, _, _ = integrate_batch(spec, p0, np.ones(300), 0.5 / lin.lambda_max, 20000,
+                                 0.02 * spec.scale)
+    slow = np.flatnonzero(_gradient_norm(spec, p, z) < 1e-9 * spec.scale ** 3)
+    assert len(slow) > 100
+    assert all(_equilibrium_near(spec, p[s], float(z[s])) is None for s in slow[:20])
+    res = classify(spec, p0, np.ones(300), 1e-3, horizon_steps=20000, max_extensions=0,
+                   max_horizon_steps=1e9)
+    assert res.fraction(INCORRECT) == 0.0 and res.fraction(UNSETTLED) == 1.0

@@ -34,7 +34,7 @@ from .config import FormationSpec
 from .critical import gradient_potential
 from .geometry import EDGES
 from .kinematics import limit_factor
-from .laws import ControlLaw
+from .laws import centralized_velocity, ControlLaw
 from .model import hessian, linearize
 
 __all__ = ['BasinResult', 'DEFAULT_MARGIN', 'DEFAULT_MAX_HORIZON_STEPS',
@@ -391,8 +391,10 @@ def classify(spec: FormationSpec, p0: np.ndarray, z0: np.ndarray, tolerance: flo
         stalled = active[g < grad_tol]
         for s in stalled:
             law_spec = gradient if switched[s] else spec
-            w = np.linalg.eigvalsh(hessian(law_spec, p[s], z[s] if law_spec.virtual_index
-                                           is not None else 0.0))
+            eq = _equilibrium_near(law_spec, p[s], float(z[s]))
+            if eq is None or _max_abs_error(spec, eq[0][None])[0] <= tolerance:
+                continue             # a slow valley, or the target itself: not incorrect
+            w = np.linalg.eigvalsh(hessian(law_spec, *eq))
             tol_w = 1e-7 * lin.lambda_max
             if np.sum(w < -tol_w) == 0:
                 outcome[s] = INCORRECT
@@ -409,6 +411,35 @@ def classify(spec: FormationSpec, p0: np.ndarray, z0: np.ndarray, tolerance: flo
         progress(1.0)
     return BasinResult(outcome, settle, total_steps * h / spec.gain, extensions, equilibria,
                        sample_steps, budget_reached, switched if gradient is not None else None)
+
+
+def _equilibrium_near(spec: FormationSpec, p: np.ndarray, z: float,
+                      iterations: int = 30) -> tuple[np.ndarray, float] | None:
+    """
+    Return the equilibrium ``(p (4, 2), z)`` Newton's method finds next to a stalled sample.
+
+    A small gradient alone does not make an equilibrium: on a very slow mode (kappa 1e8 and
+    more) the flow crawls with a gradient below any fixed threshold.  An equilibrium is only
+    claimed when Newton's method converges (gradient at rounding level) within 1e-3 of the
+    formation's size of the sample; None otherwise.
+    """
+    virtual = spec.virtual_index is not None
+    x0 = np.append(np.ravel(p), z) if virtual else np.ravel(p).copy()
+    x = x0.copy()
+    scale = spec.scale
+    for _ in range(iterations):
+        q = x[:8].reshape(4, 2)
+        zq = float(x[8]) if virtual else 0.0
+        u, u_z = centralized_velocity(q, zq, spec.target_d2, spec.virtual_index)
+        grad = -np.append(u.ravel(), u_z) if virtual else -u.ravel()
+        if np.linalg.norm(grad) <= 1e-12 * scale ** 3:
+            break
+        x = x - np.linalg.pinv(hessian(spec, q, zq), rcond=1e-12) @ grad
+        if np.max(np.abs(x - x0)) > 1e-3 * scale:
+            return None
+    else:
+        return None
+    return x[:8].reshape(4, 2), (float(x[8]) if virtual else 0.0)
 
 
 def _law_groups(spec: FormationSpec, gradient: FormationSpec | None, active: np.ndarray,
