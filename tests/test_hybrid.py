@@ -15,7 +15,8 @@ from k4_testing import PAPER_D2, paper_params, run_system
 def centralised(params):
     cfg = parse(params)
     return simulate(cfg.spec, cfg.sim.initial_positions, cfg.sim.initial_virtual_z,
-                    cfg.sim.dt, cfg.sim.max_steps, cfg.sim.convergence_tolerance, record=True)
+                    cfg.sim.dt, cfg.sim.max_steps, cfg.sim.convergence_tolerance, record=True,
+                    headings=cfg.sim.headings)
 
 
 def _saddle_start():
@@ -38,9 +39,11 @@ def test_paper_example_critical_value_matches_the_measurement():
         assert c.value >= search.critical_value and sum(c.inertia) == 8 and c.inertia[1] >= 2
 
 
-@pytest.mark.parametrize('start', ['paper', 'saddle'])
+@pytest.mark.parametrize('start', ['paper', 'saddle', 'unicycle'])
 def test_hybrid_lockstep_equals_the_centralised_model_switch_step_included(ros_context, start):
-    extra = {} if start == 'paper' else {'initial_positions': _saddle_start()}
+    extra = {'saddle': {'initial_positions': _saddle_start()},
+             'unicycle': {'kinematics': 'unicycle', 'max_speed': 0.5, 'max_turn_rate': 2.0}
+             }.get(start, {})
     params = paper_params(control_law='hybrid', convergence_tolerance=0.0, max_steps=400,
                           **extra)
     ref = centralised(params)
@@ -204,3 +207,17 @@ def test_run_formation_runs_the_hybrid_config(tmp_path, mode):
         ref = centralised(paper_params(control_law='hybrid', dt=0.008))
         assert s['steps'] == ref.steps and s['switched_at_step'] == ref.switched_at_step
     assert png.stat().st_size > 10_000
+
+
+def test_rounded_distances_under_the_hybrid_law_are_judged_against_the_gradient_fit():
+    from k4_formation_agent.core.model import fit_tolerance, law_fit
+    d = [round(float(x), 2) for x in np.sqrt(PAPER_D2)]
+    params = paper_params(control_law='hybrid', desired_distances=d, convergence_tolerance=1e-6)
+    del params['desired_squared_distances']
+    cfg = parse(params)
+    final = law_fit(cfg.spec.with_law(ControlLaw.GRADIENT))[2]
+    assert cfg.sim.convergence_tolerance == pytest.approx(1.1 * final)
+    res = simulate(cfg.spec, cfg.sim.initial_positions, 1.0, 0.008, 20000,
+                   cfg.sim.convergence_tolerance)
+    assert res.converged and res.switched_at_step is not None
+    assert fit_tolerance(cfg.spec, 1.0)[1] is None          # a large tolerance stays as it is

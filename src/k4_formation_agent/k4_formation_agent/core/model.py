@@ -277,7 +277,8 @@ def fit_tolerance(spec: FormationSpec, tolerance: float) -> tuple[float, str | N
     """
     if spec.input_warning is None or tolerance <= 0:
         return tolerance, None
-    residual = law_fit(spec)[2]
+    final = spec.with_law(ControlLaw.GRADIENT) if spec.hybrid else spec   # where it settles
+    residual = law_fit(final)[2]
     if tolerance >= FIT_TOLERANCE_FACTOR * residual:
         return tolerance, None
     raised = FIT_TOLERANCE_FACTOR * residual
