@@ -272,7 +272,7 @@ class AgentNode(Node):
         if self._pending is None:
             return
         stamp, rel = self._pending
-        z = None
+        z, gradient = None, False
         if self._virtual is not None:
             # Lockstep pairs exactly: z(k) with the measurements of step k.  In real time the
             # newest z is the zero-order hold of the virtual agent's state.
@@ -294,12 +294,10 @@ class AgentNode(Node):
             if self._stale_zero:
                 self.get_logger().info('virtual z is fresh again: resuming')
                 self._stale_zero = False
-            if gradient:          # hybrid, after the switch: the gradient law, no z
-                u, _ = agent_control(self.index, rel, None, self._gradient_d2, None)
-                self._pending = None
-                self._publish_command(u, stamp)
-                return
-        u, _ = agent_control(self.index, rel, z, self._target_d2, self._virtual)
+        target, virtual = self._target_d2, self._virtual
+        if gradient:              # hybrid, after the switch: the gradient law, no z
+            target, virtual, z = self._gradient_d2, None, None
+        u, _ = agent_control(self.index, rel, z, target, virtual)
         self._pending = None
         self._publish_command(u, stamp)
 

@@ -25,7 +25,7 @@ from .model import Linearization, linearize
 
 __all__ = ['ALPHA_NEGLIGIBLE', 'GainRecommendation', 'KAPPA_WARN_ABSOLUTE', 'KAPPA_WARN_RATIO',
            'Recommendation', 'conditioning_warnings', 'format_kappa', 'kappa_of',
-           'predicted_steps', 'recommend', 'recommend_gains', 'spectral_radius',
+           'predicted_steps', 'recommend', 'recommend_gains',
            'steps_per_decade', 'time_lower_bound', 'with_gains', 'working_virtual_agents']
 
 
@@ -41,11 +41,6 @@ def time_lower_bound(spec: FormationSpec, points: np.ndarray) -> float:
     if spec.max_speed <= 0:
         return 0.0
     return float(np.max(np.abs(distance_errors(points, spec.d2)))) / (2.0 * spec.max_speed)
-
-
-def spectral_radius(lin: Linearization, h: float) -> float:
-    """Contraction factor per step of the linearised Euler map, ``h = dt * gain``."""
-    return max(abs(1.0 - h * lin.lambda_min), abs(1.0 - h * lin.lambda_max))
 
 
 def predicted_steps(lin: Linearization, h: float, initial_error: float,
@@ -69,11 +64,7 @@ def predicted_steps(lin: Linearization, h: float, initial_error: float,
 
 def steps_per_decade(lin: Linearization, h: float) -> float:
     """Count the steps for the slowest mode to shrink tenfold (no start needed); inf/nan alike."""
-    if h * lin.lambda_max >= 2.0:
-        return math.inf
-    if lin.degenerate:
-        return math.nan
-    return math.log(10.0) / lin.decay_rate(h)
+    return lin.steps_per_decade(h)
 
 
 def kappa_of(spec: FormationSpec, virtual_agent: int, alpha: float) -> float:
@@ -254,7 +245,7 @@ def conditioning_warnings(spec: FormationSpec) -> list[str]:
     if spec.virtual_index is None:
         return []
     out = []
-    d_min = float(np.sqrt(np.min(spec.d2)))
+    d_min = spec.shortest_distance
     if spec.alpha < ALPHA_NEGLIGIBLE * d_min:
         out.append(f'alpha: {spec.alpha:.3g} m is below {ALPHA_NEGLIGIBLE:g} x the shortest '
                    f'desired distance ({d_min:.3g} m): the virtual coordinate is negligible, '

@@ -34,8 +34,8 @@ from .config import FormationSpec
 from .critical import gradient_potential
 from .geometry import EDGES
 from .kinematics import limit_factor
-from .laws import centralized_velocity, ControlLaw
-from .model import hessian, linearize
+from .laws import ControlLaw
+from .model import hessian, linearize, state_gradient
 
 __all__ = ['BasinResult', 'DEFAULT_MARGIN', 'DEFAULT_MAX_HORIZON_STEPS',
            'Equilibrium', 'HorizonError', 'classify',
@@ -428,18 +428,13 @@ def _equilibrium_near(spec: FormationSpec, p: np.ndarray, z: float,
     x = x0.copy()
     scale = spec.scale
     for _ in range(iterations):
-        q = x[:8].reshape(4, 2)
-        zq = float(x[8]) if virtual else 0.0
-        u, u_z = centralized_velocity(q, zq, spec.target_d2, spec.virtual_index)
-        grad = -np.append(u.ravel(), u_z) if virtual else -u.ravel()
+        q, zq, grad = state_gradient(spec, x)
         if np.linalg.norm(grad) <= 1e-12 * scale ** 3:
-            break
+            return q, zq
         x = x - np.linalg.pinv(hessian(spec, q, zq), rcond=1e-12) @ grad
         if np.max(np.abs(x - x0)) > 1e-3 * scale:
             return None
-    else:
-        return None
-    return x[:8].reshape(4, 2), (float(x[8]) if virtual else 0.0)
+    return None
 
 
 def _law_groups(spec: FormationSpec, gradient: FormationSpec | None, active: np.ndarray,

@@ -297,6 +297,11 @@ class FormationSpec:
         """Return the formation size [m]: root mean square of the desired distances."""
         return float(np.sqrt(np.mean(self.d2)))
 
+    @property
+    def shortest_distance(self) -> float:
+        """Return the shortest desired distance [m]: tolerances and alpha scale with it."""
+        return float(np.sqrt(np.min(self.d2)))
+
     def with_law(self, law: ControlLaw) -> 'FormationSpec':
         """Return the same formation under another law."""
         return replace(self, law=ControlLaw(law))
@@ -510,7 +515,7 @@ def _check_virtual_base(spec: FormationSpec, key: str) -> None:
     are collinear, exactly or to within rounding (its lambda_min is then zero to working
     precision for any alpha); the message names the agents that would work.
     """
-    d_min = float(np.sqrt(np.min(spec.d2)))
+    d_min = spec.shortest_distance
     if spec.alpha > ALPHA_MAX_FACTOR * d_min:
         raise ConfigError(
             f'alpha: {spec.alpha!r} m makes d^2 + alpha^2 lose the desired distances to '
@@ -568,12 +573,12 @@ TOLERANCE_MAX_RTOL = 0.1
 
 def default_tolerance(spec: FormationSpec) -> float:
     """Return the default convergence tolerance [m]: 1e-4 x the shortest desired distance."""
-    return DEFAULT_TOLERANCE_RTOL * float(np.sqrt(np.min(spec.d2)))
+    return DEFAULT_TOLERANCE_RTOL * spec.shortest_distance
 
 
 def tolerance_warnings(spec: FormationSpec, tolerance: float) -> list[str]:
     """Warn about a tolerance above 1 % of the shortest desired distance (one line)."""
-    d_min = float(np.sqrt(np.min(spec.d2)))
+    d_min = spec.shortest_distance
     if tolerance > TOLERANCE_WARN_RTOL * d_min:
         return [f'convergence_tolerance: {tolerance:.3g} m is {tolerance / d_min:.1%} of the '
                 f'shortest desired distance ({d_min:.3g} m): "converged" then allows an edge '
@@ -586,7 +591,7 @@ def _tolerance(merged: Mapping[str, Any], spec: FormationSpec) -> tuple[float, b
     if 'convergence_tolerance' not in merged:
         return default_tolerance(spec), True
     tol = _float(merged, 'convergence_tolerance', nonneg=True)
-    d_min = float(np.sqrt(np.min(spec.d2)))
+    d_min = spec.shortest_distance
     if tol > TOLERANCE_MAX_RTOL * d_min:
         raise ConfigError(
             f'convergence_tolerance: {merged["convergence_tolerance"]!r} m is '

@@ -30,6 +30,7 @@ from functools import lru_cache
 import numpy as np
 
 from .geometry import classical_mds, EDGES, TRIANGLES
+from .laws import potential
 
 __all__ = ['CriticalPoint', 'CriticalSearch', 'find_critical_points', 'gradient_potential',
            'potential_gradient_hessian', 'sublevel_curvature']
@@ -48,10 +49,7 @@ _FREE = np.array([2, 4, 5, 6, 7])
 
 def gradient_potential(p: np.ndarray, d2: np.ndarray) -> np.ndarray:
     """v(p) [m^4] of positions ``(..., 4, 2)`` [m] for squared distances ``d2`` ``(6,)``."""
-    p = np.asarray(p, dtype=float)
-    diff = p[..., _I, :] - p[..., _J, :]
-    e = np.einsum('...kd,...kd->...k', diff, diff) - np.asarray(d2, dtype=float)
-    return 0.25 * np.sum(e * e, axis=-1)
+    return potential(p, 0.0, np.asarray(d2, dtype=float), None)
 
 
 def potential_gradient_hessian(p: np.ndarray, d2: np.ndarray

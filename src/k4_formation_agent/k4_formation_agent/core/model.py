@@ -49,6 +49,7 @@ __all__ = [
     'law_fit',
     'linearize',
     'simulate',
+    'state_gradient',
     'target_state',
     'unicycle_step',
 ]
@@ -236,6 +237,21 @@ def target_state(spec: FormationSpec) -> tuple[np.ndarray, float]:
     return classical_mds(spec.d2), (spec.alpha if spec.virtual_index is not None else 0.0)
 
 
+def state_gradient(spec: FormationSpec, x: np.ndarray
+                   ) -> tuple[np.ndarray, float, np.ndarray]:
+    """
+    Return ``(p (4, 2), z, grad)`` for a state vector x: p1x p1y ... p4y (then z if virtual).
+
+    ``grad`` ``(8,)`` or ``(9,)`` is the gradient of the law's potential (unit gain) at x,
+    in the variables of :func:`hessian`; z is 0.0 for the gradient law.
+    """
+    virtual = spec.virtual_index is not None
+    q = np.asarray(x[:8], dtype=float).reshape(4, 2)
+    zq = float(x[8]) if virtual else 0.0
+    u, u_z = centralized_velocity(q, zq, spec.target_d2, spec.virtual_index)
+    return q, zq, (-np.append(u.ravel(), u_z) if virtual else -u.ravel())
+
+
 def law_fit(spec: FormationSpec, iterations: int = 30) -> tuple[np.ndarray, float, float]:
     """
     Return the shape the law converges to near the target: ``(p (4, 2) [m], z [m], residual)``.
@@ -249,10 +265,7 @@ def law_fit(spec: FormationSpec, iterations: int = 30) -> tuple[np.ndarray, floa
     virtual = spec.virtual_index is not None
     x = np.append(p.ravel(), z) if virtual else p.ravel().copy()
     for _ in range(iterations):
-        q = x[:8].reshape(4, 2)
-        zq = float(x[8]) if virtual else 0.0
-        u, u_z = centralized_velocity(q, zq, spec.target_d2, spec.virtual_index)
-        grad = -np.append(u.ravel(), u_z) if virtual else -u.ravel()
+        q, zq, grad = state_gradient(spec, x)
         step = np.linalg.lstsq(hessian(spec, q, zq), -grad, rcond=1e-10)[0]
         x = x + step
         if np.max(np.abs(step)) <= 1e-15 * spec.scale:
@@ -381,6 +394,18 @@ class Linearization:
 
         return min(rate(self.lambda_min), rate(self.lambda_max))
 
+    def steps_per_decade(self, h: float) -> float:
+        """
+        Count the steps [1] for the slowest mode to shrink tenfold at ``h = dt * gain``.
+
+        ``inf`` when the step is unstable (``h lambda_max >= 2``), ``nan`` when degenerate.
+        """
+        if h * self.lambda_max >= 2.0:
+            return math.inf
+        if self.degenerate:
+            return math.nan
+        return math.log(10.0) / self.decay_rate(h)
+
     def max_stable_dt(self, gain: float) -> float:
         """Largest dt [s] with dt * gain * lambda_max < 2."""
         return 2.0 / (gain * self.lambda_max)
@@ -471,12 +496,11 @@ def config_warnings(spec: FormationSpec, dt: float, conditioning: bool = True,
         from .analysis import conditioning_warnings   # local: analysis imports this module
         out += conditioning_warnings(spec)
     if margin < SLOW_WARN_MARGIN and not lin.degenerate:
-        per_decade = math.log(10.0) / lin.decay_rate(dt * spec.gain)
         out.append(f'dt*gain*lambda_max = {margin:.3g}: the rates of the law scale with gain and '
                    f'the square of the formation size, so the slowest mode needs about '
-                   f'{per_decade:.3g} steps per tenfold error reduction; gain '
-                   f'{spec.gain / margin:.3g} (margin 1) would need '
-                   f'{math.log(10.0) / lin.decay_rate(1.0 / lin.lambda_max):.3g}')
+                   f'{lin.steps_per_decade(dt * spec.gain):.3g} steps per tenfold error '
+                   f'reduction; gain {spec.gain / margin:.3g} (margin 1) would need '
+                   f'{lin.steps_per_decade(1.0 / lin.lambda_max):.3g}')
     if margin > STABILITY_WARN_MARGIN:
         out.append(f'dt*gain*lambda_max = {margin:.3g} is close to the explicit-Euler bound 2 '
                    f'(lambda_max = {lin.lambda_max:.4g}); transients far from the target may '

@@ -56,7 +56,7 @@ def make_summary(spec: FormationSpec, positions: np.ndarray, virtual_z: float, s
         'max_speed': spec.max_speed,
         'headings': [float(x) for x in theta],
         'robot_positions': [float(x) for x in robots.ravel()],
-        'shortest_desired_distance': float(np.sqrt(np.min(spec.d2))),
+        'shortest_desired_distance': spec.shortest_distance,
     }
     if spec.unicycle:
         out.update(max_turn_rate=spec.max_turn_rate, hand_offset=spec.hand_offset)
