@@ -221,3 +221,34 @@ def test_rounded_distances_under_the_hybrid_law_are_judged_against_the_gradient_
                    cfg.sim.convergence_tolerance)
     assert res.converged and res.switched_at_step is not None
     assert fit_tolerance(cfg.spec, 1.0)[1] is None          # a large tolerance stays as it is
+
+
+def test_real_time_switch_is_never_decided_on_stale_shares(ros_context):
+    """The virtual agent uses the others' latest shares only if at most 2 steps old."""
+    from k4_formation_agent.agent_node import AgentNode, SHARE_MAX_AGE_STEPS
+    from k4_formation_agent.agent_node import AGENT_KEYS
+    from k4_formation_msgs_py import topics
+    from rclpy.parameter import Parameter
+    params = paper_params(control_law='hybrid', lockstep=False)
+    keys = {k: v for k, v in params.items() if k in AGENT_KEYS}
+    node = AgentNode(context=ros_context, namespace=topics.agent_namespace(4),
+                     parameter_overrides=[Parameter(k, value=v) for k, v in
+                                          {**keys, 'agent_id': 4}.items()])
+    try:
+        sent = []
+        node._publish_z = lambda z, stamp, gradient=False: sent.append((stamp, gradient))
+        dt = node._dt_ns
+        k = 100 * dt
+
+        def decide(share_age_steps):
+            node._switch_at = None
+            node._latest_shares = {i: (k - share_age_steps * dt, 0.0) for i in (1, 2, 3)}
+            node._shares = {k: {4: 0.0}}
+            node._held_z = (k, 1.0)
+            node._decide_latest()
+            return sent[-1]
+        # shares of v = 0 (far below the level): fresh ones switch, stale ones do not
+        assert decide(SHARE_MAX_AGE_STEPS) == (k + dt, True)
+        assert decide(SHARE_MAX_AGE_STEPS + 1) == (k + dt, False)
+    finally:
+        node.destroy_node()

@@ -191,6 +191,23 @@ def test_basin_study_never_lists_the_target_as_incorrect_with_rounded_distances(
     assert res.fraction(CONVERGED) == 1.0 and res.fraction(INCORRECT) == 0.0
 
 
+def test_rounding_is_never_read_into_more_than_1_percent_of_the_shortest_distance():
+    # one decimal explains 0.05 m: on the paper's shape (shortest 2.24 m) the fit's 0.011 m is
+    # rounding; at half the size (shortest 1.12 m) its 0.019 m is more than 1 % of it
+    def spec_of(factor):
+        d = [round(float(x) * factor, 1) for x in np.sqrt(PAPER_D2)]
+        return parse({'desired_distances': d}, positions_required=False).spec
+    assert 'rounded input' in spec_of(1.0).input_warning
+    with pytest.raises(ConfigError, match=r'0\.0173 of the shortest distance'):
+        spec_of(0.5)
+
+
+def test_alpha_far_above_the_size_is_warned():
+    spec = parse(paper_params(alpha=200.0)).spec
+    assert any('more than 30 x the formation size' in w for w in conditioning_warnings(spec))
+    assert not any('30 x' in w for w in conditioning_warnings(parse(paper_params()).spec))
+
+
 def test_non_planar_beyond_rounding_says_how_far_relative():
     d2 = PAPER_D2.copy()
     d2[5] = 6.0                                    # the integer 5 -> 6: no rounding explains it
