@@ -16,8 +16,9 @@ import sys
 import time
 
 import numpy as np
-from k4_formation_agent.core.basin import CONVERGED, classify, integrate_batch
-from k4_formation_agent.core.config import load
+from k4_formation_agent.core.basin import CONVERGED, classify
+from k4_formation_agent.core.batch import integrate_batch
+from k4_formation_agent.core.checks import load
 from k4_formation_agent.core.laws import ControlLaw
 from k4_formation_agent.core.model import euler_step, linearize
 

@@ -61,7 +61,8 @@ def main() -> int:
     parser.add_argument('--domain', type=int, default=150)
     args = parser.parse_args()
     import yaml
-    from k4_formation_agent.core.config import load, load_yaml
+    from k4_formation_agent.core.checks import load
+    from k4_formation_agent.core.rosyaml import load_yaml
     from k4_formation_agent.core.model import simulate
     folder = os.path.join(ROOT, 'log', 'bench_flood')
     os.makedirs(folder, exist_ok=True)

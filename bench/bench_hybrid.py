@@ -24,7 +24,7 @@ import time
 
 from k4_formation_agent.core.analysis import recommend
 from k4_formation_agent.core.basin import classify, CONVERGED, INCORRECT
-from k4_formation_agent.core.config import parse_spec, with_hybrid
+from k4_formation_agent.core.checks import parse_spec, with_hybrid
 from k4_formation_agent.core.critical import _search, find_critical_points
 from k4_formation_agent.core.laws import ControlLaw
 from k4_formation_agent.core.model import linearize, simulate

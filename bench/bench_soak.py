@@ -64,7 +64,7 @@ def main() -> int:
     parser.add_argument('--minutes', type=float, default=10.0)
     args = parser.parse_args()
     sys.path.insert(0, ROOT)
-    from k4_formation_agent.core.config import load_yaml
+    from k4_formation_agent.core.rosyaml import load_yaml
     folder = os.path.join(ROOT, 'log', 'bench_soak')
     os.makedirs(folder, exist_ok=True)
     steps = int(args.minutes * 60 * 100)

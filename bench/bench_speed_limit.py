@@ -22,7 +22,9 @@ import time
 
 import numpy as np
 from k4_formation_agent.core.analysis import time_lower_bound
-from k4_formation_agent.core.config import ConfigError, load_yaml, parse
+from k4_formation_agent.core.checks import parse
+from k4_formation_agent.core.errors import ConfigError
+from k4_formation_agent.core.rosyaml import load_yaml
 from k4_formation_agent.core.model import linearize, simulate
 from k4_formation_agent.core.world import controlled_points
 

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import numpy as np
-from k4_formation_agent.core.config import ConfigError, parse_spec
+from k4_formation_agent.core.checks import parse_spec
+from k4_formation_agent.core.errors import ConfigError
 from k4_formation_agent.core.geometry import pairwise_squared_distances
 
 PAPER_D2 = [16.0, 25.0, 10.0, 17.0, 18.0, 5.0]

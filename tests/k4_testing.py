@@ -20,7 +20,7 @@ PAPER_REALIZATION = np.array([[0.0, 0.0], [4.0, 0.0], [3.0, 4.0], [1.0, 3.0]])
 
 def paper_params(**overrides: Any) -> dict[str, Any]:
     """The paper example's parameters as the YAML gives them (integers included)."""
-    from k4_formation_agent.core.config import load_yaml
+    from k4_formation_agent.core.rosyaml import load_yaml
     params = load_yaml(PAPER_YAML)
     params.update(overrides)
     return params

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 from k4_formation_agent.core.analysis import predicted_steps, recommend
 from k4_formation_agent.core.basin import CONVERGED, INCORRECT, UNSETTLED, classify
-from k4_formation_agent.core.config import FormationSpec, load
+from k4_formation_agent.core.checks import load
+from k4_formation_agent.core.spec import FormationSpec
 from k4_formation_agent.core.geometry import distance_errors, pairwise_squared_distances
 from k4_formation_agent.core.laws import ControlLaw
 from k4_formation_agent.core.model import linearize, simulate

@@ -6,7 +6,8 @@ import os
 import numpy as np
 import pytest
 import yaml
-from k4_formation_agent.core.config import ConfigError, load, parse
+from k4_formation_agent.core.checks import load, parse
+from k4_formation_agent.core.errors import ConfigError
 from k4_testing import PAPER_D2, PAPER_YAML, paper_params, run_script
 
 BASE = paper_params()

@@ -11,7 +11,7 @@ import time
 
 import numpy as np
 import pytest
-from k4_formation_agent.core.config import parse
+from k4_formation_agent.core.checks import parse
 from k4_formation_agent.core.geometry import shape_error
 from k4_formation_agent.core.model import linearize, simulate
 from k4_testing import (PAPER_REALIZATION, Monitor, Processes, make_system, paper_params,

@@ -11,7 +11,7 @@ import time
 from k4_testing import make_system, paper_params, ROOT, spinning
 import numpy as np
 
-from k4_formation_agent.core.config import parse
+from k4_formation_agent.core.checks import parse
 from k4_formation_agent.core.model import simulate
 from k4_formation_agent.runtime import spin_until
 

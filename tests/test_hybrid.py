@@ -4,7 +4,9 @@ import json
 
 import numpy as np
 import pytest
-from k4_formation_agent.core.config import ConfigError, FormationSpec, parse
+from k4_formation_agent.core.checks import parse
+from k4_formation_agent.core.errors import ConfigError
+from k4_formation_agent.core.spec import FormationSpec
 from k4_formation_agent.core.critical import (find_critical_points, gradient_potential,
                                               potential_gradient_hessian)
 from k4_formation_agent.core.laws import ControlLaw
@@ -78,8 +80,8 @@ def test_switch_margin_outside_0_1_is_refused(margin):
 
 
 def test_hybrid_is_refused_where_no_incorrect_critical_point_is_found(monkeypatch):
-    from k4_formation_agent.core import critical
-    monkeypatch.setattr(critical, 'find_critical_points',
+    from k4_formation_agent.core import checks, critical
+    monkeypatch.setattr(checks, 'find_critical_points',      # the search the checks run
                         lambda d2: critical.CriticalSearch(536, ()))
     with pytest.raises(ConfigError, match=r'control_law: hybrid needs an incorrect critical '
                                           r'point .* none was found from 536 starts'):
@@ -87,7 +89,8 @@ def test_hybrid_is_refused_where_no_incorrect_critical_point_is_found(monkeypatc
 
 
 def test_dt_past_the_certified_bound_is_warned_with_the_largest_safe_dt():
-    from k4_formation_agent.core.model import config_warnings, hybrid_dt_bound
+    from k4_formation_agent.core.checks import config_warnings
+    from k4_formation_agent.core.model import hybrid_dt_bound
     spec = parse(paper_params(control_law='hybrid')).spec
     curvature, dt_max = hybrid_dt_bound(spec)
     # the bound is real: below the level there are points of that curvature
@@ -210,7 +213,8 @@ def test_run_formation_runs_the_hybrid_config(tmp_path, mode):
 
 
 def test_rounded_distances_under_the_hybrid_law_are_judged_against_the_gradient_fit():
-    from k4_formation_agent.core.model import fit_tolerance, law_fit
+    from k4_formation_agent.core.checks import fit_tolerance
+    from k4_formation_agent.core.model import law_fit
     d = [round(float(x), 2) for x in np.sqrt(PAPER_D2)]
     params = paper_params(control_law='hybrid', desired_distances=d, convergence_tolerance=1e-6)
     del params['desired_squared_distances']
@@ -225,8 +229,8 @@ def test_rounded_distances_under_the_hybrid_law_are_judged_against_the_gradient_
 
 def test_real_time_switch_is_never_decided_on_stale_shares(ros_context):
     """The virtual agent uses the others' latest shares only if at most 2 steps old."""
-    from k4_formation_agent.agent_node import AgentNode, SHARE_MAX_AGE_STEPS
-    from k4_formation_agent.agent_node import AGENT_KEYS
+    from k4_formation_agent.agent_node import AGENT_KEYS, AgentNode
+    from k4_formation_agent.switch import HybridSwitch, SHARE_MAX_AGE_STEPS
     from k4_formation_msgs_py import topics
     from rclpy.parameter import Parameter
     params = paper_params(control_law='hybrid', lockstep=False)
@@ -239,13 +243,15 @@ def test_real_time_switch_is_never_decided_on_stale_shares(ros_context):
         node._publish_z = lambda z, stamp, gradient=False: sent.append((stamp, gradient))
         dt = node._dt_ns
         k = 100 * dt
+        # the node's switch decides in real time, at the spec's level
+        assert not node.switch.lockstep
+        assert node.switch.level == parse(params).spec.switch_potential
 
         def decide(share_age_steps):
-            node._switch_at = None
-            node._latest_shares = {i: (k - share_age_steps * dt, 0.0) for i in (1, 2, 3)}
-            node._shares = {k: {4: 0.0}}
-            node._held_z = (k, 1.0)
-            node._decide_latest()
+            node.switch = HybridSwitch(4, dt, node.switch.level, lockstep=False)
+            for i in (1, 2, 3):
+                node.switch.other(i, k - share_age_steps * dt, 0.0, None)
+            node._publish_decision(node.switch.own(k, 0.0, 1.0))
             return sent[-1]
         # shares of v = 0 (far below the level): fresh ones switch, stale ones do not
         assert decide(SHARE_MAX_AGE_STEPS) == (k + dt, True)

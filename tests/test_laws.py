@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from k4_formation_agent.core.config import FormationSpec
+from k4_formation_agent.core.spec import FormationSpec
 from k4_formation_agent.core.geometry import neighbours
 from k4_formation_agent.core.laws import (ControlLaw, agent_control, centralized_velocity,
                                           potential)

@@ -13,10 +13,12 @@ import pytest
 from k4_formation_agent.check_config import main as check_config
 from k4_formation_agent.core.analysis import conditioning_warnings, predicted_steps, recommend
 from k4_formation_agent.core.basin import classify, CONVERGED, HorizonError, INCORRECT
-from k4_formation_agent.core.config import ConfigError, FormationSpec, load, parse
+from k4_formation_agent.core.checks import load, parse
+from k4_formation_agent.core.errors import ConfigError
+from k4_formation_agent.core.spec import FormationSpec
 from k4_formation_agent.core.geometry import pairwise_squared_distances
-from k4_formation_agent.core.model import (fit_tolerance, law_fit, linearize, simulate,
-                                           ZERO_EIGEN_RTOL)
+from k4_formation_agent.core.checks import fit_tolerance
+from k4_formation_agent.core.model import law_fit, linearize, simulate, ZERO_EIGEN_RTOL
 from k4_formation_agent.core.report import format_summary, make_summary
 from k4_formation_sim.analyze import analyze, main as analyze_main, render
 from k4_formation_sim.basin_study import main as basin_main
@@ -264,8 +266,8 @@ def test_analyze_flags_a_prediction_the_simulation_contradicts():
 def test_a_slow_valley_is_unsettled_never_an_incorrect_equilibrium():
     """kappa 3.3e9: the flow crawls with a gradient below any fixed threshold, yet no
     equilibrium is near; only a point where Newton's method converges counts as one."""
-    from k4_formation_agent.core.basin import (_equilibrium_near, _gradient_norm,
-                                               integrate_batch, UNSETTLED)
+    from k4_formation_agent.core.basin import _equilibrium_near, UNSETTLED
+    from k4_formation_agent.core.batch import gradient_norm, integrate_batch
     d2 = pairwise_squared_distances(np.array([[0, 0], [4, 0], [2, 0.03], [1, 3]]))
     spec = FormationSpec(d2, alpha=1.0)
     lin = linearize(spec)
@@ -276,7 +278,7 @@ def test_a_slow_valley_is_unsettled_never_an_incorrect_equilibrium():
     # Hessian without negative eigenvalues (the old test called them incorrect)
     p, z, _, _ = integrate_batch(spec, p0, np.ones(300), 0.5 / lin.lambda_max, 20000,
                                  0.02 * spec.scale)
-    slow = np.flatnonzero(_gradient_norm(spec, p, z) < 1e-9 * spec.scale ** 3)
+    slow = np.flatnonzero(gradient_norm(spec, p, z) < 1e-9 * spec.scale ** 3)
     assert len(slow) > 100
     assert all(_equilibrium_near(spec, p[s], float(z[s])) is None for s in slow[:20])
     res = classify(spec, p0, np.ones(300), 1e-3, horizon_steps=20000, max_extensions=0,

@@ -9,7 +9,8 @@ from k4_testing import paper_params, PAPER_D2, ROOT, run_system
 import numpy as np
 import pytest
 
-from k4_formation_agent.core.config import ConfigError, load, parse
+from k4_formation_agent.core.checks import load, parse
+from k4_formation_agent.core.errors import ConfigError
 from k4_formation_agent.core.kinematics import (hand_points, limit_speed, speed_factor,
                                                 unicycle_command, unicycle_euler)
 from k4_formation_agent.core.laws import centralized_velocity, potential
@@ -164,7 +165,7 @@ def test_lockstep_with_a_speed_limit_equals_the_centralised_model(ros_context):
 @pytest.mark.parametrize('law', ['virtual', 'gradient'])
 def test_unicycle_lockstep_equals_the_centralised_model(ros_context, law):
     rng = np.random.default_rng(5 if law == 'virtual' else 6)
-    from k4_formation_agent.core.config import load_yaml
+    from k4_formation_agent.core.rosyaml import load_yaml
     params = {**load_yaml(UNICYCLE_YAML), 'control_law': law,
               'headings': [float(x) for x in rng.uniform(-np.pi, np.pi, 4)]}
     ref = _centralised(params)
@@ -352,7 +353,7 @@ def _bridge(context, params, namespace='/'):
 def test_lockstep_through_the_pose_bridge_equals_the_centralised_model(ros_context, kinematics):
     """simulator -> poses -> pose_bridge -> agents -> simulator, exactly the model's run."""
     from k4_testing import make_system, spinning
-    from k4_formation_agent.core.config import load_yaml
+    from k4_formation_agent.core.rosyaml import load_yaml
     from k4_formation_agent.runtime import spin_until
     rng = np.random.default_rng(7)
     base = load_yaml(UNICYCLE_YAML) if kinematics == 'unicycle' else paper_params()

@@ -9,7 +9,7 @@ import time
 import numpy as np
 import pytest
 import yaml
-from k4_formation_agent.core.config import parse
+from k4_formation_agent.core.checks import parse
 from k4_formation_agent.core.laws import agent_control
 from k4_formation_agent.core.model import simulate
 from k4_testing import (Processes, ROOT, executable, make_system, paper_params, run_script,
@@ -352,7 +352,7 @@ def test_colcon_test_runs_the_lint_tests(tmp_path):
 
 def test_params_yaml_sections_are_valid_for_rcl(tmp_path):
     """Every shipped config loads in every node's section order (no typo, no mixed list)."""
-    from k4_formation_agent.core.config import load_yaml
+    from k4_formation_agent.core.rosyaml import load_yaml
     for name in os.listdir(os.path.join(ROOT, 'config')):
         if name.endswith('.yaml'):
             path = os.path.join(ROOT, 'config', name)

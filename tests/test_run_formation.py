@@ -10,7 +10,7 @@ import uuid
 import numpy as np
 import pytest
 import yaml
-from k4_formation_agent.core.config import parse
+from k4_formation_agent.core.checks import parse
 from k4_formation_agent.core.model import simulate
 from k4_testing import ROOT, paper_params, wait_for
 

@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from k4_formation_agent.core.config import parse
+from k4_formation_agent.core.checks import parse
 from k4_formation_agent.core.geometry import shape_error
 from k4_formation_agent.core.model import simulate
 from k4_testing import PAPER_REALIZATION, make_system, paper_params, run_system, spinning

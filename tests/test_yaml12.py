@@ -7,7 +7,9 @@ import rclpy
 from rclpy.node import Node
 from k4_formation_agent.check_config import main as check_config
 from k4_formation_agent.core import rosyaml
-from k4_formation_agent.core.config import ConfigError, load, load_yaml
+from k4_formation_agent.core.checks import load
+from k4_formation_agent.core.errors import ConfigError
+from k4_formation_agent.core.rosyaml import load_yaml
 from k4_testing import PAPER_YAML
 
 #: text -> what rcl makes of it (checked against rcl itself below).

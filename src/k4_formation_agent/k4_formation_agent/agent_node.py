@@ -43,29 +43,27 @@ from rclpy.duration import Duration
 from rclpy.node import Node
 from std_msgs.msg import String
 
-from .core.config import (AgentSettings, apply_live, ConfigError, LIVE_KEYS, parse_agent,
-                          scenario_of)
+from .core.checks import apply_live, check_agent
+from .core.errors import ConfigError
 from .core.geometry import edge_index, neighbours
+from .core.keys import AGENT, live_keys, node_keys
 from .core.kinematics import speed_factor, unicycle_limited
 from .core.laws import agent_control
-from .params import (declare, declare_formation_parameters, live_parameters,
-                     refuse_unknown_overrides)
+from .core.settings import AgentSettings, read_agent, scenario_of
+from .params import declare, declare_node_parameters, live_parameters, refuse_unknown_overrides
 from .runtime import RejectLog, run_node
+from .switch import Decision, HybridSwitch
 
 __all__ = ['AgentNode', 'main']
 
-#: The scenario keys an agent reads (the simulator reads them all).
-AGENT_KEYS = ('desired_squared_distances', 'desired_distances', 'alpha', 'control_law',
-              'gain', 'agent_gains', 'virtual_gain', 'virtual_agent', 'dt',
-              'initial_virtual_z', 'lockstep', 'input_timeout', 'kinematics', 'max_speed',
-              'max_turn_rate', 'hand_offset', 'switch_margin', 'critical_value')
+#: The keys an agent reads (the key table's ``nodes``).
+AGENT_KEYS = node_keys(AGENT)
+#: The keys that may change on a running agent.
+LIVE_KEYS = live_keys(AGENT)
 #: In real time, a measurement older than the newest one by at most this many steps arrived
 #: out of order (delay jitter) and is ignored; one further back means the simulator
 #: restarted (a restart within the first steps of a run looks like reordering).
 REORDER_WINDOW_STEPS = 20
-#: Real time, hybrid law: the oldest share of v (in steps behind the virtual agent's own) that
-#: still counts; the switch is never decided on an older picture of the formation.
-SHARE_MAX_AGE_STEPS = 2
 #: How many virtual-z samples an agent keeps for exact lockstep pairing.
 _Z_BUFFER = 64
 
@@ -85,8 +83,7 @@ class AgentNode(Node):
                 f'not end in agent_{agent_id}; start it with --ros-args -r '
                 f'__ns:={topics.agent_namespace(agent_id)} (or /NS/agent_{agent_id}) '
                 f'-p agent_id:={agent_id}')
-        live = LIVE_KEYS & set(AGENT_KEYS)
-        settings = parse_agent(declare_formation_parameters(self, AGENT_KEYS, live))
+        settings = check_agent(read_agent(declare_node_parameters(self, AGENT)))
         self.agent_id = agent_id
         self.index = agent_id - 1
         self.settings = settings
@@ -108,13 +105,10 @@ class AgentNode(Node):
         self._z = settings.initial_virtual_z
         self._z_stamp: int | None = None
         self._uz = 0.0
-        # Hybrid law: the step the gradient law starts at (virtual agent), the shares of v
-        # received by stamp (agent id -> share), and z(k+1) held until step k's shares are in.
+        # Hybrid law: the virtual agent decides the switch from the four shares of v.
         self._hybrid = self.spec.hybrid
-        self._switch_at: int | None = None
-        self._shares: dict[int, dict[int, float]] = {}
-        self._latest_shares: dict[int, tuple[int, float]] = {}   # real time: id -> (stamp, s)
-        self._held_z: tuple[int, float] | None = None
+        self.switch = HybridSwitch(agent_id, self._dt_ns, self.spec.switch_potential,
+                                   settings.lockstep)
         self._gradient_d2 = np.array(self.spec.d2, dtype=float)
         self._own_edges = [edge_index(self.index, j) for j in neighbours(self.index)]
         self._rejections = RejectLog(self.get_logger())
@@ -217,8 +211,7 @@ class AgentNode(Node):
             if not self._is_virtual:
                 # forget z samples of the old run's future
                 self._z_by_stamp = {t: z for t, z in self._z_by_stamp.items() if t <= stamp}
-            self._switch_at, self._shares, self._held_z = None, {}, None
-            self._latest_shares = {}
+            self.switch.reset()
         if self.measurements_seen == 0:
             self.get_logger().info(f'first measurements (t = {stamp * 1e-9:.3f} s): commanding')
         self.measurements_seen += 1
@@ -244,7 +237,7 @@ class AgentNode(Node):
     def _gradient_at(self, stamp: int) -> bool:
         """Tell whether the hybrid law is in its gradient phase at ``stamp`` (as known)."""
         if self._is_virtual:
-            return self._switch_at is not None and stamp >= self._switch_at
+            return self.switch.gradient_at(stamp)
         held = (self._z_by_stamp.get(stamp) if self.settings.lockstep else self._z_latest)
         return held is not None and held[1]
 
@@ -328,12 +321,7 @@ class AgentNode(Node):
             self._publish_z(z_next, stamp + self._dt_ns)
             return
         # hybrid: v(p(k)) from the four shares decides the law of step k + 1
-        self._shares.setdefault(stamp, {})[self.agent_id] = self._share(rel)
-        self._held_z = (stamp, z_next)
-        if self.settings.lockstep:
-            self._try_decide()
-        else:
-            self._decide_latest()
+        self._publish_decision(self.switch.own(stamp, self._share(rel), z_next))
 
     def _on_share(self, data: bytes) -> None:
         try:
@@ -344,51 +332,18 @@ class AgentNode(Node):
         if agent_id == self.agent_id:
             self._reject(conv.MessageError(f'edge potential: agent {agent_id} is this agent'))
             return
-        if not self.settings.lockstep:
-            self._latest_shares[agent_id] = (stamp, share)         # real time: the latest
+        self._publish_decision(self.switch.other(agent_id, stamp, share, self._z_stamp))
+
+    def _publish_decision(self, decision: Decision | None) -> None:
+        """Publish z(k+1) with the law of k+1 once the switch has decided it."""
+        if decision is None:
             return
-        if self._z_stamp is not None and stamp < self._z_stamp:
-            return                                                # an old step's share
-        self._shares.setdefault(stamp, {})[agent_id] = share
-        self._try_decide()
-
-    def _try_decide(self) -> None:
-        """Lockstep: once step k's four shares are in, publish z(k+1) with the law of k+1."""
-        if self._held_z is None:
-            return
-        stamp, z_next = self._held_z
-        shares = self._shares.get(stamp, {})
-        if len(shares) < 4:
-            return
-        self._held_z = None
-        self._shares = {t: s for t, s in self._shares.items() if t >= stamp}
-        self._decide(stamp, 0.5 * sum(shares.values()), z_next)
-
-    def _decide_latest(self) -> None:
-        """
-        Real time: decide on the latest share of every agent, if none is stale.
-
-        A share older than :data:`SHARE_MAX_AGE_STEPS` steps (a silent or lagging agent) is
-        not used: no switch is decided on an old picture of the formation.
-        """
-        stamp, z_next = self._held_z
-        self._held_z = None
-        own = self._shares.pop(stamp)[self.agent_id]
-        self._shares = {}
-        fresh = [s for t, s in self._latest_shares.values()
-                 if stamp - t <= SHARE_MAX_AGE_STEPS * self._dt_ns]
-        total = 0.5 * (own + sum(fresh)) if len(fresh) == 3 else None
-        self._decide(stamp, total, z_next)
-
-    def _decide(self, stamp: int, potential: float | None, z_next: float) -> None:
-        level = self.spec.switch_potential
-        if self._switch_at is None and potential is not None and potential < level:
-            self._switch_at = stamp + self._dt_ns
+        if decision.switched is not None:
             self.get_logger().info(
-                f'hybrid: v = {potential:.4g} m^4 < {self.spec.switch_margin:g} x c* = '
-                f'{level:.4g} at t = {stamp * 1e-9:.3f} s: the gradient law from the next step')
-        self._publish_z(z_next, stamp + self._dt_ns,
-                        gradient=self._gradient_at(stamp + self._dt_ns))
+                f'hybrid: v = {decision.switched:.4g} m^4 < {self.spec.switch_margin:g} x c* = '
+                f'{self.spec.switch_potential:.4g} at t = {decision.stamp * 1e-9:.3f} s: the '
+                'gradient law from the next step')
+        self._publish_z(decision.z_next, decision.stamp + self._dt_ns, gradient=decision.gradient)
 
     def _watch_measurements(self) -> None:
         """Real time: measurements older than input_timeout -> one zero command, hold still."""

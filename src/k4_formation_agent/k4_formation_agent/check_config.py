@@ -13,9 +13,9 @@ import numpy as np
 
 from .cli import run_main
 from .core.analysis import format_kappa
-from .core.config import load
+from .core.checks import load, scenario_warnings
 from .core.geometry import EDGE_LABELS
-from .core.model import linearize, scenario_warnings
+from .core.model import linearize
 
 PROG = 'check_config'
 

@@ -5,8 +5,7 @@ from __future__ import annotations
 import sys
 from typing import Callable
 
-from .core.config import ConfigError
-from .core.model import StabilityError
+from .core.errors import ConfigError, StabilityError
 
 __all__ = ['EXIT_BAD_CONFIG', 'fail', 'run_main']
 

@@ -1,10 +1,10 @@
 """
 The nodes' ROS parameters: typed descriptors, integer-for-double, live sets, unknown keys.
 
-* Every parameter is declared once, statically typed, with a ``ParameterDescriptor`` giving
-  its description, type, range (where one exists) and ``read_only`` (everything but the
-  live keys of :data:`core.config.LIVE_KEYS`), so ``ros2 param describe`` tells the truth and
-  rclpy refuses a string for a double.
+* Every parameter is declared once, statically typed, with a ``ParameterDescriptor`` derived
+  from its record in the key table (:mod:`.core.keys`): description, type, range (where one
+  exists) and ``read_only`` (everything not live on this node), so ``ros2 param describe``
+  tells the truth and rclpy refuses a string for a double.
 * Integers are accepted wherever a double is expected: users copy the paper's
   ``[16, 25, 10, 17, 18, 5]`` and ``alpha: 1``, which rcl types as integers and a strictly
   typed double descriptor would refuse.  At declaration the override is read once untyped
@@ -15,7 +15,7 @@ The nodes' ROS parameters: typed descriptors, integer-for-double, live sets, unk
 from __future__ import annotations
 
 import math
-from typing import Any, Callable, Iterable
+from typing import Any, Callable
 
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
@@ -23,32 +23,45 @@ from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from .core.config import (check_known_keys, ConfigError, KEY_DESCRIPTIONS, KEY_RANGES,
-                          KEY_TYPES, KNOWN_KEYS, RUNTIME_DESCRIPTIONS)
+from .core.errors import ConfigError
+from .core.keys import check_known_keys, defaults, key, live_keys, node_keys
 
-__all__ = ['declare', 'declare_formation_parameters', 'live_parameters',
-           'refuse_unknown_overrides']
+__all__ = ['declare', 'declare_node_parameters', 'live_parameters', 'refuse_unknown_overrides']
 
 _TYPES = {
     'double': Parameter.Type.DOUBLE, 'double_array': Parameter.Type.DOUBLE_ARRAY,
     'integer': Parameter.Type.INTEGER, 'bool': Parameter.Type.BOOL,
     'string': Parameter.Type.STRING, 'string_array': Parameter.Type.STRING_ARRAY,
 }
+#: Every key's fixed default (tuples as lists, as a parameter holds them).
+_DEFAULTS = defaults()
+
+
+def _known(name: str) -> bool:
+    try:
+        key(name)
+    except KeyError:
+        return False
+    return True
+
+
 _WORDS = {'double': 'a number', 'double_array': 'a list of numbers', 'integer': 'an integer',
           'bool': 'true or false', 'string': 'a string',
           'string_array': 'a list of strings'}
 
 
-def _descriptor(name: str, kind: str, description: str, read_only: bool) -> ParameterDescriptor:
-    d = ParameterDescriptor(name=name, type=_TYPES[kind].value, description=description,
+def _descriptor(name: str, read_only: bool) -> ParameterDescriptor:
+    rec = key(name)
+    d = ParameterDescriptor(name=name, type=_TYPES[rec.ros_type].value,
+                            description=rec.description + (f' [{rec.unit}]' if rec.unit else ''),
                             read_only=read_only)
-    rng = KEY_RANGES.get(name)
-    if rng is not None and kind == 'double':
+    rng = rec.descriptor_range()
+    if rng is not None and rec.ros_type == 'double':
         d.floating_point_range = [FloatingPointRange(from_value=float(rng[0]),
                                                      to_value=float(rng[1]), step=0.0)]
-    elif rng is not None and kind == 'integer':
+    elif rng is not None and rec.ros_type == 'integer':
         d.integer_range = [IntegerRange(from_value=int(rng[0]), to_value=int(rng[1]), step=1)]
-    if kind == 'double' or kind == 'double_array':
+    if rec.ros_type in ('double', 'double_array'):
         d.additional_constraints = 'integers are accepted and converted'
     return d
 
@@ -70,44 +83,43 @@ def _convert(name: str, kind: str, value: Any) -> Any:
     raise ConfigError(f'{name}: expected {_WORDS[kind]}, got {value!r}')
 
 
-def declare(node: Node, name: str, default: Any = None, *, read_only: bool = True) -> Any:
+def declare(node: Node, name: str, *, read_only: bool = True) -> Any:
     """
-    Declare parameter ``name`` (a key of :data:`KEY_TYPES`); return its value or None.
+    Declare parameter ``name`` (a key of the key table); return its value or None.
 
-    The default is ``default`` or else :data:`KNOWN_KEYS`'; keys without one are declared by
-    type and read None when not given.  Raises :class:`ConfigError` when the given value has
-    a type that cannot stand for the declared one.
+    The default is the table's; keys without one are declared by type and read None when not
+    given.  Raises :class:`ConfigError` when the given value has a type that cannot stand for
+    the declared one.
     """
-    kind = KEY_TYPES[name]
+    kind = key(name).ros_type
     ptype = _TYPES[kind]
-    text = KEY_DESCRIPTIONS.get(name) or RUNTIME_DESCRIPTIONS.get(name, name)
-    if default is None:
-        default = KNOWN_KEYS.get(name)
+    default = _DEFAULTS.get(name)
     if default is not None and kind == 'double':
         default = float(default)
     try:
         return node.declare_parameter(name, ptype if default is None else default,
-                                      _descriptor(name, kind, text, read_only)).value
+                                      _descriptor(name, read_only)).value
     except InvalidParameterTypeException:
         pass
     # The override has another type: read it untyped once, convert, declare it typed.
     probe = node.declare_parameter(name, None, ParameterDescriptor(dynamic_typing=True)).value
     node.undeclare_parameter(name)
     value = _convert(name, kind, probe)
-    return node.declare_parameter(name, value, _descriptor(name, kind, text, read_only),
+    return node.declare_parameter(name, value, _descriptor(name, read_only),
                                   ignore_override=True).value
 
 
-def declare_formation_parameters(node: Node, keys: Iterable[str],
-                                 live: Iterable[str] = ()) -> dict[str, Any]:
+def declare_node_parameters(node: Node, kind: str) -> dict[str, Any]:
     """
-    Declare the scenario ``keys`` (``live`` ones writable) and return key -> value.
+    Declare every key the node kind ``kind`` reads (the table's ``nodes``); return them.
 
-    Unset optional keys come back as None, which :func:`core.config.parse` treats as
-    'use the default'.
+    Keys live on ``kind`` are writable, the others read-only; a key the node declared
+    already (``agent_id``, first) is read as it is.  Unset optional keys come back as None,
+    which :mod:`.core.settings` treats as 'use the default'.
     """
-    live = set(live)
-    return {k: declare(node, k, read_only=k not in live) for k in keys}
+    live = live_keys(kind)
+    return {k: node.get_parameter(k).value if node.has_parameter(k)
+            else declare(node, k, read_only=k not in live) for k in node_keys(kind)}
 
 
 def live_parameters(node: Node, validate: Callable[[dict[str, Any]], Any],
@@ -126,7 +138,7 @@ def live_parameters(node: Node, validate: Callable[[dict[str, Any]], Any],
     def coerce(params: list[Parameter]) -> list[Parameter]:
         out = []
         for p in params:
-            kind = KEY_TYPES.get(p.name)
+            kind = key(p.name).ros_type if _known(p.name) else None
             if kind in ('double', 'double_array') and p.type_ in (
                     Parameter.Type.INTEGER, Parameter.Type.INTEGER_ARRAY):
                 try:

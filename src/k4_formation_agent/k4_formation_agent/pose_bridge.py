@@ -34,15 +34,16 @@ import numpy as np
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
-from .core.config import BridgeSettings, parse_bridge
+from .core.keys import BRIDGE, node_keys
+from .core.settings import BridgeSettings, read_bridge
 from .core.world import body_measurements, controlled_points
-from .params import declare_formation_parameters, refuse_unknown_overrides
+from .params import declare_node_parameters, refuse_unknown_overrides
 from .runtime import RejectLog, run_node
 
-__all__ = ['PoseBridgeNode', 'main']
+__all__ = ['BRIDGE_KEYS', 'PoseBridgeNode', 'main']
 
-#: The keys the bridge reads.
-BRIDGE_KEYS = ('kinematics', 'hand_offset', 'pose_topics', 'pose_timeout')
+#: The keys the bridge reads (the key table's ``nodes``).
+BRIDGE_KEYS = node_keys(BRIDGE)
 
 
 class PoseBridgeNode(Node):
@@ -50,8 +51,7 @@ class PoseBridgeNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(topics.BRIDGE_NODE_NAME, **kwargs)
-        self.settings: BridgeSettings = parse_bridge(
-            declare_formation_parameters(self, BRIDGE_KEYS))
+        self.settings: BridgeSettings = read_bridge(declare_node_parameters(self, BRIDGE))
         refuse_unknown_overrides(self)
         names = self.settings.pose_topics or tuple(
             topics.robot_topic(i, topics.POSE) for i in range(1, 5))

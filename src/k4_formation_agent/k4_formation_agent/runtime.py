@@ -6,7 +6,7 @@ Process plumbing shared by the node executables (rclpy).
   timers.  The loop wakes at least every ``POLL`` seconds, so a stop request is always seen.
 * SIGINT and SIGTERM set a flag instead of raising inside a callback; the loop then lets the
   node finish (the simulator writes its summary) and shuts down cleanly.
-* A :class:`~core.config.ConfigError` raised while building a node is printed as one line and
+* A :class:`~core.errors.ConfigError` raised while building a node is printed as one line and
   the process exits with status 2, without a traceback.
 * With ``K4_EXIT_WITH_PARENT=<pid>`` in the environment (``run_formation.sh`` sets its own
   pid) the node asks Linux for SIGTERM when its parent dies (``prctl(PR_SET_PDEATHSIG)``), so
@@ -27,15 +27,20 @@ from typing import Callable, Protocol
 
 import rclpy
 from rclpy.context import Context
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 # rclpy's documented access to its C extension (its exception types live there)
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
+try:
+    from rclpy.experimental import EventsExecutor
+except ImportError:  # pragma: no cover - older rclpy
+    EventsExecutor = None
+
 from .cli import fail
-from .core.config import check_params_files, ConfigError
-from .core.model import StabilityError
+from .core.errors import ConfigError, StabilityError
+from .core.rosyaml import check_params_files
 
 RCLError = _rclpy.RCLError
 UnknownROSArgsError = _rclpy.UnknownROSArgsError
@@ -86,12 +91,9 @@ class RejectLog:
 
 def make_executor(context: Context | None = None):
     """Make an EventsExecutor bound to ``context`` (falls back to SingleThreadedExecutor)."""
-    try:
-        from rclpy.experimental import EventsExecutor
-        return EventsExecutor(context=context)
-    except ImportError:  # pragma: no cover - older rclpy
-        from rclpy.executors import SingleThreadedExecutor
+    if EventsExecutor is None:  # pragma: no cover - older rclpy
         return SingleThreadedExecutor(context=context)
+    return EventsExecutor(context=context)
 
 
 def spin_until(executor, done: Callable[[], bool], timeout: float | None = None) -> bool:

@@ -18,6 +18,7 @@ from typing import NamedTuple, Sequence
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PointStamped, Pose, PoseArray, PoseStamped, TwistStamped
 import numpy as np
+from rclpy.serialization import deserialize_message
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
 
 from .topics import body_frame, parse_body_frame
@@ -298,7 +299,6 @@ def _fallback(data: bytes, msg_type: type, what: str):
     encodings an RMW may choose) must never stop the formation, so it takes this slower,
     general path.  A payload the RMW cannot decode either raises MessageError.
     """
-    from rclpy.serialization import deserialize_message
     try:
         return deserialize_message(bytes(data), msg_type)
     except Exception as err:   # noqa: B902 - the RMW raises several types; one line out

@@ -22,13 +22,13 @@ from k4_formation_agent.cli import run_main
 from k4_formation_agent.core.analysis import (conditioning_warnings, format_kappa,
                                               predicted_steps, recommend, recommend_gains,
                                               steps_per_decade, time_lower_bound, with_gains)
-from k4_formation_agent.core.config import (default_tolerance, load, tolerance_warnings,
-                                            with_hybrid)
+from k4_formation_agent.core.checks import load, with_hybrid
 from k4_formation_agent.core.critical import find_critical_points
 from k4_formation_agent.core.geometry import distance_errors
 from k4_formation_agent.core.laws import ControlLaw
 from k4_formation_agent.core.model import hessian, hybrid_dt_bound, linearize, simulate
 from k4_formation_agent.core.report import write_json
+from k4_formation_agent.core.settings import default_tolerance, tolerance_warnings
 from k4_formation_agent.core.world import controlled_points
 import numpy as np
 

@@ -33,11 +33,12 @@ from k4_formation_agent.core.basin import (classify, CONVERGED, DEFAULT_MARGIN,
                                            DEFAULT_MAX_HORIZON_STEPS,
                                            horizon_steps_needed, HorizonError, INCORRECT,
                                            OUTCOME_NAMES, UNSETTLED, wilson_interval)
-from k4_formation_agent.core.config import default_tolerance, load, with_hybrid
+from k4_formation_agent.core.checks import fit_tolerance, load, with_hybrid
 from k4_formation_agent.core.geometry import distance_errors
 from k4_formation_agent.core.laws import ControlLaw
-from k4_formation_agent.core.model import fit_tolerance, linearize
+from k4_formation_agent.core.model import linearize
 from k4_formation_agent.core.report import write_json
+from k4_formation_agent.core.settings import default_tolerance
 import numpy as np
 
 PROG = 'basin_study'
@@ -229,7 +230,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def slice_plot(cfg, laws, tol, half, n, path) -> dict[str, Any]:
     """Outcomes with the virtual agent's initial position on an n x n grid."""
-    from .plots import plot_basin_slice
+    from .plots import plot_basin_slice      # deferred for start-up: matplotlib
     moving = cfg.spec.virtual_agent
     xs = np.linspace(-half, half, n)
     gx, gy = np.meshgrid(xs, xs)

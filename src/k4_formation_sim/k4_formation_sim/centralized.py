@@ -13,8 +13,8 @@ import sys
 import time
 
 from k4_formation_agent.cli import run_main
-from k4_formation_agent.core.config import load
-from k4_formation_agent.core.model import hybrid_summary, scenario_warnings, simulate
+from k4_formation_agent.core.checks import load, scenario_warnings
+from k4_formation_agent.core.model import hybrid_summary, simulate
 from k4_formation_agent.core.report import format_summary, make_summary, write_json
 
 PROG = 'centralized'

@@ -13,7 +13,7 @@ import os
 import sys
 
 from k4_formation_agent.cli import fail, run_main
-from k4_formation_agent.core.config import load
+from k4_formation_agent.core.checks import load
 
 from .recording import COLUMNS, read_csv
 
@@ -31,12 +31,12 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     def body() -> int:
-        from .plots import plot_run
+        from .plots import plot_run          # deferred for start-up: matplotlib
         if args.bag is not None:
             source = args.bag
             if not os.path.isfile(os.path.join(args.bag, 'metadata.yaml')):
                 return fail(f'--bag: no rosbag2 folder (metadata.yaml) at {args.bag!r}', PROG)
-            from .recorder import read_bag_states
+            from .recorder import read_bag_states   # deferred for start-up: rosbags
             try:
                 traj = read_bag_states(args.bag)
             except Exception as err:   # noqa: B902 - any unreadable bag: one line

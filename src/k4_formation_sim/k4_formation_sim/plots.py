@@ -13,9 +13,10 @@ _COLORS = ('tab:blue', 'tab:orange', 'tab:green', 'tab:red')
 
 
 def _pyplot():
+    # matplotlib is imported on first use, for start-up: the nodes import this package
     import matplotlib
     matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt   # deferred for start-up, after choosing the backend
     return plt
 
 
@@ -110,7 +111,7 @@ def plot_basin_slice(panels: list[tuple[str, np.ndarray]],
     :param moving: 0-based agent whose initial position varies over the grid.
     """
     plt = _pyplot()
-    from matplotlib.colors import ListedColormap
+    from matplotlib.colors import ListedColormap   # deferred for start-up (see _pyplot)
     cmap = ListedColormap(['#4caf50', '#e53935', '#9e9e9e'])
     fig, axes = plt.subplots(1, len(panels), figsize=(6 * len(panels), 5.6), squeeze=False)
     for ax, (label, grid) in zip(axes[0], panels):
@@ -125,7 +126,7 @@ def plot_basin_slice(panels: list[tuple[str, np.ndarray]],
                      f'unsettled {frac[2]:.1%}', fontsize=10)
         ax.set_xlabel(f'initial x of agent {moving + 1} [m]')
         ax.set_ylabel(f'initial y of agent {moving + 1} [m]')
-    from matplotlib.patches import Patch
+    from matplotlib.patches import Patch           # deferred for start-up (see _pyplot)
     fig.legend(handles=[Patch(color=c, label=lab) for c, lab in zip(
         cmap.colors, ('converged', 'incorrect equilibrium', 'unsettled'))],
         loc='lower center', ncol=3, fontsize=9)

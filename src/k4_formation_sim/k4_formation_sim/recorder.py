@@ -33,12 +33,15 @@ import time
 from typing import Any
 
 from geometry_msgs.msg import PointStamped, PoseArray, PoseStamped, TwistStamped
-from k4_formation_agent.core.config import ConfigError
-from k4_formation_agent.params import declare, refuse_unknown_overrides
+from k4_formation_agent.core.errors import ConfigError
+from k4_formation_agent.core.keys import read, RECORDER
+from k4_formation_agent.params import declare_node_parameters, refuse_unknown_overrides
 from k4_formation_agent.runtime import run_node
 from k4_formation_msgs_py import qos, topics
+import numpy as np
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64MultiArray, String
 
@@ -60,7 +63,6 @@ def _stamp_of(data: bytes) -> int:
 
 def _string_of(data: bytes) -> str:
     """Return the text of a serialized std_msgs/String."""
-    from rclpy.serialization import deserialize_message
     return deserialize_message(bytes(data), String).data
 
 
@@ -71,6 +73,7 @@ def _deep(profile: QoSProfile) -> QoSProfile:
 
 def _bag_qos(profile: QoSProfile):
     """Describe a QoS profile for rosbags (metadata ``offered_qos_profiles``)."""
+    # deferred for start-up: rosbags is needed only once a bag is written or read
     from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness,
                                     QosReliability, QosTime)
     zero = QosTime(sec=0, nsec=0)
@@ -89,9 +92,8 @@ class RecorderNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(topics.RECORDER_NODE_NAME, **kwargs)
-        path = str(declare(self, 'bag', ''))
-        law = str(declare(self, 'control_law'))
-        poses = bool(declare(self, 'publish_poses'))
+        values = declare_node_parameters(self, RECORDER)
+        path, law, poses = (read(values, k) for k in ('bag', 'control_law', 'publish_poses'))
         refuse_unknown_overrides(self)
         if not path:
             raise ConfigError('bag: required, the new rosbag2 folder (-p bag:=DIR)')
@@ -100,8 +102,8 @@ class RecorderNode(Node):
         parent = os.path.dirname(os.path.abspath(path))
         if not os.path.isdir(parent):
             raise ConfigError(f'bag: no folder {parent!r} to create {path!r} in')
-        from rosbags.rosbag2 import StoragePlugin, Writer
-        from rosbags.typesys import get_typestore, Stores
+        from rosbags.rosbag2 import StoragePlugin, Writer     # deferred for start-up
+        from rosbags.typesys import get_typestore, Stores     # deferred for start-up
         self._typestore = get_typestore(Stores.ROS2_JAZZY)
         self._writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
         self._writer.open()
@@ -254,8 +256,7 @@ def read_bag_states(path: str):
     headings, law), one per step (a repeated step keeps its first message), sorted by step;
     states of 22 values (recorded before the law was) get a law of NaN.
     """
-    import numpy as np
-    from rosbags.highlevel import AnyReader
+    from rosbags.highlevel import AnyReader     # deferred for start-up: only plot_run reads bags
 
     rows: dict[int, np.ndarray] = {}
     with AnyReader([Path(path)]) as reader:

@@ -1,18 +1,38 @@
 """
-Pure numerical core of k4_formation: geometry, control laws, model, configuration.
+Pure numerical core of k4_formation: numpy (and PyYAML to read files), never rclpy.
 
-Imports numpy (and PyYAML for file reading) only, never rclpy, so it runs and is tested
-without ROS.  See :mod:`.geometry`, :mod:`.laws`, :mod:`.model` and :mod:`.config`.
+The layers, lowest first; a module imports only from layers below its own (a test checks
+it, and that no import, function-local or not, closes a circle):
+
+0. ``errors``: the one-line refusals every layer raises (ConfigError, StabilityError).
+1. ``geometry``: the K4 graph, realizability, MDS; ``rosyaml``: params files as rcl types them.
+2. ``laws``: the paper's two laws (and their enum); ``kinematics``: robots' command maps and
+   limits (and their enum).
+3. ``keys``: the key table, one record per parameter; ``spec``: FormationSpec, the formation's
+   data and derived geometry; ``world``: the simulated world; ``critical``: the gradient
+   potential's critical points (it needs only the laws).
+4. ``settings``: per-node settings read from the key table (no model, no analysis);
+   ``batch``: many samples' Euler steps at once (the basin study's kernel); ``keydocs``:
+   the docs' key table, generated from the key table.
+5. ``model``: the centralised model, its linearisation and the Euler bound.
+6. ``analysis``: convergence rates, the recommended virtual agent, alpha and gains.
+7. ``checks``: the refusals, resolutions and warnings that need the model or the analysis.
+8. ``basin``: basins of attraction over many samples; ``report``: run summaries.
+
+New code goes into the lowest layer whose imports it needs (see docs/development.md).
 """
 
-from .config import ConfigError, FormationConfig, FormationSpec, load_yaml, parse, SimSettings
-from .geometry import check_realizable, classical_mds, EDGE_LABELS, EDGES, RealizabilityError
-from .laws import agent_control, centralized_velocity, ControlLaw
-from .model import euler_stability, euler_step, linearize, simulate, StabilityError
+#: The layers of the core, lowest first (see the module docstring).
+LAYERS: tuple[tuple[str, ...], ...] = (
+    ('errors',),
+    ('geometry', 'rosyaml'),
+    ('laws', 'kinematics'),
+    ('keys', 'spec', 'world', 'critical'),
+    ('settings', 'batch', 'keydocs'),
+    ('model',),
+    ('analysis',),
+    ('checks',),
+    ('basin', 'report'),
+)
 
-__all__ = [
-    'EDGES', 'EDGE_LABELS', 'ConfigError', 'ControlLaw', 'FormationConfig', 'FormationSpec',
-    'RealizabilityError', 'SimSettings', 'StabilityError', 'agent_control',
-    'centralized_velocity', 'check_realizable', 'classical_mds', 'euler_stability',
-    'euler_step', 'linearize', 'load_yaml', 'parse', 'simulate',
-]
+__all__ = ['LAYERS']

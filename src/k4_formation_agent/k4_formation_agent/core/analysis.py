@@ -19,9 +19,10 @@ import math
 
 import numpy as np
 
-from .config import FormationSpec
+from .geometry import distance_errors
 from .laws import ControlLaw
 from .model import Linearization, linearize
+from .spec import FormationSpec
 
 __all__ = ['ALPHA_NEGLIGIBLE', 'GainRecommendation', 'KAPPA_WARN_ABSOLUTE', 'KAPPA_WARN_RATIO',
            'Recommendation', 'conditioning_warnings', 'format_kappa', 'kappa_of',
@@ -37,7 +38,6 @@ def time_lower_bound(spec: FormationSpec, points: np.ndarray) -> float:
     ``points`` ``(4, 2)`` [m]: a distance cannot change faster than twice the speed limit.
     0 without a limit.
     """
-    from .geometry import distance_errors
     if spec.max_speed <= 0:
         return 0.0
     return float(np.max(np.abs(distance_errors(points, spec.d2)))) / (2.0 * spec.max_speed)

@@ -11,7 +11,7 @@ Conventions used throughout the core:
 
 from __future__ import annotations
 
-from typing import Callable, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 
@@ -23,6 +23,7 @@ __all__ = [
     'Realizability',
     'cayley_menger_determinant',
     'check_realizable',
+    'judge_fit',
     'decimals_of',
     'rounding_of',
     'classical_mds',
@@ -78,6 +79,8 @@ class Realizability(NamedTuple):
 
     #: Distance error [m] that the rounding of the given values explains (0: exact input).
     rounding: float = 0.0
+    #: True while the verdict waits for the least-squares planar fit (see :func:`judge_fit`).
+    fit_needed: bool = False
 
     @property
     def warning(self) -> str | None:
@@ -166,9 +169,7 @@ def triangle_is_degenerate(d2: np.ndarray, triangle: tuple[int, int, int]) -> bo
 
 
 def check_realizable(d2: np.ndarray, key: str = 'desired_squared_distances',
-                     rounding: float = 0.0,
-                     fit_residual: Callable[[np.ndarray], float] | None = None
-                     ) -> Realizability:
+                     rounding: float = 0.0) -> Realizability:
     """
     Check that six squared distances describe a rigid planar K4 formation.
 
@@ -178,10 +179,10 @@ def check_realizable(d2: np.ndarray, key: str = 'desired_squared_distances',
     relative (the tests scale shapes by 1000), so the verdict does not depend on units.
 
     ``rounding`` [m] is the largest distance error the rounding of the given values can
-    explain (see :func:`rounding_of`); ``fit_residual`` returns the least-squares planar fit's
-    residual [m].  A set whose fit is within ``ROUNDING_SLACK`` roundings (and 1 % of the
-    shortest distance) is accepted as planar to rounding; beyond, the error says how far from
-    planar it is, relative to its size.
+    explain (see :func:`rounding_of`).  A set whose best planar fit by classical MDS misses
+    a distance, but whose digits carry rounding, is not decided here: the least-squares
+    planar fit (the gradient law's limit, computed by the model) decides it, through
+    :func:`judge_fit`; the result then has ``fit_needed`` set.
     """
     d2 = np.asarray(d2, dtype=float)
     areas = []
@@ -205,23 +206,52 @@ def check_realizable(d2: np.ndarray, key: str = 'desired_squared_distances',
     cm = cayley_menger_determinant(d2) / scale ** 3
     fit = classical_mds(d2)
     residual = float(np.max(np.abs(np.sqrt(pairwise_squared_distances(fit)) - np.sqrt(d2))))
-    d_min = float(np.sqrt(np.min(d2)))
+    result = Realizability(cm, tuple(areas), residual, rounding)  # type: ignore[arg-type]
     if abs(cm) > _CAYLEY_MENGER_RTOL and residual > PLANAR_RESIDUAL_RTOL * np.sqrt(scale):
-        allowed = min(ROUNDING_SLACK * rounding, ROUNDING_MAX_RTOL * d_min)
-        if fit_residual is not None and allowed > 0:
-            residual = min(residual, fit_residual(d2))
-            if residual <= allowed:
-                return Realizability(cm, tuple(areas), residual, rounding)  # type: ignore
-        what = ('realisable only in 3-D, not in the plane' if cm > 0
-                else 'not realisable in any dimension')
-        explained = (f'rounding of the given digits explains {rounding:.2g} m, accepted up to '
-                     f'{ROUNDING_SLACK:g} x that' if rounding > 0
-                     else 'the values carry no rounding: integers or full precision')
-        raise RealizabilityError(
-            f'{key}: distances are {what}: the best planar fit misses a distance by '
-            f'{residual:.3g} m = {residual / d_min:.3g} of the shortest distance ({explained}; '
-            f'normalised Cayley-Menger determinant {cm:.3g})')
-    return Realizability(cm, tuple(areas), residual)  # type: ignore[arg-type]
+        if _allowed_misfit(d2, rounding) > 0:
+            return result._replace(fit_needed=True)
+        raise _not_planar(d2, key, result)
+    return result._replace(rounding=0.0)
+
+
+def _allowed_misfit(d2: np.ndarray, rounding: float) -> float:
+    """Return the misfit [m] that rounding explains: 3 roundings, at most 1 % of d_min."""
+    return min(ROUNDING_SLACK * rounding, ROUNDING_MAX_RTOL * float(np.sqrt(np.min(d2))))
+
+
+def _not_planar(d2: np.ndarray, key: str, real: Realizability) -> RealizabilityError:
+    cm, residual, rounding = real.normalized_cayley_menger, real.planar_residual, real.rounding
+    d_min = float(np.sqrt(np.min(d2)))
+    what = ('realisable only in 3-D, not in the plane' if cm > 0
+            else 'not realisable in any dimension')
+    explained = (f'rounding of the given digits explains {rounding:.2g} m, accepted up to '
+                 f'{ROUNDING_SLACK:g} x that' if rounding > 0
+                 else 'the values carry no rounding: integers or full precision')
+    return RealizabilityError(
+        f'{key}: distances are {what}: the best planar fit misses a distance by '
+        f'{residual:.3g} m = {residual / d_min:.3g} of the shortest distance ({explained}; '
+        f'normalised Cayley-Menger determinant {cm:.3g})')
+
+
+def judge_fit(d2: np.ndarray, key: str, real: Realizability,
+              fit_residual: float) -> Realizability:
+    """
+    Decide a rounded set that :func:`check_realizable` left to the least-squares fit.
+
+    ``fit_residual`` [m] is the largest distance error of the least-squares planar fit.  The
+    set is accepted when the better of the two fits is within ``ROUNDING_SLACK`` roundings
+    (and 1 % of the shortest distance) and refused with :class:`RealizabilityError` (one line
+    naming ``key``, how far from planar it is) otherwise.  A set that needed no fit is
+    returned unchanged.
+    """
+    if not real.fit_needed:
+        return real
+    d2 = np.asarray(d2, dtype=float)
+    judged = real._replace(planar_residual=min(real.planar_residual, float(fit_residual)),
+                           fit_needed=False)
+    if judged.planar_residual <= _allowed_misfit(d2, real.rounding):
+        return judged
+    raise _not_planar(d2, key, judged)
 
 
 def decimals_of(x: float) -> int | None:

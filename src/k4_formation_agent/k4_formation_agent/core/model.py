@@ -11,7 +11,8 @@ with the per-agent multipliers g_i (``agent_gains``, default 1) and g_z (``virtu
 
 Explicit Euler is stable near the target only while dt * gain * lambda_max < 2, where
 lambda_max is the largest eigenvalue of the potential's Hessian at the target; lambda_max grows
-with the square of the formation's size.  :func:`euler_stability` reports the margin.
+with the square of the formation's size.  :func:`euler_stability` reports the margin; the
+refusals and warnings built on it are :mod:`.checks`'.
 """
 
 from __future__ import annotations
@@ -21,30 +22,23 @@ import math
 
 import numpy as np
 
-from .config import FormationSpec, tolerance_warnings
-from .critical import gradient_potential
+from .critical import gradient_potential, sublevel_curvature
+from .errors import StabilityError
 from .geometry import classical_mds, distance_errors, EDGES
 from .kinematics import hand_points, speed_factor, unicycle_euler, unicycle_limited
 from .laws import centralized_velocity, ControlLaw
+from .spec import FormationSpec
 from .world import controlled_points, rotation
 
 __all__ = [
     'Linearization',
     'SimResult',
-    'SLOW_WARN_MARGIN',
-    'STABILITY_WARN_MARGIN',
     'ZERO_EIGEN_RTOL',
-    'StabilityError',
-    'config_warnings',
-    'scenario_warnings',
     'euler_step',
     'euler_stability',
-    'FIT_TOLERANCE_FACTOR',
-    'fit_tolerance',
     'hessian',
     'hybrid_summary',
     'hybrid_dt_bound',
-    'hybrid_warnings',
     'law_code',
     'law_fit',
     'linearize',
@@ -53,16 +47,6 @@ __all__ = [
     'target_state',
     'unicycle_step',
 ]
-
-
-#: Margin dt * gain * lambda_max above which a config gets a warning (error at 2).
-STABILITY_WARN_MARGIN = 1.8
-#: Margin below which a config gets a warning that it is needlessly slow.
-SLOW_WARN_MARGIN = 0.01
-
-
-class StabilityError(ValueError):
-    """The configured dt * gain is beyond the explicit-Euler stability bound."""
 
 
 def euler_step(spec: FormationSpec, p: np.ndarray, z: np.ndarray | float,
@@ -275,31 +259,6 @@ def law_fit(spec: FormationSpec, iterations: int = 30) -> tuple[np.ndarray, floa
     return q, (float(x[8]) if virtual else 0.0), residual
 
 
-#: A tolerance below the law's fit residual (rounded distances) is raised to this many times it:
-#: the run approaches the fit, so the residual itself is reached only in the limit.
-FIT_TOLERANCE_FACTOR = 1.1
-
-
-def fit_tolerance(spec: FormationSpec, tolerance: float) -> tuple[float, str | None]:
-    """
-    Return the tolerance [m] a run can meet, and a warning if it had to be raised.
-
-    Exact distances: ``tolerance`` unchanged.  Distances planar only to rounding: the law
-    settles on its fit (:func:`law_fit`), which misses a distance by its residual; a tolerance
-    below that is raised to :data:`FIT_TOLERANCE_FACTOR` x the residual.  0 stays 0.
-    """
-    if spec.input_warning is None or tolerance <= 0:
-        return tolerance, None
-    final = spec.with_law(ControlLaw.GRADIENT) if spec.hybrid else spec   # where it settles
-    residual = law_fit(final)[2]
-    if tolerance >= FIT_TOLERANCE_FACTOR * residual:
-        return tolerance, None
-    raised = FIT_TOLERANCE_FACTOR * residual
-    return raised, (f'convergence_tolerance: {tolerance:.3g} m is below what the {spec.law.value}'
-                    f' law can reach with these rounded distances (its limit misses a distance '
-                    f'by {residual:.3g} m): raised to {raised:.3g} m')
-
-
 def hessian(spec: FormationSpec, p: np.ndarray, z: float = 0.0) -> np.ndarray:
     """
     Analytic Hessian of the law's potential at ``(p, z)``.
@@ -444,12 +403,6 @@ def euler_stability(spec: FormationSpec, dt: float) -> tuple[float, Linearizatio
     return margin, lin
 
 
-def scenario_warnings(cfg) -> list[str]:
-    """Every warning about a parsed scenario (:class:`.config.FormationConfig`), one line each."""
-    out = config_warnings(cfg.spec, cfg.sim.dt, tolerance=cfg.sim.convergence_tolerance)
-    return out + ([cfg.sim.tolerance_warning] if cfg.sim.tolerance_warning else [])
-
-
 def hybrid_dt_bound(spec: FormationSpec) -> tuple[float, float]:
     """
     Return ``(L, dt_max)``: the sampled largest curvature of v in the switch's sublevel set.
@@ -458,52 +411,5 @@ def hybrid_dt_bound(spec: FormationSpec) -> tuple[float, float]:
     falling under Euler steps there while ``dt * gain * max(agent_gains) * L < 2``, i.e.
     ``dt < dt_max`` [s].
     """
-    from .critical import sublevel_curvature   # local: costs about 0.3 s
-
     curvature = sublevel_curvature(spec.d2, spec.switch_potential)
     return curvature, 2.0 / (spec.gain * max(spec.agent_gains) * curvature)
-
-
-def hybrid_warnings(spec: FormationSpec, dt: float) -> list[str]:
-    """Warn when dt is past the hybrid switch's discrete-time bound (see hybrid_dt_bound)."""
-    curvature, dt_max = hybrid_dt_bound(spec)
-    if dt < dt_max:
-        return []
-    return [f'dt: {dt:g} s is past the discrete-time bound of the hybrid switch: the gradient '
-            f'potential may rise under Euler steps below the switch level (largest curvature '
-            f'sampled there {curvature:.4g} m^2), so the certificate does not cover this step; '
-            f'largest safe dt {dt_max:.4g} s']
-
-
-def config_warnings(spec: FormationSpec, dt: float, conditioning: bool = True,
-                    tolerance: float | None = None) -> list[str]:
-    """
-    Warnings about a valid config; raises :class:`StabilityError` past the Euler bound.
-
-    With ``conditioning`` also :func:`.analysis.conditioning_warnings` (alpha's range and a
-    kappa far above the recommended setting's; about 60 ms); with a ``tolerance`` [m] also
-    :func:`.config.tolerance_warnings`.
-    """
-    out = [spec.input_warning] if spec.input_warning else []
-    if tolerance is not None:
-        out += tolerance_warnings(spec, tolerance)
-    if spec.hybrid:
-        euler_stability(spec.with_law(ControlLaw.GRADIENT), dt)   # the phase after the switch
-        if conditioning:
-            out += hybrid_warnings(spec, dt)
-    margin, lin = euler_stability(spec, dt)
-    if conditioning:
-        from .analysis import conditioning_warnings   # local: analysis imports this module
-        out += conditioning_warnings(spec)
-    if margin < SLOW_WARN_MARGIN and not lin.degenerate:
-        out.append(f'dt*gain*lambda_max = {margin:.3g}: the rates of the law scale with gain and '
-                   f'the square of the formation size, so the slowest mode needs about '
-                   f'{lin.steps_per_decade(dt * spec.gain):.3g} steps per tenfold error '
-                   f'reduction; gain {spec.gain / margin:.3g} (margin 1) would need '
-                   f'{lin.steps_per_decade(1.0 / lin.lambda_max):.3g}')
-    if margin > STABILITY_WARN_MARGIN:
-        out.append(f'dt*gain*lambda_max = {margin:.3g} is close to the explicit-Euler bound 2 '
-                   f'(lambda_max = {lin.lambda_max:.4g}); transients far from the target may '
-                   f'diverge: consider dt < '
-                   f'{STABILITY_WARN_MARGIN / 2 * lin.max_stable_dt(spec.gain):.4g}')
-    return out

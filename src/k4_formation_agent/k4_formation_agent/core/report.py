@@ -9,8 +9,8 @@ from typing import Any
 
 import numpy as np
 
-from .config import FormationSpec
 from .geometry import distance_errors, EDGE_LABELS
+from .spec import FormationSpec
 
 __all__ = ['format_summary', 'make_summary', 'position_decimals', 'write_json']
 

@@ -16,17 +16,23 @@ gives it, tried in rcl's order:
 4. anything else is a string, as is every quoted scalar (``'1.0'`` is text).
 
 A plain scalar with no text (``key:``) is an error in rcl ("No value"), and here.
+
+:func:`load_yaml` reads a whole params file as one node sees it (the ``/**`` section, then
+the node's own), refusing what rcl refuses with one line (:class:`.errors.ConfigError`).
 """
 
 from __future__ import annotations
 
 import math
 import re
-from typing import Any
+from typing import Any, Mapping
 
 import yaml
 
-__all__ = ['EmptyValueError', 'load', 'plain_scalar']
+from .errors import ConfigError
+
+__all__ = ['EmptyValueError', 'check_params_files', 'check_ros_types', 'load', 'load_yaml',
+           'plain_scalar']
 
 _TRUE = frozenset('y Y yes Yes YES true True TRUE on On ON'.split())
 _FALSE = frozenset('n N no No NO false False FALSE off Off OFF'.split())
@@ -128,3 +134,86 @@ def load(stream: Any) -> Any:
     without a value.
     """
     return yaml.load(stream, Loader=_RclLoader)  # noqa: S506 (a SafeLoader subclass)
+
+
+def check_ros_types(params: Mapping[str, Any]) -> None:
+    """
+    Refuse what ROS 2's parameter-file parser refuses, with a clearer one-line message.
+
+    rcl types every list by its elements and rejects a list that mixes integers and decimals
+    (``[16, 25, 10.0]``) or holds a NaN among integers; plain integer lists are fine.
+    """
+    for key, value in params.items():
+        if isinstance(value, list) and value:
+            kinds = {type(v) for v in value}
+            if len(kinds) > 1:
+                raise ConfigError(
+                    f'{key}: ROS 2 parameter lists need one element type, {value!r} mixes '
+                    + ' and '.join(sorted(k.__name__ for k in kinds))
+                    + ' (write every value as an integer or every value with a decimal point)')
+
+
+def _read_yaml(path: str) -> Any:
+    """
+    Parse a YAML file as rcl does (:mod:`.rosyaml`: ``1e-9`` is a double, ``'1'`` text).
+
+    Unreadable or malformed files raise a one-line :class:`ConfigError`.
+    """
+    try:
+        with open(path, encoding='utf-8') as fh:
+            return load(fh)
+    except EmptyValueError as err:
+        raise ConfigError(f'config file {path!r}: {err} (rcl refuses a key without a value; '
+                          'delete the key to take its default)') from None
+    except OSError as err:
+        raise ConfigError(f'config file {path!r}: {err.strerror}') from None
+    except yaml.YAMLError as err:
+        mark = getattr(err, 'problem_mark', None)
+        where = f' at line {mark.line + 1}' if mark is not None else ''
+        raise ConfigError(f'config file {path!r}: invalid YAML{where}') from None
+
+
+def load_yaml(path: str, node_names: tuple[str, ...] = ('/simulator',)) -> dict[str, Any]:
+    """
+    Read a ROS params YAML and return the merged ``ros__parameters`` a node would see.
+
+    Sections apply in order: ``/**`` first, then each of ``node_names`` (fully qualified,
+    e.g. ``/simulator`` or ``/agent_1/agent``) that is present.  Raises :class:`ConfigError`
+    with a one-line message if the file is unreadable or not a ROS params file.
+    """
+    doc = _read_yaml(path)
+    if not isinstance(doc, dict) or not doc:
+        raise ConfigError(f"config file {path!r}: expected a mapping like '/**: ros__parameters:'")
+    merged: dict[str, Any] = {}
+    found = False
+    for name in ('/**',) + tuple(node_names):
+        section = doc.get(name)
+        if section is None and name.startswith('/'):
+            section = doc.get(name[1:]) if name != '/**' else None
+        if section is None:
+            continue
+        if not isinstance(section, dict) or not isinstance(section.get('ros__parameters'), dict):
+            raise ConfigError(f"config file {path!r}: section {name!r} needs 'ros__parameters:'")
+        params = section['ros__parameters']
+        check_ros_types(params)
+        merged.update(params)
+        found = True
+    if not found:
+        raise ConfigError(f"config file {path!r}: no '/**' section (nor {', '.join(node_names)})")
+    return merged
+
+
+def check_params_files(args: list[str]) -> None:
+    """
+    Validate every ``--params-file F`` in a node's command line before rcl parses it.
+
+    Raises :class:`ConfigError` (one line) for unreadable files, YAML syntax errors and lists
+    rcl would reject, so a node exits with status 2 and a clear message instead of an rcl
+    traceback.
+    """
+    for i, arg in enumerate(args):
+        if arg == '--params-file' and i + 1 < len(args):
+            doc = _read_yaml(args[i + 1])
+            for section in (doc or {}).values() if isinstance(doc, dict) else ():
+                if isinstance(section, dict) and isinstance(section.get('ros__parameters'), dict):
+                    check_ros_types(section['ros__parameters'])

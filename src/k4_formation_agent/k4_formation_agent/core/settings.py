@@ -1,0 +1,362 @@
+"""
+Per-node settings read from the key table (pure Python + numpy, no model, no analysis).
+
+Every value is read by the key table's generic reader (:func:`.keys.read`), which applies
+the key's record: the type rcl gives it (integers accepted for doubles), the element count
+of an array, ``positive`` / ``nonneg`` / ``nonzero``, an integer's range and a string's
+choices; a bad value raises :class:`.errors.ConfigError` whose message is one line naming the
+key and the value.  On top of that this module applies the rules between keys that need no
+model (a turn-rate limit only for unicycles, drops only in real time, ...) and the geometry
+of the distances (:func:`.geometry.check_realizable`).
+
+What needs the centralised model or the analysis (a rounded distance set judged by the
+law's least-squares fit, a flat virtual tetrahedron, the hybrid law's c*, the explicit-Euler
+bound) is :mod:`.checks`' job: nodes and tools read their settings here, then run the checks.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Any, Mapping
+
+import numpy as np
+
+from .errors import ConfigError
+from .geometry import check_realizable, RealizabilityError, rounding_of
+from .keys import check_known_keys, key, live_keys, read, SCENARIO_KEYS
+from .kinematics import Kinematics
+from .laws import ControlLaw
+from .rosyaml import load_yaml
+from .spec import FormationSpec
+
+__all__ = [
+    'ALPHA_MAX_FACTOR', 'AgentSettings', 'BridgeSettings', 'DEFAULT_TOLERANCE_RTOL',
+    'FormationConfig', 'SimSettings', 'TOLERANCE_MAX_RTOL', 'TOLERANCE_WARN_RTOL',
+    'default_tolerance', 'first_difference', 'live_value', 'read_agent', 'read_bridge',
+    'read_scenario', 'read_scenario_file', 'read_spec', 'scenario_of', 'tolerance_warnings',
+]
+
+
+@dataclass(frozen=True)
+class SimSettings:
+    """What the simulator (and the centralised model) needs beyond :class:`FormationSpec`."""
+
+    initial_positions: np.ndarray | None     # (4, 2) [m; world frame]; None: not given
+    headings: np.ndarray = field(default_factory=lambda: np.zeros(4))  # (4,) [rad]
+    initial_virtual_z: float = 1.0           # [m], nonzero
+    dt: float = 0.01                         # [s]
+    max_steps: int = 20000
+    convergence_tolerance: float = 1e-3      # [m] on max |d_ij(p) - d_ij|; 0 disables
+    #: True when ``convergence_tolerance`` was computed (:data:`DEFAULT_TOLERANCE_RTOL`).
+    default_tolerance: bool = False
+    #: Set when the tolerance was raised to what the law can reach (rounded distances).
+    tolerance_warning: str | None = field(default=None, compare=False)
+    lockstep: bool = True
+    rate_hz: float = 100.0                   # [Hz] wall-clock rate in real-time mode
+    command_timeout: float = 0.2             # [s wall] older commands count as zero velocity
+    seed: int = 0
+    measurement_noise: float = 0.0           # sigma / formation size
+    measurement_drop: float = 0.0            # probability, real time only
+    measurement_delay: float = 0.0           # [s wall], real time only
+    measurement_jitter: float = 0.0          # [s wall], real time only
+    publish_poses: bool = False              # poses for pose_bridge instead of measurements
+
+
+@dataclass(frozen=True)
+class FormationConfig:
+    """A whole scenario: the formation and the simulator's settings."""
+
+    spec: FormationSpec
+    sim: SimSettings
+
+
+@dataclass(frozen=True)
+class AgentSettings:
+    """What one agent node needs: the formation, its step and the initial z."""
+
+    spec: FormationSpec
+    dt: float                  # [s], the simulator's step (z is integrated with it)
+    initial_virtual_z: float   # [m], nonzero
+    lockstep: bool
+    input_timeout: float = 0.5  # [s wall]; real time: stale z -> zero command; 0 disables
+
+
+@dataclass(frozen=True)
+class BridgeSettings:
+    """What the pose bridge needs: the robots' kinematics, the pose topics, the timeout."""
+
+    kinematics: Kinematics
+    hand_offset: float                      # [m], unicycles
+    pose_topics: tuple[str, ...] | None     # four topics, or None for NS/robot_<i>/pose
+    pose_timeout: float                     # [s, node clock], > 0
+
+
+def _present(raw: Mapping[str, Any]) -> dict[str, Any]:
+    """Drop keys whose value is None (ROS reports unset parameters as None)."""
+    return {k: v for k, v in raw.items() if v is not None}
+
+
+# --- the formation -----------------------------------------------------------------------------
+
+#: The virtual targets D^2 = d^2 + alpha^2 are stored in doubles: alpha beyond this many times
+#: the shortest desired distance leaves d^2 fewer than six significant digits in D^2
+#: (relative rounding eps alpha^2 / d_min^2 > 1e-6), far less than the planar check needs.
+ALPHA_MAX_FACTOR = float(np.sqrt(1e-6 / np.finfo(float).eps))
+
+
+def _distances(raw: Mapping[str, Any]) -> tuple[str, np.ndarray, float]:
+    """Return (the key that gave them, d^2 (6,) [m^2], the rounding they carry [m])."""
+    has_sq = 'desired_squared_distances' in raw
+    has_d = 'desired_distances' in raw
+    if has_sq == has_d:
+        which = 'both' if has_sq else 'neither'
+        raise ConfigError('desired_squared_distances / desired_distances: give exactly one '
+                          f'(six values in edge order 12 13 14 23 24 34), got {which}')
+    if has_sq:
+        d2 = read(raw, 'desired_squared_distances')
+        return 'desired_squared_distances', d2, rounding_of(d2, squared=True)
+    given = read(raw, 'desired_distances')
+    return 'desired_distances', given ** 2, rounding_of(given, squared=False)
+
+
+def read_spec(raw: Mapping[str, Any]) -> FormationSpec:
+    """
+    Read the formation keys of ``raw`` (missing keys take their defaults).
+
+    The distances' geometry is checked (triangle inequalities, collinearity, planarity);
+    a rounded set whose verdict needs the least-squares fit, a flat virtual tetrahedron and
+    the hybrid law's c* are left to :func:`.checks.check_spec`.
+    """
+    raw = _present(raw)
+    dkey, d2, rounding = _distances(raw)
+    try:
+        realizability = check_realizable(d2, dkey, rounding)
+    except RealizabilityError as err:
+        raise ConfigError(str(err)) from None
+    # default alpha: the formation's size.  Measured on 60 random shapes: the kappa-minimising
+    # alpha is a median 0.92 x the size, and kappa at the size is a median 1.01 x (90 %:
+    # 1.07 x) the best.  The paper's example sets alpha: 1 itself.
+    alpha = read(raw, 'alpha')
+    alpha = float(np.sqrt(np.mean(d2))) if alpha is None else alpha
+    gain = read(raw, 'gain')
+    law = ControlLaw(read(raw, 'control_law'))
+    virtual_agent = read(raw, 'virtual_agent') - 1
+    agent_gains = tuple(float(g) for g in read(raw, 'agent_gains'))
+    virtual_gain = read(raw, 'virtual_gain')
+    kinematics = Kinematics(read(raw, 'kinematics'))
+    max_turn_rate = read(raw, 'max_turn_rate')
+    if max_turn_rate > 0 and kinematics is not Kinematics.UNICYCLE:
+        raise ConfigError(f'max_turn_rate: {max_turn_rate!r} applies to kinematics: unicycle '
+                          f'only (this is {kinematics.value}); remove it or set it to 0')
+    spec = FormationSpec(d2=d2, alpha=alpha, law=law, gain=gain, virtual_agent=virtual_agent,
+                         input_warning=realizability.warning, realizability=realizability,
+                         distances_key=dkey, agent_gains=agent_gains,
+                         virtual_gain=virtual_gain, kinematics=kinematics,
+                         max_speed=read(raw, 'max_speed'), max_turn_rate=max_turn_rate,
+                         hand_offset=read(raw, 'hand_offset'))
+    if law is not ControlLaw.GRADIENT and spec.alpha > ALPHA_MAX_FACTOR * spec.shortest_distance:
+        raise ConfigError(
+            f'alpha: {spec.alpha!r} m makes d^2 + alpha^2 lose the desired distances to '
+            f'rounding (bound: {ALPHA_MAX_FACTOR:.3g} x the shortest distance = '
+            f'{ALPHA_MAX_FACTOR * spec.shortest_distance:.3g} m); choose alpha near the '
+            f'formation size ({spec.scale:.3g} m)')
+    if law is ControlLaw.HYBRID:
+        margin = read(raw, 'switch_margin')
+        if margin > 1.0:
+            raise ConfigError(f'switch_margin: must be in (0, 1] (a fraction of c*), '
+                              f'got {margin!r}')
+        spec = replace(spec, switch_margin=margin, critical_value=read(raw, 'critical_value'))
+    return spec
+
+
+# --- tolerance ---------------------------------------------------------------------------------
+
+#: The default ``convergence_tolerance``, relative to the shortest desired distance.
+DEFAULT_TOLERANCE_RTOL = 1e-4
+#: An explicit tolerance above this fraction of the shortest desired distance gets a warning
+#: (:func:`tolerance_warnings`), above :data:`TOLERANCE_MAX_RTOL` it is refused: a formation
+#: with an edge that far off is not the formation asked for.
+TOLERANCE_WARN_RTOL = 0.01
+TOLERANCE_MAX_RTOL = 0.1
+
+
+def default_tolerance(spec: FormationSpec) -> float:
+    """Return the default convergence tolerance [m]: 1e-4 x the shortest desired distance."""
+    return DEFAULT_TOLERANCE_RTOL * spec.shortest_distance
+
+
+def tolerance_warnings(spec: FormationSpec, tolerance: float) -> list[str]:
+    """Warn about a tolerance above 1 % of the shortest desired distance (one line)."""
+    d_min = spec.shortest_distance
+    if tolerance > TOLERANCE_WARN_RTOL * d_min:
+        return [f'convergence_tolerance: {tolerance:.3g} m is {tolerance / d_min:.1%} of the '
+                f'shortest desired distance ({d_min:.3g} m): "converged" then allows an edge '
+                f'that far off (the default is {DEFAULT_TOLERANCE_RTOL:g} x, '
+                f'{default_tolerance(spec):.3g} m)']
+    return []
+
+
+def _tolerance(raw: Mapping[str, Any], spec: FormationSpec) -> tuple[float, bool]:
+    tol = read(raw, 'convergence_tolerance')
+    if tol is None:
+        return default_tolerance(spec), True
+    d_min = spec.shortest_distance
+    if tol > TOLERANCE_MAX_RTOL * d_min:
+        raise ConfigError(
+            f'convergence_tolerance: {raw["convergence_tolerance"]!r} m is '
+            f'{tol / d_min:.3g} x the shortest desired distance ({d_min:.3g} m), above the '
+            f'bound {TOLERANCE_MAX_RTOL:g} x: the formation would count as converged with an '
+            f'edge that far off; leave it out for the default ({default_tolerance(spec):.3g} m)')
+    return tol, False
+
+
+# --- the nodes' settings -----------------------------------------------------------------------
+
+def _initial_z(raw: Mapping[str, Any], spec: FormationSpec) -> float:
+    z0 = read(raw, 'initial_virtual_z')
+    return spec.alpha if z0 is None else z0
+
+
+def read_scenario(raw: Mapping[str, Any], *, strict: bool = True,
+                  positions_required: bool = True) -> FormationConfig:
+    """
+    Read a whole scenario (the merged ``ros__parameters`` the simulator sees).
+
+    :param raw: key -> value, as read from YAML or from ROS parameters.
+    :param strict: reject keys not in the key table (typos such as ``alfa``).
+    :param positions_required: refuse a scenario without ``initial_positions`` (the
+        analysis tools pass False: they need only the formation).
+    """
+    if strict:
+        check_known_keys(raw)
+    raw = _present(raw)
+    spec = read_spec(raw)
+    p0 = read(raw, 'initial_positions')
+    if p0 is not None:
+        p0 = p0.reshape(4, 2)
+    elif positions_required:
+        raise ConfigError('initial_positions: required (8 values x1 y1 ... x4 y4, world frame)')
+    tolerance, tolerance_is_default = _tolerance(raw, spec)
+    sim = SimSettings(
+        initial_positions=p0, headings=read(raw, 'headings'),
+        initial_virtual_z=_initial_z(raw, spec), dt=read(raw, 'dt'),
+        max_steps=read(raw, 'max_steps'), convergence_tolerance=tolerance,
+        default_tolerance=tolerance_is_default, lockstep=read(raw, 'lockstep'),
+        rate_hz=read(raw, 'rate_hz'), command_timeout=read(raw, 'command_timeout'),
+        seed=read(raw, 'seed'), measurement_noise=read(raw, 'measurement_noise'),
+        measurement_drop=read(raw, 'measurement_drop'),
+        measurement_delay=read(raw, 'measurement_delay'),
+        measurement_jitter=read(raw, 'measurement_jitter'),
+        publish_poses=read(raw, 'publish_poses'))
+    if sim.measurement_drop >= 1.0:
+        raise ConfigError(f'measurement_drop: must be in [0, 1), got {sim.measurement_drop!r}')
+    if sim.measurement_jitter > sim.measurement_delay:
+        raise ConfigError(f'measurement_jitter: must not exceed measurement_delay '
+                          f'({sim.measurement_delay!r}), got {sim.measurement_jitter!r}')
+    if sim.publish_poses and sim.measurement_delay > 0:
+        raise ConfigError('measurement_delay: delays the measurements, which publish_poses '
+                          'replaces by poses; set one of them to 0 / false')
+    if sim.lockstep and (sim.measurement_drop > 0 or sim.measurement_delay > 0):
+        raise ConfigError('measurement_drop / measurement_delay: real-time mode only (lockstep '
+                          'is the deterministic reference); set lockstep: false')
+    return FormationConfig(spec=spec, sim=sim)
+
+
+def read_scenario_file(path: str, node_names: tuple[str, ...] = ('/simulator',),
+                       strict: bool = True, positions_required: bool = True) -> FormationConfig:
+    """:func:`.rosyaml.load_yaml` then :func:`read_scenario`: one node's scenario."""
+    return read_scenario(load_yaml(path, node_names), strict=strict,
+                         positions_required=positions_required)
+
+
+def read_agent(raw: Mapping[str, Any]) -> AgentSettings:
+    """Read the keys an agent node reads (simulator-only keys are ignored)."""
+    raw = _present(raw)
+    spec = read_spec(raw)
+    return AgentSettings(spec, read(raw, 'dt'), _initial_z(raw, spec), read(raw, 'lockstep'),
+                         read(raw, 'input_timeout'))
+
+
+def read_bridge(raw: Mapping[str, Any]) -> BridgeSettings:
+    """Read the keys the pose bridge reads (one-line :class:`ConfigError` otherwise)."""
+    raw = _present(raw)
+    topics = raw.get('pose_topics')
+    if topics is not None:
+        if (isinstance(topics, str) or not hasattr(topics, '__len__') or len(topics) != 4
+                or not all(isinstance(t, str) and t.strip() for t in topics)):
+            raise ConfigError(f'pose_topics: expected 4 topic names (robots 1..4), '
+                              f'got {topics!r}')
+        if len(set(topics)) != 4:
+            raise ConfigError(f'pose_topics: each robot needs its own topic, got {topics!r}')
+    return BridgeSettings(Kinematics(read(raw, 'kinematics')), read(raw, 'hand_offset'),
+                          read(raw, 'pose_topics'), read(raw, 'pose_timeout'))
+
+
+def live_value(node: str, name: str, value: Any) -> Any:
+    """
+    Validate the value of a key set on a running ``node`` on its own; return it converted.
+
+    Raises :class:`ConfigError` (one line) for a key that is read-only on that node or a bad
+    value.  Checks that need the model (the Euler bound) are :func:`.checks.apply_live`'s.
+    """
+    if name not in live_keys(node):
+        raise ConfigError(f'{name}: read-only while the node runs')
+    v = read({name: value}, name)
+    return tuple(float(g) for g in v) if isinstance(v, np.ndarray) else v
+
+
+# --- the scenario every node announces ---------------------------------------------------------
+
+def scenario_of(spec: FormationSpec, dt: float, lockstep: bool,
+                initial_virtual_z: float) -> dict[str, Any]:
+    """Return the values of :data:`.keys.SCENARIO_KEYS` a node runs with (JSON-ready)."""
+    values = {
+        'desired_squared_distances': [float(x) for x in spec.d2],
+        'control_law': spec.law.value,
+        'virtual_agent': spec.virtual_agent + 1,
+        'alpha': spec.alpha,
+        'dt': float(dt),
+        'lockstep': bool(lockstep),
+        'initial_virtual_z': float(initial_virtual_z),
+        'gain': spec.gain,
+        'agent_gains': [float(g) for g in spec.agent_gains],
+        'virtual_gain': spec.virtual_gain,
+        'kinematics': spec.kinematics.value,
+        'max_speed': spec.max_speed,
+        'max_turn_rate': spec.max_turn_rate,
+        'hand_offset': spec.hand_offset,
+        'switch_margin': spec.switch_margin,
+        'critical_value': spec.critical_value,
+    }
+    return {k: values[k] for k in SCENARIO_KEYS}    # KeyError: a scenario key not announced
+
+
+def _same(a: Any, b: Any) -> bool:
+    if isinstance(a, bool) or isinstance(b, bool) or isinstance(a, str) or isinstance(b, str):
+        return a == b
+    try:
+        return bool(np.allclose(np.asarray(a, dtype=float), np.asarray(b, dtype=float),
+                                rtol=1e-12, atol=0.0))
+    except (TypeError, ValueError):
+        return a == b
+
+
+def first_difference(mine: Mapping[str, Any],
+                     theirs: Mapping[str, Any]) -> tuple[str, Any, Any] | None:
+    """
+    Find the first scenario key on which two scenarios differ, with both values.
+
+    Keys are compared in table order; a key whose record says ``scenario: virtual`` only when
+    both run the virtual (or hybrid) law, ``hybrid`` only when both run the hybrid law.
+    """
+    laws = (mine.get('control_law'), theirs.get('control_law'))
+    virtual = all(law in ('virtual', 'hybrid') for law in laws)
+    hybrid = all(law == 'hybrid' for law in laws)
+    for name in SCENARIO_KEYS:
+        when = key(name).scenario
+        if (when == 'virtual' and not virtual) or (when == 'hybrid' and not hybrid):
+            continue
+        a, b = mine.get(name), theirs.get(name)
+        if not _same(a, b):
+            return name, a, b
+    return None

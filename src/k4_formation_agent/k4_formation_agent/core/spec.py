@@ -1,0 +1,107 @@
+"""
+FormationSpec: what every agent needs to know, the target shape and the law (numpy only).
+
+The data of one formation (desired squared distances, the law and its parameters, the robots'
+kinematics and limits) and the geometry derived from it (the virtual targets D^2, the size,
+the shortest distance).  It is built by :mod:`.settings` from the key table and completed by
+:mod:`.checks`; everything above it takes one.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from .geometry import Realizability, virtual_squared_distances
+from .kinematics import Kinematics
+from .laws import ControlLaw
+
+__all__ = ['FormationSpec']
+
+
+@dataclass(frozen=True)
+class FormationSpec:
+    """
+    What every agent needs to know: the target shape and the law.
+
+    :ivar d2: ``(6,)`` desired squared distances [m^2] in edge order (12,13,14,23,24,34).
+    :ivar alpha: height of the virtual tetrahedron [m], > 0.
+    :ivar law: the control law.
+    :ivar gain: scalar gain [1/(m^2 s)] multiplying the unit-gain law, > 0.
+    :ivar virtual_agent: 0-based index of the agent carrying the virtual coordinate.
+    """
+
+    d2: np.ndarray
+    alpha: float = 1.0
+    law: ControlLaw = ControlLaw.VIRTUAL
+    gain: float = 1.0
+    virtual_agent: int = 3
+    #: Set when the distances are only approximately planar (rounded input).
+    input_warning: str | None = field(default=None, compare=False)
+    #: The realizability verdict of the distances (None: a spec built in code), and the key
+    #: that gave them: a rounded set whose verdict needs the law's least-squares fit is
+    #: decided by :mod:`.checks` (``realizability.fit_needed``).
+    realizability: Realizability | None = field(default=None, compare=False, repr=False)
+    distances_key: str = field(default='desired_squared_distances', compare=False)
+    #: Per-agent gain multipliers ``(4,)`` and the virtual agent's multiplier on u_z: each is
+    #: applied by that agent alone, so the law stays local.  A positive diagonal metric on
+    #: the gradient flow: equilibria and their stability types are unchanged.
+    agent_gains: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
+    virtual_gain: float = 1.0
+    #: The robots (see :mod:`.kinematics`): how a command is taken and its limits; the
+    #: defaults are the paper's single integrators without limits.
+    kinematics: Kinematics = Kinematics.SINGLE_INTEGRATOR
+    max_speed: float = 0.0          # [m/s], 0 = unlimited
+    max_turn_rate: float = 0.0      # [rad/s], unicycle only, 0 = unlimited
+    hand_offset: float = 0.1        # [m], unicycle only
+    #: Hybrid law: switch once v(p) < switch_margin * critical_value (c* [m^4]).
+    switch_margin: float = 0.9
+    critical_value: float | None = None
+
+    @property
+    def hybrid(self) -> bool:
+        """Tell whether the law is the hybrid one (virtual first, gradient after the switch)."""
+        return self.law is ControlLaw.HYBRID
+
+    @property
+    def switch_potential(self) -> float:
+        """Return the gradient potential [m^4] below which the hybrid law switches."""
+        return self.switch_margin * (self.critical_value or 0.0)
+
+    @property
+    def unicycle(self) -> bool:
+        """Tell whether the robots are unicycles (the hand points are controlled)."""
+        return self.kinematics is Kinematics.UNICYCLE
+
+    @property
+    def virtual_index(self) -> int | None:
+        """0-based virtual agent for the virtual (and hybrid) law, None for the gradient law."""
+        return self.virtual_agent if self.law is not ControlLaw.GRADIENT else None
+
+    @property
+    def target_d2(self) -> np.ndarray:
+        """``(6,)`` squared lengths the law drives to [m^2]: D^2 (virtual, hybrid) or d^2."""
+        if self.virtual_index is not None:
+            return virtual_squared_distances(self.d2, self.alpha, self.virtual_agent)
+        return np.array(self.d2, dtype=float)
+
+    @property
+    def metric(self) -> np.ndarray:
+        """Diagonal gain multipliers of the state (p1x p1y ... p4y [z]): ``(8,)`` or ``(9,)``."""
+        g = np.repeat(np.asarray(self.agent_gains, dtype=float), 2)
+        return np.append(g, self.virtual_gain) if self.virtual_index is not None else g
+
+    @property
+    def scale(self) -> float:
+        """Return the formation size [m]: root mean square of the desired distances."""
+        return float(np.sqrt(np.mean(self.d2)))
+
+    @property
+    def shortest_distance(self) -> float:
+        """Return the shortest desired distance [m]: tolerances and alpha scale with it."""
+        return float(np.sqrt(np.min(self.d2)))
+
+    def with_law(self, law: ControlLaw) -> 'FormationSpec':
+        """Return the same formation under another law."""
+        return replace(self, law=ControlLaw(law))

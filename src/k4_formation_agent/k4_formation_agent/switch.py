@@ -1,0 +1,103 @@
+"""
+The hybrid law's switch, as the virtual agent decides it (pure Python, no ROS).
+
+Each agent publishes its share of the gradient potential at step k, the quarter sum of its
+three edges' squared errors: ``v(p(k))`` is half the sum of the four shares.  The virtual
+agent holds z(k+1) until it can decide the law of step k+1 (lockstep: once the four shares
+of step k are in; real time: at once, on the latest share of every agent, unless one is
+older than :data:`SHARE_MAX_AGE_STEPS` steps), switches for good once v falls below the
+level, and flags the law on the z it publishes: every agent then runs the same law at the
+same step, and lockstep equals the centralised model, switch step included.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+__all__ = ['Decision', 'HybridSwitch', 'SHARE_MAX_AGE_STEPS']
+
+#: Real time: the oldest share of v (in steps behind the virtual agent's own) that still
+#: counts; the switch is never decided on an older picture of the formation.
+SHARE_MAX_AGE_STEPS = 2
+
+
+class Decision(NamedTuple):
+    """The z(k+1) to publish, with the law of step k+1."""
+
+    stamp: int                 # step k [ns] the decision was made on
+    z_next: float              # z(k+1) [m]
+    gradient: bool             # step k+1 runs the gradient law
+    switched: float | None     # v(p(k)) [m^4] when this decision made the switch, else None
+
+
+class HybridSwitch:
+    """
+    The switch: shares of v in, decisions out.
+
+    :param agent_id: the virtual agent (1..4).
+    :param dt_ns: the step [ns].
+    :param level: the switch level ``switch_margin x c*`` [m^4].
+    :param lockstep: decide on step k's four shares (True) or on the latest ones.
+    """
+
+    def __init__(self, agent_id: int, dt_ns: int, level: float, lockstep: bool) -> None:
+        self.agent_id, self.dt_ns, self.level, self.lockstep = agent_id, dt_ns, level, lockstep
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget everything (the simulator restarted)."""
+        self.switch_at: int | None = None          # the first gradient-law stamp [ns]
+        self._shares: dict[int, dict[int, float]] = {}            # lockstep: stamp -> id -> s
+        self._latest: dict[int, tuple[int, float]] = {}           # real time: id -> (stamp, s)
+        self._held: tuple[int, float] | None = None               # (stamp k, z(k+1))
+
+    def gradient_at(self, stamp: int) -> bool:
+        """Tell whether step ``stamp`` runs the gradient law (as decided so far)."""
+        return self.switch_at is not None and stamp >= self.switch_at
+
+    def own(self, stamp: int, share: float, z_next: float) -> Decision | None:
+        """Take the virtual agent's own share of step ``stamp`` and its z(k+1)."""
+        self._shares.setdefault(stamp, {})[self.agent_id] = share
+        self._held = (stamp, z_next)
+        return self._try() if self.lockstep else self.decide_latest()
+
+    def other(self, agent_id: int, stamp: int, share: float,
+              current: int | None) -> Decision | None:
+        """Take another agent's share; ``current`` is the virtual agent's latest step [ns]."""
+        if not self.lockstep:
+            self._latest[agent_id] = (stamp, share)
+            return None
+        if current is not None and stamp < current:
+            return None                                           # an old step's share
+        self._shares.setdefault(stamp, {})[agent_id] = share
+        return self._try()
+
+    def _try(self) -> Decision | None:
+        """Lockstep: once step k's four shares are in, decide the law of k+1."""
+        if self._held is None:
+            return None
+        stamp, z_next = self._held
+        shares = self._shares.get(stamp, {})
+        if len(shares) < 4:
+            return None
+        self._held = None
+        self._shares = {t: s for t, s in self._shares.items() if t >= stamp}
+        return self._decide(stamp, 0.5 * sum(shares.values()), z_next)
+
+    def decide_latest(self) -> Decision:
+        """Real time: decide on the latest share of every agent, if none is stale."""
+        stamp, z_next = self._held
+        self._held = None
+        own = self._shares.pop(stamp)[self.agent_id]
+        self._shares = {}
+        fresh = [s for t, s in self._latest.values()
+                 if stamp - t <= SHARE_MAX_AGE_STEPS * self.dt_ns]
+        total = 0.5 * (own + sum(fresh)) if len(fresh) == 3 else None
+        return self._decide(stamp, total, z_next)
+
+    def _decide(self, stamp: int, potential: float | None, z_next: float) -> Decision:
+        switched = None
+        if self.switch_at is None and potential is not None and potential < self.level:
+            self.switch_at = stamp + self.dt_ns
+            switched = potential
+        return Decision(stamp, z_next, self.gradient_at(stamp + self.dt_ns), switched)

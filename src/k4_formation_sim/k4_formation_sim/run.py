@@ -1,0 +1,287 @@
+"""
+One simulator run: its state, its schedule and its end (numpy, no ROS).
+
+The simulator node (:mod:`.sim_node`) owns the ROS side (publishers, subscriptions, timers,
+messages); this module holds the run and decides, from what arrived and when:
+
+* :class:`Run`: the world, the step, the virtual coordinate and the law in force (the hybrid
+  switch), the trajectory record, one step's integration and the verdict after it;
+
+* :class:`LockstepGate`: step k is integrated only when all four commands answering step k,
+  and (virtual law) the virtual agent's z(k+1), have arrived; anything else is ignored.
+* :class:`HeldCommands`: real time: each agent's latest command is held until a newer one
+  arrives; a command older than ``command_timeout`` (node clock) counts as zero velocity,
+  and the transitions (silent, commanding again, never commanded) are reported once each.
+* :class:`TickSchedule`: real time: the ideal schedule at ``rate_hz``, anchored at the first
+  tick, and how late every tick ran against it.
+* :class:`StopRules`: convergence, ``max_steps``, ``wall_timeout`` and divergence.
+
+Integration: ``p_i += dt * R(theta_i) * v_i`` with the agents' body-frame commands
+(``kinematics: unicycle``: ``x += dt v cos theta``, ``y += dt v sin theta``,
+``theta += dt omega``, with the measurements taken of the hand points).  ``lockstep: true``
+makes the run deterministic and equal to the centralised model; measurements are re-sent
+when nothing arrives for ``resend_period`` seconds (the node's watchdog).  ``lockstep:
+false``: a wall-clock timer at ``rate_hz`` integrates with the last command held.
+
+Times are integer nanoseconds on the node clock for stamps and staleness, and seconds on a
+steady clock for wall durations (see docs/running.md, "which clock measures what").
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Callable
+
+from k4_formation_agent.core.model import hybrid_summary
+from k4_formation_agent.core.report import make_summary
+from k4_formation_agent.core.settings import FormationConfig
+import numpy as np
+
+__all__ = ['HeldCommands', 'LockstepGate', 'Run', 'StopRules', 'TickSchedule']
+
+#: A z message: (z [m], True once the hybrid law runs the gradient law).
+ZSample = tuple[float, bool]
+
+
+class LockstepGate:
+    """
+    Collect what step k needs: the four commands answering k, and z(k+1) for the virtual law.
+
+    :param dt_ns: the step [ns]; a command answers step k when its stamp is ``k * dt_ns``.
+    :param virtual: whether a virtual agent publishes z.
+    """
+
+    def __init__(self, dt_ns: int, virtual: bool) -> None:
+        self._dt_ns = dt_ns
+        self._virtual = virtual
+        self._cmds: dict[int, np.ndarray] = {}
+        self._z: dict[int, ZSample] = {}
+
+    def command(self, agent_id: int, stamp: int, v: np.ndarray, step: int) -> None:
+        """Keep agent ``agent_id``'s command if it answers ``step`` (else it is stale)."""
+        if stamp == step * self._dt_ns:
+            self._cmds[agent_id] = v
+
+    def z(self, stamp: int, sample: ZSample, step: int) -> None:
+        """Keep a z message for a step after ``step`` (older ones are of steps done)."""
+        if stamp > step * self._dt_ns:
+            self._z[stamp] = sample
+
+    def take(self, step: int) -> tuple[np.ndarray, ZSample | None] | None:
+        """
+        Return the commands ``(4, 2)`` for ``step`` and z(step + 1), once all are in.
+
+        None while something is missing; what is taken is forgotten, with every z of a step
+        up to ``step + 1``.
+        """
+        if len(self._cmds) < 4:
+            return None
+        next_stamp = (step + 1) * self._dt_ns
+        if self._virtual and next_stamp not in self._z:
+            return None
+        v = np.array([self._cmds[i] for i in range(1, 5)])
+        self._cmds.clear()
+        z = None
+        if self._virtual:
+            z = self._z.pop(next_stamp)
+            self._z = {t: s for t, s in self._z.items() if t > next_stamp}
+        return v, z
+
+
+@dataclass
+class _Held:
+    stamp: int
+    v: np.ndarray
+    arrival_ns: int
+
+
+class HeldCommands:
+    """
+    Real time: the latest command of each agent, zero once older than ``timeout``.
+
+    :param timeout: command staleness limit [s, node clock] (the live ``command_timeout``).
+    :param log: ``log(level, text)`` for the transitions (``'warning'`` or ``'info'``).
+    """
+
+    def __init__(self, timeout: float, log: Callable[[str, str], None]) -> None:
+        self.timeout = timeout
+        self._log = log
+        self._held: dict[int, _Held] = {}
+        self._fresh = [False] * 4
+        self._went_silent = [False] * 4
+        self._never_warned = [False] * 4
+
+    def command(self, agent_id: int, stamp: int, v: np.ndarray, now_ns: int) -> None:
+        """Hold agent ``agent_id``'s newest command, received at ``now_ns`` (node clock)."""
+        self._held[agent_id] = _Held(stamp, v, now_ns)
+
+    def velocities(self, now_ns: int, run_time: float) -> np.ndarray:
+        """
+        Return the commands ``(4, 2)`` to integrate now (zero for a stale or missing one).
+
+        ``run_time`` [s, steady] is the time since step 0: an agent that has not commanded
+        1 s into the run is reported once.
+        """
+        v = np.zeros((4, 2))
+        for i in range(1, 5):
+            held = self._held.get(i)
+            fresh = held is not None and (now_ns - held.arrival_ns) * 1e-9 <= self.timeout
+            if fresh:
+                v[i - 1] = held.v
+            if fresh != self._fresh[i - 1] and held is not None:
+                self._fresh[i - 1] = fresh
+                if not fresh:
+                    self._went_silent[i - 1] = True
+                    self._log('warning', f'agent {i} silent for {self.timeout:g} s: holding it '
+                                         'still until it returns')
+                elif self._went_silent[i - 1]:
+                    self._log('info', f'agent {i} is commanding again')
+            if held is None and not self._never_warned[i - 1] and run_time > 1.0:
+                self._never_warned[i - 1] = True
+                self._log('warning', f'agent {i} has not sent a command 1 s into the run '
+                                     '(it is held still)')
+        return v
+
+
+class TickSchedule:
+    """
+    Real time: the ideal tick schedule at ``rate_hz`` and every tick's lateness against it.
+
+    The schedule is anchored at the first tick; a tick the timer skips (it runs late past a
+    whole period) adds one period to every later lateness, which ``ticks_behind_schedule``
+    counts.
+    """
+
+    def __init__(self, rate_hz: float) -> None:
+        self.period = 1.0 / rate_hz
+        self.rate_hz = rate_hz
+        self.lateness: list[float] = []
+        self._next = 0.0
+
+    def tick(self, now: float) -> None:
+        """Record a tick at ``now`` [s, steady clock]."""
+        if not self.lateness:
+            self._next = now
+        self.lateness.append(now - self._next)
+        self._next += self.period
+
+    def summary(self, wall: float) -> dict[str, float]:
+        """Return the summary keys of the ticks (none before the first tick)."""
+        if not self.lateness:
+            return {}
+        late = np.array(self.lateness)
+        out = {'rate_hz': self.rate_hz,
+               'achieved_rate_hz': len(late) / wall if wall > 0 else 0.0,
+               'tick_lateness_p50_ms': float(np.percentile(late, 50) * 1e3),
+               'tick_lateness_p99_ms': float(np.percentile(late, 99) * 1e3),
+               'ticks_behind_schedule': int(round(late[-1] / self.period))}
+        minute = int(60 * self.rate_hz)
+        if len(late) >= 2 * minute:   # long runs: does the loop get later as it runs?
+            gaps = self.period + np.diff(late)            # wall time between ticks [s]
+            out.update(
+                tick_lateness_first_minute_p99_ms=float(np.percentile(late[:minute], 99) * 1e3),
+                tick_lateness_last_minute_p99_ms=float(np.percentile(late[-minute:], 99) * 1e3),
+                tick_interval_first_minute_p99_ms=float(np.percentile(gaps[:minute], 99) * 1e3),
+                tick_interval_last_minute_p99_ms=float(np.percentile(gaps[-minute:], 99) * 1e3))
+        return out
+
+
+@dataclass(frozen=True)
+class StopRules:
+    """
+    When a run ends: converged, ``max_steps``, ``wall_timeout`` or diverged.
+
+    :ivar tolerance: convergence tolerance on max |d_ij - d_ij*| [m]; 0 disables.
+    :ivar max_steps: the step limit.
+    :ivar wall_timeout: [s, steady clock] since step 0; 0 = never.
+    :ivar scale: the formation's size [m]: a state beyond 1e6 x it has diverged.
+    """
+
+    tolerance: float
+    max_steps: int
+    wall_timeout: float
+    scale: float
+
+    def diverged(self, points: np.ndarray, finite: bool) -> bool:
+        """Tell whether the state turned non-finite or grew past 1e6 x the formation's size."""
+        return not finite or float(np.max(np.abs(points))) > 1e6 * self.scale
+
+    def verdict(self, step: int, max_error: float, run_time: float) -> tuple[bool, str] | None:
+        """Return ``(converged, note)`` when the run ends at ``step``, else None."""
+        if self.tolerance > 0 and max_error <= self.tolerance:
+            return True, f'max |distance error| <= {self.tolerance:g} m'
+        if step >= self.max_steps:
+            return False, f'max_steps {self.max_steps} reached'
+        if self.wall_timeout > 0 and run_time > self.wall_timeout:
+            return False, f'wall_timeout {self.wall_timeout:g} s reached'
+        return None
+
+
+class Run:
+    """
+    The state of one run: the world at step k, z, the law in force, and its record.
+
+    :param cfg: the checked scenario.
+    :param world: the simulated world (:class:`k4_formation_agent.core.world.World`): its
+        ``step(commands, dt)``, controlled points ``p``, ``robots``, ``headings``,
+        ``errors()`` and ``is_finite()``.
+    :param trajectory: where each step's row goes (:class:`.recording.Trajectory`).
+    :param stop: when the run ends.
+    :param log: ``log(level, text)``.
+    """
+
+    def __init__(self, cfg: FormationConfig, world: Any, trajectory: Any, stop: StopRules,
+                 log: Callable[[str, str], None]) -> None:
+        self.spec, self.sim = cfg.spec, cfg.sim
+        self.world = world
+        self.trajectory = trajectory
+        self.stop = stop
+        self._log = log
+        self._virtual = cfg.spec.virtual_index
+        self.step = 0
+        self.z = cfg.sim.initial_virtual_z if self._virtual is not None else 0.0
+        self.gradient_phase = False              # hybrid: the gradient law is in force
+        self.switched_at_step: int | None = None
+        self.errors = world.errors()
+
+    def take_z(self, z: float, gradient: bool, step: int) -> None:
+        """Hold z (and the hybrid law's flag) for ``step``; note the switch once."""
+        self.z = z
+        if gradient and not self.gradient_phase:
+            self.gradient_phase = True
+            self.switched_at_step = step
+            self._log('info', f'hybrid: the gradient law from step {step}')
+
+    def law_code(self) -> float:
+        """Return the law in force at the current step: 0 virtual, 1 gradient."""
+        return 1.0 if self._virtual is None or self.gradient_phase else 0.0
+
+    def integrate(self, v: np.ndarray) -> str | None:
+        """Integrate one step of commands ``v`` ``(4, 2)``; return a note if it diverged."""
+        self.world.step(v, self.sim.dt)
+        self.step += 1
+        if self.stop.diverged(self.world.p, self.world.is_finite()):
+            return (f'integration diverged at step {self.step}: reduce dt '
+                    f'(dt*gain*lambda_max must stay well below 2)')
+        return None
+
+    def record(self) -> float:
+        """Record the current step (its row of the trajectory); return max |error| [m]."""
+        err = self.errors = self.world.errors()
+        self.trajectory.append(self.step, self.step * self.sim.dt, self.world.p, self.z, err,
+                               self.world.headings, self.law_code())
+        return float(np.max(np.abs(err)))
+
+    def progress_line(self, max_error: float) -> str:
+        """Return the progress line of the current step."""
+        return (f'step {self.step} t={self.step * self.sim.dt:.2f} s '
+                f'max|e|={max_error:.3e} m z={self.z:.5f}')
+
+    def summary(self, converged: bool, wall: float, **extra: Any) -> dict[str, Any]:
+        """Build the run's summary, as ``core.report.make_summary`` lays it out."""
+        return make_summary(
+            self.spec, self.world.p, self.z, self.step, self.sim.dt, converged, wall,
+            headings=self.world.headings, robot_positions=self.world.robots,
+            mode='lockstep' if self.sim.lockstep else 'realtime',
+            model='distributed (5 processes or nodes)',
+            **extra, **hybrid_summary(self.spec, self.switched_at_step))
