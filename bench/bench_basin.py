@@ -20,7 +20,8 @@ from k4_formation_agent.core.basin import CONVERGED, classify
 from k4_formation_agent.core.batch import integrate_batch
 from k4_formation_agent.core.checks import load
 from k4_formation_agent.core.laws import ControlLaw
-from k4_formation_agent.core.model import euler_step, linearize
+from k4_formation_agent.core.linearization import linearize
+from k4_formation_agent.core.model import euler_step
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -42,7 +43,7 @@ def main() -> int:
 
     m, loop_steps = 200, 100
     # (near the target, so the uncapped Euler step of the loop stays finite)
-    from k4_formation_agent.core.model import target_state
+    from k4_formation_agent.core.linearization import target_state
     near = target_state(spec)[0] + rng.normal(0, 0.05 * spec.scale, (m, 4, 2))
     t0 = time.perf_counter()
     for b in range(m):

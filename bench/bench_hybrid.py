@@ -27,7 +27,8 @@ from k4_formation_agent.core.basin import classify, CONVERGED, INCORRECT
 from k4_formation_agent.core.checks import parse_spec, with_hybrid
 from k4_formation_agent.core.critical import _search, find_critical_points
 from k4_formation_agent.core.laws import ControlLaw
-from k4_formation_agent.core.model import linearize, simulate
+from k4_formation_agent.core.linearization import linearize
+from k4_formation_agent.core.model import simulate
 import numpy as np
 from paper_size import PAPER_D2, random_specs
 

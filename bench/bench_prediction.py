@@ -27,7 +27,8 @@ import numpy as np
 from k4_formation_agent.core.analysis import predicted_steps, recommend
 from k4_formation_agent.core.geometry import distance_errors
 from k4_formation_agent.core.laws import ControlLaw
-from k4_formation_agent.core.model import linearize, simulate
+from k4_formation_agent.core.linearization import linearize
+from k4_formation_agent.core.model import simulate
 from paper_size import random_specs
 
 MAX_STEPS = 200_000

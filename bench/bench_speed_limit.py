@@ -25,7 +25,8 @@ from k4_formation_agent.core.analysis import time_lower_bound
 from k4_formation_agent.core.checks import parse
 from k4_formation_agent.core.errors import ConfigError
 from k4_formation_agent.core.rosyaml import load_yaml
-from k4_formation_agent.core.model import linearize, simulate
+from k4_formation_agent.core.linearization import linearize
+from k4_formation_agent.core.model import simulate
 from k4_formation_agent.core.world import controlled_points
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))

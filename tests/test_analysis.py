@@ -10,7 +10,8 @@ from k4_formation_agent.core.checks import load
 from k4_formation_agent.core.spec import FormationSpec
 from k4_formation_agent.core.geometry import distance_errors, pairwise_squared_distances
 from k4_formation_agent.core.laws import ControlLaw
-from k4_formation_agent.core.model import linearize, simulate
+from k4_formation_agent.core.linearization import linearize
+from k4_formation_agent.core.model import simulate
 from k4_testing import PAPER_D2, PAPER_YAML, run_script
 
 THIN = pairwise_squared_distances(np.array([[0, 0], [4, 0], [2, 0.3], [1, -0.2]]))

@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 from k4_formation_agent.core.checks import parse
 from k4_formation_agent.core.geometry import shape_error
-from k4_formation_agent.core.model import linearize, simulate
+from k4_formation_agent.core.linearization import linearize
+from k4_formation_agent.core.model import simulate
 from k4_testing import (PAPER_REALIZATION, Monitor, Processes, make_system, paper_params,
                         run_script, spinning, write_config)
 

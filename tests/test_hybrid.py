@@ -90,7 +90,7 @@ def test_hybrid_is_refused_where_no_incorrect_critical_point_is_found(monkeypatc
 
 def test_dt_past_the_certified_bound_is_warned_with_the_largest_safe_dt():
     from k4_formation_agent.core.checks import config_warnings
-    from k4_formation_agent.core.model import hybrid_dt_bound
+    from k4_formation_agent.core.linearization import hybrid_dt_bound
     spec = parse(paper_params(control_law='hybrid')).spec
     curvature, dt_max = hybrid_dt_bound(spec)
     # the bound is real: below the level there are points of that curvature
@@ -214,7 +214,7 @@ def test_run_formation_runs_the_hybrid_config(tmp_path, mode):
 
 def test_rounded_distances_under_the_hybrid_law_are_judged_against_the_gradient_fit():
     from k4_formation_agent.core.checks import fit_tolerance
-    from k4_formation_agent.core.model import law_fit
+    from k4_formation_agent.core.linearization import law_fit
     d = [round(float(x), 2) for x in np.sqrt(PAPER_D2)]
     params = paper_params(control_law='hybrid', desired_distances=d, convergence_tolerance=1e-6)
     del params['desired_squared_distances']

@@ -6,8 +6,8 @@ from k4_formation_agent.core.spec import FormationSpec
 from k4_formation_agent.core.geometry import shape_error
 from k4_formation_agent.core.laws import ControlLaw, centralized_velocity
 from k4_formation_agent.core.errors import StabilityError
-from k4_formation_agent.core.model import (euler_stability, euler_step, hessian, linearize,
-                                           simulate, target_state)
+from k4_formation_agent.core.linearization import euler_stability, hessian, linearize, target_state
+from k4_formation_agent.core.model import euler_step, simulate
 from k4_testing import PAPER_D2, PAPER_REALIZATION
 
 P0 = np.array([0.5, -1.2, 2.3, 3.1, -1.0, 2.0, 3.5, -0.5]).reshape(4, 2)

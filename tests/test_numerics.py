@@ -18,7 +18,8 @@ from k4_formation_agent.core.errors import ConfigError
 from k4_formation_agent.core.spec import FormationSpec
 from k4_formation_agent.core.geometry import pairwise_squared_distances
 from k4_formation_agent.core.checks import fit_tolerance
-from k4_formation_agent.core.model import law_fit, linearize, simulate, ZERO_EIGEN_RTOL
+from k4_formation_agent.core.linearization import law_fit, linearize, ZERO_EIGEN_RTOL
+from k4_formation_agent.core.model import simulate
 from k4_formation_agent.core.report import format_summary, make_summary
 from k4_formation_sim.analyze import analyze, main as analyze_main, render
 from k4_formation_sim.basin_study import main as basin_main

@@ -14,7 +14,8 @@ from k4_formation_agent.core.errors import ConfigError
 from k4_formation_agent.core.kinematics import (hand_points, limit_speed, speed_factor,
                                                 unicycle_command, unicycle_euler)
 from k4_formation_agent.core.laws import centralized_velocity, potential
-from k4_formation_agent.core.model import euler_step, simulate, target_state
+from k4_formation_agent.core.linearization import target_state
+from k4_formation_agent.core.model import euler_step, simulate
 from k4_formation_agent.core.world import rotation
 
 UNICYCLE_YAML = os.path.join(ROOT, 'config', 'paper_example_unicycle.yaml')

@@ -183,7 +183,7 @@ def test_lockstep_run_that_loses_an_agent_stalls_then_times_out(ros_context):
                               sim_extra={'wall_timeout': 3.0, 'resend_period': 0.2})
     with spinning(ros_context, [sim, *agents]) as executor:
         assert spin_until(executor, lambda: sim.step > 5, 10.0)
-        agents[2]._publish_command = lambda u, stamp: None      # agent 3 stops answering
+        agents[2]._send = lambda cmd, stamp: None      # agent 3 stops answering
         stalled_at = sim.step
         assert spin_until(executor, sim.finished, 20.0)
         assert sim.step <= stalled_at + 1

@@ -44,10 +44,10 @@ from rclpy.node import Node
 from std_msgs.msg import String
 
 from .core.checks import apply_live, check_agent
+from .core.command import agent_command, AgentCommand
 from .core.errors import ConfigError
 from .core.geometry import edge_index, neighbours
 from .core.keys import AGENT, live_keys, node_keys
-from .core.kinematics import speed_factor, unicycle_limited
 from .core.laws import agent_control
 from .core.settings import AgentSettings, read_agent, scenario_of
 from .params import declare, declare_node_parameters, live_parameters, refuse_unknown_overrides
@@ -112,6 +112,7 @@ class AgentNode(Node):
         self._gradient_d2 = np.array(self.spec.d2, dtype=float)
         self._own_edges = [edge_index(self.index, j) for j in neighbours(self.index)]
         self._rejections = RejectLog(self.get_logger())
+        self.safety_infeasible = 0             # commands whose safety filter was infeasible
         self.measurements_seen = 0
         self._meas_arrival: int | None = None  # node-clock time [ns] of the latest measurement
         self._meas_stale = False
@@ -164,8 +165,7 @@ class AgentNode(Node):
     # --- live parameters -------------------------------------------------------------------
 
     def _apply_gains(self) -> None:
-        # this agent's own gain and, for the virtual agent, the gain on the rate of z
-        self._k = self.spec.gain * self.spec.agent_gains[self.index]
+        # the virtual agent's gain on the rate of z (the planar gains: core.command)
         self._kz = self.spec.gain * self.spec.virtual_gain
 
     def _validate_live(self, changes: dict[str, Any]) -> tuple[AgentSettings, dict[str, Any]]:
@@ -282,7 +282,7 @@ class AgentNode(Node):
                         f'virtual z older than {timeout:g} s: commanding zero velocity')
                 self._stale_zero = True
                 self._pending = None
-                self._publish_command(np.zeros(2), stamp)
+                self._send(np.zeros(2), stamp)
                 return
             if self._stale_zero:
                 self.get_logger().info('virtual z is fresh again: resuming')
@@ -292,7 +292,7 @@ class AgentNode(Node):
             target, virtual, z = self._gradient_d2, None, None
         u, _ = agent_control(self.index, rel, z, target, virtual)
         self._pending = None
-        self._publish_command(u, stamp)
+        self._send(self.robot_command(u, rel).command, stamp)
 
     def _step_virtual(self, stamp: int, rel: np.ndarray) -> None:
         if self._z_stamp is None or stamp < self._z_stamp:
@@ -310,10 +310,10 @@ class AgentNode(Node):
             u, _ = agent_control(self.index, rel, None, self._gradient_d2, None)
             self._z, self._z_stamp, self._uz = z, stamp, 0.0
             self._publish_z(z, stamp + self._dt_ns, gradient=True)
-            self._send(self.robot_command(u)[0], stamp)
+            self._send(self.robot_command(u, rel).command, stamp)
             return
         u, uz = agent_control(self.index, rel, z, self._target_d2, self._virtual)
-        cmd, s = self.robot_command(u)          # the limits' factor slows z as well
+        cmd, s, _, _ = self.robot_command(u, rel)   # the limits' factor slows z as well
         self._z, self._z_stamp, self._uz = z, stamp, s * float(uz)
         z_next = z + self.settings.dt * self._kz * self._uz
         self._send(cmd, stamp)
@@ -356,28 +356,23 @@ class AgentNode(Node):
                 f'measurements older than {timeout:g} s: commanding zero velocity')
             self._publish_zero()
 
-    def robot_command(self, u: np.ndarray) -> tuple[np.ndarray, float]:
+    def robot_command(self, u: np.ndarray, rel: np.ndarray) -> AgentCommand:
         """
-        Return the command ``(2,)`` for the unit-gain law ``u`` ``(2,)`` [body frame], and s.
+        Return the command for the unit-gain law ``u`` ``(2,)`` and measurements ``rel``.
 
-        Single integrator: ``s k u`` [m/s] (linear.x, linear.y); unicycle: ``s (v, omega)``
-        [m/s, rad/s] of the hand-point velocity ``k u``; s is the limits' one factor (see
-        :mod:`.core.kinematics`), which the virtual agent also applies to the rate of z.
+        :func:`.core.command.agent_command`: the gain, the safety filter (which needs the
+        measurements ``rel`` ``(3, 2)``), the limits' one factor (which the virtual agent also
+        applies to the rate of z).  An infeasible filter is logged once.
         """
-        spec = self.spec
-        vel = self._k * np.asarray(u, dtype=float)
-        if spec.unicycle:
-            cmd, s = unicycle_limited(vel, spec.hand_offset, spec.max_speed,
-                                      spec.max_turn_rate)
-            return cmd, float(s)
-        if spec.max_speed <= 0:
-            return vel, 1.0
-        s = float(speed_factor(vel, spec.max_speed))
-        return s * vel, s
-
-    def _publish_command(self, u: np.ndarray, stamp: int) -> None:
-        """Publish the command for the unit-gain law ``u`` answering ``stamp``."""
-        self._send(self.robot_command(u)[0], stamp)
+        out = agent_command(self.spec, self.index, u, rel)
+        if out.infeasible:
+            self.safety_infeasible += 1
+            if self.safety_infeasible == 1:
+                self.get_logger().warning(
+                    'safety filter infeasible (a neighbour closer than safety_distance '
+                    f'{self.spec.safety_distance:g} m on each side): commanding the least '
+                    'violating velocity (logged once; the simulator counts such steps)')
+        return out
 
     def _send(self, cmd: np.ndarray, stamp: int) -> None:
         self._last_command_stamp = stamp

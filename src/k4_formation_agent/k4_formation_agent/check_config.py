@@ -15,7 +15,7 @@ from .cli import run_main
 from .core.analysis import format_kappa
 from .core.checks import load, scenario_warnings
 from .core.geometry import EDGE_LABELS
-from .core.model import linearize
+from .core.linearization import linearize
 
 PROG = 'check_config'
 

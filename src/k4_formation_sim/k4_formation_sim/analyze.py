@@ -26,7 +26,8 @@ from k4_formation_agent.core.checks import load, with_hybrid
 from k4_formation_agent.core.critical import find_critical_points
 from k4_formation_agent.core.geometry import distance_errors
 from k4_formation_agent.core.laws import ControlLaw
-from k4_formation_agent.core.model import hessian, hybrid_dt_bound, linearize, simulate
+from k4_formation_agent.core.linearization import hessian, hybrid_dt_bound, linearize
+from k4_formation_agent.core.model import simulate
 from k4_formation_agent.core.report import write_json
 from k4_formation_agent.core.settings import default_tolerance, tolerance_warnings
 from k4_formation_agent.core.world import controlled_points
@@ -136,7 +137,50 @@ def analyze(cfg) -> dict[str, Any]:
     out['hybrid'] = _hybrid(cfg, tol)
     if start and (spec.max_speed > 0 or spec.unicycle):
         out['robots'] = _robots(cfg, out)
+    if start:
+        out['safety'] = _safety(cfg, tol)
     return out
+
+
+def _safety(cfg, tol: float) -> dict[str, Any]:
+    """
+    Report the closest approach from the configured start, without and with the filter.
+
+    The configured law (hybrid: c* as configured) in the centralised model; "with" only when
+    ``safety_distance`` > 0, with the configured escape.
+    """
+    spec, sim = cfg.spec, cfg.sim
+    out: dict[str, Any] = {'safety_distance': spec.safety_distance,
+                           'deadlock_escape': spec.deadlock_escape}
+    cases = [('without_filter', replace(spec, safety_distance=0.0))]
+    if spec.safe:
+        cases.append(('with_filter', spec))
+    for name, case in cases:
+        res = simulate(case, sim.initial_positions, sim.initial_virtual_z, sim.dt,
+                       sim.max_steps, tol, headings=sim.headings)
+        out[name] = {'converged': res.converged, 'steps': res.steps,
+                     'min_separation': res.safety['min_separation'],
+                     'min_separation_at': res.safety['min_separation_at'],
+                     'deadlock': res.deadlock,
+                     'safety_active_steps': res.safety['safety_active_steps']}
+    return out
+
+
+def _safety_lines(sf: dict[str, Any]) -> list[str]:
+    lines = []
+    for name, label in (('without_filter', 'without the filter'),
+                        ('with_filter', f"with the filter (D = {sf['safety_distance']:g} m, "
+                                        f"escape {sf['deadlock_escape']})")):
+        d = sf.get(name)
+        if d is None:
+            continue
+        at = d['min_separation_at']
+        state = (f"DEADLOCK at step {d['deadlock']['step']}" if d['deadlock']
+                 else f"converged in {d['steps']} steps" if d['converged']
+                 else f"not converged in {d['steps']} steps")
+        lines.append(f"  {label}: closest approach {d['min_separation']:.4g} m (pair "
+                     f"{'-'.join(map(str, at['pair']))}, step {at['step']}); {state}")
+    return ['safety, from the configured start (centralised model):'] + lines
 
 
 def _hybrid(cfg, tol: float) -> dict[str, Any]:
@@ -325,6 +369,8 @@ def render(res: dict[str, Any], path: str) -> str:
             state = 'converged' if d['converged'] else 'NOT converged'
             lines.append(f"  {law:<9} {state} in {d['steps']} steps ({d['sim_time']:.3g} s"
                          + ratio + ')')
+    if res.get('safety') is not None:
+        lines += _safety_lines(res['safety'])
     return '\n'.join(lines)
 
 

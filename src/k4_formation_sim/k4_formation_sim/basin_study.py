@@ -31,13 +31,14 @@ from k4_formation_agent.cli import fail, run_main
 from k4_formation_agent.core.analysis import recommend
 from k4_formation_agent.core.basin import (classify, CONVERGED, DEFAULT_MARGIN,
                                            DEFAULT_MAX_HORIZON_STEPS,
-                                           horizon_steps_needed, HorizonError, INCORRECT,
-                                           OUTCOME_NAMES, UNSETTLED, wilson_interval)
+                                           horizon_steps_needed, HorizonError,
+                                           OUTCOME_NAMES, wilson_interval)
 from k4_formation_agent.core.checks import fit_tolerance, load, with_hybrid
 from k4_formation_agent.core.geometry import distance_errors
 from k4_formation_agent.core.laws import ControlLaw
-from k4_formation_agent.core.model import linearize
+from k4_formation_agent.core.linearization import linearize
 from k4_formation_agent.core.report import write_json
+from k4_formation_agent.core.separation import pair_distances
 from k4_formation_agent.core.settings import default_tolerance
 import numpy as np
 
@@ -61,6 +62,28 @@ class ProgressBar:
         end = '\r' if self.tty and pct < 100 else '\n'
         print(f'{self.label:>9} [{bar:<{self.width}}] {pct:3d}%', end=end, file=sys.stderr,
               flush=True)
+
+
+def safe_starts(rng: np.random.Generator, n: int, half: float,
+                safety_distance: float) -> np.ndarray:
+    """
+    Return ``(n, 4, 2)`` starts uniform in the square ``[-half, half]^2``, every pair >= D.
+
+    Rejection sampling: draws in batches and keeps the starts whose six pair distances are
+    all at least the safety distance, in the order drawn, until there are ``n`` (with D = 0
+    every draw is kept, as before the filter existed).  The kept starts are uniform in the
+    safe part of the square.
+    """
+    if safety_distance <= 0:
+        return rng.uniform(-half, half, (n, 4, 2))
+    kept: list[np.ndarray] = []
+    count = 0
+    while count < n:
+        draw = rng.uniform(-half, half, (max(n, 64), 4, 2))
+        ok = draw[np.all(pair_distances(draw) >= safety_distance, axis=-1)]
+        kept.append(ok[:n - count])
+        count += len(kept[-1])
+    return np.concatenate(kept)
 
 
 def study(spec, p0, z0, tolerance, label, theta0=None, budget=DEFAULT_MAX_HORIZON_STEPS):
@@ -107,8 +130,7 @@ def law_tolerance(spec, tol: float) -> float:
 def summarize(res, wall: float) -> dict[str, Any]:
     n = res.outcome.size
     out: dict[str, Any] = {'samples': int(n)}
-    for kind, name in ((CONVERGED, 'converged'), (INCORRECT, 'incorrect'),
-                       (UNSETTLED, 'unsettled')):
+    for kind, name in enumerate(OUTCOME_NAMES):
         k = int(np.sum(res.outcome == kind))
         out[f'{name}_fraction'] = k / n if n else 0.0
         out[f'{name}_ci95'] = list(wilson_interval(k, n))
@@ -124,6 +146,8 @@ def summarize(res, wall: float) -> dict[str, Any]:
     out['budget_reached'] = res.budget_reached
     if res.switched is not None:
         out['switched_fraction'] = float(np.mean(res.switched))
+    out['min_separation'] = (float(np.min(res.min_separation))
+                             if res.min_separation is not None and n else None)
     out['sample_steps'] = res.sample_steps
     out['wall_time'] = wall
     out['sample_steps_per_second'] = res.sample_steps / wall if wall > 0 else 0.0
@@ -131,8 +155,8 @@ def summarize(res, wall: float) -> dict[str, Any]:
 
 
 def render(results: dict[str, dict[str, Any]]) -> str:
-    lines = [f"{'law':<10}{'converged':>24}{'incorrect':>24}{'unsettled':>24}"
-             f"{'median settle':>15}{'horizon':>10}"]
+    lines = [f"{'law':<10}" + ''.join(f'{n:>24}' for n in OUTCOME_NAMES)
+             + f"{'median settle':>15}{'horizon':>10}"]
     for law, r in results.items():
         cells = ''.join(
             f"{r[f'{n}_fraction']:>9.2%} [{r[f'{n}_ci95'][0]:.4f},{r[f'{n}_ci95'][1]:.4f}]"
@@ -151,7 +175,8 @@ def render(results: dict[str, dict[str, Any]]) -> str:
                          'samples were not classified')
         lines.append(f"  {r['samples']} samples, {r['sample_steps']:.3g} sample-steps in "
                      f"{r['wall_time']:.2f} s ({r['sample_steps_per_second']:.3g}/s), "
-                     f"tolerance {r['tolerance']:.3g} m")
+                     f"tolerance {r['tolerance']:.3g} m, closest approach "
+                     f"{r['min_separation']:.4g} m")
     return '\n'.join(lines)
 
 
@@ -199,7 +224,7 @@ def main(argv: list[str] | None = None) -> int:
                 'all': ['virtual', 'gradient', 'hybrid']}.get(args.law, [args.law])
         rng = np.random.default_rng(args.seed)
         half = args.box * cfg.spec.scale
-        p0 = rng.uniform(-half, half, (args.samples, 4, 2))
+        p0 = safe_starts(rng, args.samples, half, cfg.spec.safety_distance)
         z0 = np.full(args.samples, cfg.sim.initial_virtual_z)
         # unicycles: the hand points are sampled, the headings uniformly (they set the limits)
         theta0 = (rng.uniform(-np.pi, np.pi, (args.samples, 4)) if cfg.spec.unicycle

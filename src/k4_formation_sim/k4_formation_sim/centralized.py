@@ -35,12 +35,13 @@ def main(argv: list[str] | None = None) -> int:
         res = simulate(cfg.spec, cfg.sim.initial_positions, cfg.sim.initial_virtual_z,
                        cfg.sim.dt, cfg.sim.max_steps, cfg.sim.convergence_tolerance,
                        headings=cfg.sim.headings)
-        note = 'diverged: reduce dt' if res.diverged else ''
+        note = ('diverged: reduce dt' if res.diverged else
+                f"deadlock at step {res.deadlock['step']}" if res.deadlock else '')
         summary = make_summary(cfg.spec, res.positions, res.virtual_z, res.steps, cfg.sim.dt,
                                res.converged, time.monotonic() - t0,
                                headings=res.headings, robot_positions=res.robot_positions,
                                model='centralised (core, one process)', note=note,
-                               **hybrid_summary(cfg.spec, res.switched_at_step))
+                               **res.safety, **hybrid_summary(cfg.spec, res.switched_at_step))
         print('[centralised model of the core]')
         print(format_summary(summary))
         if args.summary:

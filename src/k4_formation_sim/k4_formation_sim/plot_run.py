@@ -55,13 +55,13 @@ def main(argv: list[str] | None = None) -> int:
             if traj.ndim != 2 or traj.shape[1] != len(COLUMNS) or traj.shape[0] < 2:
                 return fail(f'--trajectory: expected >= 2 rows of {len(COLUMNS)} columns (or '
                             f'17 without headings), got {traj.shape}', PROG)
-        title, virtual = os.path.basename(os.path.normpath(source)), 3
+        title, virtual, safety = os.path.basename(os.path.normpath(source)), 3, 0.0
         if args.config:
             spec = load(args.config).spec
-            virtual = spec.virtual_index
+            virtual, safety = spec.virtual_index, spec.safety_distance
             title = (f'{os.path.basename(args.config)}: {spec.law.value} law'
                      + (f', alpha {spec.alpha:g}' if virtual is not None else ''))
-        plot_run(traj, args.out, title, virtual)
+        plot_run(traj, args.out, title, virtual, safety)
         print(f'{PROG}: wrote {args.out}')
         return 0
 

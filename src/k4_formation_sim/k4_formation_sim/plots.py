@@ -31,7 +31,7 @@ def _save(plt, fig, path: str, title: str, bottom: float = 0.0) -> None:
 
 
 def plot_run(trajectory: np.ndarray, path: str, title: str = '',
-             virtual_agent: int | None = 3) -> None:
+             virtual_agent: int | None = 3, safety_distance: float = 0.0) -> None:
     """
     Three panels: trajectories in the plane, |e_ij(t)| (log), p_4z(t).
 
@@ -41,6 +41,9 @@ def plot_run(trajectory: np.ndarray, path: str, title: str = '',
         column going from 0 to 1) is marked in every panel.
     :param path: PNG file to write.
     :param virtual_agent: 0-based, or None for the gradient law (no z panel content).
+    :param safety_distance: D [m]; when > 0 the final positions get disks of diameter D (two
+        disks touch when a pair is at D) and the distance panel the closest pair distance
+        over time against D, its minimum marked.
     """
     plt = _pyplot()
     t = trajectory[:, 1]
@@ -67,6 +70,10 @@ def plot_run(trajectory: np.ndarray, path: str, title: str = '',
                       scale_units='xy', scale=1.0 / (0.08 * span), width=0.004)
     for i, j in EDGES:
         ax.plot(p[-1, [i, j], 0], p[-1, [i, j], 1], 'k:', lw=1)
+    if safety_distance > 0:
+        for i in range(4):
+            ax.add_patch(plt.Circle(tuple(p[-1, i]), safety_distance / 2, color=_COLORS[i],
+                                    fill=False, ls='--', lw=1))
     ax.set_aspect('equal', adjustable='datalim')
     ax.set_xlabel('x [m]')
     ax.set_ylabel('y [m]')
@@ -87,6 +94,8 @@ def plot_run(trajectory: np.ndarray, path: str, title: str = '',
                 fontsize=8)
     ax.legend(fontsize=8, ncol=2)
     ax.grid(alpha=0.3, which='both')
+    if safety_distance > 0:
+        _closest_approach(ax, t, p, safety_distance)
     ax = axes[2]
     if virtual_agent is not None:
         ax.plot(t, z, 'k', lw=1.4)
@@ -97,6 +106,23 @@ def plot_run(trajectory: np.ndarray, path: str, title: str = '',
     ax.set_ylabel('p_z [m]')
     ax.grid(alpha=0.3)
     _save(plt, fig, path, title)
+
+
+def _closest_approach(ax, t: np.ndarray, p: np.ndarray, safety_distance: float) -> None:
+    """Draw the closest pair distance over time on a twin axis, D and the minimum marked."""
+    i = [e[0] for e in EDGES]
+    j = [e[1] for e in EDGES]
+    closest = np.min(np.linalg.norm(p[:, i] - p[:, j], axis=-1), axis=-1)
+    k = int(np.argmin(closest))
+    twin = ax.twinx()
+    twin.plot(t, closest, color='0.35', lw=1.2, label='closest pair')
+    twin.axhline(safety_distance, color='tab:red', ls='--', lw=1,
+                 label=f'safety distance D = {safety_distance:g} m')
+    twin.plot(t[k], closest[k], 'v', color='tab:red', ms=8)
+    twin.annotate(f' {closest[k]:.3g} m', (t[k], closest[k]), fontsize=8, va='top')
+    twin.set_ylim(0.0, max(float(np.max(closest)), safety_distance) * 1.1)
+    twin.set_ylabel('closest pair distance [m]')
+    twin.legend(fontsize=8, loc='lower right')
 
 
 def plot_basin_slice(panels: list[tuple[str, np.ndarray]],

@@ -32,8 +32,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Callable
 
-from k4_formation_agent.core.model import hybrid_summary
+from k4_formation_agent.core.laws import ControlLaw
+from k4_formation_agent.core.model import hybrid_summary, velocities
 from k4_formation_agent.core.report import make_summary
+from k4_formation_agent.core.separation import moved_shape, SafetyRecord
 from k4_formation_agent.core.settings import FormationConfig
 import numpy as np
 
@@ -206,8 +208,13 @@ class StopRules:
         """Tell whether the state turned non-finite or grew past 1e6 x the formation's size."""
         return not finite or float(np.max(np.abs(points))) > 1e6 * self.scale
 
-    def verdict(self, step: int, max_error: float, run_time: float) -> tuple[bool, str] | None:
+    def verdict(self, step: int, max_error: float, run_time: float,
+                deadlock: dict | None = None) -> tuple[bool, str] | None:
         """Return ``(converged, note)`` when the run ends at ``step``, else None."""
+        if deadlock is not None:
+            pairs = ', '.join(f'{i}-{j}' for i, j in deadlock['pairs'])
+            return False, (f'deadlock at step {deadlock["step"]}: the safety filter holds '
+                           f'pair(s) {pairs} (see docs/safety.md)')
         if self.tolerance > 0 and max_error <= self.tolerance:
             return True, f'max |distance error| <= {self.tolerance:g} m'
         if step >= self.max_steps:
@@ -243,6 +250,12 @@ class Run:
         self.gradient_phase = False              # hybrid: the gradient law is in force
         self.switched_at_step: int | None = None
         self.errors = world.errors()
+        self._gradient = cfg.spec.with_law(ControlLaw.GRADIENT)
+        # the recorded step k: its points, z and law (the safety record and the deadlock
+        # watch compare step k + 1 with what the law asked at step k)
+        self._recorded = (world.p.copy(), self.z, self.spec, float(np.max(np.abs(self.errors))))
+        self.safety = SafetyRecord(cfg.spec.safety_distance, cfg.sim.convergence_tolerance)
+        self.safety.observe(0, world.p, world.robots)
 
     def take_z(self, z: float, gradient: bool, step: int) -> None:
         """Hold z (and the hybrid law's flag) for ``step``; note the switch once."""
@@ -257,20 +270,43 @@ class Run:
         return 1.0 if self._virtual is None or self.gradient_phase else 0.0
 
     def integrate(self, v: np.ndarray) -> str | None:
-        """Integrate one step of commands ``v`` ``(4, 2)``; return a note if it diverged."""
+        """
+        Integrate one step of commands ``v`` ``(4, 2)``; return a note if it diverged.
+
+        The safety record takes the new state: the closest approach, and (evaluated at the
+        true positions of step k, as the agents did in lockstep) whether the filter changed
+        a command or had no solution; the deadlock watch compares the motion made with the
+        motion the law asked (:class:`k4_formation_agent.core.safety.DeadlockWatch`).
+        """
+        points, z, law, max_error = self._recorded
+        asked = velocities(law, points, z) if self.spec.safe else None
         self.world.step(v, self.sim.dt)
         self.step += 1
         if self.stop.diverged(self.world.p, self.world.is_finite()):
             return (f'integration diverged at step {self.step}: reduce dt '
                     f'(dt*gain*lambda_max must stay well below 2)')
+        self.safety.observe(self.step, self.world.p, self.world.robots)
+        if asked is not None:
+            self.safety.filtered(bool(asked.active), bool(asked.infeasible))
+            moved = moved_shape(points, self.world.p, self.z - z, self.sim.dt)
+            self.safety.watch.update(self.step, moved, float(asked.nominal_rate), max_error,
+                                     asked.held)
         return None
+
+    @property
+    def deadlock(self) -> dict | None:
+        """Return the deadlock the run is held in ``{step, pairs}``, or None."""
+        return self.safety.watch.deadlock
 
     def record(self) -> float:
         """Record the current step (its row of the trajectory); return max |error| [m]."""
         err = self.errors = self.world.errors()
         self.trajectory.append(self.step, self.step * self.sim.dt, self.world.p, self.z, err,
                                self.world.headings, self.law_code())
-        return float(np.max(np.abs(err)))
+        max_error = float(np.max(np.abs(err)))
+        law = self._gradient if self.gradient_phase else self.spec
+        self._recorded = (self.world.p.copy(), self.z, law, max_error)
+        return max_error
 
     def progress_line(self, max_error: float) -> str:
         """Return the progress line of the current step."""
@@ -284,4 +320,5 @@ class Run:
             headings=self.world.headings, robot_positions=self.world.robots,
             mode='lockstep' if self.sim.lockstep else 'realtime',
             model='distributed (5 processes or nodes)',
-            **extra, **hybrid_summary(self.spec, self.switched_at_step))
+            **self.safety.summary(self.spec.unicycle), **extra,
+            **hybrid_summary(self.spec, self.switched_at_step))

@@ -321,7 +321,8 @@ class SimulatorNode(Node):
         if self.progress_period > 0 and now - self._t_progress >= self.progress_period:
             self._t_progress = now
             self.get_logger().info(self.run.progress_line(max_err))
-        verdict = self.run.stop.verdict(self.step, max_err, now - self._t_start)
+        verdict = self.run.stop.verdict(self.step, max_err, now - self._t_start,
+                                        self.run.deadlock)
         if verdict is not None:
             self._finish(*verdict)
             return True

@@ -7,14 +7,17 @@ it, and that no import, function-local or not, closes a circle):
 0. ``errors``: the one-line refusals every layer raises (ConfigError, StabilityError).
 1. ``geometry``: the K4 graph, realizability, MDS; ``rosyaml``: params files as rcl types them.
 2. ``laws``: the paper's two laws (and their enum); ``kinematics``: robots' command maps and
-   limits (and their enum).
+   limits (and their enum); ``safety``: the safety filter and the deadlock escapes;
+   ``separation``: what a run records about safety (closest approach, deadlocks).
 3. ``keys``: the key table, one record per parameter; ``spec``: FormationSpec, the formation's
    data and derived geometry; ``world``: the simulated world; ``critical``: the gradient
    potential's critical points (it needs only the laws).
 4. ``settings``: per-node settings read from the key table (no model, no analysis);
+   ``command``: one agent's command (gain, safety filter, limits);
    ``batch``: many samples' Euler steps at once (the basin study's kernel); ``keydocs``:
    the docs' key table, generated from the key table.
-5. ``model``: the centralised model, its linearisation and the Euler bound.
+5. ``model``: the centralised model (one step of every agent, whole runs);
+   ``linearization``: the law at its target (its fit, Hessian, spectrum, the Euler bound).
 6. ``analysis``: convergence rates, the recommended virtual agent, alpha and gains.
 7. ``checks``: the refusals, resolutions and warnings that need the model or the analysis.
 8. ``basin``: basins of attraction over many samples; ``report``: run summaries.
@@ -26,10 +29,10 @@ New code goes into the lowest layer whose imports it needs (see docs/development
 LAYERS: tuple[tuple[str, ...], ...] = (
     ('errors',),
     ('geometry', 'rosyaml'),
-    ('laws', 'kinematics'),
+    ('laws', 'kinematics', 'safety', 'separation'),
     ('keys', 'spec', 'world', 'critical'),
-    ('settings', 'batch', 'keydocs'),
-    ('model',),
+    ('settings', 'command', 'batch', 'keydocs'),
+    ('model', 'linearization'),
     ('analysis',),
     ('checks',),
     ('basin', 'report'),

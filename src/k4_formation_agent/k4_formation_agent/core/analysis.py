@@ -21,7 +21,7 @@ import numpy as np
 
 from .geometry import distance_errors
 from .laws import ControlLaw
-from .model import Linearization, linearize
+from .linearization import Linearization, linearize
 from .spec import FormationSpec
 
 __all__ = ['ALPHA_NEGLIGIBLE', 'GainRecommendation', 'KAPPA_WARN_ABSOLUTE', 'KAPPA_WARN_RATIO',

@@ -16,6 +16,10 @@ Classification after the horizon (which follows from lambda_min, not a fixed tim
 * converged: max |d_ij(p) - d_ij| <= tolerance;
 * incorrect: the gradient is negligible, the error is not, and the Hessian there has no
   negative eigenvalue (a local minimum other than the target);
+* deadlock (safety filter on): held by the filter, as :class:`.safety.DeadlockWatch`
+  defines it (the shape changing at less than ``DEADLOCK_RATIO`` of the rate the law asks,
+  errors above tolerance, the barrier holding a pair) at two convergence checks in a row
+  (``chunk`` steps apart);
 * unsettled: anything else, including samples lingering near a saddle (the virtual law's
   incorrect equilibria are all saddles).  The horizon is extended (doubling) while unsettled
   samples remain, up to ``max_extensions``, and what is left is reported as such, never
@@ -34,15 +38,17 @@ from .batch import gradient_norm, integrate_batch
 from .critical import gradient_potential
 from .geometry import EDGES
 from .laws import ControlLaw, potential
-from .model import hessian, linearize, state_gradient
+from .linearization import hessian, linearize, state_gradient
+from .model import velocities
+from .separation import DEADLOCK_RATIO, pair_distances, shape_rate
 from .spec import FormationSpec
 
 __all__ = ['BasinResult', 'DEFAULT_MARGIN', 'DEFAULT_MAX_HORIZON_STEPS',
            'Equilibrium', 'HorizonError', 'classify',
            'horizon_steps_needed', 'integrate_batch', 'wilson_interval']
 
-CONVERGED, INCORRECT, UNSETTLED = 0, 1, 2
-OUTCOME_NAMES = ('converged', 'incorrect', 'unsettled')
+CONVERGED, INCORRECT, UNSETTLED, DEADLOCK = 0, 1, 2, 3
+OUTCOME_NAMES = ('converged', 'incorrect', 'unsettled', 'deadlock')
 
 
 def _max_abs_error(spec: FormationSpec, p: np.ndarray) -> np.ndarray:
@@ -66,7 +72,7 @@ class Equilibrium:
 class BasinResult:
     """Outcome of :func:`classify` for one law."""
 
-    outcome: np.ndarray           # (B,) CONVERGED / INCORRECT / UNSETTLED
+    outcome: np.ndarray           # (B,) CONVERGED / INCORRECT / UNSETTLED / DEADLOCK
     settling_time: np.ndarray     # (B,) [s] (nan unless converged)
     horizon_time: float           # [s] final horizon reached
     extensions: int
@@ -76,6 +82,8 @@ class BasinResult:
     budget_reached: bool = False
     #: Hybrid law: ``(B,)`` True where the sample switched to the gradient law.
     switched: np.ndarray | None = None
+    #: ``(B,)`` each sample's smallest pair distance [m] over its whole integration.
+    min_separation: np.ndarray | None = None
 
     def fraction(self, kind: int) -> float:
         """Fraction of samples with outcome ``kind``."""
@@ -121,10 +129,12 @@ def _step_of(spec: FormationSpec, margin: float):
     cover samples that linger there); h takes the larger lambda_max of its two phases.
     """
     lin = linearize(spec)
+    # the safety filter's discrete-time guarantee needs steps of at most 1 / safety_gain [s]
+    cap = spec.gain / spec.safety_gain if spec.safe else math.inf
     if not spec.hybrid:
-        return lin, margin / lin.lambda_max
+        return lin, min(margin / lin.lambda_max, cap)
     final = linearize(spec.with_law(ControlLaw.GRADIENT))
-    return final, margin / max(lin.lambda_max, final.lambda_max)
+    return final, min(margin / max(lin.lambda_max, final.lambda_max), cap)
 
 
 def horizon_steps_needed(spec: FormationSpec, e0: float, tolerance: float, margin: float,
@@ -205,12 +215,15 @@ def classify(spec: FormationSpec, p0: np.ndarray, z0: np.ndarray, tolerance: flo
     extensions = 0
     sample_steps = 0
     grad_tol = 1e-9 * scale ** 3       # |grad V| [m^3] that counts as an equilibrium
+    separation = pair_distances(p).min(axis=-1)
+    held = np.zeros(b, dtype=int)      # consecutive checks a sample was held by the filter
     while active.size:
         while done_steps < total_steps and active.size:
             for law_spec, idx in _law_groups(spec, gradient, active, switched):
+                sep = separation[idx]
                 pi, zi, ti, thi = integrate_batch(law_spec, p[idx], z[idx], h, chunk,
-                                                  max_move * scale, th[idx])
-                p[idx], z[idx], th[idx] = pi, zi, thi
+                                                  max_move * scale, th[idx], sep)
+                p[idx], z[idx], th[idx], separation[idx] = pi, zi, thi, sep
                 t[idx] += ti
             sample_steps += chunk * active.size
             done_steps += chunk
@@ -224,6 +237,8 @@ def classify(spec: FormationSpec, p0: np.ndarray, z0: np.ndarray, tolerance: flo
             outcome[idx] = CONVERGED
             settle[idx] = t[idx] / spec.gain
             active = active[~conv]
+            if spec.safe and active.size:
+                active = _deadlocks(spec, gradient, active, switched, p, z, held, outcome)
             if progress is not None:
                 total = total_steps * (2 ** (max_extensions - extensions))
                 progress(min(1.0, 1.0 - active.size / max(b, 1) * (1 - done_steps / total)))
@@ -256,7 +271,22 @@ def classify(spec: FormationSpec, p0: np.ndarray, z0: np.ndarray, tolerance: flo
     if progress is not None:
         progress(1.0)
     return BasinResult(outcome, settle, total_steps * h / spec.gain, extensions, equilibria,
-                       sample_steps, budget_reached, switched if gradient is not None else None)
+                       sample_steps, budget_reached, switched if gradient is not None else None,
+                       separation)
+
+
+def _deadlocks(spec: FormationSpec, gradient: FormationSpec | None, active: np.ndarray,
+               switched: np.ndarray, p: np.ndarray, z: np.ndarray, held: np.ndarray,
+               outcome: np.ndarray) -> np.ndarray:
+    """Mark the samples the filter holds at two checks in a row; return the active rest."""
+    for law_spec, idx in _law_groups(spec, gradient, active, switched):
+        asked = velocities(law_spec, p[idx], z[idx])
+        kz = law_spec.gain * law_spec.virtual_gain
+        rate = shape_rate(p[idx], asked.vel, kz * asked.u_z)
+        stalled = np.any(asked.held, axis=-1) & (rate < DEADLOCK_RATIO * asked.nominal_rate)
+        held[idx] = np.where(stalled, held[idx] + 1, 0)
+    outcome[active[held[active] >= 2]] = DEADLOCK
+    return active[outcome[active] == UNSETTLED]
 
 
 def _equilibrium_near(spec: FormationSpec, p: np.ndarray, z: float,

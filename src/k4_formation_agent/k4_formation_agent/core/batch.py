@@ -18,6 +18,7 @@ import numpy as np
 
 from .geometry import EDGES
 from .kinematics import limit_factor
+from .safety import FEASIBILITY_RTOL, safe_commands
 from .spec import FormationSpec
 
 __all__ = ['BLOCK', 'gradient_norm', 'integrate_batch']
@@ -62,7 +63,8 @@ BLOCK = 8192
 
 
 def integrate_batch(spec: FormationSpec, p: np.ndarray, z: np.ndarray, h: float, steps: int,
-                    max_move: float | None = None, theta: np.ndarray | None = None
+                    max_move: float | None = None, theta: np.ndarray | None = None,
+                    separation: np.ndarray | None = None
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """
     Integrate ``steps`` explicit-Euler steps of unit-gain size ``h`` for a batch.
@@ -75,21 +77,83 @@ def integrate_batch(spec: FormationSpec, p: np.ndarray, z: np.ndarray, h: float,
     :param max_move: cap on any agent's displacement per step [m] (None: no cap).
     :param theta: ``(B, 4)`` headings [rad] of unicycles (their limits depend on them);
         ignored for single integrators.
+    :param separation: ``(B,)`` running minimum [m] of each sample's smallest pair distance,
+        updated in place after every step (None: not tracked).
 
     :returns: ``(p, z, t, theta)`` after the steps; ``t`` ``(B,)`` is the unit-gain time
         travelled by each sample (``steps * h`` without the cap).
 
     Unicycles are integrated as the continuous flow of their hand points, an exact single
     integrator scaled by the limits' factor, with the heading turning at the commanded rate.
+    With the safety filter on, each agent's velocity (after its gain) is filtered before the
+    limits, as the agents do (:func:`.safety.filter_commands`); the step's length in seconds
+    is ``h / gain``, which the caller keeps at or below ``1 / safety_gain``.
     """
     if theta is None:
         theta = np.zeros(p.shape[:2])
     if p.shape[0] > BLOCK:
-        parts = [_integrate_block(spec, p[s:s + BLOCK], z[s:s + BLOCK], h, steps, max_move,
-                                  theta[s:s + BLOCK])
-                 for s in range(0, p.shape[0], BLOCK)]
+        parts = []
+        for s in range(0, p.shape[0], BLOCK):
+            block_sep = None if separation is None else separation[s:s + BLOCK].copy()
+            parts.append(_integrate_block(spec, p[s:s + BLOCK], z[s:s + BLOCK], h, steps,
+                                          max_move, theta[s:s + BLOCK], block_sep))
+            if separation is not None:
+                separation[s:s + BLOCK] = block_sep
         return tuple(np.concatenate(a) for a in zip(*parts))  # type: ignore[return-value]
-    return _integrate_block(spec, p, z, h, steps, max_move, theta)
+    return _integrate_block(spec, p, z, h, steps, max_move, theta, separation)
+
+
+_NBR = np.array([[j for j in range(4) if j != i] for i in range(4)])     # (4, 3)
+
+
+def _filter_block(spec: FormationSpec, x: np.ndarray, y: np.ndarray, ux: np.ndarray,
+                  uy: np.ndarray, k: np.ndarray, sep: np.ndarray | None) -> None:
+    """
+    Replace the unit-gain velocities ``ux, uy`` ``(4, B)`` by the safe ones in place.
+
+    The constraints are checked with one array per component; only the commands that
+    violate one (few, once the transient is over) are gathered for the escape and the
+    projection (:func:`.safety.safe_commands`: rows without a violation are left unchanged
+    by both).  ``sep`` ``(B,)``, when given, is lowered to each sample's smallest pair
+    distance [m] at the step's start.
+    """
+    b = x.shape[1]
+    rx = x[_NBR] - x[:, None]                            # (4, 3, B) neighbour - agent
+    ry = y[_NBR] - y[:, None]
+    r2 = rx * rx
+    r2 += ry * ry
+    if sep is not None:
+        pairs = np.minimum(np.min(r2[0], axis=0),
+                           np.minimum(np.min(r2[1, 1:], axis=0), r2[2, 2]))
+        np.minimum(sep, np.sqrt(pairs), out=sep)
+    vx, vy = k * ux, k * uy                              # [m/s]
+    bound = r2 - spec.safety_distance ** 2
+    bound *= 0.25 * spec.safety_gain
+    push = rx * vx[:, None]
+    push += ry * vy[:, None]
+    push -= bound
+    # the feasibility tolerance, |r| |v| bounded by (|r|^2 + |v|^2) / 2 (no square roots)
+    slack = r2 + (vx * vx + vy * vy)[:, None]
+    slack *= 0.5
+    slack += np.abs(bound)
+    slack *= FEASIBILITY_RTOL
+    idx = np.flatnonzero(np.any(push > slack, axis=1))      # into the (4 * B) rows
+    if not idx.size:
+        return
+    agent, sample = np.divmod(idx, b)
+    rel = np.stack([rx[agent, :, sample], ry[agent, :, sample]], axis=-1)   # (n, 3, 2)
+    vel = np.stack([vx[agent, sample], vy[agent, sample]], axis=-1)
+    out = safe_commands(vel, rel, spec.safety_distance, spec.safety_gain,
+                        spec.deadlock_escape).command
+    kk = k[agent, 0] if k.shape[0] == 4 else k.ravel()[0]
+    ux[agent, sample] = out[:, 0] / kk
+    uy[agent, sample] = out[:, 1] / kk
+
+
+def _min_separation(x: np.ndarray, y: np.ndarray, out: np.ndarray) -> None:
+    """Lower ``out`` ``(B,)`` to each sample's smallest pair distance [m] where smaller."""
+    for i, j in EDGES:
+        np.minimum(out, np.hypot(x[i] - x[j], y[i] - y[j]), out=out)
 
 
 def _robot_factor(spec: FormationSpec, ux: np.ndarray, uy: np.ndarray, th: np.ndarray,
@@ -117,7 +181,7 @@ def _robot_factor(spec: FormationSpec, ux: np.ndarray, uy: np.ndarray, th: np.nd
     return fac
 
 
-def _integrate_block(spec, p, z, h, steps, max_move, theta):
+def _integrate_block(spec, p, z, h, steps, max_move, theta, sep):
     x = np.ascontiguousarray(p[:, :, 0].T)
     y = np.ascontiguousarray(p[:, :, 1].T)
     th = np.ascontiguousarray(np.asarray(theta, dtype=float).T)
@@ -135,8 +199,11 @@ def _integrate_block(spec, p, z, h, steps, max_move, theta):
     g = None if np.all(gains == 1.0) else gains[:, None]
     limited = spec.max_speed > 0 or spec.unicycle
     turn = np.zeros_like(x)
+    k = spec.gain * gains[:, None]                   # unit gain -> [m/s]
     for _ in range(steps):
         _velocity(x, y, z, target, v, ux, uy, uz, work)
+        if spec.safe:
+            _filter_block(spec, x, y, ux, uy, k, sep)
         if limited:
             fac = _robot_factor(spec, ux, uy, th, gains, turn)
             if v is not None:
@@ -165,6 +232,10 @@ def _integrate_block(spec, p, z, h, steps, max_move, theta):
                 uz *= spec.virtual_gain
             z += uz
         t += hb
+        if sep is not None and not spec.safe:
+            _min_separation(x, y, sep)
+    if sep is not None and spec.safe:
+        _min_separation(x, y, sep)                   # the last state (the filter saw the rest)
     return np.stack([x.T, y.T], axis=-1), z, t, th.T.copy()
 
 

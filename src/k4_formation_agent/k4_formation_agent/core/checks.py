@@ -31,7 +31,7 @@ from .errors import ConfigError
 from .geometry import judge_fit, RealizabilityError, triangle_is_degenerate, TRIANGLES
 from .keys import AGENT
 from .laws import ControlLaw
-from .model import euler_stability, hybrid_dt_bound, law_fit
+from .linearization import euler_stability, hybrid_dt_bound, law_fit
 from .rosyaml import load_yaml
 from .settings import (AgentSettings, FormationConfig, live_value, read_agent, read_scenario,
                        read_spec, tolerance_warnings)

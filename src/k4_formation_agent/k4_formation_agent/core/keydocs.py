@@ -16,6 +16,7 @@ from .keys import Key, KEYS
 __all__ = ['BEGIN_MARK', 'END_MARK', 'default_text', 'main', 'markdown_table', 'write_docs']
 
 _GROUPS = (('formation', 'The formation and the law'), ('robots', 'The robots'),
+           ('safety', 'Safety: robots that never touch'),
            ('hybrid', 'The hybrid law'), ('simulator', 'The simulator'),
            ('faults', 'Simulated faults (simulator)'),
            ('agent', 'Agents and the pose bridge'),

@@ -32,6 +32,7 @@ import numpy as np
 from .errors import ConfigError
 from .kinematics import Kinematics
 from .laws import ControlLaw
+from .safety import ESCAPE_TEXT, ESCAPES
 
 __all__ = ['AGENT', 'ALL_NODES', 'BRIDGE', 'KEYS', 'Key', 'RECORDER', 'SCENARIO_KEYS',
            'SIMULATOR', 'check_known_keys', 'defaults', 'key', 'live_keys', 'node_keys', 'read']
@@ -174,6 +175,19 @@ KEYS: tuple[Key, ...] = (
        scenario='always', group='robots',
        description='unicycle only: distance l > 0 of the controlled hand point ahead of the '
                    'robot centre'),
+    # --- safety: robots that never touch ------------------------------------------------------
+    _k('safety_distance', 'double', 0.0, unit='m', check='nonneg', nodes=_FORMATION,
+       scenario='always', group='safety',
+       description='no two controlled points closer than this: every agent filters its own '
+                   'command (barrier certificates, docs/safety.md); 0 = off; below the '
+                   'shortest desired distance'),
+    _k('safety_gain', 'double', 40.0, unit='1/s', check='positive', nodes=_FORMATION,
+       scenario='always', group='safety',
+       description="the barrier's gamma: a pair's |r|^2 - D^2 shrinks by at most gamma dt "
+                   'per step; safety_gain * dt <= 1'),
+    _k('deadlock_escape', 'string', 'slide', choices=ESCAPES, nodes=_FORMATION,
+       scenario='always', group='safety',
+       description='what an agent held by the filter does (docs/safety.md): ' + ESCAPE_TEXT),
     # --- the hybrid law ------------------------------------------------------------------------
     _k('switch_margin', 'double', 0.9, check='positive', nodes=_FORMATION, scenario='hybrid',
        group='hybrid',

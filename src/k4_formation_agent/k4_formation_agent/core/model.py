@@ -9,96 +9,144 @@ distributed system runs in lockstep mode:
 
 with the per-agent multipliers g_i (``agent_gains``, default 1) and g_z (``virtual_gain``).
 
-Explicit Euler is stable near the target only while dt * gain * lambda_max < 2, where
-lambda_max is the largest eigenvalue of the potential's Hessian at the target; lambda_max grows
-with the square of the formation's size.  :func:`euler_stability` reports the margin; the
-refusals and warnings built on it are :mod:`.checks`'.
+Explicit Euler is stable near the target only while dt * gain * lambda_max < 2
+(:mod:`.linearization` has the linearisation and the bound).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-import math
+from typing import NamedTuple
 
 import numpy as np
 
-from .critical import gradient_potential, sublevel_curvature
-from .errors import StabilityError
-from .geometry import classical_mds, distance_errors, EDGES
-from .kinematics import hand_points, speed_factor, unicycle_euler, unicycle_limited
+from .critical import gradient_potential
+from .geometry import distance_errors, neighbours
+from .kinematics import speed_factor, unicycle_euler, unicycle_limited
 from .laws import centralized_velocity, ControlLaw
+from .safety import safe_commands
+from .separation import held_pairs, moved_shape, SafetyRecord, shape_rate
 from .spec import FormationSpec
 from .world import controlled_points, rotation
 
-__all__ = [
-    'Linearization',
-    'SimResult',
-    'ZERO_EIGEN_RTOL',
-    'euler_step',
-    'euler_stability',
-    'hessian',
-    'hybrid_summary',
-    'hybrid_dt_bound',
-    'law_code',
-    'law_fit',
-    'linearize',
-    'simulate',
-    'state_gradient',
-    'target_state',
-    'unicycle_step',
-]
+_NBR = np.array([neighbours(i) for i in range(4)])       # (4, 3): each agent's neighbours
+
+__all__ = ['SimResult', 'Step', 'Velocities', 'euler_step', 'hybrid_summary', 'law_code',
+           'simulate', 'step', 'unicycle_step', 'velocities']
+
+
+class Step(NamedTuple):
+    """One explicit-Euler step of the whole system (batch-shaped like its input)."""
+
+    robots: np.ndarray          # (..., 4, 2) robot positions [m; world] after the step
+    theta: np.ndarray           # (..., 4) headings [rad] after the step
+    z: np.ndarray               # (...) virtual coordinate [m] after the step
+    active: np.ndarray          # (...) bool: the safety filter changed some agent's command
+    infeasible: np.ndarray      # (...) bool: some agent's safety constraints had no solution
+    nominal_rate: np.ndarray    # (...) [m/s]: how fast the law's velocities change the shape
+    held: np.ndarray            # (..., 6) bool: the pairs the barrier holds (edge order)
+
+
+def _filtered(spec: FormationSpec, points: np.ndarray, vel: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Apply each agent's safety filter to ``vel`` ``(..., 4, 2)`` [m/s; world] (if on)."""
+    if not spec.safe:
+        off = np.zeros(vel.shape[:-2], dtype=bool)
+        return vel, off, off
+    rel = points[..., _NBR, :] - points[..., :, None, :]             # (..., 4, 3, 2)
+    res = safe_commands(vel, rel, spec.safety_distance, spec.safety_gain, spec.deadlock_escape)
+    return res.command, np.any(res.active, axis=-1), np.any(res.infeasible, axis=-1)
+
+
+class Velocities(NamedTuple):
+    """What every agent commands at one state (batch-shaped), in the world frame."""
+
+    u: np.ndarray               # (..., 4, 2) the law's unit-gain velocities
+    vel: np.ndarray             # (..., 4, 2) after the gains and the safety filter [m/s]
+    u_z: np.ndarray             # (...) the law's unit-gain rate of z
+    active: np.ndarray          # (...) bool: the safety filter changed some agent's command
+    infeasible: np.ndarray      # (...) bool: some agent's safety constraints had no solution
+    nominal_rate: np.ndarray    # (...) [m/s]: how fast the law's velocities change the shape
+    held: np.ndarray            # (..., 6) bool: the pairs the barrier holds (edge order)
+
+
+def velocities(spec: FormationSpec, points: np.ndarray, z: np.ndarray | float) -> Velocities:
+    """
+    Return every agent's velocity at controlled points ``points`` ``(..., 4, 2)`` and ``z``.
+
+    The law's (after each agent's gain), then each agent's safety filter (when on), in the
+    world frame; the robots' limits are applied by :func:`step`.
+    """
+    u, u_z = centralized_velocity(points, z, spec.target_d2, spec.virtual_index)
+    g = np.asarray(spec.agent_gains, dtype=float)[:, None]
+    vel = spec.gain * g * u                                           # world frame [m/s]
+    nominal = shape_rate(points, vel, spec.gain * spec.virtual_gain * u_z)
+    held = (held_pairs(points, vel, spec.safety_distance, spec.safety_gain) if spec.safe
+            else np.zeros(np.shape(points)[:-2] + (6,), dtype=bool))
+    vel, active, infeasible = _filtered(spec, points, vel)
+    return Velocities(u, vel, u_z, active, infeasible, nominal, held)
+
+
+def step(spec: FormationSpec, robots: np.ndarray, theta: np.ndarray, z: np.ndarray | float,
+         dt: float) -> Step:
+    """
+    One explicit-Euler step of the whole system (batch-capable), as the agents compute it.
+
+    Each agent's velocity is :func:`velocities`' (the law after its gains, then its safety
+    filter), then the robots' limits (one factor; the virtual agent's also slows the rate of
+    z).  Single integrators move by it; unicycles take it as their hand point's velocity
+    (:func:`.kinematics.unicycle_command`, integrated by :func:`.kinematics.unicycle_euler`,
+    the simulator's order).
+
+    :param robots: ``(..., 4, 2)`` robot positions [m; world]; theta: ``(..., 4)`` [rad].
+    :param z: ``(...)`` virtual coordinate [m] (carried unchanged by the gradient law).
+    :param dt: step [s].
+    """
+    z = np.asarray(z, dtype=float)
+    theta = np.asarray(theta, dtype=float)
+    points = controlled_points(robots, theta, spec.kinematics, spec.hand_offset)
+    u, vel, u_z, active, infeasible, nominal, held = velocities(spec, points, z)
+    if spec.unicycle:
+        body = np.einsum('...iba,...ib->...ia', rotation(theta), vel)   # R(theta_i)^T vel_i
+        cmd, s = unicycle_limited(body, spec.hand_offset, spec.max_speed, spec.max_turn_rate)
+        robots, theta = unicycle_euler(robots, theta, cmd, dt)
+    elif spec.max_speed > 0 or spec.safe:
+        s = speed_factor(vel, spec.max_speed)                           # (..., 4)
+        robots = robots + dt * vel * s[..., None]
+    else:                                     # the paper's case, exactly as it always was
+        g = np.asarray(spec.agent_gains, dtype=float)[:, None]
+        return Step(robots + dt * spec.gain * g * u, theta,
+                    z + dt * spec.gain * spec.virtual_gain * u_z, active, infeasible, nominal,
+                    held)
+    sz = s[..., spec.virtual_agent] if spec.virtual_index is not None else 1.0
+    return Step(robots, theta, z + dt * spec.gain * spec.virtual_gain * sz * u_z, active,
+                infeasible, nominal, held)
 
 
 def euler_step(spec: FormationSpec, p: np.ndarray, z: np.ndarray | float,
                dt: float) -> tuple[np.ndarray, np.ndarray]:
     """
-    One explicit-Euler step of the whole system (batch-capable).
+    One explicit-Euler step of single integrators (batch-capable): :func:`step`'s positions.
 
-    :param spec: formation and law.
-    :param p: ``(..., 4, 2)`` positions [m; world frame].
-    :param z: ``(...)`` virtual coordinate [m] (carried unchanged by the gradient law).
-    :param dt: step [s].
+    :param p: ``(..., 4, 2)`` positions [m; world frame]; z: ``(...)`` [m]; dt: step [s].
 
     :returns: ``(p_next, z_next)`` with the shapes of the inputs.
     """
-    u, u_z = centralized_velocity(p, z, spec.target_d2, spec.virtual_index)
-    k = dt * spec.gain
-    g = np.asarray(spec.agent_gains, dtype=float)[:, None]
-    if spec.max_speed > 0:
-        # the robots' limit: one factor per agent; the virtual agent's also slows the rate of z
-        vel = spec.gain * g * u
-        s = speed_factor(vel, spec.max_speed)                               # (..., 4)
-        sz = s[..., spec.virtual_agent] if spec.virtual_index is not None else 1.0
-        return (p + dt * vel * s[..., None],
-                np.asarray(z, dtype=float) + k * spec.virtual_gain * sz * u_z)
-    return p + k * g * u, np.asarray(z, dtype=float) + k * spec.virtual_gain * u_z
+    out = step(spec, p, np.zeros(np.shape(p)[:-1]), z, dt)
+    return out.robots, out.z
 
 
 def unicycle_step(spec: FormationSpec, p: np.ndarray, theta: np.ndarray, z: np.ndarray | float,
                   dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """
-    One explicit-Euler step of unicycles driven through their hand points (batch-capable).
-
-    The law acts on the hand points ``h = p + l (cos theta, sin theta)``; each robot's
-    command is :func:`.kinematics.unicycle_command` of its hand-point velocity in its body
-    frame, integrated by :func:`.kinematics.unicycle_euler` (the simulator's order).
+    One explicit-Euler step of unicycles driven through their hand points: :func:`step`.
 
     :param p: ``(..., 4, 2)`` robot centres [m; world]; theta: ``(..., 4)`` headings [rad].
-    :param z: ``(...)`` virtual coordinate [m].
-    :param dt: step [s].
 
     :returns: ``(p_next, theta_next, z_next)``.
     """
-    h = hand_points(p, theta, spec.hand_offset)
-    u, u_z = centralized_velocity(h, z, spec.target_d2, spec.virtual_index)
-    g = np.asarray(spec.agent_gains, dtype=float)[:, None]
-    vel = spec.gain * g * u                                           # world frame [m/s]
-    body = np.einsum('...iba,...ib->...ia', rotation(theta), vel)     # R(theta_i)^T vel_i
-    cmd, s = unicycle_limited(body, spec.hand_offset, spec.max_speed, spec.max_turn_rate)
-    p_next, theta_next = unicycle_euler(p, theta, cmd, dt)
-    sz = s[..., spec.virtual_agent] if spec.virtual_index is not None else 1.0
-    z_next = np.asarray(z, dtype=float) + dt * spec.gain * spec.virtual_gain * sz * u_z
-    return p_next, theta_next, z_next
+    out = step(spec, p, theta, z, dt)
+    return out.robots, out.theta, out.z
 
 
 @dataclass
@@ -116,6 +164,14 @@ class SimResult:
     robot_positions: np.ndarray | None = None  # (4, 2) robot centres [m] (= positions, SI)
     #: Hybrid law: the first step run with the gradient law (None: never switched).
     switched_at_step: int | None = None
+    #: The summary's safety keys (:meth:`.safety.SafetyRecord.summary`): closest approach,
+    #: the filter's activity, the deadlock (None without one).
+    safety: dict | None = None
+
+    @property
+    def deadlock(self) -> dict | None:
+        """Return the deadlock ``{step, pairs}`` the run ended in, or None."""
+        return (self.safety or {}).get('deadlock')
 
     @property
     def max_abs_distance_error(self) -> float:
@@ -134,7 +190,8 @@ def simulate(spec: FormationSpec, p0: np.ndarray, z0: float, dt: float, max_step
     the hand points).  Converged means max |d_ij(h) - d_ij| <= ``tolerance`` on the
     controlled points h (checked before each step; a zero tolerance disables the early
     stop).  A run whose state turns non-finite or grows beyond 1e6 times the formation's
-    size stops with ``diverged=True``.
+    size stops with ``diverged=True``; one that the safety filter holds in a deadlock
+    (:class:`.safety.DeadlockWatch`) stops there, with ``deadlock`` set.
 
     The hybrid law runs the virtual law until the gradient potential of step k's controlled
     points falls below :attr:`FormationSpec.switch_potential`, and the gradient law from step
@@ -167,6 +224,8 @@ def simulate(spec: FormationSpec, p0: np.ndarray, z0: float, dt: float, max_step
     converged = False
     diverged = False
     traj = []
+    record_safety = SafetyRecord(spec.safety_distance, tolerance)
+    record_safety.observe(0, p, robots)
     while True:
         err = distance_errors(p, spec.d2)
         if tolerance > 0 and np.max(np.abs(err)) <= tolerance:
@@ -179,23 +238,29 @@ def simulate(spec: FormationSpec, p0: np.ndarray, z0: float, dt: float, max_step
             traj.append(row(steps))
         if steps >= max_steps:
             break
-        active = law_at(steps)
+        out = step(law_at(steps), robots, theta if unicycle else np.zeros(4), z, dt)
+        before, z_before = p, z
+        robots, z = out.robots, float(out.z)
         if unicycle:
-            robots, theta, zn = unicycle_step(active, robots, theta, z, dt)
-        else:
-            robots, zn = euler_step(active, robots, z, dt)
-        z = float(zn)
+            theta = out.theta
         p = points()
         steps += 1
         if not (np.all(np.isfinite(p)) and np.isfinite(z)) or np.max(np.abs(p)) > limit:
             diverged = True
             break
-    if record and (converged or diverged):
+        record_safety.observe(steps, p, robots)
+        record_safety.filtered(bool(out.active), bool(out.infeasible))
+        if record_safety.watch.update(steps, moved_shape(before, p, z - z_before, dt),
+                                      float(out.nominal_rate), float(np.max(np.abs(err))),
+                                      out.held):
+            break
+    if record and (converged or diverged or record_safety.watch.deadlock):
         traj.append(row(steps))
     return SimResult(converged, steps, p, z, distance_errors(p, spec.d2),
                      np.array(traj) if record else None, diverged,
                      headings=theta.copy(), robot_positions=robots.copy(),
-                     switched_at_step=switched_at)
+                     switched_at_step=switched_at,
+                     safety=record_safety.summary(spec.unicycle))
 
 
 def hybrid_summary(spec: FormationSpec, switched_at_step: int | None) -> dict:
@@ -214,202 +279,3 @@ def hybrid_summary(spec: FormationSpec, switched_at_step: int | None) -> dict:
 def law_code(spec: FormationSpec) -> float:
     """Return the trajectory's ``law`` value: 0 virtual (hybrid before the switch), 1 gradient."""
     return 1.0 if spec.virtual_index is None else 0.0
-
-
-def target_state(spec: FormationSpec) -> tuple[np.ndarray, float]:
-    """Return a point of the target set: the MDS realisation, z = +alpha (0 for gradient)."""
-    return classical_mds(spec.d2), (spec.alpha if spec.virtual_index is not None else 0.0)
-
-
-def state_gradient(spec: FormationSpec, x: np.ndarray
-                   ) -> tuple[np.ndarray, float, np.ndarray]:
-    """
-    Return ``(p (4, 2), z, grad)`` for a state vector x: p1x p1y ... p4y (then z if virtual).
-
-    ``grad`` ``(8,)`` or ``(9,)`` is the gradient of the law's potential (unit gain) at x,
-    in the variables of :func:`hessian`; z is 0.0 for the gradient law.
-    """
-    virtual = spec.virtual_index is not None
-    q = np.asarray(x[:8], dtype=float).reshape(4, 2)
-    zq = float(x[8]) if virtual else 0.0
-    u, u_z = centralized_velocity(q, zq, spec.target_d2, spec.virtual_index)
-    return q, zq, (-np.append(u.ravel(), u_z) if virtual else -u.ravel())
-
-
-def law_fit(spec: FormationSpec, iterations: int = 30) -> tuple[np.ndarray, float, float]:
-    """
-    Return the shape the law converges to near the target: ``(p (4, 2) [m], z [m], residual)``.
-
-    For exactly planar distances that is the target itself (residual at rounding level).  For
-    distances planar only to rounding the law's potential has no zero: Newton's method on it,
-    from the MDS realisation (and z = alpha), finds its minimum, and ``residual`` is the
-    largest distance error max |d_ij(p) - d_ij| [m] left there, which no run can beat.
-    """
-    p, z = target_state(spec)
-    virtual = spec.virtual_index is not None
-    x = np.append(p.ravel(), z) if virtual else p.ravel().copy()
-    for _ in range(iterations):
-        q, zq, grad = state_gradient(spec, x)
-        step = np.linalg.lstsq(hessian(spec, q, zq), -grad, rcond=1e-10)[0]
-        x = x + step
-        if np.max(np.abs(step)) <= 1e-15 * spec.scale:
-            break
-    q = x[:8].reshape(4, 2)
-    residual = float(np.max(np.abs(distance_errors(q, spec.d2))))
-    return q, (float(x[8]) if virtual else 0.0), residual
-
-
-def hessian(spec: FormationSpec, p: np.ndarray, z: float = 0.0) -> np.ndarray:
-    """
-    Analytic Hessian of the law's potential at ``(p, z)``.
-
-    Returns an ``(8, 8)`` matrix [m^2] for the gradient law (variables p1x p1y ... p4y) and a
-    ``(9, 9)`` matrix for the virtual law (the same followed by z).  The linearisation of the
-    continuous-time closed loop at an equilibrium is ``-gain * G * H`` with G the diagonal of
-    :attr:`FormationSpec.metric` (identity with the default per-agent gains).
-    """
-    p = np.asarray(p, dtype=float).reshape(4, 2)
-    v = spec.virtual_index
-    n = 8 if v is None else 9
-    target = spec.target_d2
-    h = np.zeros((n, n))
-    for k, (i, j) in enumerate(EDGES):
-        diff = p[i] - p[j]
-        touches = v is not None and v in (i, j)
-        e = float(diff @ diff) - target[k] + (z * z if touches else 0.0)
-        grad = np.zeros(n)          # gradient of e_k
-        grad[2 * i:2 * i + 2] = 2 * diff
-        grad[2 * j:2 * j + 2] = -2 * diff
-        hess = np.zeros((n, n))     # Hessian of e_k
-        for a, b, s in ((i, i, 1.0), (j, j, 1.0), (i, j, -1.0), (j, i, -1.0)):
-            hess[2 * a:2 * a + 2, 2 * b:2 * b + 2] = 2 * s * np.eye(2)
-        if touches:
-            grad[8] = 2 * z
-            hess[8, 8] = 2.0
-        # V = 1/4 sum e^2  ->  H = 1/2 sum (grad grad^T + e hess)
-        h += 0.5 * (np.outer(grad, grad) + e * hess)
-    return h
-
-
-#: An eigenvalue of the Hessian within this fraction of lambda_max is zero to working
-#: precision: the Hessian is assembled from squared distances carrying relative rounding
-#: errors of about 1e-16, so eigenvalues below about 1e-15 lambda_max are noise (measured:
-#: a virtual base of height 1e-3 over length 4 gives 5e-16 lambda_max, of either sign);
-#: 1e-12 leaves a factor 1000 of margin.
-ZERO_EIGEN_RTOL = 1e-12
-
-
-@dataclass(frozen=True)
-class Linearization:
-    """
-    Spectrum of the linearisation at the target (unit scalar gain) [m^2].
-
-    Eigenvalues of ``G^1/2 H G^1/2`` with G the per-agent gain multipliers (identity by
-    default), i.e. of the closed loop ``-gain G H``.
-    """
-
-    lambda_min: float     # smallest nonzero eigenvalue (the three rigid motions are zero)
-    lambda_max: float
-    eigenvalues: np.ndarray
-
-    @property
-    def degenerate(self) -> bool:
-        """
-        Tell whether lambda_min is zero to working precision (<= ZERO_EIGEN_RTOL lambda_max).
-
-        The target is then not infinitesimally rigid for this law as far as floating point
-        can tell: no linear rate, no kappa, no prediction.
-        """
-        return not self.lambda_min > ZERO_EIGEN_RTOL * self.lambda_max
-
-    @property
-    def kappa(self) -> float:
-        """
-        Return lambda_max / lambda_min: the steps to settle at a fixed Euler margin scale with it.
-
-        ``inf`` when :attr:`degenerate` (never a negative or rounding-level ratio).
-        """
-        return math.inf if self.degenerate else self.lambda_max / self.lambda_min
-
-    def decay_rate(self, h: float) -> float:
-        """
-        Return -ln(rho) per step of the linearised Euler map with ``h = dt * gain``.
-
-        rho = max(|1 - h lambda_min|, |1 - h lambda_max|) (the extreme modes).  Computed with
-        ``log1p`` so that a slow mode (h lambda_min near rounding) still gives its small
-        positive rate instead of a rho that rounds to 1.  The rate is <= 0 exactly when the
-        step is unstable (h lambda_max >= 2) and 0 for a degenerate target.
-        """
-        if h * self.lambda_max >= 2.0:
-            return -math.log(h * self.lambda_max - 1.0) if h * self.lambda_max > 2.0 else 0.0
-        if self.degenerate:
-            return 0.0
-
-        def rate(lam: float) -> float:
-            x = h * lam
-            if x < 1.0:
-                return -math.log1p(-x)
-            return math.inf if x == 1.0 else -math.log(x - 1.0)
-
-        return min(rate(self.lambda_min), rate(self.lambda_max))
-
-    def steps_per_decade(self, h: float) -> float:
-        """
-        Count the steps [1] for the slowest mode to shrink tenfold at ``h = dt * gain``.
-
-        ``inf`` when the step is unstable (``h lambda_max >= 2``), ``nan`` when degenerate.
-        """
-        if h * self.lambda_max >= 2.0:
-            return math.inf
-        if self.degenerate:
-            return math.nan
-        return math.log(10.0) / self.decay_rate(h)
-
-    def max_stable_dt(self, gain: float) -> float:
-        """Largest dt [s] with dt * gain * lambda_max < 2."""
-        return 2.0 / (gain * self.lambda_max)
-
-
-def linearize(spec: FormationSpec) -> Linearization:
-    """
-    Eigenvalues of the Hessian at the target shape (for the spec's law).
-
-    The zero eigenvalues of the plane's rigid motions (two translations and one rotation) are
-    dropped by discarding the three smallest in magnitude; a target is infinitesimally rigid
-    iff what remains is positive.
-    """
-    p, z = target_state(spec)
-    g = np.sqrt(spec.metric)
-    w = np.sort(np.linalg.eigvalsh(g[:, None] * hessian(spec, p, z) * g[None, :]))
-    nonzero = w[3:]
-    return Linearization(float(nonzero[0]), float(nonzero[-1]), w)
-
-
-def euler_stability(spec: FormationSpec, dt: float) -> tuple[float, Linearization]:
-    """
-    Return ``dt * gain * lambda_max`` at the target and the linearisation.
-
-    Raises :class:`StabilityError` (one line naming dt) when the margin is >= 2: the
-    discrete model then diverges from the target however close it starts.
-    """
-    lin = linearize(spec)
-    margin = dt * spec.gain * lin.lambda_max
-    if margin >= 2.0:
-        raise StabilityError(
-            f'dt: {dt:g} s is beyond the explicit-Euler stability bound for gain {spec.gain:g}: '
-            f'dt*gain*lambda_max = {margin:.3g} >= 2 (lambda_max = {lin.lambda_max:.4g} m^2 '
-            f'grows with the square of the formation size); '
-            f'use dt < {lin.max_stable_dt(spec.gain):.4g}')
-    return margin, lin
-
-
-def hybrid_dt_bound(spec: FormationSpec) -> tuple[float, float]:
-    """
-    Return ``(L, dt_max)``: the sampled largest curvature of v in the switch's sublevel set.
-
-    L [m^2] is :func:`.critical.sublevel_curvature` below :attr:`switch_potential`; v keeps
-    falling under Euler steps there while ``dt * gain * max(agent_gains) * L < 2``, i.e.
-    ``dt < dt_max`` [s].
-    """
-    curvature = sublevel_curvature(spec.d2, spec.switch_potential)
-    return curvature, 2.0 / (spec.gain * max(spec.agent_gains) * curvature)

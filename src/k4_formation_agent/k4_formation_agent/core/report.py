@@ -12,7 +12,7 @@ import numpy as np
 from .geometry import distance_errors, EDGE_LABELS
 from .spec import FormationSpec
 
-__all__ = ['format_summary', 'make_summary', 'position_decimals', 'write_json']
+__all__ = ['format_summary', 'make_summary', 'position_decimals', 'safety_lines', 'write_json']
 
 
 def make_summary(spec: FormationSpec, positions: np.ndarray, virtual_z: float, steps: int,
@@ -27,8 +27,9 @@ def make_summary(spec: FormationSpec, positions: np.ndarray, virtual_z: float, s
     ``distance_errors`` (6 signed values ||p_i - p_j|| - d_ij [m] of the controlled points
     in edge order 12 13 14 23 24 34), ``max_abs_distance_error`` [m], ``headings`` (4 final
     headings [rad]), ``robot_positions`` (8 floats, robot centres [m; world]),
-    ``kinematics``, ``max_speed``, ``shortest_desired_distance`` [m], ``wall_time`` [s],
-    plus ``extra``.
+    ``kinematics``, ``max_speed``, ``shortest_desired_distance`` [m], ``safety_distance``
+    [m], ``wall_time`` [s], plus ``extra`` (the safety record's keys among them:
+    ``min_separation``, ``min_separation_at``, ``safety_active_steps``, ``deadlock``).
     """
     p = np.asarray(positions, dtype=float).reshape(4, 2)
     robots = p if robot_positions is None else np.asarray(robot_positions,
@@ -57,6 +58,7 @@ def make_summary(spec: FormationSpec, positions: np.ndarray, virtual_z: float, s
         'headings': [float(x) for x in theta],
         'robot_positions': [float(x) for x in robots.ravel()],
         'shortest_desired_distance': spec.shortest_distance,
+        'safety_distance': spec.safety_distance,
     }
     if spec.unicycle:
         out.update(max_turn_rate=spec.max_turn_rate, hand_offset=spec.hand_offset)
@@ -91,9 +93,30 @@ def format_summary(s: dict[str, Any]) -> str:
         '  distance errors [m]: ' + '  '.join(
             f'e{lab}={e:+.2e}' for lab, e in zip(s['edge_order'], s['distance_errors'])),
     ]
+    lines += safety_lines(s)
     if s.get('note'):
         lines.append(f"  note: {s['note']}")
     return '\n'.join(lines)
+
+
+def safety_lines(s: dict[str, Any]) -> list[str]:
+    """Return the closing lines about safety: the deadlock, the closest approach, contacts."""
+    out = []
+    dead = s.get('deadlock')
+    if dead:
+        pairs = ', '.join(f'{i}-{j}' for i, j in dead['pairs'])
+        out.append(f"  DEADLOCK at step {dead['step']}: the safety filter holds pair(s) {pairs} "
+                   'at the safety distance while the law pushes them together')
+    d = s.get('safety_distance') or 0.0
+    if d > 0 and s.get('min_separation') is not None:
+        at = s.get('min_separation_at') or {}
+        pair = '-'.join(str(i) for i in at.get('pair', ()))
+        out.append(f"  closest approach {s['min_separation']:.4g} m (pair {pair}, step "
+                   f"{at.get('step')}), safety distance {d:g} m; filter active on "
+                   f"{s.get('safety_active_steps', 0)} steps"
+                   + (f", infeasible on {s['safety_infeasible_steps']}"
+                      if s.get('safety_infeasible_steps') else ''))
+    return out
 
 
 def write_json(path: str, data: dict[str, Any]) -> None:

@@ -22,12 +22,14 @@ from typing import Any, Mapping
 import numpy as np
 
 from .errors import ConfigError
-from .geometry import check_realizable, RealizabilityError, rounding_of
+from .geometry import check_realizable, EDGES, RealizabilityError, rounding_of
 from .keys import check_known_keys, key, live_keys, read, SCENARIO_KEYS
 from .kinematics import Kinematics
 from .laws import ControlLaw
 from .rosyaml import load_yaml
+from .separation import pair_distances
 from .spec import FormationSpec
+from .world import controlled_points
 
 __all__ = [
     'ALPHA_MAX_FACTOR', 'AgentSettings', 'BridgeSettings', 'DEFAULT_TOLERANCE_RTOL',
@@ -153,7 +155,14 @@ def read_spec(raw: Mapping[str, Any]) -> FormationSpec:
                          distances_key=dkey, agent_gains=agent_gains,
                          virtual_gain=virtual_gain, kinematics=kinematics,
                          max_speed=read(raw, 'max_speed'), max_turn_rate=max_turn_rate,
-                         hand_offset=read(raw, 'hand_offset'))
+                         hand_offset=read(raw, 'hand_offset'),
+                         safety_distance=read(raw, 'safety_distance'),
+                         safety_gain=read(raw, 'safety_gain'),
+                         deadlock_escape=read(raw, 'deadlock_escape'))
+    if spec.safety_distance >= spec.shortest_distance:
+        raise ConfigError(
+            f'safety_distance: {spec.safety_distance!r} m is not below the shortest desired '
+            f'distance ({spec.shortest_distance:.4g} m): the formation itself would violate it')
     if law is not ControlLaw.GRADIENT and spec.alpha > ALPHA_MAX_FACTOR * spec.shortest_distance:
         raise ConfigError(
             f'alpha: {spec.alpha!r} m makes d^2 + alpha^2 lose the desired distances to '
@@ -212,6 +221,30 @@ def _tolerance(raw: Mapping[str, Any], spec: FormationSpec) -> tuple[float, bool
 
 # --- the nodes' settings -----------------------------------------------------------------------
 
+def _check_safety_step(spec: FormationSpec, dt: float) -> None:
+    """Refuse a barrier gain the explicit-Euler step cannot keep (safety_gain * dt > 1)."""
+    if spec.safe and spec.safety_gain * dt > 1.0:
+        raise ConfigError(
+            f'safety_gain: {spec.safety_gain!r} /s x dt {dt:g} s = {spec.safety_gain * dt:.3g} '
+            f'> 1: the discrete-time barrier needs safety_gain * dt <= 1 '
+            f'(use safety_gain <= {1.0 / dt:.4g})')
+
+
+def _check_safe_start(spec: FormationSpec, p0: np.ndarray, headings: np.ndarray) -> None:
+    """Refuse initial positions with a pair of controlled points closer than D."""
+    if not spec.safe:
+        return
+    points = controlled_points(p0, headings, spec.kinematics, spec.hand_offset)
+    d = pair_distances(points)
+    k = int(np.argmin(d))
+    if d[k] < spec.safety_distance:
+        i, j = EDGES[k]
+        what = 'hand points' if spec.unicycle else 'agents'
+        raise ConfigError(
+            f'initial_positions: {what} {i + 1} and {j + 1} start {d[k]:.4g} m apart, closer '
+            f'than safety_distance {spec.safety_distance:g} m')
+
+
 def _initial_z(raw: Mapping[str, Any], spec: FormationSpec) -> float:
     z0 = read(raw, 'initial_virtual_z')
     return spec.alpha if z0 is None else z0
@@ -237,6 +270,9 @@ def read_scenario(raw: Mapping[str, Any], *, strict: bool = True,
     elif positions_required:
         raise ConfigError('initial_positions: required (8 values x1 y1 ... x4 y4, world frame)')
     tolerance, tolerance_is_default = _tolerance(raw, spec)
+    _check_safety_step(spec, read(raw, 'dt'))
+    if p0 is not None:
+        _check_safe_start(spec, p0, read(raw, 'headings'))
     sim = SimSettings(
         initial_positions=p0, headings=read(raw, 'headings'),
         initial_virtual_z=_initial_z(raw, spec), dt=read(raw, 'dt'),
@@ -273,6 +309,7 @@ def read_agent(raw: Mapping[str, Any]) -> AgentSettings:
     """Read the keys an agent node reads (simulator-only keys are ignored)."""
     raw = _present(raw)
     spec = read_spec(raw)
+    _check_safety_step(spec, read(raw, 'dt'))
     return AgentSettings(spec, read(raw, 'dt'), _initial_z(raw, spec), read(raw, 'lockstep'),
                          read(raw, 'input_timeout'))
 
@@ -327,6 +364,9 @@ def scenario_of(spec: FormationSpec, dt: float, lockstep: bool,
         'hand_offset': spec.hand_offset,
         'switch_margin': spec.switch_margin,
         'critical_value': spec.critical_value,
+        'safety_distance': spec.safety_distance,
+        'safety_gain': spec.safety_gain,
+        'deadlock_escape': spec.deadlock_escape,
     }
     return {k: values[k] for k in SCENARIO_KEYS}    # KeyError: a scenario key not announced
 

@@ -55,6 +55,11 @@ class FormationSpec:
     max_speed: float = 0.0          # [m/s], 0 = unlimited
     max_turn_rate: float = 0.0      # [rad/s], unicycle only, 0 = unlimited
     hand_offset: float = 0.1        # [m], unicycle only
+    #: Safety (see :mod:`.safety`): no pair of controlled points closer than
+    #: ``safety_distance`` D [m] (0 = off); the barrier gain gamma [1/s]; the deadlock escape.
+    safety_distance: float = 0.0
+    safety_gain: float = 40.0
+    deadlock_escape: str = 'slide'
     #: Hybrid law: switch once v(p) < switch_margin * critical_value (c* [m^4]).
     switch_margin: float = 0.9
     critical_value: float | None = None
@@ -68,6 +73,11 @@ class FormationSpec:
     def switch_potential(self) -> float:
         """Return the gradient potential [m^4] below which the hybrid law switches."""
         return self.switch_margin * (self.critical_value or 0.0)
+
+    @property
+    def safe(self) -> bool:
+        """Tell whether the safety filter is on (a positive safety distance)."""
+        return self.safety_distance > 0
 
     @property
     def unicycle(self) -> bool:

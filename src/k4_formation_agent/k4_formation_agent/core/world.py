@@ -27,10 +27,10 @@ def rotation(theta: np.ndarray | float) -> np.ndarray:
 
 def controlled_points(robots: np.ndarray, headings: np.ndarray, kinematics: Kinematics,
                       hand_offset: float) -> np.ndarray:
-    """Return the controlled points ``(4, 2)`` [m; world]: robots or hand points (unicycle)."""
+    """Return the controlled points ``(..., 4, 2)`` [m; world]: robots or hand points."""
     if Kinematics(kinematics) is Kinematics.UNICYCLE:
         return hand_points(robots, headings, hand_offset)
-    return np.asarray(robots, dtype=float).reshape(4, 2)
+    return np.asarray(robots, dtype=float)
 
 
 def body_measurements(points: np.ndarray, headings: np.ndarray) -> np.ndarray:

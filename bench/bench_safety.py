@@ -1,0 +1,144 @@
+"""
+The safety filter's basin study: every law, without and with the filter and each escape.
+
+    python3 bench/bench_safety.py [--samples N] [--paper-samples N] [--shapes 20] [--json OUT]
+
+Shapes: the paper's example and ``--shapes`` random ones of the paper's size
+(``bench/paper_size.py``; a random shape runs the virtual law with the recommended virtual
+agent and alpha, as ``analyze`` gives them, so that no horizon is refused).  For each shape,
+D = 0.25 and 0.75 x its shortest desired distance (safety_gain 40 /s), each law (virtual,
+gradient, hybrid) without the filter and with it under each ``deadlock_escape``; starts
+uniform in the square of half-side 1.5 x the formation's size with every pair at least D
+apart (``basin_study.safe_starts``).  Prints, per law and setting, the fractions converged /
+deadlocked / unsettled over all shapes, the number of shapes below 100 %, and the closest
+approach relative to D (the filter's runs must stay at or above 1); and the cost of one
+filter call (the agents' plain-Python path) and the vectorised throughput.
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import replace
+import json
+import math
+import time
+import zlib
+
+from k4_formation_agent.core.analysis import recommend
+from k4_formation_agent.core.basin import classify, CONVERGED, DEADLOCK, UNSETTLED
+from k4_formation_agent.core.checks import parse_spec, with_hybrid
+from k4_formation_agent.core.laws import ControlLaw
+from k4_formation_agent.core.safety import ESCAPES, filter_command
+from k4_formation_sim.basin_study import safe_starts
+import numpy as np
+from paper_size import PAPER_D2, random_specs
+
+GAMMA = 40.0
+FRACTIONS = (0.25, 0.75)
+
+
+def shapes(n: int, rng: np.random.Generator):
+    """Yield (name, spec): the paper's example, then n random shapes (recommended setting)."""
+    yield 'paper', parse_spec({'desired_squared_distances': PAPER_D2, 'alpha': 1.0})
+    for k, spec in enumerate(random_specs(n, rng)):
+        rec = recommend(spec)
+        yield f'random {k + 1}', replace(spec, virtual_agent=rec.virtual_agent, alpha=rec.alpha)
+
+
+def law_spec(spec, law: str):
+    if law == 'hybrid':
+        return with_hybrid(spec.with_law(ControlLaw.VIRTUAL))
+    return spec.with_law(ControlLaw(law))
+
+
+def run_case(spec, d: float, escape: str | None, samples: int, seed: int) -> dict:
+    rng = np.random.default_rng(seed)
+    case = spec if escape is None else replace(spec, safety_distance=d, safety_gain=GAMMA,
+                                              deadlock_escape=escape)
+    p0 = safe_starts(rng, samples, 1.5 * spec.scale, d)
+    z0 = np.full(samples, spec.alpha)
+    t0 = time.perf_counter()
+    res = classify(case, p0, z0, 1e-4 * spec.shortest_distance)
+    wall = time.perf_counter() - t0
+    return {'converged': res.fraction(CONVERGED), 'deadlock': res.fraction(DEADLOCK),
+            'unsettled': res.fraction(UNSETTLED),
+            'min_separation_over_d': float(np.min(res.min_separation)) / d,
+            'sample_steps': res.sample_steps, 'wall': wall}
+
+
+def filter_cost() -> float:
+    """Return the mean cost [s] of one plain-Python filter call on random instances."""
+    rng = np.random.default_rng(0)
+    rel = rng.normal(size=(4000, 3, 2)) * 2.0
+    u = rng.normal(size=(4000, 2))
+    t0 = time.perf_counter()
+    for n in range(4000):
+        filter_command(u[n], rel[n], 0.6, GAMMA)
+    return (time.perf_counter() - t0) / 4000
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
+    parser.add_argument('--samples', type=int, default=200, help='per random shape and case')
+    parser.add_argument('--paper-samples', type=int, default=2000)
+    parser.add_argument('--shapes', type=int, default=20)
+    parser.add_argument('--laws', default='virtual,gradient,hybrid')
+    parser.add_argument('--json')
+    args = parser.parse_args()
+    laws = args.laws.split(',')
+    settings = [None, *ESCAPES]
+    table: dict = {}
+    per_shape = []
+    sample_steps = wall_filtered = 0.0
+    for name, spec in shapes(args.shapes, np.random.default_rng(12)):
+        n = args.paper_samples if name == 'paper' else args.samples
+        for frac in FRACTIONS:
+            d = frac * spec.shortest_distance
+            for law in laws:
+                try:
+                    ls = law_spec(spec, law)
+                except ValueError as err:            # hybrid without critical points
+                    print(f'{name} {law}: skipped ({err})')
+                    continue
+                for esc in settings:
+                    r = run_case(ls, d, esc, n, seed=zlib.crc32(f"{name} {frac}".encode()))
+                    key = (law, 'no filter' if esc is None else esc, frac)
+                    agg = table.setdefault(key, {'samples': 0, 'converged': 0.0,
+                                                 'deadlock': 0.0, 'unsettled': 0.0,
+                                                 'min_sep': math.inf, 'below_100': []})
+                    agg['samples'] += n
+                    for k in ('converged', 'deadlock', 'unsettled'):
+                        agg[k] += r[k] * n
+                    agg['min_sep'] = min(agg['min_sep'], r['min_separation_over_d'])
+                    if r['converged'] < 1.0:
+                        agg['below_100'].append(f"{name} ({r['converged']:.1%})")
+                    if esc is not None:
+                        sample_steps += r['sample_steps']
+                        wall_filtered += r['wall']
+                    per_shape.append({'shape': name, 'law': law, 'setting': key[1],
+                                      'd_over_d_min': frac, **r})
+                    print(f'{name:>10} D={frac:g} d_min {law:<8} {key[1]:<10} '
+                          f"converged {r['converged']:7.2%}  deadlock {r['deadlock']:6.2%}  "
+                          f"closest {r['min_separation_over_d']:.4f} D", flush=True)
+    print('\nlaw       setting     D/d_min  samples  converged  deadlock  unsettled  '
+          'closest/D  shapes below 100 %')
+    for (law, setting, frac), agg in sorted(table.items()):
+        s = agg['samples']
+        print(f"{law:<9} {setting:<11} {frac:<8g} {s:>7}  {agg['converged'] / s:9.2%}  "
+              f"{agg['deadlock'] / s:8.2%}  {agg['unsettled'] / s:9.2%}  "
+              f"{agg['min_sep']:9.4f}  {len(agg['below_100'])}: "
+              + ', '.join(agg['below_100'][:6]))
+    cost = filter_cost()
+    print(f'\none filter call (plain Python, the agents\' path): {cost * 1e6:.1f} us')
+    print(f'vectorised, filter on: {sample_steps / wall_filtered:.3g} sample-steps/s '
+          f'({sample_steps:.3g} sample-steps in {wall_filtered:.1f} s)')
+    if args.json:
+        with open(args.json, 'w') as fh:
+            json.dump({'table': {f'{k[0]}|{k[1]}|{k[2]}': v for k, v in table.items()},
+                       'cases': per_shape, 'filter_call_s': cost,
+                       'sample_steps_per_s': sample_steps / wall_filtered}, fh, indent=1)
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

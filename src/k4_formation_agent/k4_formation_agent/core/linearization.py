@@ -1,0 +1,226 @@
+"""
+The law at its target: its fit, the potential's Hessian, the linearisation, the Euler bound.
+
+Near the target the discrete closed loop is ``x(k+1) = (I - h G H) x(k)`` with
+``h = dt * gain``, G the per-agent gain multipliers and H the potential's Hessian (unit
+gain).  Explicit Euler is stable near the target only while ``dt * gain * lambda_max < 2``,
+where lambda_max is the largest eigenvalue of H at the target; lambda_max grows with the
+square of the formation's size.  :func:`euler_stability` reports the margin (and refuses
+past 2); :func:`law_fit` finds where a law settles when rounded distances leave its
+potential without a zero.  The refusals and warnings built on these are :mod:`.checks`'.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import math
+
+import numpy as np
+
+from .critical import sublevel_curvature
+from .errors import StabilityError
+from .geometry import classical_mds, distance_errors, EDGES
+from .laws import centralized_velocity
+from .spec import FormationSpec
+
+__all__ = ['Linearization', 'ZERO_EIGEN_RTOL', 'euler_stability', 'hessian', 'hybrid_dt_bound',
+           'law_fit', 'linearize', 'state_gradient', 'target_state']
+
+
+def target_state(spec: FormationSpec) -> tuple[np.ndarray, float]:
+    """Return a point of the target set: the MDS realisation, z = +alpha (0 for gradient)."""
+    return classical_mds(spec.d2), (spec.alpha if spec.virtual_index is not None else 0.0)
+
+
+def state_gradient(spec: FormationSpec, x: np.ndarray
+                   ) -> tuple[np.ndarray, float, np.ndarray]:
+    """
+    Return ``(p (4, 2), z, grad)`` for a state vector x: p1x p1y ... p4y (then z if virtual).
+
+    ``grad`` ``(8,)`` or ``(9,)`` is the gradient of the law's potential (unit gain) at x,
+    in the variables of :func:`hessian`; z is 0.0 for the gradient law.
+    """
+    virtual = spec.virtual_index is not None
+    q = np.asarray(x[:8], dtype=float).reshape(4, 2)
+    zq = float(x[8]) if virtual else 0.0
+    u, u_z = centralized_velocity(q, zq, spec.target_d2, spec.virtual_index)
+    return q, zq, (-np.append(u.ravel(), u_z) if virtual else -u.ravel())
+
+
+def law_fit(spec: FormationSpec, iterations: int = 30) -> tuple[np.ndarray, float, float]:
+    """
+    Return the shape the law converges to near the target: ``(p (4, 2) [m], z [m], residual)``.
+
+    For exactly planar distances that is the target itself (residual at rounding level).  For
+    distances planar only to rounding the law's potential has no zero: Newton's method on it,
+    from the MDS realisation (and z = alpha), finds its minimum, and ``residual`` is the
+    largest distance error max |d_ij(p) - d_ij| [m] left there, which no run can beat.
+    """
+    p, z = target_state(spec)
+    virtual = spec.virtual_index is not None
+    x = np.append(p.ravel(), z) if virtual else p.ravel().copy()
+    for _ in range(iterations):
+        q, zq, grad = state_gradient(spec, x)
+        step = np.linalg.lstsq(hessian(spec, q, zq), -grad, rcond=1e-10)[0]
+        x = x + step
+        if np.max(np.abs(step)) <= 1e-15 * spec.scale:
+            break
+    q = x[:8].reshape(4, 2)
+    residual = float(np.max(np.abs(distance_errors(q, spec.d2))))
+    return q, (float(x[8]) if virtual else 0.0), residual
+
+
+def hessian(spec: FormationSpec, p: np.ndarray, z: float = 0.0) -> np.ndarray:
+    """
+    Analytic Hessian of the law's potential at ``(p, z)``.
+
+    Returns an ``(8, 8)`` matrix [m^2] for the gradient law (variables p1x p1y ... p4y) and a
+    ``(9, 9)`` matrix for the virtual law (the same followed by z).  The linearisation of the
+    continuous-time closed loop at an equilibrium is ``-gain * G * H`` with G the diagonal of
+    :attr:`FormationSpec.metric` (identity with the default per-agent gains).
+    """
+    p = np.asarray(p, dtype=float).reshape(4, 2)
+    v = spec.virtual_index
+    n = 8 if v is None else 9
+    target = spec.target_d2
+    h = np.zeros((n, n))
+    for k, (i, j) in enumerate(EDGES):
+        diff = p[i] - p[j]
+        touches = v is not None and v in (i, j)
+        e = float(diff @ diff) - target[k] + (z * z if touches else 0.0)
+        grad = np.zeros(n)          # gradient of e_k
+        grad[2 * i:2 * i + 2] = 2 * diff
+        grad[2 * j:2 * j + 2] = -2 * diff
+        hess = np.zeros((n, n))     # Hessian of e_k
+        for a, b, s in ((i, i, 1.0), (j, j, 1.0), (i, j, -1.0), (j, i, -1.0)):
+            hess[2 * a:2 * a + 2, 2 * b:2 * b + 2] = 2 * s * np.eye(2)
+        if touches:
+            grad[8] = 2 * z
+            hess[8, 8] = 2.0
+        # V = 1/4 sum e^2  ->  H = 1/2 sum (grad grad^T + e hess)
+        h += 0.5 * (np.outer(grad, grad) + e * hess)
+    return h
+
+
+#: An eigenvalue of the Hessian within this fraction of lambda_max is zero to working
+#: precision: the Hessian is assembled from squared distances carrying relative rounding
+#: errors of about 1e-16, so eigenvalues below about 1e-15 lambda_max are noise (measured:
+#: a virtual base of height 1e-3 over length 4 gives 5e-16 lambda_max, of either sign);
+#: 1e-12 leaves a factor 1000 of margin.
+ZERO_EIGEN_RTOL = 1e-12
+
+
+@dataclass(frozen=True)
+class Linearization:
+    """
+    Spectrum of the linearisation at the target (unit scalar gain) [m^2].
+
+    Eigenvalues of ``G^1/2 H G^1/2`` with G the per-agent gain multipliers (identity by
+    default), i.e. of the closed loop ``-gain G H``.
+    """
+
+    lambda_min: float     # smallest nonzero eigenvalue (the three rigid motions are zero)
+    lambda_max: float
+    eigenvalues: np.ndarray
+
+    @property
+    def degenerate(self) -> bool:
+        """
+        Tell whether lambda_min is zero to working precision (<= ZERO_EIGEN_RTOL lambda_max).
+
+        The target is then not infinitesimally rigid for this law as far as floating point
+        can tell: no linear rate, no kappa, no prediction.
+        """
+        return not self.lambda_min > ZERO_EIGEN_RTOL * self.lambda_max
+
+    @property
+    def kappa(self) -> float:
+        """
+        Return lambda_max / lambda_min: the steps to settle at a fixed Euler margin scale with it.
+
+        ``inf`` when :attr:`degenerate` (never a negative or rounding-level ratio).
+        """
+        return math.inf if self.degenerate else self.lambda_max / self.lambda_min
+
+    def decay_rate(self, h: float) -> float:
+        """
+        Return -ln(rho) per step of the linearised Euler map with ``h = dt * gain``.
+
+        rho = max(|1 - h lambda_min|, |1 - h lambda_max|) (the extreme modes).  Computed with
+        ``log1p`` so that a slow mode (h lambda_min near rounding) still gives its small
+        positive rate instead of a rho that rounds to 1.  The rate is <= 0 exactly when the
+        step is unstable (h lambda_max >= 2) and 0 for a degenerate target.
+        """
+        if h * self.lambda_max >= 2.0:
+            return -math.log(h * self.lambda_max - 1.0) if h * self.lambda_max > 2.0 else 0.0
+        if self.degenerate:
+            return 0.0
+
+        def rate(lam: float) -> float:
+            x = h * lam
+            if x < 1.0:
+                return -math.log1p(-x)
+            return math.inf if x == 1.0 else -math.log(x - 1.0)
+
+        return min(rate(self.lambda_min), rate(self.lambda_max))
+
+    def steps_per_decade(self, h: float) -> float:
+        """
+        Count the steps [1] for the slowest mode to shrink tenfold at ``h = dt * gain``.
+
+        ``inf`` when the step is unstable (``h lambda_max >= 2``), ``nan`` when degenerate.
+        """
+        if h * self.lambda_max >= 2.0:
+            return math.inf
+        if self.degenerate:
+            return math.nan
+        return math.log(10.0) / self.decay_rate(h)
+
+    def max_stable_dt(self, gain: float) -> float:
+        """Largest dt [s] with dt * gain * lambda_max < 2."""
+        return 2.0 / (gain * self.lambda_max)
+
+
+def linearize(spec: FormationSpec) -> Linearization:
+    """
+    Eigenvalues of the Hessian at the target shape (for the spec's law).
+
+    The zero eigenvalues of the plane's rigid motions (two translations and one rotation) are
+    dropped by discarding the three smallest in magnitude; a target is infinitesimally rigid
+    iff what remains is positive.
+    """
+    p, z = target_state(spec)
+    g = np.sqrt(spec.metric)
+    w = np.sort(np.linalg.eigvalsh(g[:, None] * hessian(spec, p, z) * g[None, :]))
+    nonzero = w[3:]
+    return Linearization(float(nonzero[0]), float(nonzero[-1]), w)
+
+
+def euler_stability(spec: FormationSpec, dt: float) -> tuple[float, Linearization]:
+    """
+    Return ``dt * gain * lambda_max`` at the target and the linearisation.
+
+    Raises :class:`StabilityError` (one line naming dt) when the margin is >= 2: the
+    discrete model then diverges from the target however close it starts.
+    """
+    lin = linearize(spec)
+    margin = dt * spec.gain * lin.lambda_max
+    if margin >= 2.0:
+        raise StabilityError(
+            f'dt: {dt:g} s is beyond the explicit-Euler stability bound for gain {spec.gain:g}: '
+            f'dt*gain*lambda_max = {margin:.3g} >= 2 (lambda_max = {lin.lambda_max:.4g} m^2 '
+            f'grows with the square of the formation size); '
+            f'use dt < {lin.max_stable_dt(spec.gain):.4g}')
+    return margin, lin
+
+
+def hybrid_dt_bound(spec: FormationSpec) -> tuple[float, float]:
+    """
+    Return ``(L, dt_max)``: the sampled largest curvature of v in the switch's sublevel set.
+
+    L [m^2] is :func:`.critical.sublevel_curvature` below :attr:`switch_potential`; v keeps
+    falling under Euler steps there while ``dt * gain * max(agent_gains) * L < 2``, i.e.
+    ``dt < dt_max`` [s].
+    """
+    curvature = sublevel_curvature(spec.d2, spec.switch_potential)
+    return curvature, 2.0 / (spec.gain * max(spec.agent_gains) * curvature)

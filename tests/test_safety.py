@@ -1,0 +1,333 @@
+"""Safety: the filter is exact, keeps every pair apart, keeps the laws descending; deadlocks."""
+
+import math
+
+import numpy as np
+import pytest
+from k4_formation_agent.core.checks import parse
+from k4_formation_agent.core.geometry import classical_mds, pairwise_squared_distances
+from k4_formation_agent.core.laws import centralized_velocity, ControlLaw, potential
+from k4_formation_agent.core.model import simulate, step
+from k4_formation_agent.core.safety import (barrier_bounds, escape_nominal, filter_command,
+                                            filter_commands, least_violation, safe_commands)
+from k4_formation_agent.core.separation import pair_distances
+from k4_formation_agent.core.spec import FormationSpec
+from k4_testing import PAPER_D2, paper_params
+
+NBR = np.array([[j for j in range(4) if j != i] for i in range(4)])
+#: A shape where the filter holds pairs: agents 3 and 4 close together (d34 = 0.79 m); with
+#: D = 0.75 d_min the gradient law stalls from about half of the random starts.
+HARD_D2 = pairwise_squared_distances(classical_mds(
+    np.array([4.7002, 17.4958, 17.343, 27.1899, 23.6417, 0.6294])))
+#: ... and one such start (gradient law, no escape: held from step 159 on).
+HARD_START = np.array([[-0.013, -0.038], [0.001, 2.751], [-0.9, -1.657], [0.133, 0.847]])
+
+
+def _random_instances(n, seed=0):
+    rng = np.random.default_rng(seed)
+    rel = rng.normal(size=(n, 3, 2)) * rng.uniform(0.2, 3, size=(n, 1, 1))
+    u = rng.normal(size=(n, 2)) * rng.uniform(0.01, 10, size=(n, 1))
+    return u, rel
+
+
+# --- the QP ------------------------------------------------------------------------------------
+
+def test_the_filter_equals_quadprog_on_10000_random_instances():
+    quadprog = pytest.importorskip('quadprog')
+    u, rel = _random_instances(10000)
+    d, gamma = 0.6, 40.0
+    res = filter_commands(u, rel, d, gamma)
+    b = barrier_bounds(rel, d, gamma)
+    solved = 0
+    for n in range(len(u)):
+        try:
+            ref = quadprog.solve_qp(np.eye(2), u[n], -rel[n].T, -b[n])[0]
+        except ValueError:                  # quadprog: the constraints are inconsistent
+            assert res.infeasible[n]
+            continue
+        assert not res.infeasible[n]
+        solved += 1
+        scale = max(1.0, np.linalg.norm(u[n]))
+        assert np.linalg.norm(res.command[n] - ref) <= 1e-8 * scale, n
+    assert solved > 9000 and np.sum(res.infeasible) > 100      # both kinds were exercised
+
+
+def test_the_kkt_conditions_hold_to_rounding():
+    u, rel = _random_instances(10000, seed=1)
+    d, gamma = 0.6, 40.0
+    res = filter_commands(u, rel, d, gamma)
+    b = barrier_bounds(rel, d, gamma)
+    for n in np.flatnonzero(~res.infeasible):
+        x, a = res.command[n], rel[n]
+        scale = np.linalg.norm(a, axis=1) * (np.linalg.norm(x) + np.linalg.norm(u[n])) + abs(
+            b[n])
+        slack = a @ x - b[n]
+        assert np.all(slack <= 1e-9 * scale)                     # primal feasible
+        active = slack >= -1e-7 * scale
+        # stationarity: u - x = sum lambda_j a_j with lambda >= 0 on the active constraints
+        if not np.any(active):
+            assert np.allclose(x, u[n], atol=1e-12 * np.linalg.norm(u[n]))
+            continue
+        lam = np.linalg.lstsq(a[active].T, u[n] - x, rcond=None)[0]
+        assert np.all(lam >= -1e-7 * max(1.0, np.abs(lam).max())), (n, lam)
+        assert np.allclose(a[active].T @ lam, u[n] - x, atol=1e-7 * max(1, np.linalg.norm(u[n])))
+
+
+def test_one_by_one_equals_the_batch():
+    u, rel = _random_instances(2000, seed=2)
+    res = filter_commands(u, rel, 0.6, 40.0)
+    for n in range(len(u)):
+        cmd, active, infeasible = filter_command(u[n], rel[n], 0.6, 40.0)
+        np.testing.assert_allclose(cmd, res.command[n], rtol=1e-9, atol=1e-12)
+        assert (active, infeasible) == (bool(res.active[n]), bool(res.infeasible[n]))
+
+
+def test_infeasible_sets_get_the_least_violating_command():
+    """Neighbours closer than D on both sides: the largest violation is as small as it can be."""
+    rng = np.random.default_rng(3)
+    d, gamma = 1.0, 40.0
+    for _ in range(200):
+        rel = rng.normal(size=(3, 2)) * 0.5          # neighbours inside D, all around
+        u = rng.normal(size=2)
+        cmd, active, infeasible = filter_command(u, rel, d, gamma)
+        if not infeasible:
+            continue
+        b = barrier_bounds(rel, d, gamma)
+        norms = np.linalg.norm(rel, axis=1)
+        worst = np.max((rel @ cmd - b) / norms)
+        s_star = least_violation(rel[None], b[None])[0]
+        assert worst == pytest.approx(s_star, rel=1e-6, abs=1e-9)
+        trials = cmd + rng.normal(size=(2000, 2)) * 0.3
+        assert np.all(np.max((trials @ rel.T - b) / norms, axis=1) >= s_star - 1e-9)
+
+
+def test_the_filter_is_rotation_invariant():
+    u, rel = _random_instances(500, seed=4)
+    res = filter_commands(u, rel, 0.6, 40.0)
+    for theta in (0.3, -2.1, math.pi):
+        c, s = math.cos(theta), math.sin(theta)
+        rot = np.array([[c, -s], [s, c]])
+        turned = filter_commands(u @ rot.T, rel @ rot.T, 0.6, 40.0)
+        np.testing.assert_allclose(turned.command, res.command @ rot.T, atol=1e-9)
+        for esc in ('tangent', 'slide'):
+            a = safe_commands(u, rel, 0.6, 40.0, esc).command
+            b = safe_commands(u @ rot.T, rel @ rot.T, 0.6, 40.0, esc).command
+            np.testing.assert_allclose(b, a @ rot.T, atol=1e-9)
+
+
+def test_one_filter_call_costs_well_below_a_message():
+    """Measured, not timed: the plain-Python path does no numpy per call (well below 100 us)."""
+    import time
+    u, rel = _random_instances(2000, seed=5)
+    t0 = time.process_time()
+    for n in range(len(u)):
+        filter_command(u[n], rel[n], 0.6, 40.0)
+    per_call = (time.process_time() - t0) / len(u)
+    assert per_call < 1e-3        # generous (load); bench_safety.py prints the figure
+
+
+# --- what it guarantees ------------------------------------------------------------------------
+
+def _safe_starts(rng, n, d, half=3.0):
+    out = []
+    while len(out) < n:
+        q = rng.uniform(-half, half, (4, 2))
+        if np.min(pair_distances(q)) >= d:
+            out.append(q)
+    return np.array(out)
+
+
+@pytest.mark.parametrize('law', ['gradient', 'virtual'])
+@pytest.mark.parametrize('max_speed', [0.0, 0.5])
+def test_no_pair_ever_comes_closer_than_d_single_integrators(law, max_speed):
+    """gamma dt <= 1: h(k+1) >= (1 - gamma dt) h(k), so from h >= 0 no pair goes below D."""
+    d = 0.75 * math.sqrt(PAPER_D2.min())
+    spec = FormationSpec(PAPER_D2, law=ControlLaw(law), safety_distance=d, safety_gain=100.0,
+                         max_speed=max_speed)
+    p = _safe_starts(np.random.default_rng(0), 300, d)
+    z = np.ones(300)
+    closest = np.inf
+    for _ in range(400):                      # gamma dt = 1, the bound itself
+        out = step(spec, p, np.zeros((300, 4)), z, 0.01)
+        p, z = out.robots, out.z
+        closest = min(closest, float(np.min(pair_distances(p))))
+    assert closest >= d * (1 - 1e-12), closest / d
+    assert closest <= d * 1.01                # pairs did reach the barrier: the test bites
+
+
+def test_without_the_filter_pairs_come_closer():
+    """The same starts without the filter: some pair goes well below D (the filter's reason)."""
+    d = 0.75 * math.sqrt(PAPER_D2.min())
+    spec = FormationSpec(PAPER_D2, law=ControlLaw.GRADIENT)
+    p = _safe_starts(np.random.default_rng(0), 300, d)
+    closest = np.inf
+    for _ in range(400):
+        p = step(spec, p, np.zeros((300, 4)), 0.0, 0.01).robots
+        closest = min(closest, float(np.min(pair_distances(p))))
+    assert closest < 0.5 * d
+
+
+@pytest.mark.parametrize('law', ['gradient', 'virtual'])
+def test_the_filtered_law_never_raises_its_potential(law):
+    """u* is the projection of u onto a convex set holding 0: grad V . u* <= -|u*|^2 <= 0."""
+    d = 0.75 * math.sqrt(PAPER_D2.min())
+    spec = FormationSpec(PAPER_D2, law=ControlLaw(law), safety_distance=d, safety_gain=40.0,
+                         deadlock_escape='none')          # the filter alone
+    rng = np.random.default_rng(6)
+    p = _safe_starts(rng, 2000, d)
+    z = rng.uniform(0.2, 2.0, 2000)
+    u, _ = centralized_velocity(p, z, spec.target_d2, spec.virtual_index)   # -grad V
+    rel = p[:, NBR, :] - p[:, :, None, :]
+    res = filter_commands(u, rel, d, 40.0)
+    rate = np.sum(-u * res.command, axis=(1, 2))                # dV/dt from the planar part
+    assert np.all(rate <= -np.sum(res.command ** 2, axis=(1, 2)) + 1e-9)
+    assert np.any(res.active)
+    # and along a filtered run with a small step the potential falls at every step
+    q, zq = p[:50], z[:50]
+    v0 = potential(q, zq, spec.target_d2, spec.virtual_index)
+    for _ in range(300):
+        out = step(spec, q, np.zeros((50, 4)), zq, 0.001)
+        q, zq = out.robots, out.z
+        v1 = potential(q, zq, spec.target_d2, spec.virtual_index)
+        assert np.all(v1 <= v0 * (1 + 1e-12) + 1e-12)
+        v0 = v1
+
+
+def test_the_escape_terms_change_nothing_when_no_constraint_binds():
+    u, rel = _random_instances(3000, seed=7)
+    b = barrier_bounds(rel, 0.6, 40.0)
+    free = np.all(np.einsum('njd,nd->nj', rel, u) <= b, axis=1)
+    assert free.sum() > 100
+    for esc in ('tangent', 'slide'):
+        out = escape_nominal(u, rel, 0.6, 40.0, esc)
+        np.testing.assert_array_equal(out[free], u[free])
+        assert not np.allclose(out[~free], u[~free])
+
+
+def test_safety_off_is_the_paper_case_exactly():
+    cfg = parse(paper_params())
+    off = parse(paper_params(safety_distance=0.0, deadlock_escape='slide'))
+    a = simulate(cfg.spec, cfg.sim.initial_positions, 1.0, 0.01, 400, record=True)
+    b = simulate(off.spec, off.sim.initial_positions, 1.0, 0.01, 400, record=True)
+    np.testing.assert_array_equal(a.trajectory, b.trajectory)
+    assert a.safety['safety_active_steps'] == 0 and a.deadlock is None
+
+
+# --- deadlocks ---------------------------------------------------------------------------------
+
+def test_the_model_detects_and_reports_a_deadlock():
+    d = 0.75 * math.sqrt(HARD_D2.min())
+    spec = FormationSpec(HARD_D2, law=ControlLaw.GRADIENT, safety_distance=d,
+                         safety_gain=40.0, deadlock_escape='none')
+    res = simulate(spec, HARD_START, 0.0, 0.01, 5000, 1e-4 * math.sqrt(HARD_D2.min()))
+    assert not res.converged and res.deadlock is not None
+    assert res.steps == res.deadlock['step'] < 1000          # ended there, not at max_steps
+    assert res.deadlock['pairs'] == [[3, 4]]
+    assert res.safety['min_separation'] >= d * (1 - 1e-12)
+
+
+def test_the_slide_escape_resolves_that_deadlock_safely():
+    d = 0.75 * math.sqrt(HARD_D2.min())
+    spec = FormationSpec(HARD_D2, law=ControlLaw.GRADIENT, safety_distance=d,
+                         safety_gain=40.0, deadlock_escape='slide')
+    res = simulate(spec, HARD_START, 0.0, 0.01, 5000, 1e-4 * math.sqrt(HARD_D2.min()))
+    assert res.converged and res.deadlock is None
+    assert res.safety['min_separation'] >= d * (1 - 1e-12)
+    assert res.safety['safety_active_steps'] > 0
+
+
+# --- bad input ---------------------------------------------------------------------------------
+
+@pytest.mark.parametrize('override,key,fragment', [
+    ({'safety_distance': -0.1}, 'safety_distance', '>= 0'),
+    ({'safety_distance': 2.3}, 'safety_distance', 'shortest desired distance'),
+    ({'safety_distance': 0.5, 'safety_gain': 0.0}, 'safety_gain', '> 0'),
+    ({'safety_distance': 0.5, 'safety_gain': 150.0}, 'safety_gain', '<= 1'),
+    ({'safety_distance': 0.5, 'deadlock_escape': 'jump'}, 'deadlock_escape', 'jump'),
+    ({'safety_distance': 1.0, 'initial_positions': [0.5, -1.2, 1.0, -1.2, -1.0, 2.0, 3.5, -0.5]},
+     'initial_positions', 'agents 1 and 2'),
+])
+def test_bad_safety_keys_give_one_line_naming_the_key(override, key, fragment, tmp_path):
+    from k4_testing import run_script, write_config
+    path = write_config(tmp_path, **override)
+    proc = run_script(['./ros2run.sh', 'k4_formation_agent', 'check_config', path], timeout=60)
+    lines = [ln for ln in proc.stderr.splitlines() if not ln.startswith('[k4]')]
+    assert proc.returncode == 2, proc.stderr
+    assert len(lines) == 1 and key in lines[0] and fragment in lines[0], lines
+    assert 'Traceback' not in proc.stderr
+
+
+# --- the distributed system --------------------------------------------------------------------
+
+def _model(params):
+    cfg = parse(params)
+    return cfg, simulate(cfg.spec, cfg.sim.initial_positions, cfg.sim.initial_virtual_z,
+                         cfg.sim.dt, cfg.sim.max_steps, cfg.sim.convergence_tolerance,
+                         record=True, headings=cfg.sim.headings)
+
+
+HARD_PARAMS = {'desired_squared_distances': [float(x) for x in HARD_D2], 'alpha': 1.0,
+               'initial_positions': [float(x) for x in HARD_START.ravel()],
+               'safety_distance': 0.75 * math.sqrt(float(HARD_D2.min())),
+               'max_steps': 3000}
+
+
+@pytest.mark.parametrize('law', ['gradient', 'virtual', 'hybrid'])
+@pytest.mark.parametrize('kinematics', ['single_integrator', 'unicycle'])
+def test_lockstep_with_the_filter_equals_the_model(ros_context, law, kinematics):
+    """deadlock_escape none: every step of the five nodes equals the centralised model."""
+    from k4_testing import run_system
+    params = paper_params(**HARD_PARAMS, control_law=law, deadlock_escape='none',
+                          kinematics=kinematics, headings=[0.3, -1.2, 2.5, 0.9])
+    if kinematics == 'unicycle':
+        params.update(max_speed=1.0, max_turn_rate=3.0, hand_offset=0.1)
+    cfg, ref = _model(params)
+    assert ref.safety['safety_active_steps'] > 0                 # the filter acted
+    run = run_system(ros_context, params, timeout=90)
+    traj = run.trajectory
+    assert traj.shape[0] == ref.trajectory.shape[0]
+    np.testing.assert_allclose(traj[:, 2:10], ref.trajectory[:, :8], atol=1e-6)
+    if kinematics == 'unicycle':
+        np.testing.assert_allclose(traj[:, 17:21], ref.trajectory[:, 9:13], atol=1e-6)
+    s = run.summary
+    assert s['converged'] == ref.converged and s['steps'] == ref.steps
+    assert s['deadlock'] == ref.deadlock
+    assert s['safety_active_steps'] == ref.safety['safety_active_steps']
+    assert s['min_separation'] == pytest.approx(ref.safety['min_separation'], abs=1e-6)
+    assert s['min_separation_at'] == ref.safety['min_separation_at']
+    assert ('min_robot_separation' in s) == (kinematics == 'unicycle')
+
+
+def test_a_deadlocked_run_ends_with_status_1_and_says_so(ros_context):
+    from k4_testing import run_system
+    params = paper_params(**HARD_PARAMS, control_law='gradient', deadlock_escape='none')
+    run = run_system(ros_context, params, timeout=60)
+    s = run.summary
+    assert not s['converged'] and run.sim.exit_code() == 1
+    assert s['deadlock']['pairs'] == [[3, 4]] and s['steps'] == s['deadlock']['step'] < 3000
+    assert 'deadlock' in s['note']
+    assert s['min_separation'] >= HARD_PARAMS['safety_distance'] * (1 - 1e-12)
+    from k4_formation_agent.core.report import format_summary
+    assert 'DEADLOCK at step' in format_summary(s)
+
+
+def test_without_a_deadlock_the_summary_says_null(ros_context):
+    from k4_testing import run_system
+    run = run_system(ros_context, paper_params(), timeout=60)
+    s = run.summary
+    assert s['converged'] and s['deadlock'] is None
+    assert s['safety_active_steps'] == 0 and s['min_separation'] > 1.0
+    assert s['min_separation_at']['pair'] in ([1, 4], [3, 4], [1, 2], [1, 3], [2, 3], [2, 4])
+
+
+def test_the_safe_paper_example_converges_with_its_bodies_apart():
+    """config/paper_example_safe.yaml: unicycles of radius 0.11 m, hand offset 0.05 m."""
+    import os
+    from k4_formation_agent.core.checks import load
+    from k4_testing import ROOT
+    cfg = load(os.path.join(ROOT, 'config', 'paper_example_safe.yaml'))
+    res = simulate(cfg.spec, cfg.sim.initial_positions, cfg.sim.initial_virtual_z, cfg.sim.dt,
+                   cfg.sim.max_steps, cfg.sim.convergence_tolerance, headings=cfg.sim.headings)
+    assert res.converged
+    assert res.safety['min_separation'] >= cfg.spec.safety_distance * 0.99
+    assert res.safety['min_robot_separation'] > 2 * 0.11            # the bodies never touch
