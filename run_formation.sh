@@ -4,7 +4,7 @@
 #   ./run_formation.sh [--config FILE] [--summary FILE] [--trajectory FILE|--no-trajectory]
 #                      [--plot FILE] [--lockstep|--realtime] [--timeout S] [--domain-id N]
 #                      [--network] [--namespace NS] [--log-dir DIR] [--centralized]
-#                      [--pose-bridge] [--bag DIR]
+#                      [--pose-bridge] [--bag DIR] [--video FILE]
 #
 # Default: the paper's example (config/paper_example.yaml) in lockstep mode.  --namespace NS
 # puts the whole formation under /NS (simulator /NS/simulator, agents /NS/agent_<i>/agent, the
@@ -16,7 +16,8 @@
 # with the trajectory (CSV, or NPZ by extension) next to it: SUMMARY_trajectory.csv by default.
 # --pose-bridge: the simulator publishes robot poses and pose_bridge turns them into the
 # agents' measurements (the path real motion capture takes).  --bag DIR: record every topic
-# of the formation as a rosbag2 (MCAP) in the new folder DIR.
+# of the formation as a rosbag2 (MCAP) in the new folder DIR.  --video FILE (world: mujoco):
+# render a top-down video of the run (FILE.mp4, or a folder of PNG frames).
 # Exit status: 0 converged, 1 not converged, 2 bad configuration or arguments (or nodes started
 # with different scenarios).
 set -euo pipefail
@@ -59,7 +60,7 @@ run_step() {  # run a set-up step in the background and wait for it (signals sta
   return "$rc"
 }
 
-usage() { sed -n '2,22p' "$0" | sed 's/^# \{0,1\}//'; }
+usage() { sed -n '2,24p' "$0" | sed 's/^# \{0,1\}//'; }
 die2() { echo "run_formation.sh: error: $*" >&2; exit 2; }
 
 config="config/paper_example.yaml"
@@ -76,6 +77,7 @@ centralized=0
 namespace=""
 pose_bridge=0
 bag=""
+video=""
 while [ $# -gt 0 ]; do
   case "$1" in
     --config) [ $# -ge 2 ] || die2 "--config needs a file"; config="$2"; shift 2 ;;
@@ -93,6 +95,7 @@ while [ $# -gt 0 ]; do
     --centralized) centralized=1; shift ;;
     --pose-bridge) pose_bridge=1; shift ;;
     --bag) [ $# -ge 2 ] || die2 "--bag needs a folder"; bag="$2"; shift 2 ;;
+    --video) [ $# -ge 2 ] || die2 "--video needs a file or folder"; video="$2"; shift 2 ;;
     -h|--help) usage; exit 0 ;;
     *) die2 "unknown argument '$1' (see --help)" ;;
   esac
@@ -113,6 +116,7 @@ abspath() { case "$1" in /*) echo "$1" ;; *) echo "$here/$1" ;; esac; }
 [ -n "$summary" ] && summary="$(abspath "$summary")"
 [ -n "$trajectory" ] && trajectory="$(abspath "$trajectory")"
 [ -n "$plot" ] && plot="$(abspath "$plot")"
+[ -n "$video" ] && video="$(abspath "$video")"
 if [ -n "$bag" ]; then
   bag="$(abspath "$bag")"
   [ -e "$bag" ] && die2 "--bag: '$bag' exists (rosbag2 writes a new folder)"
@@ -132,6 +136,7 @@ run_step "$(k4_exe k4_formation_agent check_config)" --quiet "$config" || exit $
 if [ "$centralized" = 1 ]; then
   args=(--config "$config")
   [ -n "$summary" ] && args+=(--summary "$summary")
+  [ -n "$video" ] && args+=(--video "$video")
   exec "$(k4_exe k4_formation_sim centralized)" "${args[@]}"
 fi
 
@@ -208,6 +213,7 @@ sim_args=(--ros-args "${common[@]}" -p "summary_file:=$summary" -p "wall_timeout
 [ "$pose_bridge" = 1 ] && sim_args+=(-p "publish_poses:=true")
 [ -n "$bag" ] && sim_args+=(-p "wait_for_recorder:=true")
 [ -n "$trajectory" ] && sim_args+=(-p "trajectory_file:=$trajectory")
+[ -n "$video" ] && sim_args+=(-p "video_file:=$video")
 # The simulator's log (progress lines, final summary) is shown and kept.
 "$sim_exe" "${sim_args[@]}" > >(tee "$log_dir/simulator.log" >&2) 2>&1 &
 sim_pid=$!

@@ -530,3 +530,28 @@ def test_unicycle_commands_use_linear_x_and_angular_z_only():
     slide = conv.command_to_cdr(2, np.array([0.4, 0.3]), 0)
     with pytest.raises(conv.MessageError, match='only linear.x and angular.z'):
         conv.command_from_cdr(slide, 2, unicycle=True)     # a unicycle does not slide
+
+
+def test_one_agents_command_equals_the_kinematics_arrays():
+    """core.command's plain-Python limits give exactly kinematics' batched result."""
+    from k4_formation_agent.core.command import agent_command
+    from k4_formation_agent.core.kinematics import Kinematics, speed_factor, unicycle_limited
+    from k4_formation_agent.core.spec import FormationSpec
+    rng = np.random.default_rng(0)
+    for kin, vmax, wmax in ((Kinematics.UNICYCLE, 0.0, 0.0), (Kinematics.UNICYCLE, 0.5, 2.0),
+                            (Kinematics.UNICYCLE, 0.22, 0.0),
+                            (Kinematics.SINGLE_INTEGRATOR, 0.0, 0.0),
+                            (Kinematics.SINGLE_INTEGRATOR, 0.3, 0.0)):
+        spec = FormationSpec(PAPER_D2, kinematics=kin, max_speed=vmax, max_turn_rate=wmax,
+                             hand_offset=0.05, gain=1.3, agent_gains=(1.0, 0.5, 1.0, 1.0))
+        for n in range(1000):
+            u = rng.normal(size=2) * rng.uniform(0.01, 5.0)
+            out = agent_command(spec, n % 4, u, None)
+            vel = spec.gain * spec.agent_gains[n % 4] * u
+            if kin is Kinematics.UNICYCLE:
+                ref, s = unicycle_limited(vel, 0.05, vmax, wmax)
+            else:
+                s = speed_factor(vel, vmax) if vmax > 0 else 1.0
+                ref = s * vel
+            np.testing.assert_array_equal(out.command, ref)
+            assert out.factor == float(s)

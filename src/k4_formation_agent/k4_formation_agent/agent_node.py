@@ -49,7 +49,8 @@ from .core.errors import ConfigError
 from .core.geometry import edge_index, neighbours
 from .core.keys import AGENT, live_keys, node_keys
 from .core.laws import agent_control
-from .core.settings import AgentSettings, read_agent, scenario_of
+from .core.scenario import scenario_of
+from .core.settings import AgentSettings, read_agent
 from .params import declare, declare_node_parameters, live_parameters, refuse_unknown_overrides
 from .runtime import RejectLog, run_node
 from .switch import Decision, HybridSwitch

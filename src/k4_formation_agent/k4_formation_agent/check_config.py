@@ -51,6 +51,15 @@ def main(argv: list[str] | None = None) -> int:
                 robots += (f', max_turn_rate {limit(spec.max_turn_rate, "rad/s")}, '
                            f'hand_offset {spec.hand_offset:g} m')
             print(robots)
+            if spec.safe:
+                print(f'  safety: safety_distance {spec.safety_distance:g} m, safety_gain '
+                      f'{spec.safety_gain:g} /s, deadlock_escape {spec.deadlock_escape}')
+            w = cfg.world
+            if w.physics:
+                print(f'  world: mujoco, robots of radius {w.robot_radius:g} m and '
+                      f'{w.robot_mass:g} kg, wheels {w.wheel_radius:g} m, {w.wheel_track:g} m '
+                      f'apart, <= {w.max_wheel_speed:g} rad/s and {w.max_wheel_torque:g} N m, '
+                      f'physics step {w.physics_timestep:g} s')
             if spec.hybrid:
                 print(f'  hybrid: switch to the gradient law once v < {spec.switch_margin:g} x '
                       f'c* = {spec.switch_potential:.4g} m^4 (c* = {spec.critical_value:.4g} '

@@ -229,9 +229,7 @@ class Run:
     The state of one run: the world at step k, z, the law in force, and its record.
 
     :param cfg: the checked scenario.
-    :param world: the simulated world (:class:`k4_formation_agent.core.world.World`): its
-        ``step(commands, dt)``, controlled points ``p``, ``robots``, ``headings``,
-        ``errors()`` and ``is_finite()``.
+    :param world: the simulated world (:class:`.worlds.SimWorld`: kinematic or MuJoCo).
     :param trajectory: where each step's row goes (:class:`.recording.Trajectory`).
     :param stop: when the run ends.
     :param log: ``log(level, text)``.
@@ -320,5 +318,5 @@ class Run:
             headings=self.world.headings, robot_positions=self.world.robots,
             mode='lockstep' if self.sim.lockstep else 'realtime',
             model='distributed (5 processes or nodes)',
-            **self.safety.summary(self.spec.unicycle), **extra,
+            **self.safety.summary(self.spec.unicycle), **self.world.summary(), **extra,
             **hybrid_summary(self.spec, self.switched_at_step))

@@ -1,5 +1,5 @@
 """
-Simulator node: world state, hidden headings, single-integrator or unicycle kinematics.
+Simulator node: the world (kinematic or MuJoCo), hidden headings, the agents' measurements.
 
 Run as ``ros2 run k4_formation_sim simulator --ros-args --params-file config/paper_example.yaml``
 (in a formation namespace NS: add ``-r __ns:=/NS``; every name below is then under NS).
@@ -38,8 +38,8 @@ from geometry_msgs.msg import PointStamped, PoseArray, PoseStamped, TwistStamped
 from k4_formation_agent.core.checks import check_scenario, scenario_warnings
 from k4_formation_agent.core.keys import read, SIMULATOR
 from k4_formation_agent.core.report import format_summary, write_json
-from k4_formation_agent.core.settings import live_value, read_scenario, scenario_of
-from k4_formation_agent.core.world import World
+from k4_formation_agent.core.scenario import scenario_of
+from k4_formation_agent.core.settings import live_value, read_scenario
 from k4_formation_agent.params import (declare_node_parameters, live_parameters,
                                        refuse_unknown_overrides)
 from k4_formation_agent.runtime import RejectLog, run_node
@@ -57,6 +57,8 @@ from .faults import LinkFaults
 from .recording import Trajectory
 from .run import HeldCommands, LockstepGate, Run, StopRules, TickSchedule
 from .startup import StartGate
+from .video import Video, VideoError
+from .worlds import make_world
 
 __all__ = ['SimulatorNode', 'main']
 
@@ -83,8 +85,8 @@ class SimulatorNode(Node):
             self.get_logger().warning(warning)
         self.spec = cfg.spec
         self.sim = cfg.sim
-        self.world = World(cfg.sim.initial_positions, cfg.sim.headings, cfg.spec.d2,
-                           cfg.spec.kinematics, cfg.spec.hand_offset)
+        self.world = make_world(cfg)
+        self.video = self._video(cfg, read(values, 'video_file'))
         self.trajectory = Trajectory()
         self.run = Run(cfg, self.world, self.trajectory,
                        StopRules(cfg.sim.convergence_tolerance, cfg.sim.max_steps,
@@ -167,6 +169,22 @@ class SimulatorNode(Node):
         self.get_logger().info(
             f'simulator: law={self.spec.law.value} dt={self.sim.dt:g} mode={mode}; '
             'waiting for the four agents')
+
+    def _video(self, cfg, path: str) -> Video | None:
+        """Open the run's video (MuJoCo world only); without GL, one warning and no video."""
+        if not path:
+            return None
+        if not cfg.world.physics:
+            self.get_logger().warning('video_file: only the MuJoCo world renders a video '
+                                      '(world: kinematic); the run goes on without one')
+            return None
+        every = max(1, round(1.0 / (25.0 * cfg.sim.dt)))        # 25 frames per second
+        try:
+            return Video(self.world, path, 1.6 * cfg.spec.scale, every,
+                         1.0 / (every * cfg.sim.dt))
+        except VideoError as err:
+            self.get_logger().warning(str(err))
+            return None
 
     def _validate_live(self, changes: dict[str, Any]) -> float | None:
         if 'command_timeout' in changes:
@@ -307,6 +325,8 @@ class SimulatorNode(Node):
     def _advance(self, v: np.ndarray) -> None:
         """Integrate one step with body-frame velocities ``v`` (4, 2), then publish or stop."""
         diverged = self.run.integrate(v)
+        if self.video is not None:
+            self.video.step(self.step)
         self._t_activity = time.monotonic()
         if diverged:
             self._finish(False, diverged)
@@ -410,6 +430,9 @@ class SimulatorNode(Node):
             write_json(self.summary_file, self.summary)
         if self.trajectory_file:
             self.trajectory.write(self.trajectory_file)
+        if self.video is not None:
+            self.video.close()
+            self.get_logger().info(f'video: {self.video.frames} frames in {self.video.path}')
         if self._exit_code == 2:
             self.get_logger().error(note)        # one line: a configuration problem
             return

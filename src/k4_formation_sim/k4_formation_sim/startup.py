@@ -15,7 +15,7 @@ from __future__ import annotations
 import json
 from typing import Any, Callable
 
-from k4_formation_agent.core.settings import first_difference
+from k4_formation_agent.core.scenario import first_difference
 from k4_formation_msgs_py import conversions as conv
 from k4_formation_msgs_py import qos, topics
 from rclpy.node import Node

@@ -13,6 +13,7 @@ it, and that no import, function-local or not, closes a circle):
    data and derived geometry; ``world``: the simulated world; ``critical``: the gradient
    potential's critical points (it needs only the laws).
 4. ``settings``: per-node settings read from the key table (no model, no analysis);
+   ``scenario``: what every node announces, and the check that they agree;
    ``command``: one agent's command (gain, safety filter, limits);
    ``batch``: many samples' Euler steps at once (the basin study's kernel); ``keydocs``:
    the docs' key table, generated from the key table.
@@ -31,7 +32,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ('geometry', 'rosyaml'),
     ('laws', 'kinematics', 'safety', 'separation'),
     ('keys', 'spec', 'world', 'critical'),
-    ('settings', 'command', 'batch', 'keydocs'),
+    ('settings', 'scenario', 'command', 'batch', 'keydocs'),
     ('model', 'linearization'),
     ('analysis',),
     ('checks',),

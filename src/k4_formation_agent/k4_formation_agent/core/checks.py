@@ -23,6 +23,7 @@ Nodes and tools read their settings, then call :func:`check_scenario` /
 from __future__ import annotations
 
 from dataclasses import replace
+import importlib.util
 from typing import Any, Mapping
 
 from .analysis import conditioning_warnings, recommend, working_virtual_agents
@@ -40,7 +41,7 @@ from .spec import FormationSpec
 __all__ = ['FIT_TOLERANCE_FACTOR', 'SLOW_WARN_MARGIN', 'STABILITY_WARN_MARGIN', 'apply_live',
            'check_agent', 'check_scenario', 'check_spec', 'config_warnings', 'fit_tolerance',
            'hybrid_warnings', 'load', 'parse', 'parse_agent', 'parse_spec',
-           'scenario_warnings', 'with_hybrid']
+           'scenario_warnings', 'with_hybrid', 'world_warnings']
 
 #: Margin dt * gain * lambda_max above which a config gets a warning (error at 2).
 STABILITY_WARN_MARGIN = 1.8
@@ -146,11 +147,15 @@ def fit_tolerance(spec: FormationSpec, tolerance: float) -> tuple[float, str | N
 # --- whole settings ----------------------------------------------------------------------------
 
 def check_scenario(cfg: FormationConfig) -> FormationConfig:
-    """Complete a scenario read by :func:`.settings.read_scenario` (spec, tolerance)."""
+    """Complete a scenario read by :func:`.settings.read_scenario` (spec, tolerance, world)."""
+    if cfg.world.physics and importlib.util.find_spec('mujoco') is None:
+        raise ConfigError('world: mujoco needs the mujoco package, which is not installed: '
+                          'pip install mujoco==4.1.0 (requirements.txt has it; rerun the '
+                          'set-up)')
     spec = check_spec(cfg.spec)
     tolerance, warning = fit_tolerance(spec, cfg.sim.convergence_tolerance)
-    return FormationConfig(spec=spec, sim=replace(cfg.sim, convergence_tolerance=tolerance,
-                                                  tolerance_warning=warning))
+    return replace(cfg, spec=spec, sim=replace(cfg.sim, convergence_tolerance=tolerance,
+                                               tolerance_warning=warning))
 
 
 def check_agent(settings: AgentSettings) -> AgentSettings:
@@ -231,7 +236,33 @@ def config_warnings(spec: FormationSpec, dt: float, conditioning: bool = True,
 def scenario_warnings(cfg: FormationConfig) -> list[str]:
     """Every warning about a checked scenario, one line each (StabilityError past the bound)."""
     out = config_warnings(cfg.spec, cfg.sim.dt, tolerance=cfg.sim.convergence_tolerance)
-    return out + ([cfg.sim.tolerance_warning] if cfg.sim.tolerance_warning else [])
+    out += [cfg.sim.tolerance_warning] if cfg.sim.tolerance_warning else []
+    return out + world_warnings(cfg)
+
+
+def world_warnings(cfg: FormationConfig) -> list[str]:
+    """Warn about a MuJoCo world's robots: wheels that clip the commands, bodies that touch."""
+    spec, world = cfg.spec, cfg.world
+    if not world.physics:
+        return []
+    out = []
+    wheel = world.wheel_radius * world.max_wheel_speed
+    if (spec.max_speed <= 0 or spec.max_turn_rate <= 0
+            or spec.max_speed + spec.max_turn_rate * world.wheel_track / 2 > wheel * (1 + 1e-9)):
+        out.append(f'max_speed + max_turn_rate x wheel_track / 2 exceeds what the wheels give '
+                   f'(wheel_radius x max_wheel_speed = {wheel:.4g} m/s): commands of both at '
+                   'their limits get clipped at the wheels (docs/physics.md)')
+    bodies = 2 * world.robot_radius + 2 * spec.hand_offset
+    if not spec.safe:
+        out.append(f'safety_distance: 0 (off) with world: mujoco: the robots (radius '
+                   f'{world.robot_radius:g} m) may collide; safety_distance >= 2 x '
+                   f'robot_radius + 2 x hand_offset = {bodies:.3g} m keeps them apart '
+                   '(docs/safety.md)')
+    elif spec.safety_distance < bodies:
+        out.append(f'safety_distance: {spec.safety_distance:g} m is below 2 x robot_radius + '
+                   f'2 x hand_offset = {bodies:.3g} m: hand points that far apart leave the '
+                   'bodies free to touch')
+    return out
 
 
 # --- live sets ---------------------------------------------------------------------------------

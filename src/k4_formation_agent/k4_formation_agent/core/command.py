@@ -4,10 +4,11 @@ One agent's command: the law's velocity after its gain, its safety filter, its r
 What an agent computes from its unit-gain law ``u`` (:func:`.laws.agent_control`) and its
 measurements, all in its own frame: the nominal velocity ``gain * agent_gain * u`` [m/s];
 then, with ``safety_distance`` > 0, the safety layer (:func:`.safety.safe_commands`: the
-deadlock escape's term, then the filter);
-then the robot's limits (:mod:`.kinematics`: one factor keeping the direction; a unicycle
-takes the result as its hand point's velocity, ``(v, omega)``).  The centralised model does
-the same for all agents at once (:func:`.model.velocities` and :func:`.model.step`).
+deadlock escape's term, then the filter); then the robot's limits (:mod:`.kinematics`: one
+factor keeping the direction; a unicycle takes the result as its hand point's velocity,
+``(v, omega)``), here in plain Python floats for one agent (``tests/test_robots.py`` checks
+it against :mod:`.kinematics`).  The centralised model does the same for all agents at once
+(:func:`.model.velocities` and :func:`.model.step`).
 """
 
 from __future__ import annotations
@@ -16,7 +17,6 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .kinematics import speed_factor, unicycle_limited
 from .safety import safe_commands
 from .spec import FormationSpec
 
@@ -46,10 +46,19 @@ def agent_command(spec: FormationSpec, agent: int, u: np.ndarray,
         vel, active, infeasible = safe_commands(vel, rel, spec.safety_distance,
                                                 spec.safety_gain, spec.deadlock_escape)
         active, infeasible = bool(active), bool(infeasible)
-    if spec.unicycle:
-        cmd, s = unicycle_limited(vel, spec.hand_offset, spec.max_speed, spec.max_turn_rate)
-        return AgentCommand(cmd, float(s), active, infeasible)
+    vx, vy = float(vel[0]), float(vel[1])
+    if spec.unicycle:            # (v, omega) = s (u_x, u_y / l), as kinematics.unicycle_limited
+        v, w = vx, vy / spec.hand_offset
+        s = min(_factor(spec.max_speed, abs(v)), _factor(spec.max_turn_rate, abs(w)))
+        return AgentCommand(np.array([s * v, s * w]), s, active, infeasible)
     if spec.max_speed <= 0:
         return AgentCommand(vel, 1.0, active, infeasible)
-    s = float(speed_factor(vel, spec.max_speed))
+    s = _factor(spec.max_speed, float(np.hypot(vx, vy)))   # as kinematics.speed_factor
     return AgentCommand(s * vel, s, active, infeasible)
+
+
+def _factor(limit: float, magnitude: float) -> float:
+    """Return min(1, limit / magnitude), 1 where the limit is off: kinematics.limit_factor."""
+    if limit <= 0 or magnitude <= limit:
+        return 1.0
+    return limit / max(magnitude, limit)

@@ -18,6 +18,7 @@ __all__ = ['BEGIN_MARK', 'END_MARK', 'default_text', 'main', 'markdown_table', '
 _GROUPS = (('formation', 'The formation and the law'), ('robots', 'The robots'),
            ('safety', 'Safety: robots that never touch'),
            ('hybrid', 'The hybrid law'), ('simulator', 'The simulator'),
+           ('world', 'The world (simulator)'),
            ('faults', 'Simulated faults (simulator)'),
            ('agent', 'Agents and the pose bridge'),
            ('runtime', 'Run-time keys (command line, allowed in a params file)'))

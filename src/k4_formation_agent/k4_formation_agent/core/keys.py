@@ -218,6 +218,31 @@ KEYS: tuple[Key, ...] = (
     _k('publish_poses', 'bool', False, nodes=(_SIM, _REC), group='simulator',
        description='publish each robot pose on robot_<i>/pose (for pose_bridge) instead of '
                    'the measurements'),
+    # --- the world the simulator integrates --------------------------------------------------
+    _k('world', 'string', 'kinematic', choices=('kinematic', 'mujoco'), group='world',
+       description="'kinematic' (ideal kinematics, explicit Euler) or 'mujoco' (differential-"
+                   'drive robots with wheels, mass and contacts; needs kinematics: unicycle; '
+                   'docs/physics.md)'),
+    _k('robot_radius', 'double', 0.105, unit='m', check='positive', group='world',
+       description='mujoco: radius of each robot body (a TurtleBot3 Burger: about 0.105)'),
+    _k('wheel_radius', 'double', 0.033, unit='m', check='positive', group='world',
+       description='mujoco: wheel radius'),
+    _k('wheel_track', 'double', 0.160, unit='m', check='positive', group='world',
+       description='mujoco: distance between the two wheels'),
+    _k('robot_mass', 'double', 1.0, unit='kg', check='positive', group='world',
+       description='mujoco: mass of each robot'),
+    _k('max_wheel_speed', 'double', 6.9, unit='rad/s', check='positive', group='world',
+       description='mujoco: wheel-speed limit the set-points are clipped at (0.22 m/s and '
+                   '2.84 rad/s need 6.7 and 6.9)'),
+    _k('max_wheel_torque', 'double', 0.5, unit='N m', check='positive', group='world',
+       description="mujoco: the wheel actuators' torque limit"),
+    _k('wheel_gain', 'double', 0.2, unit='N m s/rad', check='positive', group='world',
+       description="mujoco: the velocity actuators' gain (stiffness): torque = gain x "
+                   'speed error, limited'),
+    _k('friction', 'double', 1.0, check='positive', group='world',
+       description='mujoco: sliding friction coefficient between the wheels and the floor'),
+    _k('physics_timestep', 'double', 0.002, unit='s', check='positive', group='world',
+       description='mujoco: the physics step; dt must be a whole number of them'),
     # --- simulated faults --------------------------------------------------------------------
     _k('measurement_noise', 'double', 0.0, check='nonneg', group='faults',
        description='Gaussian noise sigma on each measured coordinate, as a fraction of the '
@@ -259,6 +284,9 @@ KEYS: tuple[Key, ...] = (
        description='simulator: RViz markers per wall second (when subscribed); 0 = off'),
     _k('wait_for_recorder', 'bool', False, group='runtime',
        description='simulator: before step 0 wait until the recorder reports ready'),
+    _k('video_file', 'string', '', group='runtime',
+       description='simulator, world mujoco: render a top-down video of the run (.mp4, or a '
+                   'folder of PNG frames); needs offscreen GL (EGL)'),
     _k('bag', 'string', '', nodes=(_REC,), group='runtime',
        description='recorder: write the rosbag2 (MCAP) into this new folder'),
     _k('use_sim_time', 'bool', False, nodes=ALL_NODES, builtin=True, group='runtime',

@@ -116,6 +116,18 @@ def safety_lines(s: dict[str, Any]) -> list[str]:
                    f"{s.get('safety_active_steps', 0)} steps"
                    + (f", infeasible on {s['safety_infeasible_steps']}"
                       if s.get('safety_infeasible_steps') else ''))
+    contacts = s.get('contacts')
+    if contacts:
+        first = contacts[0]
+        deepest = max(c['deepest_penetration'] for c in contacts)
+        verdict = 'converged, but with contacts' if s.get('converged') else 'contacts'
+        pairs = ', '.join('-'.join(map(str, c['pair'])) for c in contacts)
+        out.append(f'  {verdict}: {len(contacts)} robot pair(s) touched ({pairs}; first '
+                   f"{'-'.join(map(str, first['pair']))} at step {first['first_step']}, "
+                   f'deepest penetration {deepest * 1e3:.2g} mm)')
+    elif contacts is not None:
+        out.append('  no contact between robots (closest centres '
+                   f"{s.get('min_robot_separation', float('nan')):.4g} m)")
     return out
 
 

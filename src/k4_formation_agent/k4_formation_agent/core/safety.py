@@ -286,6 +286,9 @@ def escape_nominal(u: np.ndarray, rel: np.ndarray, safety_distance: float, safet
     """
     if escape == 'none' or safety_distance <= 0:
         return u
+    u = np.asarray(u, dtype=float)
+    if u.ndim == 1:
+        return _escape_one(u, rel, safety_distance, safety_gain, escape)
     rel = np.asarray(rel, dtype=float)
     r2 = np.einsum('...jd,...jd->...j', rel, rel)
     rn = np.sqrt(np.maximum(r2, 1e-300))
@@ -307,6 +310,32 @@ def escape_nominal(u: np.ndarray, rel: np.ndarray, safety_distance: float, safet
     bj = np.take_along_axis(bound, j, axis=-1)
     speed = np.minimum(np.sqrt(np.einsum('...d,...d->...', u, u)), cap)[..., None]
     return np.where(held[..., None], bj * nj + speed * tj, u)
+
+
+def _escape_one(u: np.ndarray, rel: np.ndarray, safety_distance: float, safety_gain: float,
+                escape: str) -> np.ndarray:
+    """:func:`escape_nominal` for one command ``(2,)``, in plain Python floats (no numpy)."""
+    ux, uy = float(u[0]), float(u[1])
+    cap = 0.25 * safety_gain * safety_distance
+    terms = []
+    for r in rel:
+        rx, ry = float(r[0]), float(r[1])
+        rn = math.sqrt(max(rx * rx + ry * ry, 1e-300))
+        nx, ny = rx / rn, ry / rn
+        bound = 0.25 * safety_gain * (rx * rx + ry * ry - safety_distance ** 2) / rn
+        excess = nx * ux + ny * uy - bound
+        if excess > 0:
+            terms.append((excess, nx, ny, bound))
+    if not terms:
+        return u
+    if escape == 'tangent':
+        for excess, nx, ny, _ in terms:
+            slide = min(excess, cap)
+            ux, uy = ux + slide * ny, uy - slide * nx
+        return np.array([ux, uy])
+    _, nx, ny, bound = max(terms, key=lambda t: t[0])
+    speed = min(math.hypot(float(u[0]), float(u[1])), cap)
+    return np.array([bound * nx + speed * ny, bound * ny - speed * nx])
 
 
 def safe_commands(u: np.ndarray, rel: np.ndarray, safety_distance: float, safety_gain: float,

@@ -23,7 +23,7 @@ import numpy as np
 
 from .errors import ConfigError
 from .geometry import check_realizable, EDGES, RealizabilityError, rounding_of
-from .keys import check_known_keys, key, live_keys, read, SCENARIO_KEYS
+from .keys import check_known_keys, live_keys, read
 from .kinematics import Kinematics
 from .laws import ControlLaw
 from .rosyaml import load_yaml
@@ -33,9 +33,9 @@ from .world import controlled_points
 
 __all__ = [
     'ALPHA_MAX_FACTOR', 'AgentSettings', 'BridgeSettings', 'DEFAULT_TOLERANCE_RTOL',
-    'FormationConfig', 'SimSettings', 'TOLERANCE_MAX_RTOL', 'TOLERANCE_WARN_RTOL',
-    'default_tolerance', 'first_difference', 'live_value', 'read_agent', 'read_bridge',
-    'read_scenario', 'read_scenario_file', 'read_spec', 'scenario_of', 'tolerance_warnings',
+    'FormationConfig', 'SimSettings', 'TOLERANCE_MAX_RTOL', 'TOLERANCE_WARN_RTOL', 'WorldSettings',
+    'default_tolerance', 'live_value', 'read_agent', 'read_bridge',
+    'read_scenario', 'read_scenario_file', 'read_spec', 'tolerance_warnings',
 ]
 
 
@@ -65,11 +65,37 @@ class SimSettings:
 
 
 @dataclass(frozen=True)
+class WorldSettings:
+    """
+    The world the simulator integrates (``world``) and, for MuJoCo, its robots' figures.
+
+    Defaults from a TurtleBot3 Burger's published specification; see docs/physics.md.
+    """
+
+    kind: str = 'kinematic'          # 'kinematic' | 'mujoco'
+    robot_radius: float = 0.105      # [m]
+    wheel_radius: float = 0.033      # [m]
+    wheel_track: float = 0.160       # [m]
+    robot_mass: float = 1.0          # [kg]
+    max_wheel_speed: float = 6.9     # [rad/s]
+    max_wheel_torque: float = 0.5    # [N m]
+    wheel_gain: float = 0.2          # [N m s/rad] the velocity actuators' gain
+    friction: float = 1.0            # wheels on the floor
+    physics_timestep: float = 0.002  # [s]
+
+    @property
+    def physics(self) -> bool:
+        """Tell whether the world is MuJoCo's."""
+        return self.kind == 'mujoco'
+
+
+@dataclass(frozen=True)
 class FormationConfig:
-    """A whole scenario: the formation and the simulator's settings."""
+    """A whole scenario: the formation, the simulator's settings and its world."""
 
     spec: FormationSpec
     sim: SimSettings
+    world: WorldSettings = field(default_factory=WorldSettings)
 
 
 @dataclass(frozen=True)
@@ -295,7 +321,41 @@ def read_scenario(raw: Mapping[str, Any], *, strict: bool = True,
     if sim.lockstep and (sim.measurement_drop > 0 or sim.measurement_delay > 0):
         raise ConfigError('measurement_drop / measurement_delay: real-time mode only (lockstep '
                           'is the deterministic reference); set lockstep: false')
-    return FormationConfig(spec=spec, sim=sim)
+    return FormationConfig(spec=spec, sim=sim, world=_read_world(raw, spec, sim))
+
+
+def _read_world(raw: Mapping[str, Any], spec: FormationSpec, sim: SimSettings) -> WorldSettings:
+    """Read the world's keys; refuse a MuJoCo world its robots cannot be (one line each)."""
+    world = WorldSettings(read(raw, 'world'), *(read(raw, k) for k in (
+        'robot_radius', 'wheel_radius', 'wheel_track', 'robot_mass', 'max_wheel_speed',
+        'max_wheel_torque', 'wheel_gain', 'friction', 'physics_timestep')))
+    if not world.physics:
+        return world
+    if not spec.unicycle:
+        raise ConfigError(f'world: mujoco simulates differential-drive robots; it needs '
+                          f'kinematics: unicycle (this is {spec.kinematics.value})')
+    needed = spec.max_speed / world.wheel_radius
+    if spec.max_speed > 0 and world.max_wheel_speed < needed:
+        raise ConfigError(
+            f'max_wheel_speed: {world.max_wheel_speed:g} rad/s is below what max_speed '
+            f'{spec.max_speed:g} m/s needs ({spec.max_speed:g} / wheel_radius '
+            f'{world.wheel_radius:g} m = {needed:.4g} rad/s)')
+    substeps = sim.dt / world.physics_timestep
+    if abs(substeps - round(substeps)) > 1e-9 * substeps or round(substeps) < 1:
+        raise ConfigError(
+            f'physics_timestep: dt {sim.dt:g} s is not a whole number of physics timesteps '
+            f'of {world.physics_timestep:g} s ({substeps:.6g}); choose dt = k x '
+            'physics_timestep')
+    if sim.initial_positions is not None:
+        d = pair_distances(sim.initial_positions)
+        k = int(np.argmin(d))
+        if d[k] < 2 * world.robot_radius:
+            i, j = EDGES[k]
+            raise ConfigError(
+                f'initial_positions: the bodies of robots {i + 1} and {j + 1} overlap at the '
+                f'start: centres {d[k]:.4g} m apart, closer than 2 x robot_radius '
+                f'{world.robot_radius:g} m')
+    return world
 
 
 def read_scenario_file(path: str, node_names: tuple[str, ...] = ('/simulator',),
@@ -340,63 +400,3 @@ def live_value(node: str, name: str, value: Any) -> Any:
         raise ConfigError(f'{name}: read-only while the node runs')
     v = read({name: value}, name)
     return tuple(float(g) for g in v) if isinstance(v, np.ndarray) else v
-
-
-# --- the scenario every node announces ---------------------------------------------------------
-
-def scenario_of(spec: FormationSpec, dt: float, lockstep: bool,
-                initial_virtual_z: float) -> dict[str, Any]:
-    """Return the values of :data:`.keys.SCENARIO_KEYS` a node runs with (JSON-ready)."""
-    values = {
-        'desired_squared_distances': [float(x) for x in spec.d2],
-        'control_law': spec.law.value,
-        'virtual_agent': spec.virtual_agent + 1,
-        'alpha': spec.alpha,
-        'dt': float(dt),
-        'lockstep': bool(lockstep),
-        'initial_virtual_z': float(initial_virtual_z),
-        'gain': spec.gain,
-        'agent_gains': [float(g) for g in spec.agent_gains],
-        'virtual_gain': spec.virtual_gain,
-        'kinematics': spec.kinematics.value,
-        'max_speed': spec.max_speed,
-        'max_turn_rate': spec.max_turn_rate,
-        'hand_offset': spec.hand_offset,
-        'switch_margin': spec.switch_margin,
-        'critical_value': spec.critical_value,
-        'safety_distance': spec.safety_distance,
-        'safety_gain': spec.safety_gain,
-        'deadlock_escape': spec.deadlock_escape,
-    }
-    return {k: values[k] for k in SCENARIO_KEYS}    # KeyError: a scenario key not announced
-
-
-def _same(a: Any, b: Any) -> bool:
-    if isinstance(a, bool) or isinstance(b, bool) or isinstance(a, str) or isinstance(b, str):
-        return a == b
-    try:
-        return bool(np.allclose(np.asarray(a, dtype=float), np.asarray(b, dtype=float),
-                                rtol=1e-12, atol=0.0))
-    except (TypeError, ValueError):
-        return a == b
-
-
-def first_difference(mine: Mapping[str, Any],
-                     theirs: Mapping[str, Any]) -> tuple[str, Any, Any] | None:
-    """
-    Find the first scenario key on which two scenarios differ, with both values.
-
-    Keys are compared in table order; a key whose record says ``scenario: virtual`` only when
-    both run the virtual (or hybrid) law, ``hybrid`` only when both run the hybrid law.
-    """
-    laws = (mine.get('control_law'), theirs.get('control_law'))
-    virtual = all(law in ('virtual', 'hybrid') for law in laws)
-    hybrid = all(law == 'hybrid' for law in laws)
-    for name in SCENARIO_KEYS:
-        when = key(name).scenario
-        if (when == 'virtual' and not virtual) or (when == 'hybrid' and not hybrid):
-            continue
-        a, b = mine.get(name), theirs.get(name)
-        if not _same(a, b):
-            return name, a, b
-    return None

@@ -116,3 +116,7 @@ class World:
     def is_finite(self) -> bool:
         """Tell whether every coordinate is still finite."""
         return bool(np.all(np.isfinite(self.robots)) and np.all(np.isfinite(self.headings)))
+
+    def summary(self) -> dict:
+        """Return what the run's summary adds about this world: its kind."""
+        return {'world': 'kinematic'}

@@ -1,0 +1,96 @@
+"""
+The agents' own computations in one process, on any world (numpy, no ROS).
+
+The centralised model (:func:`k4_formation_agent.core.model.simulate`) integrates the whole
+system in the world frame; a physics world cannot be integrated that way, so
+``centralized --world mujoco`` runs this instead: at each step every agent takes its
+measurements from the world (in its own frame), computes its law, its command and (the
+virtual agent) z(k+1) with exactly the functions the agent nodes call
+(:func:`k4_formation_agent.core.laws.agent_control`,
+:func:`k4_formation_agent.core.command.agent_command`), the hybrid law's switch is decided
+as the virtual agent decides it (on step k's four shares, for step k + 1), and the world
+holds the commands for one control period.  A lockstep run of the five nodes on the same
+world is therefore this run, step by step (a test checks it to 1e-9).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+from k4_formation_agent.core.command import agent_command
+from k4_formation_agent.core.geometry import edge_index, neighbours
+from k4_formation_agent.core.laws import agent_control
+from k4_formation_agent.core.settings import FormationConfig
+import numpy as np
+
+from .recording import Trajectory
+from .run import Run, StopRules
+
+__all__ = ['emulate']
+
+
+def _share(agent: int, rel: np.ndarray, d2: np.ndarray) -> float:
+    """Return agent ``agent``'s share of v [m^4], as :class:`..agent_node.AgentNode` does."""
+    own = [edge_index(agent, j) for j in neighbours(agent)]
+    e = np.einsum('jd,jd->j', rel, rel) - d2[own]
+    return 0.25 * float(e @ e)
+
+
+def emulate(cfg: FormationConfig, world: Any, log=lambda level, text: None,
+            video: Any = None) -> tuple[dict[str, Any], np.ndarray]:
+    """
+    Run the four agents' computations on ``world`` until the stop rules end the run.
+
+    Returns the summary (as the simulator writes it, ``model`` saying what ran) and the
+    trajectory ``(n, 22)`` (the simulator's CSV columns).  ``video`` (a :class:`.video.Video`)
+    takes a frame after each step.
+    """
+    spec, sim = cfg.spec, cfg.sim
+    gradient_d2 = np.array(spec.d2, dtype=float)
+    target = spec.target_d2
+    virtual = spec.virtual_index
+    kz = spec.gain * spec.virtual_gain
+    stop = StopRules(sim.convergence_tolerance, sim.max_steps, 0.0, spec.scale)
+    run = Run(cfg, world, Trajectory(), stop, log)
+    z = sim.initial_virtual_z if virtual is not None else 0.0
+    switch_at = None
+    t0 = time.monotonic()
+    verdict = None
+    while True:
+        max_err = run.record()
+        verdict = run.stop.verdict(run.step, max_err, 0.0, run.deadlock)
+        if verdict is not None:
+            break
+        rel = world.all_measurements()
+        k = run.step
+        gradient = switch_at is not None and k >= switch_at
+        cmds = np.zeros((4, 2))
+        z_next = z
+        for i in range(4):
+            if gradient:
+                u, _ = agent_control(i, rel[i], None, gradient_d2, None)
+                cmds[i] = agent_command(spec, i, u, rel[i]).command
+                continue
+            u, uz = agent_control(i, rel[i], z, target, virtual)
+            out = agent_command(spec, i, u, rel[i])
+            cmds[i] = out.command
+            if i == virtual:
+                z_next = z + sim.dt * kz * (out.factor * float(uz))
+        if spec.hybrid and switch_at is None and not gradient:
+            v = 0.5 * sum(_share(i, rel[i], gradient_d2) for i in range(4))
+            if v < spec.switch_potential:
+                switch_at = k + 1
+        z = z_next
+        run.take_z(z, switch_at is not None and k + 1 >= switch_at, k + 1)
+        diverged = run.integrate(cmds)
+        if video is not None:
+            video.step(run.step)
+        if diverged:
+            verdict = (False, diverged)
+            break
+    if video is not None:
+        video.close()
+    summary = run.summary(verdict[0], time.monotonic() - t0, note=verdict[1])
+    summary['model'] = "the agents' computations in one process (emulation)"
+    return summary, run.trajectory.array()
