@@ -6,11 +6,8 @@ cd "$(dirname "$0")"
 # shellcheck source=scripts/k4env.sh
 . scripts/k4env.sh
 k4_setup
-# Shared-memory files of processes killed earlier can disturb new participants: clean first.
-fastdds shm clean >/dev/null 2>&1 || true
+# Fast DDS shared-memory files that killed processes leave are removed per domain by the
+# project's own cleaner (k4_formation_msgs_py.isolation.clean_shm: each test's domain lease
+# cleans its domain); the wheels' `fastdds shm clean` removes none of them (measured).
 k4_log "running the tests: python3 -m pytest $*"
-rc=0
-python3 -m pytest "$@" || rc=$?
-# Tests that killed nodes with SIGKILL may leave Fast DDS shared-memory files behind.
-fastdds shm clean >/dev/null 2>&1 || true
-exit "$rc"
+exec python3 -m pytest "$@"

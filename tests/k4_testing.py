@@ -50,7 +50,7 @@ def make_system(context, params: dict[str, Any], sim_extra: dict[str, Any] | Non
     def overrides(d):
         return [Parameter(k, value=v) for k, v in d.items()]
 
-    sim = SimulatorNode(context=context, namespace=namespace,
+    sim = SimulatorNode(context=context, namespace=namespace, keep_trajectory=True,
                         parameter_overrides=overrides({**params, **(sim_extra or {})}))
     agent_keys = {k: v for k, v in params.items() if k in AGENT_KEYS or k == 'use_sim_time'}
     agents = [AgentNode(context=context, namespace=topics.agent_namespace(i, namespace),

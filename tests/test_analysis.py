@@ -191,3 +191,35 @@ def test_trajectory_recording_csv_and_npz_round_trip(tmp_path):
     npz = np.load(tmp_path / 't.npz')
     assert list(npz['columns']) == list(COLUMNS)
     np.testing.assert_array_equal(npz['data'], np.array(rows))
+    # streamed as the rows come (what a simulator node does: nothing kept in memory)
+    for name in ('s.csv', 's.npz'):
+        stream = Trajectory(str(tmp_path / name), keep=False)
+        for k, row in enumerate(rows):
+            stream.append(k, row[1], row[2:10], row[10], row[11:17], row[17:21], row[21])
+        assert len(stream) == 5 and not stream._rows
+        with pytest.raises(ValueError, match='keep=False'):
+            stream.array()
+        stream.close()
+    assert (tmp_path / 's.csv').read_text() == (tmp_path / 't.csv').read_text()
+    np.testing.assert_array_equal(np.load(tmp_path / 's.npz')['data'], np.array(rows))
+    assert not (tmp_path / 's.npz.part').exists()
+
+
+def test_tick_schedule_percentiles_and_minutes_with_bounded_memory():
+    from k4_formation_sim.run import TickSchedule
+    sched = TickSchedule(100.0)
+    rng = np.random.default_rng(1)
+    late = np.abs(rng.normal(0.0, 2e-3, size=30000))     # five minutes at 100 Hz
+    late[-6000:] += 4e-3                                  # the last minute is later
+    for k, x in enumerate(late):
+        sched.tick(k * 0.01 + x)
+    out = sched.summary(300.0)
+    lateness = late - late[0]
+    assert abs(out['tick_lateness_p50_ms'] - np.percentile(lateness, 50) * 1e3) < 0.011
+    assert abs(out['tick_lateness_p99_ms'] - np.percentile(lateness, 99) * 1e3) < 0.011
+    assert out['tick_lateness_first_minute_p99_ms'] == pytest.approx(
+        np.percentile(lateness[:6000], 99) * 1e3)
+    assert out['tick_lateness_last_minute_p99_ms'] == pytest.approx(
+        np.percentile(lateness[-6000:], 99) * 1e3)
+    assert out['tick_lateness_last_minute_p99_ms'] > out['tick_lateness_first_minute_p99_ms']
+    assert len(sched._first) == 6000 and len(sched._recent) <= 6001   # bounded

@@ -33,6 +33,7 @@ def test_lockstep_bag_holds_every_message_of_the_run(tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     meta = yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
     assert meta['storage_identifier'] == 'mcap' and meta['version'] == 9
+    assert meta['ros_distro'] == 'jazzy'                  # as ros2 bag record writes it
     assert all(os.path.isfile(bag / f) for f in meta['relative_file_paths'])
     s = json.loads(summary.read_text())
     steps, dt_ns = s['steps'], 10_000_000

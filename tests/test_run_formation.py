@@ -243,3 +243,35 @@ def test_ros2run_resolves_executables_and_refuses_unknown_ones():
     assert bad.returncode == 2 and "no executable 'no_such_exe'" in bad.stderr
     usage = run_script(['./ros2run.sh'])
     assert usage.returncode == 2 and 'usage' in usage.stderr
+
+
+def test_a_sigkilled_agent_leaves_no_shared_memory_of_the_domain(tmp_path):
+    """The script cleans its domain at the end: the killed agent's port lock files too."""
+    from k4_formation_msgs_py.isolation import domain_shm_files
+    tag = uuid.uuid4().hex
+    logs = tmp_path / 'logs'
+    cfg = write_cfg(tmp_path, convergence_tolerance=0.0, max_steps=10_000_000)
+    proc = start(['--config', cfg, '--realtime', '--log-dir', str(logs), '--timeout', '60'],
+                 tag)
+    try:
+        assert wait_for(lambda: _file_has(logs / 'simulator.log', 'all agents up after'),
+                        90.0)
+        agents = [p for p in tagged_processes(tag) if _cmdline_has(p, '__ns:=/agent_2')]
+        assert len(agents) == 1
+        os.kill(agents[0], signal.SIGKILL)           # the script sees it die and ends the run
+        code, _, err = finish(proc, timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert code == 1 and 'agent 2 exited' in err
+    domain = int([ln for ln in err.splitlines() if '[k4] domain' in ln][0].split()[2]
+                 .rstrip(','))
+    assert domain_shm_files(domain) == [], domain_shm_files(domain)
+
+
+def _cmdline_has(pid, text):
+    try:
+        with open(f'/proc/{pid}/cmdline', 'rb') as fh:
+            return text.encode() in fh.read()
+    except OSError:
+        return False

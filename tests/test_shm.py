@@ -44,14 +44,37 @@ def test_sigkilled_nodes_leave_segments_that_clean_shm_removes(tmp_path, domain_
 def test_clean_shm_touches_only_its_domain(tmp_path):
     folder = tmp_path / 'shm'
     folder.mkdir()
-    mine = ['fastrtps_port14661', 'sem.fastrtps_port14661_mutex']        # domain 29
+    mine = ['fastrtps_port14661', 'sem.fastrtps_port14661_mutex',       # domain 29
+            'fastrtps_port14661_el']                                     # (its lock file)
+    orphans = ['fastrtps_974c2475fb1b3e2e', 'fastrtps_974c2475fb1b3e2e_el']  # nobody's
     others = ['fastrtps_port14911', 'sem.fastrtps_port14911_mutex',      # domain 30
-              'fastrtps_port7000', 'unrelated_file']
-    for n in mine + others:
+              'fastrtps_port14911_el', 'fastrtps_port7000', 'unrelated_file']
+    for n in mine + orphans + others:
         (folder / n).write_text('x')
     assert domain_shm_files(29, str(folder)) == sorted(mine)
-    assert sorted(clean_shm(29, str(folder))) == sorted(mine)
+    assert sorted(clean_shm(29, str(folder))) == sorted(mine + orphans)
     assert sorted(os.listdir(folder)) == sorted(others)
+
+
+def test_a_held_lock_keeps_a_port_and_a_segment(tmp_path):
+    """A lock file someone holds (a live participant's) keeps its group, unmapped or not."""
+    import fcntl
+    folder = tmp_path / 'shm'
+    folder.mkdir()
+    names = ['fastrtps_port14661', 'fastrtps_port14661_el', 'fastrtps_0123456789abcdef',
+             'fastrtps_0123456789abcdef_el']
+    for n in names:
+        (folder / n).write_text('x')
+    held = [open(folder / 'fastrtps_port14661_el'), open(folder / 'fastrtps_0123456789abcdef_el')]
+    try:
+        for fh in held:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        assert clean_shm(29, str(folder)) == []
+        assert sorted(os.listdir(folder)) == sorted(names)
+    finally:
+        for fh in held:
+            fh.close()
+    assert sorted(clean_shm(29, str(folder))) == sorted(names)
 
 
 def test_a_live_participants_segments_are_never_removed(ros_context, domain_id):

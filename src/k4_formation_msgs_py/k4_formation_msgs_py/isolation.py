@@ -5,13 +5,16 @@ Each run claims a ROS domain id with an exclusive lock file, so two concurrent r
 sessions) never share a domain; with localhost-only discovery their traffic never meets.
 ``run_formation.sh`` uses the same lock files (``scripts/k4env.sh: k4_claim_domain``).
 
-Shared memory.  Fast DDS's shared-memory transport keeps one segment per participant port in
-``/dev/shm`` (``fastrtps_port<P>`` and ``sem.fastrtps_port<P>_mutex``); a participant that is
-killed (SIGKILL) cannot remove its own, and the ``fastdds shm clean`` shipped with the PyPI
-wheels looks for another file prefix and removes none of them (measured: "0 zombie ports
-cleaned" with 60 stale files present).  :func:`clean_shm` removes exactly the segments of one
-domain's ports (``7400 + 250 d`` up to the next domain) that no live process maps, so a live
-run's files, or another domain's, are never touched.  ``python -m
+Shared memory.  Fast DDS's shared-memory transport keeps, per port of a domain,
+``fastrtps_port<P>``, ``sem.fastrtps_port<P>_mutex`` and the lock file
+``fastrtps_port<P>_el``, and per participant a data segment ``fastrtps_<16 hex>`` with its
+``_el``; a participant that is killed (SIGKILL) cannot remove its own, and the ``fastdds shm
+clean`` shipped with the PyPI wheels looks for another file prefix and removes none of them
+(measured: "0 zombie ports cleaned" with 60 stale files present).  :func:`clean_shm`
+removes exactly the files of one domain's ports (``7400 + 250 d`` up to the next domain),
+and the participant segments of nobody, that no live process uses (none maps the segment,
+none holds its ``_el`` lock), so a live run's files, or another domain's ports, are never
+touched.  ``python -m
 k4_formation_msgs_py.isolation clean-shm D`` does the same from a script.
 """
 
@@ -28,7 +31,9 @@ __all__ = ['DomainLease', 'claim_domain_id', 'clean_shm', 'domain_shm_files', 'L
 
 #: Where Fast DDS keeps its shared-memory segments, and their names.
 SHM_DIR = '/dev/shm'
-_SHM_FILE = re.compile(r'^(?:sem\.)?fastrtps_port(\d+)(?:_mutex)?$')
+_SHM_FILE = re.compile(r'^(?:sem\.)?fastrtps_port(\d+)(?:_mutex|_el)?$')
+#: A participant's data segment (not domain-scoped) and its lock file.
+_SEGMENT_FILE = re.compile(r'^fastrtps_([0-9a-f]{16})(?:_el)?$')
 
 #: Environment that keeps discovery on this host (Jazzy's replacement of ROS_LOCALHOST_ONLY).
 LOCALHOST_ENV = {'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
@@ -106,25 +111,57 @@ def _mapped_paths() -> set[str]:
     return found
 
 
+def _locked(path: str) -> bool:
+    """Tell whether some process holds the Fast DDS lock file ``path`` (an ``_el`` file)."""
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return False
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        return True
+    else:
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        return False
+    finally:
+        os.close(fd)
+
+
 def clean_shm(domain_id: int, folder: str = SHM_DIR) -> list[str]:
     """
     Remove the unused Fast DDS shared-memory files of ``domain_id``; return their names.
 
-    A port's segment and its mutex go together, and only if no live process maps the segment.
+    A port's segment, mutex and lock go together, and only if no live process maps the
+    segment and none holds the lock; participant segments (``fastrtps_<hex>``, no domain of
+    their own) go by the same rule.
     """
     mapped = _mapped_paths() if folder == SHM_DIR else set()
+
+    def in_use(base: str) -> bool:
+        return (os.path.join(SHM_DIR, base) in mapped
+                or _locked(os.path.join(folder, f'{base}_el')))
+
     names = domain_shm_files(domain_id, folder)
-    busy = {m.group(1) for n in names if (m := _SHM_FILE.match(n))
-            and os.path.join(SHM_DIR, f'fastrtps_port{m.group(1)}') in mapped}
-    removed = []
+    try:
+        segments = sorted(n for n in os.listdir(folder) if _SEGMENT_FILE.match(n))
+    except OSError:
+        segments = []
+    groups: dict[str, list[str]] = {}
     for n in names:
-        if _SHM_FILE.match(n).group(1) in busy:
+        groups.setdefault(f'fastrtps_port{_SHM_FILE.match(n).group(1)}', []).append(n)
+    for n in segments:
+        groups.setdefault(f'fastrtps_{_SEGMENT_FILE.match(n).group(1)}', []).append(n)
+    removed = []
+    for base, files in sorted(groups.items()):
+        if in_use(base):
             continue
-        try:
-            os.unlink(os.path.join(folder, n))
-            removed.append(n)
-        except OSError:
-            pass
+        for n in files:
+            try:
+                os.unlink(os.path.join(folder, n))
+                removed.append(n)
+            except OSError:
+                pass
     return removed
 
 

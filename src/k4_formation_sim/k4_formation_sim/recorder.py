@@ -61,6 +61,22 @@ def _stamp_of(data: bytes) -> int:
     return sec * 1_000_000_000 + nsec
 
 
+#: The ROS distribution the bag's metadata names (rosbags writes its own name there).
+ROS_DISTRO = 'jazzy'
+
+
+def _stamp_distro(metadata: str) -> None:
+    """Make ``metadata.yaml`` name the ROS distribution, as ``ros2 bag record`` writes it."""
+    with open(metadata, encoding='utf-8') as fh:
+        text = fh.read()
+    fixed = text.replace('ros_distro: rosbags', f'ros_distro: {ROS_DISTRO}')
+    if fixed != text:
+        tmp = f'{metadata}.tmp'
+        with open(tmp, 'w', encoding='utf-8') as fh:
+            fh.write(fixed)
+        os.replace(tmp, metadata)
+
+
 def _string_of(data: bytes) -> str:
     """Return the text of a serialized std_msgs/String."""
     return deserialize_message(bytes(data), String).data
@@ -238,6 +254,7 @@ class RecorderNode(Node):
             return
         self._closed = True
         self._writer.close()
+        _stamp_distro(os.path.join(self.path, 'metadata.yaml'))
         total = sum(self.counts.values())
         self.get_logger().info(f'bag {self.path}: {total} messages on {len(self.counts)} '
                                'topics')

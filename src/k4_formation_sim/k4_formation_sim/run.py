@@ -29,6 +29,7 @@ steady clock for wall durations (see docs/running.md, "which clock measures what
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass
 from typing import Any, Callable
 
@@ -151,40 +152,66 @@ class TickSchedule:
 
     The schedule is anchored at the first tick; a tick the timer skips (it runs late past a
     whole period) adds one period to every later lateness, which ``ticks_behind_schedule``
-    counts.
+    counts.  Memory stays flat however long the run: the whole run's lateness is kept as a
+    histogram (:data:`LATENESS_BIN` wide bins, so its percentiles are good to 10 us), the
+    first minute as it came, the last minute in a ring.
     """
+
+    #: Histogram bin [s] and range [s] of the lateness over the whole run (outside: the edge
+    #: bins, i.e. "at most -50 ms early" / "at least 1 s late").
+    LATENESS_BIN = 1e-5
+    LATENESS_RANGE = (-0.05, 1.0)
 
     def __init__(self, rate_hz: float) -> None:
         self.period = 1.0 / rate_hz
         self.rate_hz = rate_hz
-        self.lateness: list[float] = []
+        self.count = 0
+        self.last = 0.0
         self._next = 0.0
+        lo, hi = self.LATENESS_RANGE
+        self._hist = np.zeros(int(round((hi - lo) / self.LATENESS_BIN)) + 1, dtype=np.int64)
+        self._minute = int(60 * rate_hz)
+        self._first: list[float] = []
+        self._recent: deque[float] = deque(maxlen=self._minute + 1)
 
     def tick(self, now: float) -> None:
         """Record a tick at ``now`` [s, steady clock]."""
-        if not self.lateness:
+        if not self.count:
             self._next = now
-        self.lateness.append(now - self._next)
+        late = now - self._next
         self._next += self.period
+        self.count += 1
+        self.last = late
+        lo = self.LATENESS_RANGE[0]
+        k = int(round((late - lo) / self.LATENESS_BIN))
+        self._hist[min(max(k, 0), len(self._hist) - 1)] += 1
+        if len(self._first) < self._minute:
+            self._first.append(late)
+        self._recent.append(late)
+
+    def _percentile(self, q: float) -> float:
+        cum = np.cumsum(self._hist)
+        k = int(np.searchsorted(cum, q / 100.0 * cum[-1]))
+        return self.LATENESS_RANGE[0] + k * self.LATENESS_BIN
 
     def summary(self, wall: float) -> dict[str, float]:
         """Return the summary keys of the ticks (none before the first tick)."""
-        if not self.lateness:
+        if not self.count:
             return {}
-        late = np.array(self.lateness)
         out = {'rate_hz': self.rate_hz,
-               'achieved_rate_hz': len(late) / wall if wall > 0 else 0.0,
-               'tick_lateness_p50_ms': float(np.percentile(late, 50) * 1e3),
-               'tick_lateness_p99_ms': float(np.percentile(late, 99) * 1e3),
-               'ticks_behind_schedule': int(round(late[-1] / self.period))}
-        minute = int(60 * self.rate_hz)
-        if len(late) >= 2 * minute:   # long runs: does the loop get later as it runs?
-            gaps = self.period + np.diff(late)            # wall time between ticks [s]
+               'achieved_rate_hz': self.count / wall if wall > 0 else 0.0,
+               'tick_lateness_p50_ms': self._percentile(50) * 1e3,
+               'tick_lateness_p99_ms': self._percentile(99) * 1e3,
+               'ticks_behind_schedule': int(round(self.last / self.period))}
+        if self.count >= 2 * self._minute:   # long runs: does the loop get later as it runs?
+            first, last = np.array(self._first), np.array(self._recent)
             out.update(
-                tick_lateness_first_minute_p99_ms=float(np.percentile(late[:minute], 99) * 1e3),
-                tick_lateness_last_minute_p99_ms=float(np.percentile(late[-minute:], 99) * 1e3),
-                tick_interval_first_minute_p99_ms=float(np.percentile(gaps[:minute], 99) * 1e3),
-                tick_interval_last_minute_p99_ms=float(np.percentile(gaps[-minute:], 99) * 1e3))
+                tick_lateness_first_minute_p99_ms=float(np.percentile(first, 99) * 1e3),
+                tick_lateness_last_minute_p99_ms=float(np.percentile(last[1:], 99) * 1e3),
+                tick_interval_first_minute_p99_ms=float(
+                    np.percentile(self.period + np.diff(first), 99) * 1e3),
+                tick_interval_last_minute_p99_ms=float(
+                    np.percentile(self.period + np.diff(last), 99) * 1e3))
         return out
 
 

@@ -66,7 +66,7 @@ __all__ = ['SimulatorNode', 'main']
 class SimulatorNode(Node):
     """The simulator (see the module docstring)."""
 
-    def __init__(self, **kwargs: Any) -> None:
+    def __init__(self, keep_trajectory: bool = False, **kwargs: Any) -> None:
         super().__init__(topics.SIM_NODE_NAME, **kwargs)
         values = declare_node_parameters(self, SIMULATOR)
         cfg = check_scenario(read_scenario(values, strict=False))
@@ -87,7 +87,9 @@ class SimulatorNode(Node):
         self.sim = cfg.sim
         self.world = make_world(cfg)
         self.video = self._video(cfg, read(values, 'video_file'))
-        self.trajectory = Trajectory()
+        # the rows go to the file as they come; none are kept unless an embedding program
+        # asks (SimulatorNode(keep_trajectory=True): the in-process tests)
+        self.trajectory = Trajectory(self.trajectory_file or None, keep=keep_trajectory)
         self.run = Run(cfg, self.world, self.trajectory,
                        StopRules(cfg.sim.convergence_tolerance, cfg.sim.max_steps,
                                  self.wall_timeout, cfg.spec.scale), self._log)
@@ -428,8 +430,7 @@ class SimulatorNode(Node):
         self._summary_pub.publish(conv.summary_to_msg(text))
         if self.summary_file:
             write_json(self.summary_file, self.summary)
-        if self.trajectory_file:
-            self.trajectory.write(self.trajectory_file)
+        self.trajectory.close()
         if self.video is not None:
             self.video.close()
             self.get_logger().info(f'video: {self.video.frames} frames in {self.video.path}')
