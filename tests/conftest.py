@@ -3,9 +3,16 @@
 from __future__ import annotations
 
 import os
+import signal
 
 import pytest
 from k4_formation_msgs_py.isolation import LOCALHOST_ENV, claim_domain_id
+
+# Started as a background job of a non-interactive shell, this process inherits SIGINT
+# ignored, and so would every child it starts: the tests that stop a node with SIGINT would
+# then fail.  A handler (not SIG_IGN) is reset to the default in each exec'd child.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 @pytest.fixture(scope='session')

@@ -195,6 +195,102 @@ def test_simulator_restart_agents_idle_then_resume(ros_context, tmp_path):
         procs.stop_all()
 
 
+def _model(params):
+    cfg = parse(params)
+    return simulate(cfg.spec, cfg.sim.initial_positions, cfg.sim.initial_virtual_z,
+                    cfg.sim.dt, cfg.sim.max_steps, cfg.sim.convergence_tolerance, record=True)
+
+
+def test_simulator_restarted_alone_mid_run_starts_its_own_run(ros_context):
+    """The agents keep running; the new simulator's run starts at its own step 0, with its own
+    z, and equals its centralised model in lockstep (the old run's latched z is ignored)."""
+    from k4_formation_agent.runtime import spin_until
+    from k4_formation_sim.sim_node import SimulatorNode
+    from rclpy.parameter import Parameter
+
+    params = paper_params(max_steps=6000)
+    # another start, so the old run's z would show if it were used
+    second = {**params, 'initial_positions': [1.0, -1.0, 2.0, 3.0, -1.5, 2.5, 3.0, -1.0]}
+    sim, agents = make_system(ros_context, params)
+    with spinning(ros_context, agents) as executor:
+        executor.add_node(sim)
+        assert spin_until(executor, lambda: sim.step >= 150, 30.0), sim.step
+        executor.remove_node(sim)
+        first_run = sim.run_id
+        sim.destroy_node()                           # killed mid-run; the agents keep running
+        sim2 = SimulatorNode(context=ros_context, keep_trajectory=True, parameter_overrides=[
+            Parameter(k, value=v) for k, v in second.items()])
+        executor.add_node(sim2)
+        try:
+            assert spin_until(executor, sim2.finished, 60.0), sim2.step
+            assert sim2.run_id != first_run
+            assert [a.run_id for a in agents] == [sim2.run_id] * 4
+            ref = _model(second)
+            s = sim2.summary
+            assert s['converged'] and s['run_id'] == sim2.run_id
+            assert s['steps'] == len(ref.trajectory) - 1
+            np.testing.assert_allclose(sim2.trajectory.array()[:, 2:11], ref.trajectory[:, :9],
+                                       rtol=0, atol=1e-9)
+        finally:
+            executor.remove_node(sim2)
+            sim2.destroy_node()
+
+
+def test_agent_restarted_mid_run_rejoins_and_the_run_equals_the_model(ros_context):
+    from k4_formation_agent.agent_node import AGENT_KEYS, AgentNode
+    from k4_formation_agent.runtime import spin_until
+    from k4_formation_msgs_py import topics
+    from rclpy.parameter import Parameter
+
+    from k4_formation_agent.runtime import make_executor
+
+    params = paper_params(max_steps=6000)
+    sim, agents = make_system(ros_context, params)
+    # agent 2 on an executor of its own: the EventsExecutor still calls callbacks of a node
+    # removed from it (rclpy 7.1.6), so the "process" that dies takes its executor along
+    own = make_executor(ros_context)
+    own.add_node(agents[1])
+    with spinning(ros_context, [sim, agents[0], agents[2], agents[3]]) as executor:
+        deadline = time.monotonic() + 30.0
+        while sim.step < 150 and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.001)
+            own.spin_once(timeout_sec=0.001)
+        assert sim.step >= 150, sim.step
+        own.shutdown()
+        agents[1].destroy_node()                     # its last words: one zero command
+        agent_params = {k: v for k, v in params.items() if k in AGENT_KEYS}
+        again = AgentNode(context=ros_context, namespace=topics.agent_namespace(2),
+                          parameter_overrides=[Parameter(k, value=v) for k, v in
+                                               {**agent_params, 'agent_id': 2}.items()])
+        executor.add_node(again)
+        try:
+            assert spin_until(executor, sim.finished, 60.0), sim.step
+            assert again.run_id == sim.run_id and again.measurements_seen > 0
+            assert sim.summary['converged']
+            ref = _model(params)
+            np.testing.assert_allclose(sim.trajectory.array()[:, 2:11], ref.trajectory[:, :9],
+                                       rtol=0, atol=1e-9)
+        finally:
+            executor.remove_node(again)
+            again.destroy_node()
+
+
+def test_z_inbox_uses_only_the_joined_run():
+    from k4_formation_agent.zinbox import ZInbox
+    box = ZInbox(size=8)
+    box.join(11, 0)
+    assert box.put(11, 100, (1.0, False), 5) and box.latest == (1.0, False)
+    assert not box.put(22, 0, (9.0, False), 6)       # a new run's z before its announcement
+    assert box.at(0) is None and box.latest == (1.0, False) and box.other_runs == 1
+    box.join(22, 7)
+    assert box.at(0) == (9.0, False) and box.at(100) is None and box.latest == (9.0, False)
+    for k in range(20):
+        box.put(22, k, (float(k), False), 8)
+    assert len(box._samples) == 8 and box.at(19) == (19.0, False) and box.at(0) is None
+    box.forget_after(15)
+    assert box.at(16) is None and box.at(15) == (15.0, False)
+
+
 def test_hostile_measurements_never_reach_a_command(ros_context):
     from geometry_msgs.msg import PoseArray
     from k4_formation_agent.runtime import spin_until

@@ -302,6 +302,26 @@ def test_nodes_with_different_scenarios_stop_with_status_2(tmp_path):
         procs.stop_all()
 
 
+def test_a_pose_bridge_with_another_hand_offset_stops_the_run_with_status_2(tmp_path):
+    sim_cfg = write_config(tmp_path, 'sim.yaml', kinematics='unicycle', publish_poses=True)
+    bridge_cfg = write_config(tmp_path, 'bridge.yaml', kinematics='unicycle', hand_offset=0.2)
+    procs = Processes(tmp_path)
+    try:
+        procs.start('bridge', [executable('k4_formation_agent', 'pose_bridge'), '--ros-args',
+                               '--params-file', bridge_cfg])
+        sim = procs.simulator(sim_cfg, str(tmp_path / 's.json'))
+        rc = sim.wait(timeout=60)
+        log = procs.log('simulator')
+        assert rc == 2, log
+        errors = [ln for ln in log.splitlines() if '[ERROR]' in ln]
+        assert len(errors) == 1 and ('the pose bridge runs hand_offset = 0.2, the simulator '
+                                     'hand_offset = 0.1') in errors[0], log
+        s = json.loads((tmp_path / 's.json').read_text())
+        assert s['steps'] == 0 and 'pose bridge' in s['note']
+    finally:
+        procs.stop_all()
+
+
 # --- packaging -------------------------------------------------------------------------------
 
 def test_configs_and_rviz_are_installed_into_share(tmp_path):

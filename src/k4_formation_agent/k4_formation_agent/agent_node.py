@@ -8,8 +8,13 @@ Run as ``ros2 run k4_formation_agent agent --ros-args -r __ns:=/agent_1 -p agent
 The agent knows nothing of world coordinates or of its own heading.  It subscribes to its own
 ``measurements`` (neighbours' positions relative to itself, in its own frame) and, unless it is
 the virtual agent, to ``NS/formation/virtual_z``; it publishes ``cmd_vel`` (body frame), stamped
-with the step it answers, and once (latched) the ``scenario`` it runs, which the simulator
+with the step it answers, and (latched) the ``scenario`` it runs, which the simulator
 checks against its own.
+
+Runs: an agent joins the run the simulator latches on ``NS/formation/run`` (a random id; it
+re-announces its scenario with that ``run_id``, which step 0 waits for), starts over when a
+new run is announced (a restarted simulator: the virtual agent starts z again from
+``initial_virtual_z``) and uses only z messages of the run it joined (:mod:`.zinbox`).
 
 The virtual agent integrates z with the simulator's zero-order hold,
 z(t') = z(t) + (t' - t) * gain * virtual_gain * u_z(t), and publishes z for the *next* step
@@ -54,6 +59,7 @@ from .core.settings import AgentSettings, read_agent
 from .params import declare, declare_node_parameters, live_parameters, refuse_unknown_overrides
 from .runtime import RejectLog, run_node
 from .switch import Decision, HybridSwitch
+from .zinbox import ZInbox
 
 __all__ = ['AgentNode', 'main']
 
@@ -65,8 +71,6 @@ LIVE_KEYS = live_keys(AGENT)
 #: out of order (delay jitter) and is ignored; one further back means the simulator
 #: restarted (a restart within the first steps of a run looks like reordering).
 REORDER_WINDOW_STEPS = 20
-#: How many virtual-z samples an agent keeps for exact lockstep pairing.
-_Z_BUFFER = 64
 
 
 class AgentNode(Node):
@@ -94,11 +98,9 @@ class AgentNode(Node):
         self._virtual = self.spec.virtual_index
         self._is_virtual = self._virtual is not None and self._virtual == self.index
         self._dt_ns = conv.dt_to_ns(settings.dt)
-        # Non-virtual agents: z samples (z, gradient flag) by stamp, the latest, the pending
+        # Non-virtual agents: z samples (z, gradient flag) by run and stamp, the pending
         # measurement.
-        self._z_by_stamp: dict[int, tuple[float, bool]] = {}
-        self._z_latest: tuple[float, bool] | None = None
-        self._z_arrival = 0                   # node-clock time [ns] the latest z arrived
+        self.z_inbox = ZInbox()
         self._stale_zero = False
         self._pending: tuple[int, np.ndarray] | None = None
         self._last_stamp: int | None = None
@@ -145,11 +147,14 @@ class AgentNode(Node):
                                      qos.reader(qos.control_qos()), raw=True)
         elif self._hybrid:
             self._share_pub = self.create_publisher(PointStamped, share_topic, cq)
-        # The scenario this agent started with, for the simulator's consistency check.
-        scenario = scenario_of(self.spec, settings.dt, settings.lockstep,
-                               settings.initial_virtual_z)
+        # The scenario this agent started with, for the simulator's consistency check; again
+        # with the run id once it joins a run.
+        self._scenario = scenario_of(self.spec, settings.dt, settings.lockstep,
+                                     settings.initial_virtual_z)
         self._scenario_pub = self.create_publisher(String, topics.SCENARIO, qos.latched_qos())
-        self._scenario_pub.publish(String(data=json.dumps(scenario)))
+        self._announce()
+        self.create_subscription(String, topics.resolve(formation, topics.RUN), self._on_run,
+                                 qos.latched_qos())
         live_parameters(self, self._validate_live, self._apply_live)
         refuse_unknown_overrides(self)
         if not settings.lockstep:
@@ -188,6 +193,38 @@ class AgentNode(Node):
         """Node-clock time [ns]: simulated time with use_sim_time, else the system clock."""
         return self.get_clock().now().nanoseconds
 
+    # --- runs ------------------------------------------------------------------------------
+
+    @property
+    def run_id(self) -> int:
+        """Return the simulator run this agent has joined (0: none announced)."""
+        return self.z_inbox.run
+
+    def _announce(self) -> None:
+        self._scenario_pub.publish(String(data=json.dumps(
+            {**self._scenario, 'run_id': self.run_id})))
+
+    def _on_run(self, msg: String) -> None:
+        try:
+            run = conv.run_from_msg(msg)['run_id']
+        except conv.MessageError as err:
+            self._reject(err)
+            return
+        if run == self.run_id:
+            return
+        if self.run_id:
+            self.get_logger().info(f'simulator restarted: run {run} (was {self.run_id})')
+        else:
+            self.get_logger().info(f'joined run {run}')
+        self.z_inbox.join(run, self._now_ns())
+        self._pending = None
+        self._last_stamp = None
+        self.switch.reset()
+        if self._is_virtual:
+            self._z, self._z_stamp, self._uz = self.settings.initial_virtual_z, None, 0.0
+            self._publish_z(self._z, 0)   # z(0) of the new run, latched for late joiners
+        self._announce()
+
     # --- callbacks -------------------------------------------------------------------------
 
     def _reject(self, err: conv.MessageError) -> None:
@@ -210,8 +247,7 @@ class AgentNode(Node):
                 return                            # overtaken by a newer one (delay jitter)
             self.get_logger().info('measurements went back in time: simulator restarted')
             if not self._is_virtual:
-                # forget z samples of the old run's future
-                self._z_by_stamp = {t: z for t, z in self._z_by_stamp.items() if t <= stamp}
+                self.z_inbox.forget_after(stamp)     # z samples of the old run's future
             self.switch.reset()
         if self.measurements_seen == 0:
             self.get_logger().info(f'first measurements (t = {stamp * 1e-9:.3f} s): commanding')
@@ -239,12 +275,12 @@ class AgentNode(Node):
         """Tell whether the hybrid law is in its gradient phase at ``stamp`` (as known)."""
         if self._is_virtual:
             return self.switch.gradient_at(stamp)
-        held = (self._z_by_stamp.get(stamp) if self.settings.lockstep else self._z_latest)
+        held = self.z_inbox.at(stamp) if self.settings.lockstep else self.z_inbox.latest
         return held is not None and held[1]
 
     def _on_z(self, data: bytes) -> None:
         try:
-            stamp, z, gradient = conv.virtual_z_law_from_cdr(data, self._virtual + 1)
+            stamp, z, gradient, run = conv.virtual_z_run_from_cdr(data, self._virtual + 1)
         except conv.MessageError as err:
             self._reject(err)
             return
@@ -252,13 +288,8 @@ class AgentNode(Node):
             self._reject(conv.MessageError('virtual z: a law switch, but this formation runs '
                                            f'the {self.spec.law.value} law'))
             return
-        z = (z, gradient)
-        self._z_by_stamp[stamp] = z
-        if len(self._z_by_stamp) > _Z_BUFFER:
-            del self._z_by_stamp[min(self._z_by_stamp)]
-        self._z_latest = z
-        self._z_arrival = self._now_ns()
-        self._try_command()
+        if self.z_inbox.put(run, stamp, (z, gradient), self._now_ns()):
+            self._try_command()
 
     # --- control ---------------------------------------------------------------------------
 
@@ -270,13 +301,14 @@ class AgentNode(Node):
         if self._virtual is not None:
             # Lockstep pairs exactly: z(k) with the measurements of step k.  In real time the
             # newest z is the zero-order hold of the virtual agent's state.
-            held = self._z_by_stamp.get(stamp) if self.settings.lockstep else self._z_latest
+            inbox = self.z_inbox
+            held = inbox.at(stamp) if self.settings.lockstep else inbox.latest
             if held is None:
                 return            # wait for the virtual agent
             z, gradient = held
             timeout = self.settings.input_timeout
             if (not self.settings.lockstep and timeout > 0
-                    and (self._now_ns() - self._z_arrival) * 1e-9 > timeout):
+                    and (self._now_ns() - inbox.arrival_ns) * 1e-9 > timeout):
                 # watchdog: the virtual agent is silent; hold still rather than act on old z
                 if not self._stale_zero:
                     self.get_logger().warning(
@@ -405,7 +437,8 @@ class AgentNode(Node):
         super().destroy_node()
 
     def _publish_z(self, z: float, stamp: int, gradient: bool = False) -> None:
-        self._z_pub.publish(conv.virtual_z_to_cdr(self.agent_id, z, stamp, gradient))
+        self._z_pub.publish(conv.virtual_z_to_cdr(self.agent_id, z, stamp, gradient,
+                                                  self.run_id))
 
 
 def main(args: list[str] | None = None) -> int:

@@ -19,11 +19,15 @@ real sensing, with the same contract, so the agents run unchanged:
   (and a warning names the stale robot), so the agents' watchdogs (``input_timeout``) hold
   them still;
 * a pose in another frame than the others, or with a non-finite value or a zero quaternion,
-  is logged and ignored (counted in ``rejected``).
+  is logged and ignored (counted in ``rejected``);
+* it latches what it uses (``kinematics``, ``hand_offset``) on
+  ``formation/pose_bridge_scenario``; a simulator with ``publish_poses`` checks it against
+  its own before step 0 (a mismatch ends the run: exit 2, one line).
 """
 
 from __future__ import annotations
 
+import json
 import sys
 from typing import Any
 
@@ -33,8 +37,10 @@ from k4_formation_msgs_py import qos, topics
 import numpy as np
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
+from std_msgs.msg import String
 
 from .core.keys import BRIDGE, node_keys
+from .core.scenario import bridge_scenario
 from .core.settings import BridgeSettings, read_bridge
 from .core.world import body_measurements, controlled_points
 from .params import declare_node_parameters, refuse_unknown_overrides
@@ -74,6 +80,10 @@ class PoseBridgeNode(Node):
             for i, name in enumerate(names)]
         self.pose_topics = [s.topic_name for s in self._subs]
         self.create_timer(0.1, self._watch, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self._scenario_pub = self.create_publisher(String, topics.BRIDGE_SCENARIO,
+                                                   qos.latched_qos())
+        self._scenario_pub.publish(String(data=json.dumps(bridge_scenario(
+            self.settings.kinematics.value, self.settings.hand_offset))))
         self.get_logger().info(
             f'pose bridge: kinematics={self.settings.kinematics.value} poses from '
             + ', '.join(self.pose_topics))

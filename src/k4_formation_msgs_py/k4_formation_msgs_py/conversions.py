@@ -27,7 +27,8 @@ __all__ = [
     'MessageError', 'STATE_FIELDS', 'State', 'command_from_cdr', 'command_from_msg',
     'command_to_cdr', 'command_to_msg', 'measurements_from_cdr', 'measurements_to_cdr',
     'virtual_z_from_cdr', 'virtual_z_to_cdr', 'edge_potential_from_cdr', 'edge_potential_to_cdr',
-    'virtual_z_law_from_cdr',
+    'virtual_z_law_from_cdr', 'virtual_z_run_from_cdr', 'new_run_id', 'run_to_msg',
+    'run_from_msg', 'RUN_ID_MAX',
     'dt_to_ns', 'measurements_from_msg', 'measurements_to_msg', 'ns_to_time', 'set_time',
     'state_from_msg', 'state_to_msg', 'summary_from_msg', 'summary_to_msg', 'time_to_ns',
     'virtual_z_from_msg', 'virtual_z_to_msg', 'pose_from_cdr', 'pose_from_msg', 'pose_to_cdr',
@@ -404,17 +405,58 @@ def command_from_cdr(data: bytes, agent_id: int,
 
 
 def virtual_z_to_cdr(virtual_agent_id: int, z: float, stamp_ns: int,
-                     gradient: bool = False) -> bytes:
+                     gradient: bool = False, run_id: int = 0) -> bytes:
     """
     Serialize :func:`virtual_z_to_msg` (geometry_msgs/PointStamped, CDR).
 
     point.z is z; point.x is the hybrid law's flag: 1.0 when the gradient law is in force at
-    this step (the switch rides on the per-step token every agent already waits for), else 0.
+    this step (the switch rides on the per-step token every agent already waits for), else 0;
+    point.y is the simulator run the z belongs to (:func:`new_run_id`; 0: unknown).
     """
     w = _CdrWriter()
     w.header(stamp_ns, body_frame(virtual_agent_id))
-    w.doubles((1.0 if gradient else 0.0, 0.0, float(z)))
+    w.doubles((1.0 if gradient else 0.0, float(run_id), float(z)))
     return bytes(w.buf)
+
+
+#: Run ids are integers below 2^31: exact in a double (point.y) and in JSON.
+RUN_ID_MAX = 2 ** 31 - 1
+
+
+def new_run_id() -> int:
+    """Return a random run id in 1..RUN_ID_MAX (one per simulator run)."""
+    import secrets          # deferred for start-up: one call per simulator
+    return 1 + secrets.randbelow(RUN_ID_MAX)
+
+
+def virtual_z_run_from_cdr(data: bytes,
+                           virtual_agent_id: int) -> tuple[int, float, bool, int]:
+    """Return ``(stamp_ns, z, gradient, run_id)`` of a virtual-z message; MessageError."""
+    stamp, z, gradient = virtual_z_law_from_cdr(data, virtual_agent_id)
+    y = _point_stamped(data, 'virtual z')[2][1]
+    if not (0.0 <= y <= RUN_ID_MAX and float(y).is_integer()):
+        raise MessageError(f'virtual z: point.y is the run id (an integer), got {y!r}')
+    return stamp, z, gradient, int(y)
+
+
+def run_to_msg(run_id: int, **extra) -> String:
+    """Build the simulator's run announcement: JSON ``{"run_id": ..., ...}`` in a String."""
+    import json             # deferred for start-up: once per run
+    return String(data=json.dumps({'run_id': int(run_id), **extra}))
+
+
+def run_from_msg(msg: String) -> dict:
+    """Read a run announcement; MessageError unless it holds an integer run id."""
+    import json             # deferred for start-up: once per run
+    try:
+        data = json.loads(msg.data)
+    except ValueError:
+        raise MessageError('run announcement: not JSON') from None
+    rid = data.get('run_id') if isinstance(data, dict) else None
+    if isinstance(rid, bool) or not isinstance(rid, int) or not 0 < rid <= RUN_ID_MAX:
+        raise MessageError(f'run announcement: run_id must be an integer in 1..{RUN_ID_MAX}, '
+                           f'got {rid!r}')
+    return data
 
 
 def _point_stamped(data: bytes, what: str) -> tuple[int, str, tuple[float, float, float]]:

@@ -23,8 +23,9 @@ __all__ = [
     'SIM_NODE_NAME', 'STATE', 'SUMMARY', 'VIRTUAL_Z', 'WORLD_FRAME', 'agent_namespace',
     'agent_topic', 'body_frame', 'cmd_vel_topic', 'formation_namespace', 'formation_of_agent',
     'measurements_topic', 'node_name', 'parse_body_frame', 'resolve',
-    'BRIDGE_NODE_NAME', 'POSE', 'RECORDER_NODE_NAME', 'RECORDER_READY', 'robot_topic',
-    'pose_topic',
+    'BRIDGE_NODE_NAME', 'BRIDGE_SCENARIO', 'POSE', 'RECORDER_NODE_NAME', 'RECORDER_READY',
+    'RUN', 'robot_topic',
+    'pose_topic', 'own_publishers',
 ]
 
 #: Node name of every agent (each lives in its own namespace, see :func:`agent_namespace`).
@@ -52,6 +53,10 @@ SUMMARY = 'formation/summary'
 MARKERS = 'formation/markers'
 #: Latched by the recorder once it hears every topic of the formation.
 RECORDER_READY = 'formation/recorder_ready'
+#: Latched by the simulator: the run it is (a random id), which agents join before step 0.
+RUN = 'formation/run'
+#: Latched by the pose bridge: what it uses (kinematics, hand_offset), checked by the simulator.
+BRIDGE_SCENARIO = 'formation/pose_bridge_scenario'
 
 #: Relative pose topic inside a robot's namespace ``NS/robot_<i>`` (geometry_msgs/PoseStamped,
 #: world frame): the simulator's ``publish_poses`` output and the pose bridge's default input.
@@ -141,3 +146,30 @@ def robot_topic(robot_id: int, name: str) -> str:
 def pose_topic(robot_id: int, formation: str = '/') -> str:
     """Fully qualified pose topic of a robot in ``formation``."""
     return resolve(formation, robot_topic(robot_id, POSE))
+
+
+def own_publishers(formation: str, name: str, agent_id: int | None = None) -> frozenset[str]:
+    """
+    Return the nodes of ``formation`` that publish topic ``name`` (fully qualified names).
+
+    ``name`` is one of this module's relative names; for a per-agent topic (``cmd_vel``,
+    ``scenario``) and for ``formation/virtual_z`` (the virtual agent's) ``agent_id`` says
+    whose.  Anything else on the topic is a foreign publisher (``graphwatch``).
+    """
+    sim = node_name(formation, SIM_NODE_NAME)
+    bridge = node_name(formation, BRIDGE_NODE_NAME)
+
+    def agent(i: int) -> str:
+        return node_name(agent_namespace(i, formation), AGENT_NODE_NAME)
+
+    if name == MEASUREMENTS:
+        return frozenset((sim, bridge))      # the simulator's own, or from poses
+    if name in (CMD_VEL, SCENARIO, VIRTUAL_Z):
+        return frozenset((agent(agent_id),))
+    if name == EDGE_POTENTIAL:
+        return frozenset(agent(i) for i in range(1, 5))
+    if name in (RUN, POSE):
+        return frozenset((sim,))
+    if name == BRIDGE_SCENARIO:
+        return frozenset((bridge,))
+    raise ValueError(f'own_publishers: no publishers listed for {name!r}')

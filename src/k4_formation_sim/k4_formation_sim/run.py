@@ -61,8 +61,14 @@ class LockstepGate:
         self._z: dict[int, ZSample] = {}
 
     def command(self, agent_id: int, stamp: int, v: np.ndarray, step: int) -> None:
-        """Keep agent ``agent_id``'s command if it answers ``step`` (else it is stale)."""
-        if stamp == step * self._dt_ns:
+        """
+        Keep agent ``agent_id``'s command if it answers ``step`` (else it is stale).
+
+        The first answer counts: an agent answers a re-sent step again with the same command,
+        and the zero command a stopping agent sends (stamped as its last answer) must not
+        replace the answer the step is integrated with.
+        """
+        if stamp == step * self._dt_ns and agent_id not in self._cmds:
             self._cmds[agent_id] = v
 
     def z(self, stamp: int, sample: ZSample, step: int) -> None:

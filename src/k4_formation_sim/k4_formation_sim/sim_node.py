@@ -7,9 +7,11 @@ Run as ``ros2 run k4_formation_sim simulator --ros-args --params-file config/pap
 * Publishes each agent's measurements (neighbours relative to it, rotated into its frame) on
   ``agent_<i>/measurements``, the ground truth on ``formation/state`` (monitoring only) and
   the simulated time of every step on ``/clock`` (``rosgraph_msgs/Clock``).
-* Before step 0 it waits for the four agents on the graph and for the scenario each one
-  publishes; a scenario that differs from its own (distances, law, dt, gains...) ends the run
-  with exit status 2 and one line naming the first key that differs.
+* Each run has an identity: a random ``run_id`` latched on ``formation/run``.  Before step 0
+  it waits for the four agents on the graph and for the scenario each one publishes, with
+  this ``run_id`` (:mod:`.startup`); a scenario that differs from its own (distances, law,
+  dt, gains...) ends the run with exit status 2 and one line naming the first key that
+  differs.  z messages of another run are ignored (``other_run_messages`` in the summary).
 * Time: stamps and ``/clock`` are simulated time (``step * dt``); command staleness
   (``command_timeout``) is measured on the node clock (simulated time with ``use_sim_time``);
   wall-time durations (``wall_timeout``, start-up wait, re-send, real-time tick rate) use a
@@ -57,7 +59,7 @@ from .faults import LinkFaults
 from .recording import Trajectory
 from .run import HeldCommands, LockstepGate, Run, StopRules, TickSchedule
 from .startup import StartGate
-from .video import Video, VideoError
+from .video import open_video
 from .worlds import make_world
 
 __all__ = ['SimulatorNode', 'main']
@@ -86,7 +88,8 @@ class SimulatorNode(Node):
         self.spec = cfg.spec
         self.sim = cfg.sim
         self.world = make_world(cfg)
-        self.video = self._video(cfg, read(values, 'video_file'))
+        self.video = open_video(self.world, cfg, read(values, 'video_file'),
+                                self.get_logger().warning)
         # the rows go to the file as they come; none are kept unless an embedding program
         # asks (SimulatorNode(keep_trajectory=True): the in-process tests)
         self.trajectory = Trajectory(self.trajectory_file or None, keep=keep_trajectory)
@@ -111,6 +114,8 @@ class SimulatorNode(Node):
         self._held = HeldCommands(self.command_timeout, self._log)
         self.ticks = TickSchedule(cfg.sim.rate_hz)
         self._z_latest: tuple[float, bool] | None = None     # real time: z and the law flag
+        self.run_id = conv.new_run_id()
+        self.other_run_messages = 0       # z messages of another run (ignored)
 
         cq = qos.control_qos()
         # The robots' poses for a pose bridge (publish_poses), or the agents' measurements.
@@ -153,9 +158,12 @@ class SimulatorNode(Node):
         self._t_markers = 0.0
         self.start_gate = StartGate(
             self, scenario_of(cfg.spec, cfg.sim.dt, cfg.sim.lockstep, cfg.sim.initial_virtual_z),
+            self.run_id,
             (self._meas_pubs, self._cmd_subs, self._z_sub, self._state_pub, self._clock_pub),
             self._publish_poses, self.wait_for_recorder,
             lambda note: self._finish(False, note, code=2), self._reject)
+        self._run_pub = self.create_publisher(String, topics.RUN, qos.latched_qos())
+        self._run_pub.publish(conv.run_to_msg(self.run_id))
         self._wait_timer = self.create_timer(0.02, self._wait_for_agents, clock=self._steady)
         # The loop's timer is created here, with the node, and idles until step 0: a timer
         # created inside another timer's callback sometimes never fired under the
@@ -169,24 +177,8 @@ class SimulatorNode(Node):
         refuse_unknown_overrides(self)
         mode = 'lockstep' if self.sim.lockstep else f'real time at {self.sim.rate_hz:g} Hz'
         self.get_logger().info(
-            f'simulator: law={self.spec.law.value} dt={self.sim.dt:g} mode={mode}; '
-            'waiting for the four agents')
-
-    def _video(self, cfg, path: str) -> Video | None:
-        """Open the run's video (MuJoCo world only); without GL, one warning and no video."""
-        if not path:
-            return None
-        if not cfg.world.physics:
-            self.get_logger().warning('video_file: only the MuJoCo world renders a video '
-                                      '(world: kinematic); the run goes on without one')
-            return None
-        every = max(1, round(1.0 / (25.0 * cfg.sim.dt)))        # 25 frames per second
-        try:
-            return Video(self.world, path, 1.6 * cfg.spec.scale, every,
-                         1.0 / (every * cfg.sim.dt))
-        except VideoError as err:
-            self.get_logger().warning(str(err))
-            return None
+            f'simulator: run {self.run_id}, law={self.spec.law.value} dt={self.sim.dt:g} '
+            f'mode={mode}; waiting for the four agents')
 
     def _validate_live(self, changes: dict[str, Any]) -> float | None:
         if 'command_timeout' in changes:
@@ -267,9 +259,12 @@ class SimulatorNode(Node):
 
     def _on_z(self, data: bytes) -> None:
         try:
-            stamp, z, gradient = conv.virtual_z_law_from_cdr(data, self._virtual + 1)
+            stamp, z, gradient, run = conv.virtual_z_run_from_cdr(data, self._virtual + 1)
         except conv.MessageError as err:
             self._reject(err)
+            return
+        if run != self.run_id:
+            self.other_run_messages += 1      # an earlier run's (latched), or not yet joined
             return
         if gradient and not self.spec.hybrid:
             self._reject(conv.MessageError('virtual z: a law switch, but this formation runs '
@@ -420,7 +415,8 @@ class SimulatorNode(Node):
         wall = time.monotonic() - (self._t_start or self._t_create)
         extra = {} if self.sim.lockstep else self.ticks.summary(wall)
         self.summary = self.run.summary(
-            converged, wall, note=note, rejected_messages=self.rejected,
+            converged, wall, note=note, run_id=self.run_id,
+            other_run_messages=self.other_run_messages, rejected_messages=self.rejected,
             dropped_measurements=self._faults.dropped, resends=self.resends, **extra)
         self._exit_code = code if code is not None else (0 if converged else 1)
         if self._started:

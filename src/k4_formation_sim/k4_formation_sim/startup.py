@@ -4,10 +4,12 @@ What the simulator waits for before step 0, and the scenarios it checks (rclpy).
 Step 0 is taken only once every endpoint of the formation is on the graph (each agent's
 measurements subscriber, or the pose bridge's pose subscribers, each agent's command
 publisher, the virtual agent's z publisher) and every agent has announced its scenario
-(latched, JSON) equal to the simulator's own; with ``wait_for_recorder`` also once the
-recorder has latched its ready message and hears the simulator's topics.  A scenario that
-differs ends the run before step 0 (exit status 2, one line naming the first key that
-differs and both values).
+(latched, JSON) equal to the simulator's own, with this run's ``run_id`` (the agent has
+joined the run: a scenario of an earlier run is not enough); with ``publish_poses`` also
+once the pose bridge has announced what it uses (``kinematics``, ``hand_offset``); with
+``wait_for_recorder`` once the recorder has latched its ready message and hears the
+simulator's topics.  A scenario that differs ends the run (exit status 2, one line naming
+the first key that differs and both values).
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ from __future__ import annotations
 import json
 from typing import Any, Callable
 
-from k4_formation_agent.core.scenario import first_difference
+from k4_formation_agent.core.scenario import BRIDGE_SCENARIO_KEYS, first_difference
 from k4_formation_msgs_py import conversions as conv
 from k4_formation_msgs_py import qos, topics
 from rclpy.node import Node
@@ -30,6 +32,7 @@ class StartGate:
 
     :param node: the simulator node (the gate subscribes in it).
     :param scenario: the simulator's own scenario (:func:`...settings.scenario_of`).
+    :param run_id: this run's id (the agents' scenarios must carry it).
     :param endpoints: ``(measurement or pose publishers, command subscriptions, z
         subscription or None, state publisher, clock publisher)``.
     :param publish_poses: the simulator publishes poses for a pose bridge.
@@ -38,12 +41,13 @@ class StartGate:
     :param reject: called with a :class:`MessageError` for a malformed scenario message.
     """
 
-    def __init__(self, node: Node, scenario: dict[str, Any], endpoints: tuple,
+    def __init__(self, node: Node, scenario: dict[str, Any], run_id: int, endpoints: tuple,
                  publish_poses: bool, wait_for_recorder: bool,
                  mismatch: Callable[[str], None],
                  reject: Callable[[conv.MessageError], None]) -> None:
         self._node = node
         self._scenario = scenario
+        self._run_id = run_id
         (self._meas_pubs, self._cmd_subs, self._z_sub, self._state_pub,
          self._clock_pub) = endpoints
         self._publish_poses = publish_poses
@@ -52,6 +56,11 @@ class StartGate:
         self._reject = reject
         self._recorder_ready = False
         self.agent_scenarios: dict[int, dict[str, Any]] = {}
+        self._runs_seen: dict[int, Any] = {}       # agent -> the run id it last announced
+        self.bridge_scenario: dict[str, Any] | None = None
+        if publish_poses:
+            node.create_subscription(String, topics.BRIDGE_SCENARIO, self._on_bridge,
+                                     qos.latched_qos())
         self.closed = False                # after the run ended: scenarios are not checked
         if wait_for_recorder:
             node.create_subscription(String, topics.RECORDER_READY, self._on_recorder_ready,
@@ -78,8 +87,13 @@ class StartGate:
         if self._z_sub is not None and self._z_sub.get_publisher_count() < 1:
             missing.append('virtual z publisher')
         for i in range(1, 5):
-            if i not in self.agent_scenarios:
-                missing.append(f'agent {i} scenario')
+            if i in self.agent_scenarios:
+                continue
+            seen = self._runs_seen.get(i)
+            missing.append(f'agent {i} scenario' if seen is None else
+                           f'agent {i} to join run {self._run_id} (it is in run {seen})')
+        if self._publish_poses and self.bridge_scenario is None:
+            missing.append('pose bridge scenario')
         return missing
 
     def _on_recorder_ready(self, msg: String) -> None:
@@ -87,16 +101,22 @@ class StartGate:
             self._recorder_ready = True
             self._node.get_logger().info('recorder ready')
 
-    def _on_scenario(self, agent_id: int, msg: String) -> None:
-        """Check an agent's scenario (latched): it must be the simulator's own."""
+    def _read(self, msg: String, what: str) -> dict[str, Any] | None:
         if self.closed:
-            return
+            return None
         try:
             theirs = json.loads(msg.data)
             if not isinstance(theirs, dict):
                 raise ValueError
         except ValueError:
-            self._reject(conv.MessageError(f'scenario of agent {agent_id}: not a JSON object'))
+            self._reject(conv.MessageError(f'scenario of {what}: not a JSON object'))
+            return None
+        return theirs
+
+    def _on_scenario(self, agent_id: int, msg: String) -> None:
+        """Check an agent's scenario (latched): it must be the simulator's own."""
+        theirs = self._read(msg, f'agent {agent_id}')
+        if theirs is None:
             return
         diff = first_difference(self._scenario, theirs)
         if diff is not None:
@@ -105,4 +125,20 @@ class StartGate:
                            f'simulator {key} = {mine!r} (start every node with the same '
                            'params file)')
             return
-        self.agent_scenarios[agent_id] = theirs
+        self._runs_seen[agent_id] = theirs.get('run_id')
+        if theirs.get('run_id') == self._run_id:
+            self.agent_scenarios[agent_id] = theirs
+
+    def _on_bridge(self, msg: String) -> None:
+        """Check the pose bridge's scenario: its kinematics and hand offset are ours."""
+        theirs = self._read(msg, 'the pose bridge')
+        if theirs is None:
+            return
+        diff = first_difference(self._scenario, theirs, BRIDGE_SCENARIO_KEYS)
+        if diff is not None:
+            key, mine, other = diff
+            self._mismatch(f'scenario mismatch: the pose bridge runs {key} = {other!r}, the '
+                           f'simulator {key} = {mine!r} (start every node with the same '
+                           'params file)')
+            return
+        self.bridge_scenario = theirs

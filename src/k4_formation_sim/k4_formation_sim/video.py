@@ -15,7 +15,7 @@ import os
 
 import numpy as np
 
-__all__ = ['Video', 'VideoError']
+__all__ = ['open_video', 'Video', 'VideoError']
 
 
 class VideoError(RuntimeError):
@@ -73,3 +73,24 @@ class Video:
 
 def _first(err: Exception) -> str:
     return (str(err).strip().splitlines() or [type(err).__name__])[0]
+
+
+def open_video(world, cfg, path: str, warn) -> Video | None:
+    """
+    Open the run's video at ``path`` (MuJoCo world only), or return None.
+
+    25 frames per simulated second, the view 1.6 formation scales wide.  A kinematic world,
+    or no offscreen GL here, gives one ``warn(text)`` and no video: the run goes on.
+    """
+    if not path:
+        return None
+    if not cfg.world.physics:
+        warn('video_file: only the MuJoCo world renders a video (world: kinematic); the run '
+             'goes on without one')
+        return None
+    every = max(1, round(1.0 / (25.0 * cfg.sim.dt)))
+    try:
+        return Video(world, path, 1.6 * cfg.spec.scale, every, 1.0 / (every * cfg.sim.dt))
+    except VideoError as err:
+        warn(str(err))
+        return None

@@ -15,7 +15,10 @@ import numpy as np
 from .keys import key, SCENARIO_KEYS
 from .spec import FormationSpec
 
-__all__ = ['first_difference', 'scenario_of']
+__all__ = ['BRIDGE_SCENARIO_KEYS', 'bridge_scenario', 'first_difference', 'scenario_of']
+
+#: What the pose bridge announces: the keys that decide which points it measures.
+BRIDGE_SCENARIO_KEYS = ('kinematics', 'hand_offset')
 
 
 def scenario_of(spec: FormationSpec, dt: float, lockstep: bool,
@@ -45,6 +48,11 @@ def scenario_of(spec: FormationSpec, dt: float, lockstep: bool,
     return {k: values[k] for k in SCENARIO_KEYS}    # KeyError: a scenario key not announced
 
 
+def bridge_scenario(kinematics: str, hand_offset: float) -> dict[str, Any]:
+    """Return the values of :data:`BRIDGE_SCENARIO_KEYS` a pose bridge runs with."""
+    return {'kinematics': kinematics, 'hand_offset': float(hand_offset)}
+
+
 def _same(a: Any, b: Any) -> bool:
     if isinstance(a, bool) or isinstance(b, bool) or isinstance(a, str) or isinstance(b, str):
         return a == b
@@ -55,18 +63,19 @@ def _same(a: Any, b: Any) -> bool:
         return a == b
 
 
-def first_difference(mine: Mapping[str, Any],
-                     theirs: Mapping[str, Any]) -> tuple[str, Any, Any] | None:
+def first_difference(mine: Mapping[str, Any], theirs: Mapping[str, Any],
+                     names: tuple[str, ...] = SCENARIO_KEYS) -> tuple[str, Any, Any] | None:
     """
     Find the first scenario key on which two scenarios differ, with both values.
 
-    Keys are compared in table order; a key whose record says ``scenario: virtual`` only when
-    both run the virtual (or hybrid) law, ``hybrid`` only when both run the hybrid law.
+    Keys (``names``, all of :data:`.keys.SCENARIO_KEYS` by default) are compared in table
+    order; a key whose record says ``scenario: virtual`` only when both run the virtual (or
+    hybrid) law, ``hybrid`` only when both run the hybrid law.
     """
     laws = (mine.get('control_law'), theirs.get('control_law'))
     virtual = all(law in ('virtual', 'hybrid') for law in laws)
     hybrid = all(law == 'hybrid' for law in laws)
-    for name in SCENARIO_KEYS:
+    for name in names:
         when = key(name).scenario
         if (when == 'virtual' and not virtual) or (when == 'hybrid' and not hybrid):
             continue
