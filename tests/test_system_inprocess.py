@@ -158,7 +158,7 @@ def test_rviz_markers_show_agents_edges_and_the_virtual_apex(ros_context):
     got = []
     viewer.create_subscription(MarkerArray, topics.MARKERS, got.append, qos.monitoring_qos())
     with spinning(ros_context, [sim, *agents, viewer]) as executor:
-        assert spin_until(executor, lambda: sim._marker_pub.get_subscription_count() > 0, 10)
+        assert spin_until(executor, lambda: sim.out.marker_pub.get_subscription_count() > 0, 10)
         assert spin_until(executor, sim.finished, 60.0)
         spin_until(executor, lambda: False, 0.3)      # let the final markers arrive
         assert got, 'no MarkerArray received'

@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import json
 import sys
+import time
 from typing import Any
 
 from geometry_msgs.msg import PointStamped, PoseArray, TwistStamped
@@ -56,9 +57,10 @@ from .core.keys import AGENT, live_keys, node_keys
 from .core.laws import agent_control
 from .core.scenario import scenario_of
 from .core.settings import AgentSettings, read_agent
+from .graphwatch import ForeignWatch
 from .params import declare, declare_node_parameters, live_parameters, refuse_unknown_overrides
 from .runtime import RejectLog, run_node
-from .switch import Decision, HybridSwitch
+from .switch import Decision, edge_share, HybridSwitch
 from .zinbox import ZInbox
 
 __all__ = ['AgentNode', 'main']
@@ -67,9 +69,8 @@ __all__ = ['AgentNode', 'main']
 AGENT_KEYS = node_keys(AGENT)
 #: The keys that may change on a running agent.
 LIVE_KEYS = live_keys(AGENT)
-#: In real time, a measurement older than the newest one by at most this many steps arrived
-#: out of order (delay jitter) and is ignored; one further back means the simulator
-#: restarted (a restart within the first steps of a run looks like reordering).
+#: Real time: a measurement up to this many steps older than the newest came out of order
+#: (delay jitter) and is ignored; one further back: the simulator went back in time.
 REORDER_WINDOW_STEPS = 20
 
 
@@ -98,8 +99,7 @@ class AgentNode(Node):
         self._virtual = self.spec.virtual_index
         self._is_virtual = self._virtual is not None and self._virtual == self.index
         self._dt_ns = conv.dt_to_ns(settings.dt)
-        # Non-virtual agents: z samples (z, gradient flag) by run and stamp, the pending
-        # measurement.
+        # Non-virtual agents: z samples by run and stamp, the pending measurement.
         self.z_inbox = ZInbox()
         self._stale_zero = False
         self._pending: tuple[int, np.ndarray] | None = None
@@ -114,7 +114,7 @@ class AgentNode(Node):
                                    settings.lockstep)
         self._gradient_d2 = np.array(self.spec.d2, dtype=float)
         self._own_edges = [edge_index(self.index, j) for j in neighbours(self.index)]
-        self._rejections = RejectLog(self.get_logger())
+        self._reject = RejectLog(self.get_logger())   # malformed messages: logged, counted
         self.safety_infeasible = 0             # commands whose safety filter was infeasible
         self.measurements_seen = 0
         self._meas_arrival: int | None = None  # node-clock time [ns] of the latest measurement
@@ -122,6 +122,9 @@ class AgentNode(Node):
         self._stopped = False
         self._last_command_stamp = 0           # stamp of the latest command sent [ns]
 
+        # intruders: publishers of its inputs that are not the formation's own (logged once)
+        self.foreign = ForeignWatch(self, formation, self.get_logger().warning,
+                                    self.get_logger().info)
         cq = qos.control_qos()
         self._cmd_pub = self.create_publisher(TwistStamped, topics.CMD_VEL, cq,
                                               qos_overriding_options=qos.overridable())
@@ -129,6 +132,7 @@ class AgentNode(Node):
         self.create_subscription(PoseArray, topics.MEASUREMENTS, self._on_measurement,
                                  qos.reader(cq), raw=True,
                                  qos_overriding_options=qos.overridable())
+        self.foreign.add(topics.MEASUREMENTS, topics.MEASUREMENTS)
         self._z_pub = None
         z_topic = topics.resolve(formation, topics.VIRTUAL_Z)
         if self._virtual is not None:
@@ -140,11 +144,13 @@ class AgentNode(Node):
                 self.create_subscription(PointStamped, z_topic, self._on_z,
                                          qos.reader(qos.virtual_z_qos()), raw=True,
                                          qos_overriding_options=qos.overridable())
+                self.foreign.add(z_topic, topics.VIRTUAL_Z, self._virtual + 1)
         share_topic = topics.resolve(formation, topics.EDGE_POTENTIAL)
         self._share_pub = None
         if self._hybrid and self._is_virtual:
             self.create_subscription(PointStamped, share_topic, self._on_share,
                                      qos.reader(qos.control_qos()), raw=True)
+            self.foreign.add(share_topic, topics.EDGE_POTENTIAL)
         elif self._hybrid:
             self._share_pub = self.create_publisher(PointStamped, share_topic, cq)
         # The scenario this agent started with, for the simulator's consistency check; again
@@ -153,14 +159,16 @@ class AgentNode(Node):
                                      settings.initial_virtual_z)
         self._scenario_pub = self.create_publisher(String, topics.SCENARIO, qos.latched_qos())
         self._announce()
-        self.create_subscription(String, topics.resolve(formation, topics.RUN), self._on_run,
-                                 qos.latched_qos())
+        run_topic = topics.resolve(formation, topics.RUN)
+        self.create_subscription(String, run_topic, self._on_run, qos.latched_qos())
+        self.foreign.add(run_topic, topics.RUN, control=False)
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(0.5, lambda: self.foreign.poll(time.monotonic()), clock=steady)
         live_parameters(self, self._validate_live, self._apply_live)
         refuse_unknown_overrides(self)
         if not settings.lockstep:
             # watchdog on the measurements (a steady timer: it must run when inputs stop)
-            self.create_timer(0.05, self._watch_measurements,
-                              clock=Clock(clock_type=ClockType.STEADY_TIME))
+            self.create_timer(0.05, self._watch_measurements, clock=steady)
         role = ' (virtual agent)' if self._is_virtual else ''
         self.get_logger().info(
             f'agent {agent_id}{role}: law={self.spec.law.value} gain={self.spec.gain:g} '
@@ -175,11 +183,8 @@ class AgentNode(Node):
         self._kz = self.spec.gain * self.spec.virtual_gain
 
     def _validate_live(self, changes: dict[str, Any]) -> tuple[AgentSettings, dict[str, Any]]:
-        settings = self.settings
         live = {k: v for k, v in changes.items() if k in LIVE_KEYS}
-        for name, value in live.items():      # together: the Euler check sees all of them
-            settings = apply_live(settings, name, value)
-        return settings, live
+        return apply_live(self.settings, live), live   # together: the Euler check sees all
 
     def _apply_live(self, state: tuple[AgentSettings, dict[str, Any]]) -> None:
         self.settings, live = state
@@ -227,13 +232,10 @@ class AgentNode(Node):
 
     # --- callbacks -------------------------------------------------------------------------
 
-    def _reject(self, err: conv.MessageError) -> None:
-        self._rejections(err)
-
     @property
     def rejected(self) -> int:
         """Messages ignored so far (malformed, wrong frame, ...)."""
-        return self._rejections.count
+        return self._reject.count
 
     def _on_measurement(self, data: bytes) -> None:
         try:
@@ -267,9 +269,7 @@ class AgentNode(Node):
         self._try_command()
 
     def _share(self, rel: np.ndarray) -> float:
-        """Return this agent's share of v [m^4]: 1/4 sum (|r_ij|^2 - d_ij^2)^2, own edges."""
-        e = np.einsum('jd,jd->j', rel, rel) - self._gradient_d2[self._own_edges]
-        return 0.25 * float(e @ e)
+        return edge_share(rel, self._gradient_d2[self._own_edges])
 
     def _gradient_at(self, stamp: int) -> bool:
         """Tell whether the hybrid law is in its gradient phase at ``stamp`` (as known)."""

@@ -1,5 +1,5 @@
 """
-The hybrid law's switch, as the virtual agent decides it (pure Python, no ROS).
+The hybrid law's switch, as the virtual agent decides it (numpy, no ROS).
 
 Each agent publishes its share of the gradient potential at step k, the quarter sum of its
 three edges' squared errors: ``v(p(k))`` is half the sum of the four shares.  The virtual
@@ -14,11 +14,24 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-__all__ = ['Decision', 'HybridSwitch', 'SHARE_MAX_AGE_STEPS']
+import numpy as np
+
+__all__ = ['Decision', 'edge_share', 'HybridSwitch', 'SHARE_MAX_AGE_STEPS']
 
 #: Real time: the oldest share of v (in steps behind the virtual agent's own) that still
 #: counts; the switch is never decided on an older picture of the formation.
 SHARE_MAX_AGE_STEPS = 2
+
+
+def edge_share(rel: np.ndarray, d2: np.ndarray) -> float:
+    """
+    Return an agent's share of v [m^4]: 1/4 sum over its edges of (|r_ij|^2 - d_ij^2)^2.
+
+    :param rel: its measurements ``(3, 2)`` [m, its own frame]: neighbours in ascending order.
+    :param d2: the desired squared distances of those three edges ``(3,)`` [m^2].
+    """
+    e = np.einsum('jd,jd->j', rel, rel) - d2
+    return 0.25 * float(e @ e)
 
 
 class Decision(NamedTuple):

@@ -76,6 +76,10 @@ class LockstepGate:
         if stamp > step * self._dt_ns:
             self._z[stamp] = sample
 
+    def forget_commands(self) -> None:
+        """Drop the answers collected so far (the step is answered again after a hold)."""
+        self._cmds.clear()
+
     def take(self, step: int) -> tuple[np.ndarray, ZSample | None] | None:
         """
         Return the commands ``(4, 2)`` for ``step`` and z(step + 1), once all are in.

@@ -20,6 +20,10 @@ Run as ``ros2 run k4_formation_sim simulator --ros-args --params-file config/pap
   (``geometry_msgs/PoseStamped``, world frame) instead of the measurements, for
   ``pose_bridge`` to turn into measurements as it would from motion capture.
 * ``wait_for_recorder: true``: step 0 also waits for the recorder's ready message.
+* Intruders: it watches the publishers of every formation topic (:mod:`...graphwatch`); one
+  that is not the formation's own is logged once and named in the summary
+  (``foreign_publishers``); with ``foreign_publishers: hold`` every agent is held still
+  (no measurements, zero velocity; lockstep: the step waits) while one is on a control topic.
 * When a step is integrated (lockstep, real time) and when the run stops is
   :mod:`.run`'s: it owns the run's state, the node its ROS side.
 * Stops at convergence (``convergence_tolerance``), ``max_steps``, divergence, ``wall_timeout``
@@ -36,26 +40,24 @@ import sys
 import time
 from typing import Any
 
-from geometry_msgs.msg import PointStamped, PoseArray, PoseStamped, TwistStamped
+from geometry_msgs.msg import PointStamped, TwistStamped
 from k4_formation_agent.core.checks import check_scenario, scenario_warnings
 from k4_formation_agent.core.keys import read, SIMULATOR
 from k4_formation_agent.core.report import format_summary, write_json
 from k4_formation_agent.core.scenario import scenario_of
 from k4_formation_agent.core.settings import live_value, read_scenario
+from k4_formation_agent.graphwatch import ForeignWatch
 from k4_formation_agent.params import (declare_node_parameters, live_parameters,
                                        refuse_unknown_overrides)
 from k4_formation_agent.runtime import RejectLog, run_node
 from k4_formation_msgs_py import conversions as conv
 from k4_formation_msgs_py import qos, topics
-from k4_formation_msgs_py.markers import formation_markers
 import numpy as np
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rosgraph_msgs.msg import Clock as ClockMsg
-from std_msgs.msg import Float64MultiArray, String
-from visualization_msgs.msg import MarkerArray
+from std_msgs.msg import String
 
-from .faults import LinkFaults
+from .outputs import StepOutputs
 from .recording import Trajectory
 from .run import HeldCommands, LockstepGate, Run, StopRules, TickSchedule
 from .startup import StartGate
@@ -78,7 +80,6 @@ class SimulatorNode(Node):
         self.progress_period = read(values, 'progress_period')
         self.resend_period = read(values, 'resend_period')
         self.start_timeout = read(values, 'start_timeout')
-        self.marker_rate = read(values, 'marker_rate')
         self.command_timeout = cfg.sim.command_timeout
         # wall-time durations: a steady clock, never the (possibly simulated) node clock
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -118,15 +119,10 @@ class SimulatorNode(Node):
         self.other_run_messages = 0       # z messages of another run (ignored)
 
         cq = qos.control_qos()
-        # The robots' poses for a pose bridge (publish_poses), or the agents' measurements.
         self._publish_poses = cfg.sim.publish_poses
-        self._meas_pubs = [
-            self.create_publisher(PoseStamped, topics.robot_topic(i, topics.POSE), cq,
-                                  qos_overriding_options=qos.overridable())
-            if self._publish_poses else
-            self.create_publisher(PoseArray, topics.agent_topic(i, topics.MEASUREMENTS), cq,
-                                  qos_overriding_options=qos.overridable())
-            for i in range(1, 5)]
+        # /clock, measurements or poses (through the link faults), ground truth, markers
+        self.out = StepOutputs(self, cfg, self.world, self.run, read(values, 'marker_rate'),
+                               self._steady)
         self._cmd_subs = [
             self.create_subscription(TwistStamped, topics.agent_topic(i, topics.CMD_VEL),
                                      lambda m, i=i: self._on_command(i, m), qos.reader(cq),
@@ -138,30 +134,24 @@ class SimulatorNode(Node):
             self._z_sub = self.create_subscription(PointStamped, topics.VIRTUAL_Z, self._on_z,
                                                    qos.reader(qos.virtual_z_qos()), raw=True,
                                                    qos_overriding_options=qos.overridable())
-        self._clock_pub = self.create_publisher(ClockMsg, topics.CLOCK, qos.clock_qos())
-        self._clock_msg = ClockMsg()
-        self._state_pub = self.create_publisher(Float64MultiArray, topics.STATE,
-                                                qos.monitoring_qos())
-        # The control loop publishes and takes serialized messages (see conversions).
-        self._faults = LinkFaults(cfg.sim.seed, cfg.sim.measurement_noise * cfg.spec.scale,
-                                  cfg.sim.measurement_drop, cfg.sim.measurement_delay,
-                                  cfg.sim.measurement_jitter)
-        if cfg.sim.measurement_delay > 0:
-            self.create_timer(0.001, self._release_delayed, clock=self._steady)
-        # The virtual agent first: it has the longest chain (z for the others, then its command).
-        v = self._virtual if self._virtual is not None else 3
-        self._publish_order = [v] + [i for i in range(4) if i != v]
-        self._state_msg = None
         self._summary_pub = self.create_publisher(String, topics.SUMMARY, qos.latched_qos())
-        self._marker_pub = self.create_publisher(MarkerArray, topics.MARKERS,
-                                                 qos.monitoring_qos())
-        self._t_markers = 0.0
         self.start_gate = StartGate(
             self, scenario_of(cfg.spec, cfg.sim.dt, cfg.sim.lockstep, cfg.sim.initial_virtual_z),
             self.run_id,
-            (self._meas_pubs, self._cmd_subs, self._z_sub, self._state_pub, self._clock_pub),
+            (self.out.measurement_pubs, self._cmd_subs, self._z_sub, self.out.state_pub,
+             self.out.clock_pub),
             self._publish_poses, self.wait_for_recorder,
             lambda note: self._finish(False, note, code=2), self._reject)
+        # intruders: publishers that are not the formation's own (foreign_publishers)
+        self.foreign = ForeignWatch(self, self.get_namespace(), self.get_logger().warning,
+                                    self.get_logger().info)
+        self.foreign.add_formation(None if self._virtual is None else self._virtual + 1,
+                                   cfg.spec.hybrid, self._publish_poses)
+        self._hold_policy = read(values, 'foreign_publishers') == 'hold'
+        self.holding = False            # hold: a foreign publisher is on a control topic now
+        self.foreign_hold_s = 0.0
+        self._t_hold = 0.0
+        self.create_timer(0.1, self._watch_graph, clock=self._steady)
         self._run_pub = self.create_publisher(String, topics.RUN, qos.latched_qos())
         self._run_pub.publish(conv.run_to_msg(self.run_id))
         self._wait_timer = self.create_timer(0.02, self._wait_for_agents, clock=self._steady)
@@ -233,6 +223,24 @@ class SimulatorNode(Node):
         self._publish_step()
         self._next_tick = now
 
+    def _watch_graph(self) -> None:
+        """Look for foreign publishers; with ``hold``, hold the agents while one is there."""
+        now = time.monotonic()
+        if (not self.foreign.poll(now) or not self._hold_policy or self.summary is not None
+                or self.foreign.on_control == self.holding):
+            return
+        self.holding = self.foreign.on_control
+        if self.holding:
+            self._t_hold = now
+            self._gate.forget_commands()        # answers that may rest on its messages
+            self.get_logger().warning('foreign_publishers: hold: every agent held still '
+                                      'while a foreign publisher is on a control topic')
+            return
+        self.foreign_hold_s += now - self._t_hold
+        self.get_logger().info('foreign publishers gone: resuming')
+        if self._started and self.sim.lockstep:
+            self._publish_step()                # the held step again, answered afresh
+
     # --- subscriptions ---------------------------------------------------------------------
 
     def _reject(self, err: conv.MessageError) -> None:
@@ -249,7 +257,7 @@ class SimulatorNode(Node):
         except conv.MessageError as err:
             self._reject(err)
             return
-        if not self._started or self.summary is not None:
+        if not self._started or self.summary is not None or self.holding:
             return
         if self.sim.lockstep:
             self._gate.command(agent_id, stamp, v, self.step)
@@ -289,7 +297,7 @@ class SimulatorNode(Node):
         return self.run.z
 
     def _try_advance(self) -> None:
-        if self.summary is not None:
+        if self.summary is not None or self.holding:
             return
         ready = self._gate.take(self.step)
         if ready is None:
@@ -315,6 +323,8 @@ class SimulatorNode(Node):
             return
         v = self._held.velocities(self.get_clock().now().nanoseconds,   # staleness: node clock
                                   now - self._t_start)
+        if self.holding:
+            v = np.zeros_like(v)
         if self._virtual is not None and self._z_latest is not None:
             self.run.take_z(*self._z_latest, self.step + 1)
         self._advance(v)
@@ -346,54 +356,7 @@ class SimulatorNode(Node):
         return False
 
     def _publish_step(self) -> None:
-        stamp = self.step * self._dt_ns
-        if self._clock_pub.get_subscription_count() > 0:
-            conv.set_time(self._clock_msg.clock, stamp)      # /clock first: then the step
-            self._clock_pub.publish(self._clock_msg)
-        if self._publish_poses:
-            self._publish_pose_step(stamp)
-        else:
-            rel = self._faults.noisy(self.world.all_measurements())
-            for i, release in self._faults.deliveries(self._publish_order, time.monotonic()):
-                msg = conv.measurements_to_cdr(i + 1, rel[i], stamp)
-                if release is None:
-                    self._meas_pubs[i].publish(msg)
-                else:
-                    self._faults.hold(release, i, msg)
-        self._publish_state()
-        self._publish_markers(stamp)
-
-    def _publish_state(self) -> None:
-        """Publish the ground truth of the current step (monitoring only: skip if unheard)."""
-        if self._state_pub.get_subscription_count() > 0:
-            self._state_msg = conv.state_to_msg(conv.State(
-                self.step, self.step * self.sim.dt, self.world.p, self.z, self.run.errors,
-                self.world.headings, self.run.law_code()), self._state_msg)
-            self._state_pub.publish(self._state_msg)
-
-    def _publish_pose_step(self, stamp: int) -> None:
-        """Publish every robot's pose (centre and heading, world frame) for a pose bridge."""
-        robots = self._faults.noisy(self.world.robots)
-        headings = self.world.headings
-        for i, _ in self._faults.deliveries(self._publish_order, time.monotonic()):
-            self._meas_pubs[i].publish(conv.pose_to_cdr(topics.WORLD_FRAME, robots[i],
-                                                        float(headings[i]), stamp))
-
-    def _publish_markers(self, stamp: int, force: bool = False) -> None:
-        """Publish the RViz view, throttled to ``marker_rate``, only when someone listens."""
-        if self.marker_rate <= 0 or self._marker_pub.get_subscription_count() == 0:
-            return
-        now = time.monotonic()
-        if not force and now - self._t_markers < 1.0 / self.marker_rate:
-            return
-        self._t_markers = now
-        self._marker_pub.publish(formation_markers(
-            self.world.p, self.run.errors, self.z, self._virtual, stamp, 0.05 * self.spec.scale))
-
-    def _release_delayed(self) -> None:
-        """Publish the delayed measurements that are due (real-time delay simulation)."""
-        for i, msg in self._faults.due(time.monotonic()):
-            self._meas_pubs[i].publish(msg)
+        self.out.step(measurements=not self.holding)    # hold: no measurements
 
     def _watchdog(self) -> None:
         """Lockstep: re-send a step nobody answered; end a stalled run at wall_timeout."""
@@ -417,11 +380,14 @@ class SimulatorNode(Node):
         self.summary = self.run.summary(
             converged, wall, note=note, run_id=self.run_id,
             other_run_messages=self.other_run_messages, rejected_messages=self.rejected,
-            dropped_measurements=self._faults.dropped, resends=self.resends, **extra)
+            foreign_publishers=list(self.foreign.seen),
+            foreign_hold_s=self.foreign_hold_s + (time.monotonic() - self._t_hold
+                                                  if self.holding else 0.0),
+            dropped_measurements=self.out.faults.dropped, resends=self.resends, **extra)
         self._exit_code = code if code is not None else (0 if converged else 1)
         if self._started:
-            self._publish_state()            # the final step too: recorders see the whole run
-        self._publish_markers(self.step * self._dt_ns, force=True)
+            self.out.state()                 # the final step too: recorders see the whole run
+        self.out.markers(force=True)
         text = json.dumps(self.summary)
         self._summary_pub.publish(conv.summary_to_msg(text))
         if self.summary_file:

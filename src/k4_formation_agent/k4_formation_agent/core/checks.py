@@ -267,18 +267,21 @@ def world_warnings(cfg: FormationConfig) -> list[str]:
 
 # --- live sets ---------------------------------------------------------------------------------
 
-def apply_live(settings: AgentSettings, name: str, value: Any) -> AgentSettings:
+def apply_live(settings: AgentSettings, changes: Mapping[str, Any]) -> AgentSettings:
     """
-    Validate a live change of ``name`` on an agent; return its new settings.
+    Validate live changes ``{name: value}`` on an agent together; return its new settings.
 
     ``gain``, ``agent_gains`` and ``virtual_gain`` are checked as at start-up (positive,
-    finite) and against the explicit-Euler bound with the agent's ``dt``; of ``agent_gains``
-    (a 4-list) each agent applies its own entry.  Raises :class:`ConfigError`, or
-    ``StabilityError`` past the bound, with a one-line reason; the old settings stay.
+    finite) and, all changes applied, against the explicit-Euler bound with the agent's
+    ``dt``; of ``agent_gains`` (a 4-list) each agent applies its own entry.  Raises
+    :class:`ConfigError`, or ``StabilityError`` past the bound, with a one-line reason; the
+    old settings stay.
     """
-    v = live_value(AGENT, name, value)
-    if name == 'input_timeout':
-        return replace(settings, input_timeout=v)
-    spec = replace(settings.spec, **{name: v})
+    values = {name: live_value(AGENT, name, value) for name, value in changes.items()}
+    if 'input_timeout' in values:
+        settings = replace(settings, input_timeout=values.pop('input_timeout'))
+    if not values:
+        return settings
+    spec = replace(settings.spec, **values)
     config_warnings(spec, settings.dt, conditioning=False)  # StabilityError past the bound
     return replace(settings, spec=spec)

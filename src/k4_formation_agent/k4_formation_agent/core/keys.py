@@ -284,6 +284,11 @@ KEYS: tuple[Key, ...] = (
        description='simulator: RViz markers per wall second (when subscribed); 0 = off'),
     _k('wait_for_recorder', 'bool', False, group='runtime',
        description='simulator: before step 0 wait until the recorder reports ready'),
+    _k('foreign_publishers', 'string', 'warn', choices=('warn', 'hold'), group='runtime',
+       description='simulator: a publisher on a formation topic that is not one of the '
+                   'formation nodes is logged and named in the summary (warn); hold also '
+                   'holds every agent still while one is on a control topic (anyone on the '
+                   'domain can then stop the formation)'),
     _k('video_file', 'string', '', group='runtime',
        description='simulator, world mujoco: render a top-down video of the run (.mp4, or a '
                    'folder of PNG frames); needs offscreen GL (EGL)'),

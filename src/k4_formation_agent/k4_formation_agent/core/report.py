@@ -94,6 +94,11 @@ def format_summary(s: dict[str, Any]) -> str:
             f'e{lab}={e:+.2e}' for lab, e in zip(s['edge_order'], s['distance_errors'])),
     ]
     lines += safety_lines(s)
+    foreign = s.get('foreign_publishers')
+    if foreign:
+        held = s.get('foreign_hold_s', 0.0)
+        lines.append(f'  FOREIGN PUBLISHERS ({len(foreign)}): ' + '; '.join(foreign)
+                     + (f' (held still {held:.2f} s)' if held else ''))
     if s.get('note'):
         lines.append(f"  note: {s['note']}")
     return '\n'.join(lines)

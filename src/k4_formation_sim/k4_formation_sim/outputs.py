@@ -1,0 +1,129 @@
+"""
+What the simulator publishes for each step (rclpy).
+
+In this order: the simulated time on ``/clock``, then each agent's measurements (or, with
+``publish_poses``, each robot's pose for a pose bridge) through the simulated link faults
+(:mod:`.faults`: noise, loss, delay; the virtual agent first, it has the longest chain), then
+the ground truth on ``formation/state`` and the RViz markers.  ``/clock``, the ground truth
+and the markers are published only when someone listens; the markers at most
+``marker_rate`` times per wall second.
+"""
+
+from __future__ import annotations
+
+import time
+
+from geometry_msgs.msg import PoseArray, PoseStamped
+from k4_formation_msgs_py import conversions as conv
+from k4_formation_msgs_py import qos, topics
+from k4_formation_msgs_py.markers import formation_markers
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock as ClockMsg
+from std_msgs.msg import Float64MultiArray
+from visualization_msgs.msg import MarkerArray
+
+from .faults import LinkFaults
+
+__all__ = ['StepOutputs']
+
+
+class StepOutputs:
+    """
+    The simulator's per-step publishers.
+
+    :param node: the simulator node (the publishers are its own).
+    :param cfg: the run's scenario (``core.settings.Scenario``).
+    :param world: the world (:mod:`.worlds`): measurements, poses, headings.
+    :param run: the run (:class:`.run.Run`): step, z, distance errors, law.
+    :param marker_rate: RViz markers per wall second; 0: none.
+    :param steady: the node's steady clock (the delayed-release timer runs on it).
+    """
+
+    def __init__(self, node: Node, cfg, world, run, marker_rate: float, steady) -> None:
+        self._world, self._run, self._dt = world, run, cfg.sim.dt
+        self._dt_ns = conv.dt_to_ns(cfg.sim.dt)
+        self._virtual = cfg.spec.virtual_index
+        self._marker_size = 0.05 * cfg.spec.scale
+        self.marker_rate = marker_rate
+        self.poses = cfg.sim.publish_poses
+        cq = qos.control_qos()
+        #: The robots' poses for a pose bridge (publish_poses), or the agents' measurements.
+        self.measurement_pubs = [
+            node.create_publisher(PoseStamped, topics.robot_topic(i, topics.POSE), cq,
+                                  qos_overriding_options=qos.overridable())
+            if self.poses else
+            node.create_publisher(PoseArray, topics.agent_topic(i, topics.MEASUREMENTS), cq,
+                                  qos_overriding_options=qos.overridable())
+            for i in range(1, 5)]
+        self.clock_pub = node.create_publisher(ClockMsg, topics.CLOCK, qos.clock_qos())
+        self._clock_msg = ClockMsg()
+        self.state_pub = node.create_publisher(Float64MultiArray, topics.STATE,
+                                               qos.monitoring_qos())
+        self._state_msg = None
+        self.marker_pub = node.create_publisher(MarkerArray, topics.MARKERS,
+                                                 qos.monitoring_qos())
+        self._t_markers = 0.0
+        # The control loop publishes serialized messages (see conversions).
+        self.faults = LinkFaults(cfg.sim.seed, cfg.sim.measurement_noise * cfg.spec.scale,
+                                 cfg.sim.measurement_drop, cfg.sim.measurement_delay,
+                                 cfg.sim.measurement_jitter)
+        if cfg.sim.measurement_delay > 0:
+            node.create_timer(0.001, self._release_delayed, clock=steady)
+        v = self._virtual if self._virtual is not None else 3
+        self._order = [v] + [i for i in range(4) if i != v]
+
+    def step(self, measurements: bool = True) -> None:
+        """Publish the current step; ``measurements`` False: everything but them (a hold)."""
+        stamp = self._run.step * self._dt_ns
+        if self.clock_pub.get_subscription_count() > 0:
+            conv.set_time(self._clock_msg.clock, stamp)      # /clock first: then the step
+            self.clock_pub.publish(self._clock_msg)
+        if not measurements:
+            pass
+        elif self.poses:
+            self._poses(stamp)
+        else:
+            rel = self.faults.noisy(self._world.all_measurements())
+            for i, release in self.faults.deliveries(self._order, time.monotonic()):
+                msg = conv.measurements_to_cdr(i + 1, rel[i], stamp)
+                if release is None:
+                    self.measurement_pubs[i].publish(msg)
+                else:
+                    self.faults.hold(release, i, msg)
+        self.state()
+        self.markers()
+
+    def state(self) -> None:
+        """Publish the ground truth of the current step (monitoring only: skip if unheard)."""
+        if self.state_pub.get_subscription_count() > 0:
+            run, world = self._run, self._world
+            self._state_msg = conv.state_to_msg(conv.State(
+                run.step, run.step * self._dt, world.p, run.z, run.errors, world.headings,
+                run.law_code()), self._state_msg)
+            self.state_pub.publish(self._state_msg)
+
+    def _poses(self, stamp: int) -> None:
+        """Publish every robot's pose (centre and heading, world frame) for a pose bridge."""
+        robots = self.faults.noisy(self._world.robots)
+        headings = self._world.headings
+        for i, _ in self.faults.deliveries(self._order, time.monotonic()):
+            self.measurement_pubs[i].publish(conv.pose_to_cdr(topics.WORLD_FRAME, robots[i],
+                                                              float(headings[i]), stamp))
+
+    def markers(self, force: bool = False) -> None:
+        """Publish the RViz view, throttled to ``marker_rate``, only when someone listens."""
+        if self.marker_rate <= 0 or self.marker_pub.get_subscription_count() == 0:
+            return
+        now = time.monotonic()
+        if not force and now - self._t_markers < 1.0 / self.marker_rate:
+            return
+        self._t_markers = now
+        run = self._run
+        self.marker_pub.publish(formation_markers(
+            self._world.p, run.errors, run.z, self._virtual, run.step * self._dt_ns,
+            self._marker_size))
+
+    def _release_delayed(self) -> None:
+        """Publish the delayed measurements that are due (real-time delay simulation)."""
+        for i, msg in self.faults.due(time.monotonic()):
+            self.measurement_pubs[i].publish(msg)
