@@ -61,7 +61,7 @@ class StepOutputs:
                                                qos.monitoring_qos())
         self._state_msg = None
         self.marker_pub = node.create_publisher(MarkerArray, topics.MARKERS,
-                                                 qos.monitoring_qos())
+                                                qos.monitoring_qos())
         self._t_markers = 0.0
         # The control loop publishes serialized messages (see conversions).
         self.faults = LinkFaults(cfg.sim.seed, cfg.sim.measurement_noise * cfg.spec.scale,
