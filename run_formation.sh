@@ -4,7 +4,7 @@
 #   ./run_formation.sh [--config FILE] [--summary FILE] [--trajectory FILE|--no-trajectory]
 #                      [--plot FILE] [--lockstep|--realtime] [--timeout S] [--domain-id N]
 #                      [--network] [--namespace NS] [--log-dir DIR] [--centralized]
-#                      [--pose-bridge] [--bag DIR] [--video FILE]
+#                      [--pose-bridge] [--bag DIR] [--video FILE] [--enclaves ROOT]
 #
 # Default: the paper's example (config/paper_example.yaml) in lockstep mode.  --namespace NS
 # puts the whole formation under /NS (simulator /NS/simulator, agents /NS/agent_<i>/agent, the
@@ -17,7 +17,10 @@
 # --pose-bridge: the simulator publishes robot poses and pose_bridge turns them into the
 # agents' measurements (the path real motion capture takes).  --bag DIR: record every topic
 # of the formation as a rosbag2 (MCAP) in the new folder DIR.  --video FILE (world: mujoco):
-# render a top-down video of the run (FILE.mp4, or a folder of PNG frames).
+# render a top-down video of the run (FILE.mp4, or a folder of PNG frames).  --enclaves ROOT
+# (SROS2, with ROS_SECURITY_ENABLE=true and ROS_SECURITY_KEYSTORE): each node gets the enclave
+# ROOT/<node> (ROOT/simulator, ROOT/agent_<i>, ROOT/pose_bridge, ROOT/recorder); with security
+# asked for, a probe runs first and ends the script in one line if this RMW cannot do it.
 # Exit status: 0 converged, 1 not converged, 2 bad configuration or arguments (or nodes started
 # with different scenarios).
 set -euo pipefail
@@ -60,7 +63,7 @@ run_step() {  # run a set-up step in the background and wait for it (signals sta
   return "$rc"
 }
 
-usage() { sed -n '2,24p' "$0" | sed 's/^# \{0,1\}//'; }
+usage() { awk 'NR > 1 && !/^#/ { exit } NR > 1 { sub(/^# ?/, ""); print }' "$0"; }
 die2() { echo "run_formation.sh: error: $*" >&2; exit 2; }
 
 config="config/paper_example.yaml"
@@ -78,6 +81,7 @@ namespace=""
 pose_bridge=0
 bag=""
 video=""
+enclaves=""
 while [ $# -gt 0 ]; do
   case "$1" in
     --config) [ $# -ge 2 ] || die2 "--config needs a file"; config="$2"; shift 2 ;;
@@ -96,6 +100,7 @@ while [ $# -gt 0 ]; do
     --pose-bridge) pose_bridge=1; shift ;;
     --bag) [ $# -ge 2 ] || die2 "--bag needs a folder"; bag="$2"; shift 2 ;;
     --video) [ $# -ge 2 ] || die2 "--video needs a file or folder"; video="$2"; shift 2 ;;
+    --enclaves) [ $# -ge 2 ] || die2 "--enclaves needs an enclave path"; enclaves="$2"; shift 2 ;;
     -h|--help) usage; exit 0 ;;
     *) die2 "unknown argument '$1' (see --help)" ;;
   esac
@@ -110,6 +115,12 @@ if [ -n "$namespace" ]; then
   [[ "$namespace" =~ ^[A-Za-z][A-Za-z0-9_]*(/[A-Za-z][A-Za-z0-9_]*)*$ ]] \
     || die2 "--namespace: expected a ROS name like 'lab/f1' (letters, digits, _), got '$namespace'"
 fi
+if [ -n "$enclaves" ]; then
+  enclaves="/${enclaves#/}"; enclaves="${enclaves%/}"
+  [[ "$enclaves" =~ ^(/[A-Za-z0-9_]+)+$ ]] \
+    || die2 "--enclaves: expected an enclave path like '/k4', got '$enclaves'"
+fi
+enclave_of() { [ -n "$enclaves" ] && printf '%s\n' --enclave "$enclaves/$1"; }
 [ -f "$config" ] || die2 "--config: no such file '$config'"
 config="$(cd "$(dirname "$config")" && pwd)/$(basename "$config")"
 abspath() { case "$1" in /*) echo "$1" ;; *) echo "$here/$1" ;; esac; }
@@ -160,6 +171,12 @@ if [ -n "$namespace" ]; then
   common+=(-r "/clock:=$ns_root/clock")    # each formation keeps its own simulated clock
 fi
 k4_log "domain ${ROS_DOMAIN_ID}, discovery ${ROS_AUTOMATIC_DISCOVERY_RANGE}, namespace ${ns_root:-/}, logs in $log_dir"
+if [ "${ROS_SECURITY_ENABLE:-}" = true ]; then
+  # SROS2 asked for: can this RMW do it, with this keystore?  One line and exit 2 if not.
+  mapfile -t probe_args < <(enclave_of simulator)
+  run_step python3 -m k4_formation_agent.security --prog run_formation.sh "${probe_args[@]}" \
+    || exit 2
+fi
 
 pids=()
 agent_pids=()
@@ -193,19 +210,22 @@ helper_names=()
 if [ -n "$bag" ]; then
   # first, so it hears the first message of every topic
   rec_args=(--ros-args "${common[@]}" "${ns_args[@]}" -p "bag:=$bag")
+  mapfile -t -O "${#rec_args[@]}" rec_args < <(enclave_of recorder)
   [ "$pose_bridge" = 1 ] && rec_args+=(-p "publish_poses:=true")
   "$(k4_exe k4_formation_sim recorder)" "${rec_args[@]}" > "$log_dir/recorder.log" 2>&1 &
   recorder_pid=$!
   pids+=($!); helper_pids+=($!); helper_names+=(recorder)
 fi
 if [ "$pose_bridge" = 1 ]; then
+  mapfile -t bridge_enclave < <(enclave_of pose_bridge)
   "$(k4_exe k4_formation_agent pose_bridge)" --ros-args "${common[@]}" "${ns_args[@]}" \
-    > "$log_dir/pose_bridge.log" 2>&1 &
+    "${bridge_enclave[@]}" > "$log_dir/pose_bridge.log" 2>&1 &
   pids+=($!); helper_pids+=($!); helper_names+=(pose_bridge)
 fi
 for i in 1 2 3 4; do
+  mapfile -t agent_enclave < <(enclave_of "agent_$i")
   "$agent_exe" --ros-args -r "__ns:=$ns_root/agent_$i" -p "agent_id:=$i" "${common[@]}" \
-    > "$log_dir/agent_$i.log" 2>&1 &
+    "${agent_enclave[@]}" > "$log_dir/agent_$i.log" 2>&1 &
   pids+=($!); agent_pids+=($!)
 done
 sim_args=(--ros-args "${common[@]}" -p "summary_file:=$summary" -p "wall_timeout:=$timeout_s")
@@ -214,6 +234,7 @@ sim_args=(--ros-args "${common[@]}" -p "summary_file:=$summary" -p "wall_timeout
 [ -n "$bag" ] && sim_args+=(-p "wait_for_recorder:=true")
 [ -n "$trajectory" ] && sim_args+=(-p "trajectory_file:=$trajectory")
 [ -n "$video" ] && sim_args+=(-p "video_file:=$video")
+mapfile -t -O "${#sim_args[@]}" sim_args < <(enclave_of simulator)
 # The simulator's log (progress lines, final summary) is shown and kept.
 "$sim_exe" "${sim_args[@]}" > >(tee "$log_dir/simulator.log" >&2) 2>&1 &
 sim_pid=$!

@@ -41,6 +41,7 @@ except ImportError:  # pragma: no cover - older rclpy
 from .cli import fail
 from .core.errors import ConfigError, StabilityError
 from .core.rosyaml import check_params_files
+from .security import explain, first_line, quiet
 
 RCLError = _rclpy.RCLError
 UnknownROSArgsError = _rclpy.UnknownROSArgsError
@@ -140,7 +141,10 @@ def run_node(factory: Callable[[], Node], prog: str, args: list[str] | None = No
     except ConfigError as err:
         return fail(str(err), prog)
     except (RCLError, UnknownROSArgsError) as err:   # rcl refused the command line
+        if 'SECURITY ERROR' in str(err):               # ROS_SECURITY_*: keystore, enclave
+            return fail(first_line(err), prog)
         return fail(f'ROS arguments: {str(err).split(", at /")[0]}', prog)
+    quiet()                # ROS_SECURITY_ENABLE: nothing but the node's own one line
     stop = threading.Event()
     reason = {'text': ''}
 
@@ -159,8 +163,7 @@ def run_node(factory: Callable[[], Node], prog: str, args: list[str] | None = No
         except (ConfigError, StabilityError) as err:
             return fail(str(err), prog)
         except RCLError as err:   # e.g. ROS_SECURITY_ENABLE with a Fast DDS lacking security
-            return fail(f'cannot create the node: {str(err).splitlines()[0].split(", at /")[0]}',
-                        prog)
+            return fail(explain(err), prog)
         executor = make_executor()
         executor.add_node(node)
         finishing = hasattr(node, 'finished')
