@@ -5,7 +5,8 @@ The safety filter's basin study: every law, without and with the filter and each
 
 Shapes: the paper's example and ``--shapes`` random ones of the paper's size
 (``bench/paper_size.py``; a random shape runs the virtual law with the recommended virtual
-agent and alpha, as ``analyze`` gives them, so that no horizon is refused).  For each shape,
+agent and alpha, as ``analyze`` gives them; a shape whose slowest mode still needs more than
+the basin's step budget per sample is skipped and named).  For each shape,
 D = 0.25 and 0.75 x its shortest desired distance (safety_gain 40 /s), each law (virtual,
 gradient, hybrid) without the filter and with it under each ``deadlock_escape``; starts
 uniform in the square of half-side 1.5 x the formation's size with every pair at least D
@@ -25,7 +26,7 @@ import time
 import zlib
 
 from k4_formation_agent.core.analysis import recommend
-from k4_formation_agent.core.basin import classify, CONVERGED, DEADLOCK, UNSETTLED
+from k4_formation_agent.core.basin import classify, CONVERGED, DEADLOCK, HorizonError, UNSETTLED
 from k4_formation_agent.core.checks import parse_spec, with_hybrid
 from k4_formation_agent.core.laws import ControlLaw
 from k4_formation_agent.core.safety import ESCAPES, filter_command
@@ -49,6 +50,19 @@ def law_spec(spec, law: str):
     if law == 'hybrid':
         return with_hybrid(spec.with_law(ControlLaw.VIRTUAL))
     return spec.with_law(ControlLaw(law))
+
+
+def too_slow(spec, laws) -> str | None:
+    """Return why a shape cannot be studied (a horizon beyond the budget), or None."""
+    for law in laws:
+        try:
+            classify(law_spec(spec, law), np.zeros((0, 4, 2)), np.zeros(0),
+                     1e-4 * spec.shortest_distance)
+        except HorizonError as err:
+            return f'{law}: {err}'
+        except ValueError:
+            continue                                 # hybrid without critical points
+    return None
 
 
 def run_case(spec, d: float, escape: str | None, samples: int, seed: int) -> dict:
@@ -90,8 +104,14 @@ def main() -> int:
     table: dict = {}
     per_shape = []
     sample_steps = wall_filtered = 0.0
+    skipped = []
     for name, spec in shapes(args.shapes, np.random.default_rng(12)):
         n = args.paper_samples if name == 'paper' else args.samples
+        why = too_slow(spec, laws)
+        if why is not None:
+            print(f'{name}: skipped ({why})', flush=True)
+            skipped.append(f'{name}: {why}')
+            continue
         for frac in FRACTIONS:
             d = frac * spec.shortest_distance
             for law in laws:
@@ -101,7 +121,12 @@ def main() -> int:
                     print(f'{name} {law}: skipped ({err})')
                     continue
                 for esc in settings:
-                    r = run_case(ls, d, esc, n, seed=zlib.crc32(f"{name} {frac}".encode()))
+                    try:
+                        r = run_case(ls, d, esc, n, seed=zlib.crc32(f"{name} {frac}".encode()))
+                    except HorizonError as err:          # these starts need longer
+                        print(f'{name} D={frac:g} {law} {esc}: skipped ({err})', flush=True)
+                        skipped.append(f'{name} D={frac:g} {law} {esc}: {err}')
+                        continue
                     key = (law, 'no filter' if esc is None else esc, frac)
                     agg = table.setdefault(key, {'samples': 0, 'converged': 0.0,
                                                  'deadlock': 0.0, 'unsettled': 0.0,
@@ -128,6 +153,8 @@ def main() -> int:
               f"{agg['deadlock'] / s:8.2%}  {agg['unsettled'] / s:9.2%}  "
               f"{agg['min_sep']:9.4f}  {len(agg['below_100'])}: "
               + ', '.join(agg['below_100'][:6]))
+    if skipped:
+        print(f'shapes skipped ({len(skipped)}): ' + '; '.join(skipped))
     cost = filter_cost()
     print(f'\none filter call (plain Python, the agents\' path): {cost * 1e6:.1f} us')
     print(f'vectorised, filter on: {sample_steps / wall_filtered:.3g} sample-steps/s '
@@ -135,7 +162,7 @@ def main() -> int:
     if args.json:
         with open(args.json, 'w') as fh:
             json.dump({'table': {f'{k[0]}|{k[1]}|{k[2]}': v for k, v in table.items()},
-                       'cases': per_shape, 'filter_call_s': cost,
+                       'cases': per_shape, 'skipped': skipped, 'filter_call_s': cost,
                        'sample_steps_per_s': sample_steps / wall_filtered}, fh, indent=1)
     return 0
 
