@@ -74,8 +74,9 @@ def test_localhost_only_discovery_keeps_the_hosts_apart(two_hosts, tmp_path):
 def test_sros2_enclaves_with_this_build(tmp_path):
     """Security on: the node must refuse to start rather than run unsecured.
 
-    With the PyPI Fast DDS (built without -DSECURITY=ON) rcl says so; with a Fast DDS that has
-    security, the dummy certificates here are rejected instead.  Either way: no insecure node.
+    With the PyPI Fast DDS (built without -DSECURITY=ON) the node says in one line that this
+    RMW has no DDS Security and what to install; with a Fast DDS that has security, the dummy
+    certificates here are rejected instead.  Either way: no insecure node.
     """
     enclave = tmp_path / 'keystore' / 'enclaves' / 'k4'
     enclave.mkdir(parents=True)
@@ -90,5 +91,7 @@ def test_sros2_enclaves_with_this_build(tmp_path):
                                        'ROS_SECURITY_STRATEGY': 'Enforce'})
     assert proc.returncode == 2 and 'Traceback' not in proc.stderr
     line = proc.stderr.strip().splitlines()[-1]
-    assert 'cannot create the node' in line and ('security' in line or 'cert' in line.lower())
+    assert line.startswith('agent: error:'), line
+    assert ('no DDS Security' in line
+            or ('cannot create the node' in line and 'cert' in line.lower())), line
     print('SROS2 probe:', line)

@@ -9,6 +9,7 @@ path (``--enclaves``) cannot be tested here.
 """
 
 import os
+import shutil
 
 import pytest
 from k4_formation_agent.security import NO_DDS_SECURITY
@@ -26,6 +27,8 @@ ENCLAVES = ['/k4/simulator', '/k4/pose_bridge', '/k4/recorder'] + [
 
 @pytest.fixture(scope='module')
 def keystore(tmp_path_factory):
+    if shutil.which('openssl') is None:
+        pytest.skip('the openssl command line is not installed (apt install openssl)')
     return make_keystore(str(tmp_path_factory.mktemp('sros2') / 'keystore'), ENCLAVES)
 
 
