@@ -44,11 +44,17 @@ def test_jittered_20ms_delay_is_survived_at_reduced_gain(tmp_path):
     assert rc == 0 and s['converged']
 
 
-@pytest.mark.parametrize('delay,converges', [(0.005, True), (0.02, False)])
+@pytest.mark.parametrize('delay,converges', [(0.005, True), (0.03, False)])
 def test_delay_bound_at_full_gain(tmp_path, delay, converges):
-    """Gain 1, dt 0.01 at 100 Hz: dt*gain*lambda_max = 1.45 only tolerates commands applied at
-    the next tick (< 2); a delay that pushes them one tick later needs < 1: it fails."""
-    cfg = write_config(tmp_path, lockstep=False, measurement_delay=delay, max_steps=3000)
+    """Gain 1, dt 0.01: dt*gain*lambda_max = 1.45 only tolerates commands applied at the next
+    tick (< 2); a delay that pushes them one tick later needs < 1: it fails.
+
+    The bound counts ticks, not seconds: the ticks here are 20 ms apart (50 Hz), so 5 ms lands
+    before the next tick and 30 ms one tick later with a wide margin either way, even on a
+    loaded machine (at 100 Hz, 5 ms left 5 ms minus the round trip: a CI machine missed it).
+    """
+    cfg = write_config(tmp_path, lockstep=False, measurement_delay=delay, rate_hz=50.0,
+                       max_steps=1000)          # 20 s of wall time; 332 steps converge
     rc, s = run(cfg, tmp_path)
     assert s['converged'] is converges, s['note']
     if not converges:
