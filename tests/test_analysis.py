@@ -223,3 +223,24 @@ def test_tick_schedule_percentiles_and_minutes_with_bounded_memory():
         np.percentile(lateness[-6000:], 99) * 1e3)
     assert out['tick_lateness_last_minute_p99_ms'] > out['tick_lateness_first_minute_p99_ms']
     assert len(sched._first) == 6000 and len(sched._recent) <= 6001   # bounded
+
+
+def test_tick_schedule_resident_memory_stays_flat_as_lateness_grows():
+    """The 30-minute soak's last +0.5 MB: histogram pages touched as the lateness grew."""
+    from k4_formation_sim.run import TickSchedule
+
+    def rss_mb():
+        with open('/proc/self/status') as fh:
+            return next(int(ln.split()[1]) for ln in fh if ln.startswith('VmRSS')) / 1024
+
+    sched = TickSchedule(100.0)
+    now = 0.0
+    for _ in range(12000):                       # two minutes: the first minute's list is full
+        now += 0.01
+        sched.tick(now)
+    before = rss_mb()
+    for _ in range(60000):                       # ten more, each tick later: 0 -> 600 ms late
+        now += 0.01 + 1e-5
+        sched.tick(now)
+    assert sched.last > 0.59
+    assert rss_mb() - before < 0.25              # was 0.45 MB with a calloc'ed histogram

@@ -179,7 +179,9 @@ class TickSchedule:
         self.last = 0.0
         self._next = 0.0
         lo, hi = self.LATENESS_RANGE
-        self._hist = np.zeros(int(round((hi - lo) / self.LATENESS_BIN)) + 1, dtype=np.int64)
+        # written, not np.zeros: calloc'ed pages would become resident one by one as the
+        # lateness reaches new bins (measured: +0.5 MB over a 30-minute soak); 0.8 MB now
+        self._hist = np.full(int(round((hi - lo) / self.LATENESS_BIN)) + 1, 0, dtype=np.int64)
         self._minute = int(60 * rate_hz)
         self._first: list[float] = []
         self._recent: deque[float] = deque(maxlen=self._minute + 1)
