@@ -121,6 +121,20 @@ def contacts_table(n: int) -> None:
 
 
 def speed_table() -> None:
+    cfg = parse(load_yaml(MUJOCO))
+    world = make_world(cfg)
+    t0 = time.perf_counter()
+    for _ in range(1000):
+        world.step(np.zeros((4, 2)), cfg.sim.dt)
+    per = (time.perf_counter() - t0) / 1000
+    sub = round(cfg.sim.dt / 0.002)
+    print(f'physics alone: one control period ({sub} physics steps, four robots) '
+          f'{per * 1e3:.3f} ms = {cfg.sim.dt / per:.0f} x real time')
+    t0 = time.perf_counter()
+    s, _ = emulate(cfg, make_world(cfg))
+    wall = time.perf_counter() - t0
+    print(f"the agents' computations emulated on the physics, one process: {s['steps']} steps "
+          f"in {wall:.1f} s = {s['steps'] * cfg.sim.dt / wall:.0f} x real time")
     with tempfile.TemporaryDirectory() as folder:
         for mode in ('--lockstep', '--realtime'):
             summary = os.path.join(folder, f'{mode[2:]}.json')

@@ -134,6 +134,12 @@ def test_the_core_imports_no_ros_and_the_packages_keep_their_direction():
             assert all(d.startswith('k4_formation_msgs_py') for d in deps), name
 
 
+def test_only_the_simulator_package_imports_mujoco():
+    physics = re.compile(r'^\s*(from|import)\s+mujoco\b', re.M)
+    users = {name for name, path in MODULES.items() if physics.search(open(path).read())}
+    assert users and all(name.startswith('k4_formation_sim') for name in users), users
+
+
 def test_modules_of_the_core_and_the_nodes_stay_short_or_say_why():
     for name, path in MODULES.items():
         if name.startswith('k4_formation_msgs_py'):
