@@ -4,16 +4,15 @@ A top-down video of a MuJoCo run, rendered offscreen with MuJoCo's own renderer 
 ``video_file`` ending in ``.mp4`` is encoded with imageio's ffmpeg (``imageio-ffmpeg``
 ships the binary); any other name is a folder that gets one PNG per frame
 (``frame_00000.png`` ...).  Frames are taken every ``every`` steps (25 frames per simulated
-second by default), the camera above the robots' centroid.  Where no offscreen GL is
-available (no EGL, no OSMesa) :class:`VideoError` says so in one line; the simulator then
-runs without a video.
+second by default), the camera above the middle of the robots' bounding box.  Where no
+offscreen GL is available (no EGL, no OSMesa) :class:`VideoError` says so in one line; the
+simulator then runs without a video.  With Mesa's software EGL (llvmpipe) a frame costs
+about 0.2 s on two busy cores: leave videos off for measurements.
 """
 
 from __future__ import annotations
 
 import os
-
-import numpy as np
 
 __all__ = ['open_video', 'Video', 'VideoError']
 
@@ -55,7 +54,9 @@ class Video:
         """Take step ``k``'s frame if it is one of every ``every``."""
         if k % self.every:
             return
-        image = self._world.frame(self._renderer, self.span, np.mean(self._world.robots, 0))
+        robots = self._world.robots                 # the camera above the robots' bounding box
+        centre = (robots.min(axis=0) + robots.max(axis=0)) / 2
+        image = self._world.frame(self._renderer, self.span, centre)
         if self._mp4:
             self._writer.append_data(image)
         else:
@@ -79,8 +80,9 @@ def open_video(world, cfg, path: str, warn) -> Video | None:
     """
     Open the run's video at ``path`` (MuJoCo world only), or return None.
 
-    25 frames per simulated second, the view 1.6 formation scales wide.  A kinematic world,
-    or no offscreen GL here, gives one ``warn(text)`` and no video: the run goes on.
+    25 frames per simulated second, the camera 2 formation scales above the floor (a view
+    about 2.2 scales wide and 1.7 high: the formation and some room around it).  A kinematic
+    world, or no offscreen GL here, gives one ``warn(text)`` and no video: the run goes on.
     """
     if not path:
         return None
@@ -90,7 +92,7 @@ def open_video(world, cfg, path: str, warn) -> Video | None:
         return None
     every = max(1, round(1.0 / (25.0 * cfg.sim.dt)))
     try:
-        return Video(world, path, 1.6 * cfg.spec.scale, every, 1.0 / (every * cfg.sim.dt))
+        return Video(world, path, 2.0 * cfg.spec.scale, every, 1.0 / (every * cfg.sim.dt))
     except VideoError as err:
         warn(str(err))
         return None
