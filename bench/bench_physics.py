@@ -90,21 +90,30 @@ def gap_table() -> None:
               + f'{gap.max():>8.3f}{np.sqrt(np.mean(gap ** 2)):>8.3f}', flush=True)
 
 
-def contacts_table(n: int) -> None:
+def _start(rng):
+    """Return one random start (centres (4, 2), headings (4,)): bodies and hand points apart."""
+    while True:
+        p = rng.uniform(-3, 3, (4, 2))
+        th = rng.uniform(-np.pi, np.pi, 4)
+        h = controlled_points(p, th, 'unicycle', 0.05)
+        if np.min(pair_distances(p)) > 0.25 and np.min(pair_distances(h)) >= 0.4:
+            return p, th
+
+
+def contacts_table(n: int, only: str = '') -> None:
     base = load_yaml(MUJOCO)
     rng = np.random.default_rng(3)
     print(f'{n} random starts of the MuJoCo example (agents emulated on the physics)')
     for name, d in (('no filter', 0.0), ('filter, D 0.4 m', 0.4)):
+        if only and (d > 0) != (only == 'filter'):
+            for _ in range(n):                   # the same starts as a run of both
+                _start(rng)
+            continue
         conv = touched = 0
         deepest, closest, steps = 0.0, np.inf, []
         t0 = time.perf_counter()
         for k in range(n):
-            while True:
-                p = rng.uniform(-3, 3, (4, 2))
-                th = rng.uniform(-np.pi, np.pi, 4)
-                h = controlled_points(p, th, 'unicycle', 0.05)
-                if np.min(pair_distances(p)) > 0.25 and np.min(pair_distances(h)) >= 0.4:
-                    break
+            p, th = _start(rng)
             cfg = parse({**base, 'initial_positions': [float(x) for x in p.ravel()],
                          'headings': [float(x) for x in th], 'safety_distance': d,
                          'max_steps': 8000})
@@ -160,12 +169,14 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
     parser.add_argument('--gap', action='store_true')
     parser.add_argument('--contacts', type=int, default=0)
+    parser.add_argument('--only', choices=('none', 'filter'), default='',
+                        help='--contacts: only the runs without (none) or with the filter')
     parser.add_argument('--speed', action='store_true')
     args = parser.parse_args()
     if args.gap:
         gap_table()
     if args.contacts:
-        contacts_table(args.contacts)
+        contacts_table(args.contacts, args.only)
     if args.speed:
         speed_table()
     return 0

@@ -335,3 +335,35 @@ def test_the_safe_paper_example_converges_with_its_bodies_apart():
     assert res.converged
     assert res.safety['min_separation'] >= cfg.spec.safety_distance * 0.99
     assert res.safety['min_robot_separation'] > 2 * 0.11            # the bodies never touch
+
+
+def test_a_speed_limited_formation_far_from_its_shape_is_slow_not_deadlocked():
+    """The watch compares the motion with what the law asks within the robots' speed.
+
+    The MuJoCo example's robots (0.11 m/s, 1.4 rad/s, D 0.4 m) on the kinematic model, from a
+    start where the unlimited law asks about 1,000 times faster than the hand points can go:
+    compared with the unlimited law, the watch declared a deadlock at step 100 (measured on
+    30 of 100 random starts); the run converges.
+    """
+    import os
+    from dataclasses import replace
+    from k4_formation_agent.core.model import velocities
+    from k4_formation_agent.core.rosyaml import load_yaml
+    from k4_formation_agent.core.world import controlled_points
+    from k4_testing import ROOT
+    params = load_yaml(os.path.join(ROOT, 'config', 'paper_example_mujoco.yaml'))
+    params.update(world='kinematic', max_steps=8000,
+                  initial_positions=[0.612, 2.076, 1.878, 2.879, -1.643, 2.905, 1.013, -2.109],
+                  headings=[-3.126, -1.64, -0.297, 0.867])
+    cfg = parse(params)
+    spec, sim = cfg.spec, cfg.sim
+    points = controlled_points(sim.initial_positions, sim.headings, spec.kinematics,
+                               spec.hand_offset)
+    asked = float(velocities(spec, points, sim.initial_virtual_z).nominal_rate)
+    unlimited = float(velocities(replace(spec, max_speed=0.0, max_turn_rate=0.0), points,
+                                 sim.initial_virtual_z).nominal_rate)
+    fastest = 2 * math.sqrt(6) * math.hypot(spec.max_speed, spec.hand_offset * spec.max_turn_rate)
+    assert asked < fastest and unlimited > 1000 * asked     # 0.41 m/s against 456 m/s
+    res = simulate(spec, sim.initial_positions, sim.initial_virtual_z, sim.dt, sim.max_steps,
+                   sim.convergence_tolerance, headings=sim.headings)
+    assert res.deadlock is None and res.converged, res.deadlock

@@ -16,6 +16,7 @@ Explicit Euler is stable near the target only while dt * gain * lambda_max < 2
 from __future__ import annotations
 
 from dataclasses import dataclass
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -70,6 +71,29 @@ class Velocities(NamedTuple):
     held: np.ndarray            # (..., 6) bool: the pairs the barrier holds (edge order)
 
 
+def _asked_rate(spec: FormationSpec, points: np.ndarray, vel: np.ndarray,
+                z_rate: np.ndarray) -> np.ndarray:
+    """
+    Return how fast the law's velocities, within the robots' speed, change the shape [m/s].
+
+    The deadlock watch compares the motion made with this.  Each agent's ``vel`` is scaled
+    to the fastest its controlled point can go (``max_speed``; for unicycles the hand point's
+    ``hypot(max_speed, hand_offset * max_turn_rate)``), and z's rate by the virtual agent's
+    factor: a speed-limited formation far from its shape asks thousands of times faster
+    than it can move (measured: MuJoCo robots at 0.11 m/s "deadlocked" at step 100 in 30 of
+    100 starts when the watch compared with the unlimited law).
+    """
+    cap = spec.max_speed
+    if spec.unicycle:
+        cap = (math.hypot(spec.max_speed, spec.hand_offset * spec.max_turn_rate)
+               if spec.max_speed > 0 and spec.max_turn_rate > 0 else 0.0)
+    if cap <= 0:
+        return shape_rate(points, vel, z_rate)
+    s = speed_factor(vel, cap)                                         # (..., 4)
+    sz = s[..., spec.virtual_index] if spec.virtual_index is not None else 1.0
+    return shape_rate(points, vel * s[..., None], z_rate * sz)
+
+
 def velocities(spec: FormationSpec, points: np.ndarray, z: np.ndarray | float) -> Velocities:
     """
     Return every agent's velocity at controlled points ``points`` ``(..., 4, 2)`` and ``z``.
@@ -80,7 +104,7 @@ def velocities(spec: FormationSpec, points: np.ndarray, z: np.ndarray | float) -
     u, u_z = centralized_velocity(points, z, spec.target_d2, spec.virtual_index)
     g = np.asarray(spec.agent_gains, dtype=float)[:, None]
     vel = spec.gain * g * u                                           # world frame [m/s]
-    nominal = shape_rate(points, vel, spec.gain * spec.virtual_gain * u_z)
+    nominal = _asked_rate(spec, points, vel, spec.gain * spec.virtual_gain * u_z)
     held = (held_pairs(points, vel, spec.safety_distance, spec.safety_gain) if spec.safe
             else np.zeros(np.shape(points)[:-2] + (6,), dtype=bool))
     vel, active, infeasible = _filtered(spec, points, vel)

@@ -83,10 +83,10 @@ class DeadlockWatch:
     A deadlock is declared at the step where, for :data:`DEADLOCK_STEPS` consecutive steps,
     the formation's shape changed (its distances and the virtual coordinate,
     :func:`shape_rate`) at less than :data:`DEADLOCK_RATIO` times the rate its law asks for
-    (after the gains, before the filter and the limits), the largest distance error stayed
-    above the tolerance, and the barrier held some pair (:func:`held_pairs`).  The shape,
-    not the positions: a formation that turns on the spot (an escape's sideways push can
-    turn the whole of it) is held just the same.
+    (after the gains, within the robots' speed, before the filter), the largest distance
+    error stayed above the tolerance, and the barrier held some pair (:func:`held_pairs`).
+    The shape, not the positions: a formation that turns on the spot (an escape's sideways
+    push can turn the whole of it) is held just the same.
 
     :param safety_distance: D [m] (0: never a deadlock).
     :param tolerance: the convergence tolerance [m].
