@@ -23,6 +23,11 @@
 # asked for, a probe runs first and ends the script in one line if this RMW cannot do it.
 # Exit status: 0 converged, 1 not converged, 2 bad configuration or arguments (or nodes started
 # with different scenarios).
+trap 'echo "run_formation.sh: interrupted before the run began: nothing started" >&2; exit 1' \
+  INT TERM
+# That trap first, before any command substitution: bash waiting for a foreground child when
+# a SIGINT arrives without a trap assumes the child handled it and goes on (measured: a SIGINT
+# 0.05 s after the start, on a loaded machine, was swallowed and the run went on).
 set -euo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
 cd "$here"

@@ -1,7 +1,8 @@
 """
 The safety filter's basin study: every law, without and with the filter and each escape.
 
-    python3 bench/bench_safety.py [--samples N] [--paper-samples N] [--shapes 20] [--json OUT]
+    python3 bench/bench_safety.py [--samples N] [--paper-samples N] [--shapes 20] [--first K]
+                                  [--json OUT]
 
 Shapes: the paper's example and ``--shapes`` random ones of the paper's size
 (``bench/paper_size.py``; a random shape runs the virtual law with the recommended virtual
@@ -97,6 +98,9 @@ def main() -> int:
     parser.add_argument('--paper-samples', type=int, default=2000)
     parser.add_argument('--shapes', type=int, default=20)
     parser.add_argument('--laws', default='virtual,gradient,hybrid')
+    parser.add_argument('--first', type=int, default=0,
+                        help='start at random shape K (the same shapes: to split a run '
+                             'across processes; 0 = the paper first)')
     parser.add_argument('--json')
     args = parser.parse_args()
     laws = args.laws.split(',')
@@ -105,7 +109,9 @@ def main() -> int:
     per_shape = []
     sample_steps = wall_filtered = 0.0
     skipped = []
-    for name, spec in shapes(args.shapes, np.random.default_rng(12)):
+    for k, (name, spec) in enumerate(shapes(args.shapes, np.random.default_rng(12))):
+        if k < args.first:
+            continue
         n = args.paper_samples if name == 'paper' else args.samples
         why = too_slow(spec, laws)
         if why is not None:
