@@ -9,8 +9,9 @@ How close pairs come against the safety distance where the discrete-time argumen
    2.8 rad/s), D = 0.4 m, at dt 0.01 and 0.05 s: the smallest hand-point distance over all
    runs and steps, relative to D.
 2. With ``--realtime``: the paper's safe example through ``run_formation.sh --realtime``
-   (five processes, 100 Hz) with measurement noise and delay: the run's ``min_separation``
-   against D, and for unicycles the centres' ``min_robot_separation``.
+   (five processes, 100 Hz) with measurement noise and delay, from the random start whose
+   hand points came closest in 1. (the configured start never brings a pair near D): the
+   run's ``min_separation`` against D, and the centres' ``min_robot_separation``.
 """
 
 from __future__ import annotations
@@ -34,8 +35,13 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SAFE = os.path.join(ROOT, 'config', 'paper_example_safe.yaml')
 
 
-def unicycle_violation(starts: int, dt: float, steps: int) -> tuple[float, float]:
-    """Return (smallest hand-point distance / D, smallest centre distance) [m] over all runs."""
+def unicycle_violation(starts: int, dt: float, steps: int) -> tuple[float, float, tuple]:
+    """
+    Return (smallest hand-point distance / D, smallest centre distance [m], worst start).
+
+    Over all runs and steps; the worst start ``(centres (4, 2), headings (4,))`` is the one
+    whose hand points came closest (the real-time runs start there).
+    """
     spec = load(SAFE).spec
     if spec.safety_gain * dt > 1:
         spec = replace(spec, safety_gain=1.0 / dt)
@@ -50,23 +56,28 @@ def unicycle_violation(starts: int, dt: float, steps: int) -> tuple[float, float
             robots.append(p)
             theta.append(th)
     p, th, z = np.array(robots), np.array(theta), np.ones(starts)
-    closest, centres = np.inf, np.inf
+    first = (p.copy(), th.copy())
+    per_start = np.full(starts, np.inf)
+    centres = np.inf
     for _ in range(steps):
         out = step(spec, p, th, z, dt)
         p, th, z = out.robots, out.theta, out.z
         h = controlled_points(p, th, spec.kinematics, spec.hand_offset)
-        closest = min(closest, float(np.min(pair_distances(h))))
+        per_start = np.minimum(per_start, np.min(pair_distances(h), axis=-1))
         centres = min(centres, float(np.min(pair_distances(p))))
-    return closest / d, centres
+    k = int(np.argmin(per_start))
+    return float(per_start[k]) / d, centres, (first[0][k], first[1][k])
 
 
-def realtime_run(noise: float, delay: float, folder: str) -> dict:
-    """Run the safe example in real time with noise and delay; return the summary."""
+def realtime_run(noise: float, delay: float, folder: str, start) -> dict:
+    """Run the safe example in real time with noise and delay from ``start``; the summary."""
     with open(SAFE) as fh:
         doc = yaml.safe_load(fh)
     params = doc['/**']['ros__parameters']
     params.update(lockstep=False, measurement_noise=noise, measurement_delay=delay,
-                  measurement_jitter=delay / 2, max_steps=6000)
+                  measurement_jitter=delay / 2, max_steps=6000,
+                  initial_positions=[float(x) for x in start[0].ravel()],
+                  headings=[float(x) for x in start[1]])
     cfg = os.path.join(folder, f'rt_{noise}_{delay}.yaml')
     with open(cfg, 'w') as fh:
         yaml.safe_dump(doc, fh)
@@ -83,15 +94,17 @@ def main() -> int:
     parser.add_argument('--starts', type=int, default=300)
     parser.add_argument('--realtime', action='store_true')
     args = parser.parse_args()
+    worst = None
     for dt, steps in ((0.01, 4000), (0.025, 1600)):
-        ratio, centres = unicycle_violation(args.starts, dt, steps)
+        ratio, centres, start = unicycle_violation(args.starts, dt, steps)
+        worst = worst or start
         print(f'unicycles, dt {dt:g} s, {args.starts} starts x {steps} steps: closest hand '
               f'points {ratio:.5f} D, closest centres {centres:.4f} m', flush=True)
     if args.realtime:
         with tempfile.TemporaryDirectory() as folder:
             for noise, delay in ((0.0, 0.0), (0.001, 0.0), (0.003, 0.0), (0.0, 0.02),
                                  (0.0, 0.05), (0.003, 0.05)):
-                s = realtime_run(noise, delay, folder)
+                s = realtime_run(noise, delay, folder, worst)
                 d = s['safety_distance']
                 print(f"real time, noise {noise:g} x size, delay {delay:g} s: "
                       f"{'converged' if s['converged'] else 'NOT converged'}, closest hand "
