@@ -17,6 +17,7 @@ from __future__ import annotations
 import json
 from typing import Any, Callable
 
+from k4_formation_agent.core.keys import SCENARIO_KEYS
 from k4_formation_agent.core.scenario import BRIDGE_SCENARIO_KEYS, first_difference
 from k4_formation_msgs_py import conversions as conv
 from k4_formation_msgs_py import qos, topics
@@ -101,7 +102,14 @@ class StartGate:
             self._recorder_ready = True
             self._node.get_logger().info('recorder ready')
 
-    def _read(self, msg: String, what: str) -> dict[str, Any] | None:
+    def _read(self, msg: String, what: str,
+              names: tuple[str, ...] = SCENARIO_KEYS) -> dict[str, Any] | None:
+        """
+        Return the scenario ``what`` announced, or None (closed, malformed or mismatched).
+
+        A malformed one is rejected (counted); one that differs from ours on ``names`` ends
+        the run (one line naming the key and both values).
+        """
         if self.closed:
             return None
         try:
@@ -111,6 +119,12 @@ class StartGate:
         except ValueError:
             self._reject(conv.MessageError(f'scenario of {what}: not a JSON object'))
             return None
+        diff = first_difference(self._scenario, theirs, names)
+        if diff is not None:
+            key, mine, other = diff
+            self._mismatch(f'scenario mismatch: {what} runs {key} = {other!r}, the simulator '
+                           f'{key} = {mine!r} (start every node with the same params file)')
+            return None
         return theirs
 
     def _on_scenario(self, agent_id: int, msg: String) -> None:
@@ -118,27 +132,13 @@ class StartGate:
         theirs = self._read(msg, f'agent {agent_id}')
         if theirs is None:
             return
-        diff = first_difference(self._scenario, theirs)
-        if diff is not None:
-            key, mine, other = diff
-            self._mismatch(f'scenario mismatch: agent {agent_id} runs {key} = {other!r}, the '
-                           f'simulator {key} = {mine!r} (start every node with the same '
-                           'params file)')
-            return
         self._runs_seen[agent_id] = theirs.get('run_id')
         if theirs.get('run_id') == self._run_id:
             self.agent_scenarios[agent_id] = theirs
 
     def _on_bridge(self, msg: String) -> None:
         """Check the pose bridge's scenario: its kinematics and hand offset are ours."""
-        theirs = self._read(msg, 'the pose bridge')
+        theirs = self._read(msg, 'the pose bridge', BRIDGE_SCENARIO_KEYS)
         if theirs is None:
-            return
-        diff = first_difference(self._scenario, theirs, BRIDGE_SCENARIO_KEYS)
-        if diff is not None:
-            key, mine, other = diff
-            self._mismatch(f'scenario mismatch: the pose bridge runs {key} = {other!r}, the '
-                           f'simulator {key} = {mine!r} (start every node with the same '
-                           'params file)')
             return
         self.bridge_scenario = theirs
