@@ -240,6 +240,68 @@ def test_the_slide_escape_resolves_that_deadlock_safely():
     assert res.safety['safety_active_steps'] > 0
 
 
+def test_the_basin_kernel_with_the_filter_equals_the_model():
+    """integrate_batch's screened, gathered filter gives the model's steps (fixed step)."""
+    from k4_formation_agent.core.batch import integrate_batch
+    d = 0.75 * math.sqrt(PAPER_D2.min())
+    p0 = _safe_starts(np.random.default_rng(3), 60, d)
+    for law in ('gradient', 'virtual'):
+        for esc in ('none', 'slide'):
+            spec = FormationSpec(PAPER_D2, law=ControlLaw(law), safety_distance=d,
+                                 safety_gain=40.0, deadlock_escape=esc)
+            p, z = p0.copy(), np.ones(60)
+            held = 0
+            for _ in range(150):
+                out = step(spec, p, np.zeros((60, 4)), z, 0.002)
+                held += int(np.sum(out.active))
+                p, z = out.robots, out.z
+            sep = np.full(60, np.inf)
+            q, zq, _, _ = integrate_batch(spec, p0, np.ones(60), 0.002, 150, separation=sep)
+            assert held > 100, (law, esc)                     # the filter was at work
+            np.testing.assert_allclose(q, p, rtol=0, atol=1e-9 * spec.scale)
+            np.testing.assert_allclose(zq, z, rtol=0, atol=1e-9 * spec.scale)
+            assert np.min(sep) >= d * (1 - 1e-12)
+
+
+def test_the_basin_study_tells_a_deadlock_from_a_convergence():
+    from k4_formation_agent.core.basin import classify, CONVERGED, DEADLOCK
+    d = 0.75 * math.sqrt(HARD_D2.min())
+    tol = 1e-4 * math.sqrt(HARD_D2.min())
+    for esc, expected in (('none', DEADLOCK), ('slide', CONVERGED)):
+        spec = FormationSpec(HARD_D2, law=ControlLaw.GRADIENT, safety_distance=d,
+                             safety_gain=40.0, deadlock_escape=esc)
+        res = classify(spec, HARD_START[None], np.zeros(1), tol)
+        assert res.outcome[0] == expected, esc
+        assert res.min_separation[0] >= d * (1 - 1e-12)
+
+
+def test_the_basin_study_counts_a_formation_that_chatters_in_place_as_a_deadlock():
+    """
+    With ``slide`` this start ends in a held formation whose commands swing back and forth.
+
+    Its shape changes at every step at a few thousandths of the rate the law asks (above
+    the deadlock ratio) and not at all over a check's chunk of steps: judged per step it
+    stayed unsettled through every extension (the study's longest tail); judged over the
+    chunk, as the simulator judges the motion made, it is a deadlock.
+    """
+    from k4_formation_agent.core.basin import classify, DEADLOCK
+    from k4_formation_agent.core.batch import integrate_batch
+    from k4_formation_agent.core.model import velocities
+    from k4_formation_agent.core.separation import DEADLOCK_RATIO, shape_rate
+    d = 0.75 * math.sqrt(PAPER_D2.min())
+    spec = FormationSpec(PAPER_D2, safety_distance=d, safety_gain=40.0,
+                         deadlock_escape='slide')
+    start = np.array([[0.579, -5.52], [2.962, 0.446], [-1.989, 3.37], [-2.299, -0.543]])
+    res = classify(spec, start[None], np.ones(1), 1e-4 * math.sqrt(PAPER_D2.min()))
+    assert res.outcome[0] == DEADLOCK and res.extensions == 0
+    q, z, _, _ = integrate_batch(spec, start[None], np.ones(1), 0.0034, 3000, 0.078)
+    later = integrate_batch(spec, q, z, 0.0034, 500, 0.078)[0]
+    np.testing.assert_allclose(pair_distances(later), pair_distances(q), atol=1e-6)
+    asked = velocities(spec, q, z)
+    rate = shape_rate(q, asked.vel, asked.u_z)
+    assert np.any(asked.held) and rate[0] > DEADLOCK_RATIO * asked.nominal_rate[0]
+
+
 # --- bad input ---------------------------------------------------------------------------------
 
 @pytest.mark.parametrize('override,key,fragment', [

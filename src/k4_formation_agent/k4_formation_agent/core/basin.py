@@ -19,7 +19,12 @@ Classification after the horizon (which follows from lambda_min, not a fixed tim
 * deadlock (safety filter on): held by the filter, as :class:`.safety.DeadlockWatch`
   defines it (the shape changing at less than ``DEADLOCK_RATIO`` of the rate the law asks,
   errors above tolerance, the barrier holding a pair) at two convergence checks in a row
-  (``chunk`` steps apart);
+  (``chunk`` steps apart).  The shape's change is measured over the ``chunk`` steps since
+  the last check (the distances and z then and now), as the simulator measures the motion
+  made: a formation that chatters in place (an escape that pushes one way and back, or
+  turns a held pair on the spot, step after step) changes its shape at every step but not
+  over the chunk, and is held just the same (measured: 29 of 2000 paper-example samples
+  with ``slide`` at D = 0.75 d_min, counted unsettled when the instantaneous rate was used);
 * unsettled: anything else, including samples lingering near a saddle (the virtual law's
   incorrect equilibria are all saddles).  The horizon is extended (doubling) while unsettled
   samples remain, up to ``max_extensions``, and what is left is reported as such, never
@@ -40,7 +45,7 @@ from .geometry import EDGES
 from .laws import ControlLaw, potential
 from .linearization import hessian, linearize, state_gradient
 from .model import velocities
-from .separation import DEADLOCK_RATIO, pair_distances, shape_rate
+from .separation import DEADLOCK_RATIO, pair_distances
 from .spec import FormationSpec
 
 __all__ = ['BasinResult', 'DEFAULT_MARGIN', 'DEFAULT_MAX_HORIZON_STEPS',
@@ -217,6 +222,9 @@ def classify(spec: FormationSpec, p0: np.ndarray, z0: np.ndarray, tolerance: flo
     grad_tol = 1e-9 * scale ** 3       # |grad V| [m^3] that counts as an equilibrium
     separation = pair_distances(p).min(axis=-1)
     held = np.zeros(b, dtype=int)      # consecutive checks a sample was held by the filter
+    # the shape (six distances, z) and the time at the last check: the motion made since
+    shape = np.concatenate([pair_distances(p), z[:, None]], axis=1)
+    shape_t = t.copy()
     while active.size:
         while done_steps < total_steps and active.size:
             for law_spec, idx in _law_groups(spec, gradient, active, switched):
@@ -238,7 +246,8 @@ def classify(spec: FormationSpec, p0: np.ndarray, z0: np.ndarray, tolerance: flo
             settle[idx] = t[idx] / spec.gain
             active = active[~conv]
             if spec.safe and active.size:
-                active = _deadlocks(spec, gradient, active, switched, p, z, held, outcome)
+                active = _deadlocks(spec, gradient, active, switched, p, z, t, held,
+                                    shape, shape_t, outcome)
             if progress is not None:
                 total = total_steps * (2 ** (max_extensions - extensions))
                 progress(min(1.0, 1.0 - active.size / max(b, 1) * (1 - done_steps / total)))
@@ -276,13 +285,22 @@ def classify(spec: FormationSpec, p0: np.ndarray, z0: np.ndarray, tolerance: flo
 
 
 def _deadlocks(spec: FormationSpec, gradient: FormationSpec | None, active: np.ndarray,
-               switched: np.ndarray, p: np.ndarray, z: np.ndarray, held: np.ndarray,
+               switched: np.ndarray, p: np.ndarray, z: np.ndarray, t: np.ndarray,
+               held: np.ndarray, shape: np.ndarray, shape_t: np.ndarray,
                outcome: np.ndarray) -> np.ndarray:
-    """Mark the samples the filter holds at two checks in a row; return the active rest."""
+    """
+    Mark the samples the filter holds at two checks in a row; return the active rest.
+
+    ``shape`` ``(B, 7)`` (distances and z) and ``shape_t`` ``(B,)`` (unit-gain time) are those
+    of the last check, updated here; the shape's rate is its change since then.
+    """
+    now = np.concatenate([pair_distances(p[active]), z[active, None]], axis=1)
+    dt = (t[active] - shape_t[active]) / spec.gain
+    moved = np.sqrt(np.sum((now - shape[active]) ** 2, axis=1)) / np.where(dt > 0, dt, np.inf)
+    shape[active], shape_t[active] = now, t[active]
     for law_spec, idx in _law_groups(spec, gradient, active, switched):
         asked = velocities(law_spec, p[idx], z[idx])
-        kz = law_spec.gain * law_spec.virtual_gain
-        rate = shape_rate(p[idx], asked.vel, kz * asked.u_z)
+        rate = moved[np.searchsorted(active, idx)]
         stalled = np.any(asked.held, axis=-1) & (rate < DEADLOCK_RATIO * asked.nominal_rate)
         held[idx] = np.where(stalled, held[idx] + 1, 0)
     outcome[active[held[active] >= 2]] = DEADLOCK

@@ -18,17 +18,19 @@ import numpy as np
 
 from .geometry import EDGES
 from .kinematics import limit_factor
-from .safety import FEASIBILITY_RTOL, safe_commands
+from .safety import safe_rows
 from .spec import FormationSpec
 
 __all__ = ['BLOCK', 'gradient_norm', 'integrate_batch']
 
 
-def _velocity(x, y, z, target_d2, virtual, ux, uy, uz, work=None):
+def _velocity(x, y, z, target_d2, virtual, ux, uy, uz, work=None, r2=None):
     """
     Unit-gain velocities into ``ux, uy`` ``(4, B)`` and ``uz`` ``(B,)`` (in place).
 
-    ``work`` is an optional ``(4, B)`` scratch array (allocated when None).
+    ``work`` is an optional ``(4, B)`` scratch array (allocated when None); ``r2`` ``(6, B)``,
+    when given, receives the squared pair distances [m^2] in edge order (the law computes
+    them anyway: the safety screen and the closest approach use them).
     """
     b = x.shape[1]
     if work is None:
@@ -44,6 +46,8 @@ def _velocity(x, y, z, target_d2, virtual, ux, uy, uz, work=None):
         np.multiply(dx, dx, out=e)
         np.multiply(dy, dy, out=tmp)
         e += tmp
+        if r2 is not None:
+            r2[k] = e
         e -= target_d2[k]
         if virtual is not None and virtual in (i, j):
             e += zz
@@ -86,7 +90,7 @@ def integrate_batch(spec: FormationSpec, p: np.ndarray, z: np.ndarray, h: float,
     Unicycles are integrated as the continuous flow of their hand points, an exact single
     integrator scaled by the limits' factor, with the heading turning at the commanded rate.
     With the safety filter on, each agent's velocity (after its gain) is filtered before the
-    limits, as the agents do (:func:`.safety.filter_commands`); the step's length in seconds
+    limits, as the agents do (:func:`.safety.safe_rows`); the step's length in seconds
     is ``h / gain``, which the caller keeps at or below ``1 / safety_gain``.
     """
     if theta is None:
@@ -104,56 +108,61 @@ def integrate_batch(spec: FormationSpec, p: np.ndarray, z: np.ndarray, h: float,
 
 
 _NBR = np.array([[j for j in range(4) if j != i] for i in range(4)])     # (4, 3)
+_EI = np.array([e[0] for e in EDGES])                                   # (6,)
+_EJ = np.array([e[1] for e in EDGES])
+#: Each agent's three edges, in the order of its neighbours in ``_NBR``.
+_EDGES_OF = np.array([[EDGES.index((min(a, n), max(a, n))) for n in _NBR[a]]
+                      for a in range(4)])
 
 
 def _filter_block(spec: FormationSpec, x: np.ndarray, y: np.ndarray, ux: np.ndarray,
-                  uy: np.ndarray, k: np.ndarray, sep: np.ndarray | None) -> None:
+                  uy: np.ndarray, k: np.ndarray, r2: np.ndarray) -> None:
     """
     Replace the unit-gain velocities ``ux, uy`` ``(4, B)`` by the safe ones in place.
 
-    The constraints are checked with one array per component; only the commands that
-    violate one (few, once the transient is over) are gathered for the escape and the
-    projection (:func:`.safety.safe_commands`: rows without a violation are left unchanged
-    by both).  ``sep`` ``(B,)``, when given, is lowered to each sample's smallest pair
-    distance [m] at the step's start.
+    ``r2`` ``(6, B)`` are the squared pair distances [m^2].  A cheap screen finds the pairs
+    whose barrier a command could touch: agent i pushes into j (``r . v_i > (gamma / 4)
+    (|r|^2 - D^2)``) only if that bound is below ``|r| |v_i|``.  Only the commands of agents
+    in such pairs are gathered for the escape and the projection
+    (:func:`.safety.safe_rows`, whose exact tests decide: a command without excess is left
+    unchanged by both), few once the transient is over.
     """
     b = x.shape[1]
-    rx = x[_NBR] - x[:, None]                            # (4, 3, B) neighbour - agent
-    ry = y[_NBR] - y[:, None]
-    r2 = rx * rx
-    r2 += ry * ry
-    if sep is not None:
-        pairs = np.minimum(np.min(r2[0], axis=0),
-                           np.minimum(np.min(r2[1, 1:], axis=0), r2[2, 2]))
-        np.minimum(sep, np.sqrt(pairs), out=sep)
     vx, vy = k * ux, k * uy                              # [m/s]
+    v2 = vx * vx
+    v2 += vy * vy
     bound = r2 - spec.safety_distance ** 2
-    bound *= 0.25 * spec.safety_gain
-    push = rx * vx[:, None]
-    push += ry * vy[:, None]
-    push -= bound
-    # the feasibility tolerance, |r| |v| bounded by (|r|^2 + |v|^2) / 2 (no square roots)
-    slack = r2 + (vx * vx + vy * vy)[:, None]
-    slack *= 0.5
-    slack += np.abs(bound)
-    slack *= FEASIBILITY_RTOL
-    idx = np.flatnonzero(np.any(push > slack, axis=1))      # into the (4 * B) rows
+    bound *= 0.25 * spec.safety_gain                     # (6, B) [m^2/s]
+    reach = np.maximum(v2[_EI], v2[_EJ])
+    reach *= r2
+    reach *= 1.0 + 1e-9                                  # (a superset, rounding included)
+    near = bound < 0.0
+    bound *= bound
+    near |= bound < reach                                # (6, B): either agent could push
+    rows = near[_EDGES_OF]                               # (4, 3, B)
+    idx = np.flatnonzero(rows[:, 0] | rows[:, 1] | rows[:, 2])     # into the (4 * B) rows
     if not idx.size:
         return
     agent, sample = np.divmod(idx, b)
-    rel = np.stack([rx[agent, :, sample], ry[agent, :, sample]], axis=-1)   # (n, 3, 2)
-    vel = np.stack([vx[agent, sample], vy[agent, sample]], axis=-1)
-    out = safe_commands(vel, rel, spec.safety_distance, spec.safety_gain,
-                        spec.deadlock_escape).command
+    nbr = _NBR[agent].T                                  # (3, n)
+    rx = x[nbr, sample] - x[agent, sample]
+    ry = y[nbr, sample] - y[agent, sample]
+    ox, oy = safe_rows(vx[agent, sample], vy[agent, sample], rx, ry, spec.safety_distance,
+                       spec.safety_gain, spec.deadlock_escape)
     kk = k[agent, 0] if k.shape[0] == 4 else k.ravel()[0]
-    ux[agent, sample] = out[:, 0] / kk
-    uy[agent, sample] = out[:, 1] / kk
+    ux[agent, sample] = ox / kk
+    uy[agent, sample] = oy / kk
 
 
 def _min_separation(x: np.ndarray, y: np.ndarray, out: np.ndarray) -> None:
-    """Lower ``out`` ``(B,)`` to each sample's smallest pair distance [m] where smaller."""
+    """Lower ``out`` ``(B,)`` to each sample's smallest squared pair distance [m^2]."""
     for i, j in EDGES:
-        np.minimum(out, np.hypot(x[i] - x[j], y[i] - y[j]), out=out)
+        dx = x[i] - x[j]
+        dy = y[i] - y[j]
+        dx *= dx
+        dy *= dy
+        dx += dy
+        np.minimum(out, dx, out=out)
 
 
 def _robot_factor(spec: FormationSpec, ux: np.ndarray, uy: np.ndarray, th: np.ndarray,
@@ -200,10 +209,15 @@ def _integrate_block(spec, p, z, h, steps, max_move, theta, sep):
     limited = spec.max_speed > 0 or spec.unicycle
     turn = np.zeros_like(x)
     k = spec.gain * gains[:, None]                   # unit gain -> [m/s]
+    # each step's start state (the law computes its pair distances) and the last state
+    min_d2 = None if sep is None else np.square(sep)
+    r2 = np.empty((6, b)) if sep is not None or spec.safe else None
     for _ in range(steps):
-        _velocity(x, y, z, target, v, ux, uy, uz, work)
+        _velocity(x, y, z, target, v, ux, uy, uz, work, r2)
+        if min_d2 is not None:
+            np.minimum(min_d2, np.min(r2, axis=0), out=min_d2)
         if spec.safe:
-            _filter_block(spec, x, y, ux, uy, k, sep)
+            _filter_block(spec, x, y, ux, uy, k, r2)
         if limited:
             fac = _robot_factor(spec, ux, uy, th, gains, turn)
             if v is not None:
@@ -232,10 +246,9 @@ def _integrate_block(spec, p, z, h, steps, max_move, theta, sep):
                 uz *= spec.virtual_gain
             z += uz
         t += hb
-        if sep is not None and not spec.safe:
-            _min_separation(x, y, sep)
-    if sep is not None and spec.safe:
-        _min_separation(x, y, sep)                   # the last state (the filter saw the rest)
+    if sep is not None:
+        _min_separation(x, y, min_d2)
+        np.sqrt(min_d2, out=sep)
     return np.stack([x.T, y.T], axis=-1), z, t, th.T.copy()
 
 

@@ -47,7 +47,8 @@ from typing import NamedTuple
 import numpy as np
 
 __all__ = ['ESCAPES', 'ESCAPE_TEXT', 'SafetyResult', 'barrier_bounds', 'escape_nominal',
-           'filter_command', 'filter_commands', 'least_violation', 'safe_commands']
+           'filter_command', 'filter_commands', 'least_violation', 'safe_commands',
+           'safe_rows']
 
 #: The deadlock escapes (``deadlock_escape``), and their one-line description.
 ESCAPES: tuple[str, ...] = ('none', 'tangent', 'slide')
@@ -74,16 +75,15 @@ def barrier_bounds(rel: np.ndarray, safety_distance: float, safety_gain: float) 
     return 0.25 * safety_gain * h
 
 
-def _solve(u: np.ndarray, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _solve(ux: np.ndarray, uy: np.ndarray, ax: list[np.ndarray], ay: list[np.ndarray],
+           bb: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """
-    Project ``u`` ``(N, 2)`` onto ``{x: a_j . x <= b_j}`` (``a`` ``(N, 3, 2)``, ``b`` ``(N, 3)``).
+    Project ``(ux, uy)`` ``(N,)`` onto ``{x: a_j . x <= b_j}``, one array per component.
 
-    Returns ``(x (N, 2), feasible (N,))``; where infeasible, ``x`` is ``u``.  Written with
-    one array per component (no small trailing axes): it runs on whole batches.
+    ``ax``, ``ay``, ``bb``: three ``(N,)`` arrays each (the constraints' normals and bounds).
+    Returns ``(x, y, feasible)`` ``(N,)``; where infeasible, ``(x, y)`` is ``u``.  No small
+    trailing axes: it runs on whole batches.
     """
-    ux, uy = u[:, 0], u[:, 1]
-    ax, ay = [a[:, j, 0] for j in range(3)], [a[:, j, 1] for j in range(3)]
-    bb = [b[:, j] for j in range(3)]
     n2 = [ax[j] * ax[j] + ay[j] * ay[j] for j in range(3)]
     norm = [np.sqrt(x) for x in n2]
     speed = np.hypot(ux, uy)
@@ -98,7 +98,7 @@ def _solve(u: np.ndarray, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.
         d = np.where(live, det, 1.0)
         cands.append(((bb[i] * ay[j] - ay[i] * bb[j]) / d,
                       (ax[i] * bb[j] - bb[i] * ax[j]) / d, live))
-    best_d = np.full(u.shape[0], np.inf)
+    best_d = np.full(ux.shape[0], np.inf)
     x, y = ux.copy(), uy.copy()
     # rounding in a . c scales with |c| and with |u| (each candidate is computed from u)
     tol_n = [FEASIBILITY_RTOL * nj for nj in norm]
@@ -106,7 +106,7 @@ def _solve(u: np.ndarray, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.
     for cx, cy, live in cands:
         size = np.hypot(cx, cy)
         size += speed
-        ok = np.ones(u.shape[0], dtype=bool) if live is None else live.copy()
+        ok = np.ones(ux.shape[0], dtype=bool) if live is None else live.copy()
         for j in range(3):
             lhs = ax[j] * cx
             lhs += ay[j] * cy
@@ -118,7 +118,38 @@ def _solve(u: np.ndarray, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.
         best_d[better] = d[better]
         x[better] = cx[better]
         y[better] = cy[better]
-    return np.stack([x, y], axis=-1), np.isfinite(best_d)
+    return x, y, np.isfinite(best_d)
+
+
+def _solve_single(ux: np.ndarray, uy: np.ndarray, ax: list[np.ndarray], ay: list[np.ndarray],
+                  bb: list[np.ndarray], over: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """
+    Project where ``u`` violates one constraint only and its line's projection is feasible.
+
+    ``over`` ``(3, N)`` flags the violated constraints.  Where exactly one is violated and
+    the projection onto its line satisfies the other two (with :func:`_solve`'s tolerance),
+    that projection is the solution (KKT: feasible, ``u - x`` along that normal, with a
+    positive multiplier); the flag is False elsewhere (those rows go to :func:`_solve`).
+    Most filtered commands are of this kind, at a third of the candidates' cost.
+    """
+    single = np.sum(over, axis=0) == 1
+    j = np.argmax(over, axis=0)
+    col = np.arange(ux.shape[0])
+    a_x, a_y = np.stack(ax), np.stack(ay)
+    bj, ajx, ajy = np.stack(bb)[j, col], a_x[j, col], a_y[j, col]
+    n2 = ajx * ajx + ajy * ajy
+    single &= n2 > 0
+    t = (ajx * ux + ajy * uy - bj) / np.where(single, n2, 1.0)
+    x, y = ux - t * ajx, uy - t * ajy
+    size = np.hypot(x, y)
+    size += np.hypot(ux, uy)
+    for k in range(3):
+        lhs = ax[k] * x
+        lhs += ay[k] * y
+        lhs -= FEASIBILITY_RTOL * np.sqrt(ax[k] * ax[k] + ay[k] * ay[k]) * size
+        single &= (lhs <= bb[k] + FEASIBILITY_RTOL * np.abs(bb[k]) + 1e-300) | (j == k)
+    return np.where(single, x, ux), np.where(single, y, uy), single
 
 
 def least_violation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -175,29 +206,63 @@ def filter_commands(u: np.ndarray, rel: np.ndarray, safety_distance: float,
         return SafetyResult(np.array([o[0] for o in out]).reshape(u.shape),
                             np.array([o[1] for o in out]).reshape(shape),
                             np.array([o[2] for o in out]).reshape(shape))
-    b = barrier_bounds(a, safety_distance, safety_gain)
-    au = a[..., 0] * uf[:, None, 0] + a[..., 1] * uf[:, None, 1]
-    tol = FEASIBILITY_RTOL * (np.hypot(a[..., 0], a[..., 1])
-                              * np.hypot(uf[:, 0], uf[:, 1])[:, None] + np.abs(b))
-    x = uf.copy()
-    moved = np.zeros(uf.shape[0], dtype=bool)
-    infeasible = np.zeros(uf.shape[0], dtype=bool)
-    idx = np.flatnonzero(np.any(au > b + tol, axis=1))     # the commands the filter changes
-    if idx.size:
-        xi, ok = _solve(uf[idx], a[idx], b[idx])
-        bad = idx[~ok]
-        if bad.size:
-            ai, bi = a[bad], b[bad]
-            s = least_violation(ai, bi)
-            s = np.where(np.isfinite(s), s, 0.0)
-            slack = (s + 1e-9 * np.abs(s) + 1e-300)[:, None] * np.sqrt(
-                np.einsum('njd,njd->nj', ai, ai))
-            xi[~ok] = _solve(uf[bad], ai, bi + slack)[0]
-        x[idx] = xi
-        infeasible[bad] = True
-        moved[idx] = np.sum((xi - uf[idx]) ** 2, axis=-1) > (
-            1e-12 * np.sum(uf[idx] ** 2, axis=-1) + 1e-300)
-    return SafetyResult(x.reshape(u.shape), moved.reshape(shape), infeasible.reshape(shape))
+    x, y, moved, infeasible = _filter_xy(uf[:, 0], uf[:, 1], a[..., 0].T, a[..., 1].T,
+                                         safety_distance, safety_gain)
+    return SafetyResult(np.stack([x, y], axis=-1).reshape(u.shape), moved.reshape(shape),
+                        infeasible.reshape(shape))
+
+
+def _filter_xy(ux: np.ndarray, uy: np.ndarray, rx: np.ndarray, ry: np.ndarray,
+               safety_distance: float, safety_gain: float
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """
+    :func:`filter_commands` on components: ``ux, uy`` ``(N,)`` [m/s], ``rx, ry`` ``(3, N)`` [m].
+
+    Returns ``(x, y, moved, infeasible)`` ``(N,)``.  Only the commands that violate a
+    constraint are projected.
+    """
+    r2 = rx * rx
+    r2 += ry * ry
+    b = r2 - safety_distance ** 2
+    b *= 0.25 * safety_gain                                  # (3, N) [m^2/s]
+    au = rx * ux
+    au += ry * uy
+    tol = np.sqrt(r2)
+    tol *= np.hypot(ux, uy)
+    tol += np.abs(b)
+    tol *= FEASIBILITY_RTOL
+    au -= b
+    x, y = ux.copy(), uy.copy()
+    moved = np.zeros(ux.shape[0], dtype=bool)
+    infeasible = np.zeros(ux.shape[0], dtype=bool)
+    idx = np.flatnonzero(np.any(au > tol, axis=0))         # the commands the filter changes
+    if not idx.size:
+        return x, y, moved, infeasible
+    uxi, uyi = ux[idx], uy[idx]
+    ax, ay, bb = list(rx[:, idx]), list(ry[:, idx]), list(b[:, idx])
+    over = au[:, idx] > tol[:, idx]
+    xi, yi, ok = _solve_single(uxi, uyi, ax, ay, bb, over)
+    rest = np.flatnonzero(~ok)                # several constraints: all candidates
+    if rest.size:
+        xr, yr, okr = _solve(uxi[rest], uyi[rest], [c[rest] for c in ax],
+                             [c[rest] for c in ay], [c[rest] for c in bb])
+        xi[rest], yi[rest], ok[rest] = xr, yr, okr
+    if not np.all(ok):
+        bad = np.flatnonzero(~ok)
+        ai = np.stack([rx[:, idx[bad]].T, ry[:, idx[bad]].T], axis=-1)      # (n, 3, 2)
+        bi = b[:, idx[bad]].T
+        s = least_violation(ai, bi)
+        s = np.where(np.isfinite(s), s, 0.0)
+        slack = (s + 1e-9 * np.abs(s) + 1e-300)[:, None] * np.sqrt(
+            np.einsum('njd,njd->nj', ai, ai))
+        relaxed = bi + slack
+        xb, yb, _ = _solve(uxi[bad], uyi[bad], [ai[:, j, 0] for j in range(3)],
+                           [ai[:, j, 1] for j in range(3)], [relaxed[:, j] for j in range(3)])
+        xi[bad], yi[bad] = xb, yb
+        infeasible[idx[bad]] = True
+    x[idx], y[idx] = xi, yi
+    moved[idx] = (xi - uxi) ** 2 + (yi - uyi) ** 2 > 1e-12 * (uxi * uxi + uyi * uyi) + 1e-300
+    return x, y, moved, infeasible
 
 
 #: Up to this many commands are filtered one by one in plain Python (faster than numpy here).
@@ -290,26 +355,43 @@ def escape_nominal(u: np.ndarray, rel: np.ndarray, safety_distance: float, safet
     if u.ndim == 1:
         return _escape_one(u, rel, safety_distance, safety_gain, escape)
     rel = np.asarray(rel, dtype=float)
-    r2 = np.einsum('...jd,...jd->...j', rel, rel)
+    uf = u.reshape(-1, 2)
+    a = rel.reshape(-1, 3, 2)
+    x, y = _escape_xy(uf[:, 0], uf[:, 1], a[..., 0].T, a[..., 1].T, safety_distance,
+                      safety_gain, escape)
+    return np.stack([x, y], axis=-1).reshape(u.shape)
+
+
+def _escape_xy(ux: np.ndarray, uy: np.ndarray, rx: np.ndarray, ry: np.ndarray,
+               safety_distance: float, safety_gain: float, escape: str
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`escape_nominal` on components: ``ux, uy`` ``(N,)``, ``rx, ry`` ``(3, N)``."""
+    r2 = rx * rx
+    r2 += ry * ry
     rn = np.sqrt(np.maximum(r2, 1e-300))
-    unit = rel / rn[..., None]
-    bound = 0.25 * safety_gain * (r2 - safety_distance ** 2) / rn
-    excess = np.maximum(np.einsum('...jd,...d->...j', unit, u) - bound, 0.0)
-    right = np.stack([unit[..., 1], -unit[..., 0]], axis=-1)         # unit turned by -90 deg
+    nx, ny = rx / rn, ry / rn                                   # (3, N) unit normals
+    bound = r2 - safety_distance ** 2
+    bound *= 0.25 * safety_gain
+    bound /= rn
+    excess = nx * ux
+    excess += ny * uy
+    excess -= bound
+    np.maximum(excess, 0.0, out=excess)
     cap = 0.25 * safety_gain * safety_distance
     if escape == 'tangent':
         # at most the barrier's own speed scale gamma D / 4: far from the target the nominal
-        # is large, and a sideways term that large makes explicit Euler overshoot (measured)
-        slide = np.minimum(excess, cap)
-        return u + np.einsum('...j,...jd->...d', slide, right)
+        # is large, and a sideways term that large makes explicit Euler overshoot (measured);
+        # the term is the excess turned to the right (the normal turned by -90 deg)
+        np.minimum(excess, cap, out=excess)
+        return ux + np.sum(excess * ny, axis=0), uy - np.sum(excess * nx, axis=0)
     # 'slide': held by a neighbour, go around it (right) at the nominal speed, capped
-    j = np.argmax(excess, axis=-1)[..., None]
-    held = np.take_along_axis(excess, j, axis=-1)[..., 0] > 0
-    nj = np.take_along_axis(unit, j[..., None], axis=-2)[..., 0, :]
-    tj = np.take_along_axis(right, j[..., None], axis=-2)[..., 0, :]
-    bj = np.take_along_axis(bound, j, axis=-1)
-    speed = np.minimum(np.sqrt(np.einsum('...d,...d->...', u, u)), cap)[..., None]
-    return np.where(held[..., None], bj * nj + speed * tj, u)
+    j = np.argmax(excess, axis=0)
+    col = np.arange(ux.shape[0])
+    held = excess[j, col] > 0
+    njx, njy, bj = nx[j, col], ny[j, col], bound[j, col]
+    speed = np.minimum(np.hypot(ux, uy), cap)
+    return (np.where(held, bj * njx + speed * njy, ux),
+            np.where(held, bj * njy - speed * njx, uy))
 
 
 def _escape_one(u: np.ndarray, rel: np.ndarray, safety_distance: float, safety_gain: float,
@@ -336,6 +418,20 @@ def _escape_one(u: np.ndarray, rel: np.ndarray, safety_distance: float, safety_g
     _, nx, ny, bound = max(terms, key=lambda t: t[0])
     speed = min(math.hypot(float(u[0]), float(u[1])), cap)
     return np.array([bound * nx + speed * ny, bound * ny - speed * nx])
+
+
+def safe_rows(ux: np.ndarray, uy: np.ndarray, rx: np.ndarray, ry: np.ndarray,
+              safety_distance: float, safety_gain: float, escape: str = 'none'
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """
+    :func:`safe_commands` on components, for batches: the safe commands ``(x, y)`` ``(N,)``.
+
+    ``ux, uy`` ``(N,)`` [m/s] are the nominal commands, ``rx, ry`` ``(3, N)`` [m] the three
+    neighbours' relative positions, all in one frame (``safety_distance`` > 0).
+    """
+    if escape != 'none':
+        ux, uy = _escape_xy(ux, uy, rx, ry, safety_distance, safety_gain, escape)
+    return _filter_xy(ux, uy, rx, ry, safety_distance, safety_gain)[:2]
 
 
 def safe_commands(u: np.ndarray, rel: np.ndarray, safety_distance: float, safety_gain: float,
