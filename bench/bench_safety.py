@@ -3,6 +3,7 @@ The safety filter's basin study: every law, without and with the filter and each
 
     python3 bench/bench_safety.py [--samples N] [--paper-samples N] [--shapes 20] [--first K]
                                   [--json OUT]
+    python3 bench/bench_safety.py --throughput 10000
 
 Shapes: the paper's example and ``--shapes`` random ones of the paper's size
 (``bench/paper_size.py``; a random shape runs the virtual law with the recommended virtual
@@ -92,6 +93,19 @@ def filter_cost() -> float:
     return (time.perf_counter() - t0) / 4000
 
 
+def throughput(samples: int) -> None:
+    """Print the basin study's throughput on the paper's example, each setting, one run."""
+    spec = parse_spec({'desired_squared_distances': PAPER_D2, 'alpha': 1.0})
+    d = 0.75 * spec.shortest_distance
+    print(f'basin study, paper example, virtual law, D 0.75 d_min, {samples} samples:')
+    for esc in (None, *ESCAPES):
+        r = run_case(spec, d, esc, samples, seed=1)
+        name = 'no filter' if esc is None else f'filter, escape {esc}'
+        print(f"  {name:<22} {r['sample_steps'] / r['wall']:.3g} sample-steps/s "
+              f"({r['sample_steps']:.3g} in {r['wall']:.1f} s; converged {r['converged']:.2%}, "
+              f"deadlock {r['deadlock']:.2%}, unsettled {r['unsettled']:.2%})", flush=True)
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
     parser.add_argument('--samples', type=int, default=200, help='per random shape and case')
@@ -102,7 +116,14 @@ def main() -> int:
                         help='start at random shape K (the same shapes: to split a run '
                              'across processes; 0 = the paper first)')
     parser.add_argument('--json')
+    parser.add_argument('--throughput', type=int, default=0, metavar='N',
+                        help='only measure the throughput with N samples (basin_study\'s '
+                             'default is 10000) and exit')
     args = parser.parse_args()
+    if args.throughput:
+        throughput(args.throughput)
+        print(f'one filter call (plain Python, the agents\' path): {filter_cost() * 1e6:.1f} us')
+        return 0
     laws = args.laws.split(',')
     settings = [None, *ESCAPES]
     table: dict = {}
