@@ -66,6 +66,31 @@ def test_two_robots_driven_into_each_other_make_a_contact_that_is_reported():
     assert 'converged, but with contacts' in lines[0] and '1-2' in lines[0]
 
 
+def test_contacts_are_only_looked_for_near_another_robot_and_none_is_missed(monkeypatch):
+    """The gate skips reading MuJoCo's contacts far from other robots: the record is the same."""
+    from k4_formation_sim.mujoco_world import MujocoWorld
+    cfg = parse(_params(safety_distance=0.0,
+                        initial_positions=[-0.7, 0.05, 0.7, -0.05, 0.0, -0.6, 0.1, 0.6],
+                        headings=[0.0, math.pi, math.pi / 2, -math.pi / 2]))
+    # four robots driven at the middle, turning a little, then back
+    commands = np.array([[0.22, 0.05], [0.22, -0.05], [0.2, 0.1], [0.15, -0.1]])
+
+    def run():
+        world = make_world(cfg)
+        gated = 0
+        for k in range(500):
+            gated += not world._may_touch(0.01)
+            world.step(commands * (1.0 if k < 400 else -1.0), 0.01)
+        return world.summary(), gated
+
+    gated_summary, skipped = run()
+    monkeypatch.setattr(MujocoWorld, '_may_touch', lambda self, dt: True)
+    full_summary, _ = run()
+    assert len(full_summary['contacts']) >= 2            # they did collide, more than once
+    assert gated_summary['contacts'] == full_summary['contacts']
+    assert 50 < skipped < 500                            # the gate did skip periods
+
+
 def test_a_command_becomes_clipped_wheel_setpoints():
     cfg = parse(_params())
     world = make_world(cfg)

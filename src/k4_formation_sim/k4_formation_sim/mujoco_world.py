@@ -26,12 +26,14 @@ import os
 from typing import Any
 
 from k4_formation_agent.core.errors import ConfigError
-from k4_formation_agent.core.geometry import distance_errors
+from k4_formation_agent.core.geometry import distance_errors, EDGES
 from k4_formation_agent.core.kinematics import hand_points
 from k4_formation_agent.core.world import body_measurements
 import numpy as np
 
 __all__ = ['ARMATURE', 'MujocoWorld', 'mjcf', 'MujocoMissing']
+_PI = np.array([e[0] for e in EDGES])
+_PJ = np.array([e[1] for e in EDGES])
 
 #: Each wheel joint's armature [kg m^2]: the motor's rotor inertia reflected through its
 #: gearbox (a hobby servo's is of this order).  Without it a wheel's own inertia (4e-5 kg m^2)
@@ -156,6 +158,9 @@ class MujocoWorld:
         mj.mj_forward(self.model, self.data)
         m = self.model
         self._qadr = [m.joint(f'base_{n}').qposadr[0] for n in range(1, 5)]
+        # each base's linear velocity (x, y) in qvel
+        self._vadr = np.array([[m.joint(f'base_{n}').dofadr[0] + k for k in (0, 1)]
+                               for n in range(1, 5)])
         self._root = [m.body(f'robot_{n}').id for n in range(1, 5)]
         # each geom's robot (0-based), -1 for the floor: contacts are classified in numpy
         robot_of_body = np.full(m.nbody, -1)
@@ -164,6 +169,12 @@ class MujocoWorld:
             if root in self._root:
                 robot_of_body[b] = self._root.index(root)
         self._robot_of_geom = robot_of_body[m.geom_bodyid]
+        self._chassis = np.array([m.geom(f'chassis_{n}').id for n in range(1, 5)])
+        w = world
+        # the fastest a chassis centre can move on its wheels [m/s]: |v| + |omega| x its
+        # offset from the wheel axle (0.2 radius), both at the wheels' speed limit
+        self._chassis_speed = w.wheel_radius * w.max_wheel_speed * (
+            1.0 + 2.0 * 0.2 * w.robot_radius / w.wheel_track)
         self._substeps = int(round(dt / world.physics_timestep))
         self.physics_steps = 0
         self.contacts: dict[tuple[int, int], dict[str, Any]] = {}
@@ -208,12 +219,30 @@ class MujocoWorld:
         """Hold ``commands`` ``(4, 2)`` = (v [m/s], omega [rad/s]) for one control period."""
         mj = self._mj
         self.data.ctrl[:] = self.wheel_setpoints(commands).ravel()
+        watch = self._may_touch(dt)
         for _ in range(self._substeps):
             mj.mj_step(self.model, self.data)
             self.physics_steps += 1
-            if self.data.ncon:
+            if watch and self.data.ncon:
                 self._record_contacts()
         self._read_state()
+
+    def _may_touch(self, dt: float) -> bool:
+        """
+        Tell whether two robots' bodies can touch during the coming control period.
+
+        The wheels always touch the floor, so MuJoCo has contacts at every physics step and
+        reading them costs about as much as the step itself; robot-to-robot contacts are
+        only looked for when two chassis are within twice the distance they can close in
+        one period (each at the larger of its wheels' limit and its present speed, with a
+        factor 2 of margin, plus 1 mm) of touching.
+        """
+        xy = self.data.geom_xpos[self._chassis, :2]
+        gap = np.sqrt(np.min(np.sum((xy[_PI] - xy[_PJ]) ** 2, axis=-1)))
+        gap -= 2.0 * self.settings.robot_radius
+        speed = max(self._chassis_speed,
+                    float(np.max(np.abs(self.data.qvel[self._vadr]))) * math.sqrt(2.0))
+        return bool(gap <= 2.0 * 2.0 * speed * dt + 1e-3)
 
     def _record_contacts(self) -> None:
         con = self.data.contact
