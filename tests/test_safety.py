@@ -240,23 +240,26 @@ def test_the_slide_escape_resolves_that_deadlock_safely():
     assert res.safety['safety_active_steps'] > 0
 
 
-def test_the_basin_kernel_with_the_filter_equals_the_model():
+@pytest.mark.parametrize('n', [60, 2100])       # all edges at once, and edge by edge
+def test_the_basin_kernel_with_the_filter_equals_the_model(n):
     """integrate_batch's screened, gathered filter gives the model's steps (fixed step)."""
-    from k4_formation_agent.core.batch import integrate_batch
+    from k4_formation_agent.core import batch
     d = 0.75 * math.sqrt(PAPER_D2.min())
-    p0 = _safe_starts(np.random.default_rng(3), 60, d)
+    p0 = _safe_starts(np.random.default_rng(3), n, d)
+    assert (n > batch._EDGEWISE) == (n == 2100)
     for law in ('gradient', 'virtual'):
         for esc in ('none', 'slide'):
             spec = FormationSpec(PAPER_D2, law=ControlLaw(law), safety_distance=d,
                                  safety_gain=40.0, deadlock_escape=esc)
-            p, z = p0.copy(), np.ones(60)
+            p, z = p0.copy(), np.ones(n)
             held = 0
             for _ in range(150):
-                out = step(spec, p, np.zeros((60, 4)), z, 0.002)
+                out = step(spec, p, np.zeros((n, 4)), z, 0.002)
                 held += int(np.sum(out.active))
                 p, z = out.robots, out.z
-            sep = np.full(60, np.inf)
-            q, zq, _, _ = integrate_batch(spec, p0, np.ones(60), 0.002, 150, separation=sep)
+            sep = np.full(n, np.inf)
+            q, zq, _, _ = batch.integrate_batch(spec, p0, np.ones(n), 0.002, 150,
+                                                separation=sep)
             assert held > 100, (law, esc)                     # the filter was at work
             np.testing.assert_allclose(q, p, rtol=0, atol=1e-9 * spec.scale)
             np.testing.assert_allclose(zq, z, rtol=0, atol=1e-9 * spec.scale)

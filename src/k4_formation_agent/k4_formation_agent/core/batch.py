@@ -24,18 +24,85 @@ from .spec import FormationSpec
 __all__ = ['BLOCK', 'gradient_norm', 'integrate_batch']
 
 
-def _velocity(x, y, z, target_d2, virtual, ux, uy, uz, work=None, r2=None):
+_NBR = np.array([[j for j in range(4) if j != i] for i in range(4)])     # (4, 3)
+_EI = np.array([e[0] for e in EDGES])                                   # (6,)
+_EJ = np.array([e[1] for e in EDGES])
+#: Each agent's three edges, in the order of its neighbours in ``_NBR``.
+_EDGES_OF = np.array([[EDGES.index((min(a, n), max(a, n))) for n in _NBR[a]]
+                      for a in range(4)])
+#: (4, 6): -1 where the agent is the edge's i, +1 where it is its j.
+_INCIDENCE = np.array([[-1.0 if e[0] == a else 1.0 if e[1] == a else 0.0 for e in EDGES]
+                       for a in range(4)])
+
+
+class _Scratch:
+    """
+    Work arrays of one block, allocated once: ``(6, B)`` edge arrays and ``(4, B)`` agent ones.
+
+    A temporary of a block's size (8192 samples: 256-384 kB) is above the allocator's
+    threshold for fresh pages: allocating one per operation cost more in page faults than
+    the arithmetic (measured: 1.4 ms against 0.1 ms for one gather and subtraction).
+    """
+
+    def __init__(self, b: int) -> None:
+        self.dx, self.dy, self.e, self.tmp = np.empty((4, 6, b))
+        self.r2 = np.empty((6, b))
+        self.vx, self.vy, self.v2, self.a4 = np.empty((4, 4, b))
+        self.near, self.near2 = np.empty((2, 6, b), dtype=bool)
+
+
+def _velocity(x, y, z, target_d2, virtual, ux, uy, uz, work: _Scratch | None = None):
     """
     Unit-gain velocities into ``ux, uy`` ``(4, B)`` and ``uz`` ``(B,)`` (in place).
 
-    ``work`` is an optional ``(4, B)`` scratch array (allocated when None); ``r2`` ``(6, B)``,
-    when given, receives the squared pair distances [m^2] in edge order (the law computes
-    them anyway: the safety screen and the closest approach use them).
+    All six edges at once (``(6, B)`` arrays: a few numpy calls a step whatever ``B``, so
+    the batch's tail of a few samples is cheap too).  ``work`` holds the scratch arrays
+    (allocated when None); its ``r2`` receives the squared pair distances [m^2] in edge
+    order (the safety screen and the closest approach use them).
     """
-    b = x.shape[1]
-    if work is None:
-        work = np.empty((4, b))
-    dx, dy, e, tmp = work
+    w = _Scratch(x.shape[1]) if work is None else work
+    if x.shape[1] > _EDGEWISE:
+        _velocity_by_edge(x, y, z, target_d2, virtual, ux, uy, uz, w)
+        return
+    dx, dy, e, tmp = w.dx, w.dy, w.e, w.tmp
+    np.take(x, _EI, axis=0, out=dx)
+    np.take(x, _EJ, axis=0, out=tmp)
+    dx -= tmp                                            # (6, B) p_i - p_j
+    np.take(y, _EI, axis=0, out=dy)
+    np.take(y, _EJ, axis=0, out=tmp)
+    dy -= tmp
+    np.multiply(dx, dx, out=e)
+    np.multiply(dy, dy, out=tmp)
+    e += tmp
+    w.r2[...] = e
+    e -= target_d2[:, None]
+    if virtual is not None:
+        rows = _EDGES_OF[virtual]
+        zz = z * z
+        for r in rows:
+            e[r] += zz
+        np.add(e[rows[0]], e[rows[1]], out=uz)
+        uz += e[rows[2]]
+        uz *= z
+        np.negative(uz, out=uz)
+    else:
+        uz.fill(0.0)
+    dx *= e
+    dy *= e
+    # u_i = -sum_j e_ij (p_i - p_j): the incidence matrix sums each agent's three edges
+    np.matmul(_INCIDENCE, dx, out=ux)
+    np.matmul(_INCIDENCE, dy, out=uy)
+
+
+#: Above this many samples :func:`_velocity` goes edge by edge: ``(B,)`` temporaries stay
+#: in the cache where ``(6, B)`` ones stream through memory (measured at 8192 samples:
+#: 0.8 ms edge by edge, 1.8 ms all edges at once; at 64: 160 us against 110 us).
+_EDGEWISE = 2048
+
+
+def _velocity_by_edge(x, y, z, target_d2, virtual, ux, uy, uz, w: _Scratch) -> None:
+    """:func:`_velocity` one edge at a time (large blocks), the same sums in the same order."""
+    dx, dy, e, tmp = w.dx[0], w.dy[0], w.e[0], w.tmp[0]
     ux.fill(0.0)
     uy.fill(0.0)
     uz.fill(0.0)
@@ -46,8 +113,7 @@ def _velocity(x, y, z, target_d2, virtual, ux, uy, uz, work=None, r2=None):
         np.multiply(dx, dx, out=e)
         np.multiply(dy, dy, out=tmp)
         e += tmp
-        if r2 is not None:
-            r2[k] = e
+        w.r2[k] = e
         e -= target_d2[k]
         if virtual is not None and virtual in (i, j):
             e += zz
@@ -107,43 +173,42 @@ def integrate_batch(spec: FormationSpec, p: np.ndarray, z: np.ndarray, h: float,
     return _integrate_block(spec, p, z, h, steps, max_move, theta, separation)
 
 
-_NBR = np.array([[j for j in range(4) if j != i] for i in range(4)])     # (4, 3)
-_EI = np.array([e[0] for e in EDGES])                                   # (6,)
-_EJ = np.array([e[1] for e in EDGES])
-#: Each agent's three edges, in the order of its neighbours in ``_NBR``.
-_EDGES_OF = np.array([[EDGES.index((min(a, n), max(a, n))) for n in _NBR[a]]
-                      for a in range(4)])
-
-
 def _filter_block(spec: FormationSpec, x: np.ndarray, y: np.ndarray, ux: np.ndarray,
-                  uy: np.ndarray, k: np.ndarray, r2: np.ndarray) -> None:
+                  uy: np.ndarray, k: np.ndarray, w: _Scratch) -> None:
     """
     Replace the unit-gain velocities ``ux, uy`` ``(4, B)`` by the safe ones in place.
 
-    ``r2`` ``(6, B)`` are the squared pair distances [m^2].  A cheap screen finds the pairs
-    whose barrier a command could touch: agent i pushes into j (``r . v_i > (gamma / 4)
-    (|r|^2 - D^2)``) only if that bound is below ``|r| |v_i|``.  Only the commands of agents
-    in such pairs are gathered for the escape and the projection
-    (:func:`.safety.safe_rows`, whose exact tests decide: a command without excess is left
-    unchanged by both), few once the transient is over.
+    ``w.r2`` ``(6, B)`` holds the squared pair distances [m^2] (from :func:`_velocity`).  A
+    cheap screen finds the pairs whose barrier a command could touch: agent i pushes into j
+    (``r . v_i > (gamma / 4) (|r|^2 - D^2)``) only if that bound is below ``|r| |v_i|``.
+    Only the commands of agents in such pairs are gathered for the escape and the
+    projection (:func:`.safety.safe_rows`, whose exact tests decide: a command without
+    excess is left unchanged by both), few once the transient is over.
     """
-    b = x.shape[1]
-    vx, vy = k * ux, k * uy                              # [m/s]
-    v2 = vx * vx
-    v2 += vy * vy
-    bound = r2 - spec.safety_distance ** 2
+    vx, vy, v2 = w.vx, w.vy, w.v2
+    np.multiply(k, ux, out=vx)                           # [m/s]
+    np.multiply(k, uy, out=vy)
+    np.multiply(vx, vx, out=v2)
+    np.multiply(vy, vy, out=w.a4)
+    v2 += w.a4
+    bound, reach = w.e, w.tmp                            # (the law is done with them)
+    np.subtract(w.r2, spec.safety_distance ** 2, out=bound)
     bound *= 0.25 * spec.safety_gain                     # (6, B) [m^2/s]
-    reach = np.maximum(v2[_EI], v2[_EJ])
-    reach *= r2
+    np.take(v2, _EI, axis=0, out=reach)
+    np.maximum(reach, np.take(v2, _EJ, axis=0, out=w.dx), out=reach)
+    reach *= w.r2
     reach *= 1.0 + 1e-9                                  # (a superset, rounding included)
-    near = bound < 0.0
+    near = w.near
+    np.less(bound, 0.0, out=near)
     bound *= bound
-    near |= bound < reach                                # (6, B): either agent could push
-    rows = near[_EDGES_OF]                               # (4, 3, B)
-    idx = np.flatnonzero(rows[:, 0] | rows[:, 1] | rows[:, 2])     # into the (4 * B) rows
-    if not idx.size:
+    np.less(bound, reach, out=w.near2)
+    near |= w.near2                                      # (6, B): either agent could push
+    hit = np.flatnonzero(np.any(near, axis=0))           # the samples concerned
+    if not hit.size:
         return
-    agent, sample = np.divmod(idx, b)
+    rows = near[:, hit][_EDGES_OF]                       # (4, 3, n)
+    agent, col = np.nonzero(rows[:, 0] | rows[:, 1] | rows[:, 2])
+    sample = hit[col]
     nbr = _NBR[agent].T                                  # (3, n)
     rx = x[nbr, sample] - x[agent, sample]
     ry = y[nbr, sample] - y[agent, sample]
@@ -202,7 +267,7 @@ def _integrate_block(spec, p, z, h, steps, max_move, theta, sep):
     t = np.zeros(b)
     target = spec.target_d2
     v = spec.virtual_index
-    work = np.empty((4, b))
+    work = _Scratch(b)
     speed = np.empty((4, b))
     gains = np.asarray(spec.agent_gains, dtype=float)
     g = None if np.all(gains == 1.0) else gains[:, None]
@@ -211,20 +276,19 @@ def _integrate_block(spec, p, z, h, steps, max_move, theta, sep):
     k = spec.gain * gains[:, None]                   # unit gain -> [m/s]
     # each step's start state (the law computes its pair distances) and the last state
     min_d2 = None if sep is None else np.square(sep)
-    r2 = np.empty((6, b)) if sep is not None or spec.safe else None
     for _ in range(steps):
-        _velocity(x, y, z, target, v, ux, uy, uz, work, r2)
+        _velocity(x, y, z, target, v, ux, uy, uz, work)
         if min_d2 is not None:
-            np.minimum(min_d2, np.min(r2, axis=0), out=min_d2)
+            np.minimum(min_d2, np.min(work.r2, axis=0), out=min_d2)
         if spec.safe:
-            _filter_block(spec, x, y, ux, uy, k, r2)
+            _filter_block(spec, x, y, ux, uy, k, work)
         if limited:
             fac = _robot_factor(spec, ux, uy, th, gains, turn)
             if v is not None:
                 uz *= fac[v]
         if max_move is not None:
             np.abs(ux, out=speed)
-            speed += np.abs(uy, out=work)
+            speed += np.abs(uy, out=work.a4)
             np.max(speed, axis=0, out=hb)               # (B,) >= max_i |u_i|
             np.maximum(hb, max_move / h, out=hb)
             np.divide(max_move, hb, out=hb)             # h where slow, shorter where fast
