@@ -46,6 +46,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .barrier import escape_xy, FEASIBILITY_RTOL, filter_xy, least_violation, PAIRS
+
 __all__ = ['ESCAPES', 'ESCAPE_TEXT', 'SafetyResult', 'barrier_bounds', 'escape_nominal',
            'filter_command', 'filter_commands', 'least_violation', 'safe_commands',
            'safe_rows']
@@ -54,10 +56,6 @@ __all__ = ['ESCAPES', 'ESCAPE_TEXT', 'SafetyResult', 'barrier_bounds', 'escape_n
 ESCAPES: tuple[str, ...] = ('none', 'tangent', 'slide')
 ESCAPE_TEXT = ("'slide' (an agent the barrier holds goes around that neighbour, to its right; "
                "the best measured), 'tangent' (a sideways term added), 'none' (the filter alone)")
-#: Relative tolerance of the feasibility test (the constraints are assembled from products of
-#: lengths and speeds, exact to a few ulps).
-FEASIBILITY_RTOL = 1e-9
-_PAIRS = ((0, 1), (0, 2), (1, 2))
 
 
 class SafetyResult(NamedTuple):
@@ -73,113 +71,6 @@ def barrier_bounds(rel: np.ndarray, safety_distance: float, safety_gain: float) 
     rel = np.asarray(rel, dtype=float)
     h = np.einsum('...jd,...jd->...j', rel, rel) - safety_distance ** 2
     return 0.25 * safety_gain * h
-
-
-def _solve(ux: np.ndarray, uy: np.ndarray, ax: list[np.ndarray], ay: list[np.ndarray],
-           bb: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """
-    Project ``(ux, uy)`` ``(N,)`` onto ``{x: a_j . x <= b_j}``, one array per component.
-
-    ``ax``, ``ay``, ``bb``: three ``(N,)`` arrays each (the constraints' normals and bounds).
-    Returns ``(x, y, feasible)`` ``(N,)``; where infeasible, ``(x, y)`` is ``u``.  No small
-    trailing axes: it runs on whole batches.
-    """
-    n2 = [ax[j] * ax[j] + ay[j] * ay[j] for j in range(3)]
-    norm = [np.sqrt(x) for x in n2]
-    speed = np.hypot(ux, uy)
-    cands: list[tuple[np.ndarray, np.ndarray, np.ndarray | None]] = [(ux, uy, None)]
-    for j in range(3):                       # the projections onto each line
-        live = n2[j] > 0
-        t = (ax[j] * ux + ay[j] * uy - bb[j]) / np.where(live, n2[j], 1.0)
-        cands.append((ux - t * ax[j], uy - t * ay[j], live))
-    for i, j in _PAIRS:                      # the vertices: each pair of lines
-        det = ax[i] * ay[j] - ay[i] * ax[j]
-        live = np.abs(det) > 1e-12 * norm[i] * norm[j]
-        d = np.where(live, det, 1.0)
-        cands.append(((bb[i] * ay[j] - ay[i] * bb[j]) / d,
-                      (ax[i] * bb[j] - bb[i] * ax[j]) / d, live))
-    best_d = np.full(ux.shape[0], np.inf)
-    x, y = ux.copy(), uy.copy()
-    # rounding in a . c scales with |c| and with |u| (each candidate is computed from u)
-    tol_n = [FEASIBILITY_RTOL * nj for nj in norm]
-    bound = [bj + FEASIBILITY_RTOL * np.abs(bj) + 1e-300 for bj in bb]
-    for cx, cy, live in cands:
-        size = np.hypot(cx, cy)
-        size += speed
-        ok = np.ones(ux.shape[0], dtype=bool) if live is None else live.copy()
-        for j in range(3):
-            lhs = ax[j] * cx
-            lhs += ay[j] * cy
-            lhs -= tol_n[j] * size
-            ok &= lhs <= bound[j]
-        d = (cx - ux) ** 2
-        d += (cy - uy) ** 2
-        better = ok & (d < best_d)
-        best_d[better] = d[better]
-        x[better] = cx[better]
-        y[better] = cy[better]
-    return x, y, np.isfinite(best_d)
-
-
-def _solve_single(ux: np.ndarray, uy: np.ndarray, ax: list[np.ndarray], ay: list[np.ndarray],
-                  bb: list[np.ndarray], over: np.ndarray
-                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """
-    Project where ``u`` violates one constraint only and its line's projection is feasible.
-
-    ``over`` ``(3, N)`` flags the violated constraints.  Where exactly one is violated and
-    the projection onto its line satisfies the other two (with :func:`_solve`'s tolerance),
-    that projection is the solution (KKT: feasible, ``u - x`` along that normal, with a
-    positive multiplier); the flag is False elsewhere (those rows go to :func:`_solve`).
-    Most filtered commands are of this kind, at a third of the candidates' cost.
-    """
-    single = np.sum(over, axis=0) == 1
-    j = np.argmax(over, axis=0)
-    col = np.arange(ux.shape[0])
-    a_x, a_y = np.stack(ax), np.stack(ay)
-    bj, ajx, ajy = np.stack(bb)[j, col], a_x[j, col], a_y[j, col]
-    n2 = ajx * ajx + ajy * ajy
-    single &= n2 > 0
-    t = (ajx * ux + ajy * uy - bj) / np.where(single, n2, 1.0)
-    x, y = ux - t * ajx, uy - t * ajy
-    size = np.hypot(x, y)
-    size += np.hypot(ux, uy)
-    for k in range(3):
-        lhs = ax[k] * x
-        lhs += ay[k] * y
-        lhs -= FEASIBILITY_RTOL * np.sqrt(ax[k] * ax[k] + ay[k] * ay[k]) * size
-        single &= (lhs <= bb[k] + FEASIBILITY_RTOL * np.abs(bb[k]) + 1e-300) | (j == k)
-    return np.where(single, x, ux), np.where(single, y, uy), single
-
-
-def least_violation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """
-    Return the smallest common slack ``s*`` ``(N,)`` [m/s] that makes the constraints hold.
-
-    That is: ``a_j . x <= b_j + s |a_j|`` feasible (``a`` ``(N, 3, 2)``, ``b`` ``(N, 3)``);
-    ``-inf`` where the set is feasible already.  By LP duality
-    ``s* = max -sum_j w_j b_j / |a_j|`` over weights ``w >= 0``, ``sum w = 1``, with
-    ``sum_j w_j a_j / |a_j| = 0``: the barycentric weights of the three unit normals (when
-    they positively span the plane) or ``(1/2, 1/2)`` on two opposite ones.
-    """
-    norms = np.sqrt(np.einsum('njd,njd->nj', a, a))
-    live = norms > 0
-    unit = a / np.where(live, norms, 1.0)[..., None]
-    bh = b / np.where(live, norms, 1.0)
-    best = np.full(a.shape[0], -np.inf)
-    # three normals: solve [n1 n2 n3; 1 1 1] w = [0 0 1]
-    m = np.concatenate([np.swapaxes(unit, 1, 2), np.ones((a.shape[0], 1, 3))], axis=1)
-    det = np.linalg.det(m)
-    ok3 = np.all(live, axis=1) & (np.abs(det) > 1e-12)
-    rhs = np.broadcast_to(np.array([0.0, 0.0, 1.0]), (a.shape[0], 3))[..., None]
-    w = np.linalg.solve(np.where(ok3[:, None, None], m, np.eye(3)), rhs)[..., 0]
-    ok3 &= np.all(w >= -1e-12, axis=1)
-    best = np.where(ok3, np.maximum(best, -np.sum(w * bh, axis=1)), best)
-    for i, j in _PAIRS:
-        opposite = live[:, i] & live[:, j] & (
-            np.einsum('nd,nd->n', unit[:, i], unit[:, j]) < -1.0 + 1e-9)
-        best = np.where(opposite, np.maximum(best, -0.5 * (bh[:, i] + bh[:, j])), best)
-    return best
 
 
 def filter_commands(u: np.ndarray, rel: np.ndarray, safety_distance: float,
@@ -206,63 +97,10 @@ def filter_commands(u: np.ndarray, rel: np.ndarray, safety_distance: float,
         return SafetyResult(np.array([o[0] for o in out]).reshape(u.shape),
                             np.array([o[1] for o in out]).reshape(shape),
                             np.array([o[2] for o in out]).reshape(shape))
-    x, y, moved, infeasible = _filter_xy(uf[:, 0], uf[:, 1], a[..., 0].T, a[..., 1].T,
-                                         safety_distance, safety_gain)
+    x, y, moved, infeasible = filter_xy(uf[:, 0], uf[:, 1], a[..., 0].T, a[..., 1].T,
+                                        safety_distance, safety_gain)
     return SafetyResult(np.stack([x, y], axis=-1).reshape(u.shape), moved.reshape(shape),
                         infeasible.reshape(shape))
-
-
-def _filter_xy(ux: np.ndarray, uy: np.ndarray, rx: np.ndarray, ry: np.ndarray,
-               safety_distance: float, safety_gain: float
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """
-    :func:`filter_commands` on components: ``ux, uy`` ``(N,)`` [m/s], ``rx, ry`` ``(3, N)`` [m].
-
-    Returns ``(x, y, moved, infeasible)`` ``(N,)``.  Only the commands that violate a
-    constraint are projected.
-    """
-    r2 = rx * rx
-    r2 += ry * ry
-    b = r2 - safety_distance ** 2
-    b *= 0.25 * safety_gain                                  # (3, N) [m^2/s]
-    au = rx * ux
-    au += ry * uy
-    tol = np.sqrt(r2)
-    tol *= np.hypot(ux, uy)
-    tol += np.abs(b)
-    tol *= FEASIBILITY_RTOL
-    au -= b
-    x, y = ux.copy(), uy.copy()
-    moved = np.zeros(ux.shape[0], dtype=bool)
-    infeasible = np.zeros(ux.shape[0], dtype=bool)
-    idx = np.flatnonzero(np.any(au > tol, axis=0))         # the commands the filter changes
-    if not idx.size:
-        return x, y, moved, infeasible
-    uxi, uyi = ux[idx], uy[idx]
-    ax, ay, bb = list(rx[:, idx]), list(ry[:, idx]), list(b[:, idx])
-    over = au[:, idx] > tol[:, idx]
-    xi, yi, ok = _solve_single(uxi, uyi, ax, ay, bb, over)
-    rest = np.flatnonzero(~ok)                # several constraints: all candidates
-    if rest.size:
-        xr, yr, okr = _solve(uxi[rest], uyi[rest], [c[rest] for c in ax],
-                             [c[rest] for c in ay], [c[rest] for c in bb])
-        xi[rest], yi[rest], ok[rest] = xr, yr, okr
-    if not np.all(ok):
-        bad = np.flatnonzero(~ok)
-        ai = np.stack([rx[:, idx[bad]].T, ry[:, idx[bad]].T], axis=-1)      # (n, 3, 2)
-        bi = b[:, idx[bad]].T
-        s = least_violation(ai, bi)
-        s = np.where(np.isfinite(s), s, 0.0)
-        slack = (s + 1e-9 * np.abs(s) + 1e-300)[:, None] * np.sqrt(
-            np.einsum('njd,njd->nj', ai, ai))
-        relaxed = bi + slack
-        xb, yb, _ = _solve(uxi[bad], uyi[bad], [ai[:, j, 0] for j in range(3)],
-                           [ai[:, j, 1] for j in range(3)], [relaxed[:, j] for j in range(3)])
-        xi[bad], yi[bad] = xb, yb
-        infeasible[idx[bad]] = True
-    x[idx], y[idx] = xi, yi
-    moved[idx] = (xi - uxi) ** 2 + (yi - uyi) ** 2 > 1e-12 * (uxi * uxi + uyi * uyi) + 1e-300
-    return x, y, moved, infeasible
 
 
 #: Up to this many commands are filtered one by one in plain Python (faster than numpy here).
@@ -292,7 +130,7 @@ def _solve_one(ux: float, uy: float, a: list[tuple[float, float]],
             d = (x - ux) ** 2 + (y - uy) ** 2
             if d < best_d and feasible(x, y):
                 best, best_d = (x, y), d
-    for i, j in _PAIRS:
+    for i, j in PAIRS:
         (aix, aiy), (ajx, ajy) = a[i], a[j]
         det = aix * ajy - aiy * ajx
         if abs(det) <= 1e-12 * math.hypot(aix, aiy) * math.hypot(ajx, ajy):
@@ -357,41 +195,9 @@ def escape_nominal(u: np.ndarray, rel: np.ndarray, safety_distance: float, safet
     rel = np.asarray(rel, dtype=float)
     uf = u.reshape(-1, 2)
     a = rel.reshape(-1, 3, 2)
-    x, y = _escape_xy(uf[:, 0], uf[:, 1], a[..., 0].T, a[..., 1].T, safety_distance,
-                      safety_gain, escape)
+    x, y = escape_xy(uf[:, 0], uf[:, 1], a[..., 0].T, a[..., 1].T, safety_distance,
+                     safety_gain, escape)
     return np.stack([x, y], axis=-1).reshape(u.shape)
-
-
-def _escape_xy(ux: np.ndarray, uy: np.ndarray, rx: np.ndarray, ry: np.ndarray,
-               safety_distance: float, safety_gain: float, escape: str
-               ) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`escape_nominal` on components: ``ux, uy`` ``(N,)``, ``rx, ry`` ``(3, N)``."""
-    r2 = rx * rx
-    r2 += ry * ry
-    rn = np.sqrt(np.maximum(r2, 1e-300))
-    nx, ny = rx / rn, ry / rn                                   # (3, N) unit normals
-    bound = r2 - safety_distance ** 2
-    bound *= 0.25 * safety_gain
-    bound /= rn
-    excess = nx * ux
-    excess += ny * uy
-    excess -= bound
-    np.maximum(excess, 0.0, out=excess)
-    cap = 0.25 * safety_gain * safety_distance
-    if escape == 'tangent':
-        # at most the barrier's own speed scale gamma D / 4: far from the target the nominal
-        # is large, and a sideways term that large makes explicit Euler overshoot (measured);
-        # the term is the excess turned to the right (the normal turned by -90 deg)
-        np.minimum(excess, cap, out=excess)
-        return ux + np.sum(excess * ny, axis=0), uy - np.sum(excess * nx, axis=0)
-    # 'slide': held by a neighbour, go around it (right) at the nominal speed, capped
-    j = np.argmax(excess, axis=0)
-    col = np.arange(ux.shape[0])
-    held = excess[j, col] > 0
-    njx, njy, bj = nx[j, col], ny[j, col], bound[j, col]
-    speed = np.minimum(np.hypot(ux, uy), cap)
-    return (np.where(held, bj * njx + speed * njy, ux),
-            np.where(held, bj * njy - speed * njx, uy))
 
 
 def _escape_one(u: np.ndarray, rel: np.ndarray, safety_distance: float, safety_gain: float,
@@ -430,8 +236,8 @@ def safe_rows(ux: np.ndarray, uy: np.ndarray, rx: np.ndarray, ry: np.ndarray,
     neighbours' relative positions, all in one frame (``safety_distance`` > 0).
     """
     if escape != 'none':
-        ux, uy = _escape_xy(ux, uy, rx, ry, safety_distance, safety_gain, escape)
-    return _filter_xy(ux, uy, rx, ry, safety_distance, safety_gain)[:2]
+        ux, uy = escape_xy(ux, uy, rx, ry, safety_distance, safety_gain, escape)
+    return filter_xy(ux, uy, rx, ry, safety_distance, safety_gain)[:2]
 
 
 def safe_commands(u: np.ndarray, rel: np.ndarray, safety_distance: float, safety_gain: float,
