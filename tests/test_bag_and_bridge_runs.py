@@ -80,10 +80,17 @@ def test_bag_folder_that_exists_is_refused(tmp_path):
 
 @pytest.mark.parametrize('kinematics', ['single_integrator', 'unicycle'])
 def test_pose_bridge_real_time_run_converges(tmp_path, kinematics):
-    """simulator -> poses -> pose_bridge -> agents -> simulator in real time, recorded."""
+    """
+    simulator -> poses -> pose_bridge -> agents -> simulator in real time, recorded.
+
+    At 50 Hz (dt 0.01 s: simulated time at half speed): the path is under test, not the
+    machine.  At 100 Hz, seven processes (with the bridge and the recorder) on a core shared
+    with the rest of the suite and a busy one missed ticks, and the measurements' delay
+    made the unlimited cubic law oscillate until it diverged (once in two suite runs).
+    """
     extra = ({'kinematics': 'unicycle', 'hand_offset': 0.1, 'max_speed': 0.5,
               'max_turn_rate': 2.0} if kinematics == 'unicycle' else {})
-    cfg = write_config(tmp_path, **extra)
+    cfg = write_config(tmp_path, rate_hz=50.0, **extra)
     bag, summary = tmp_path / 'bag', tmp_path / 's.json'
     proc = run_script(['./run_formation.sh', '--config', cfg, '--pose-bridge', '--realtime',
                        '--bag', str(bag), '--summary', str(summary), '--timeout', '120'],
