@@ -18,10 +18,11 @@ Classification after the horizon (which follows from lambda_min, not a fixed tim
   negative eigenvalue (a local minimum other than the target);
 * deadlock (safety filter on): held by the filter, as :class:`.safety.DeadlockWatch`
   defines it (the shape changing at less than ``DEADLOCK_RATIO`` of the rate the law asks,
-  errors above tolerance, the barrier holding a pair) at two convergence checks in a row
-  (``chunk`` steps apart).  The shape's change is measured over the ``chunk`` steps since
-  the last check (the distances and z then and now), as the simulator measures the motion
-  made: a formation that chatters in place (an escape that pushes one way and back, or
+  errors above tolerance, the barrier holding a pair) at ``HELD_CHECKS`` (8) convergence
+  checks in a row (``chunk`` steps apart: 400 steps; with 2, 11 of 100 samples of a thin
+  shape were called deadlocks that escape later and converge).  The shape's change is
+  measured over the ``chunk`` steps since the last check (the distances and z then and
+  now), as the simulator measures the motion made: a formation that chatters in place (an escape that pushes one way and back, or
   turns a held pair on the spot, step after step) changes its shape at every step but not
   over the chunk, and is held just the same (measured: 29 of 2000 paper-example samples
   with ``slide`` at D = 0.75 d_min, counted unsettled when the instantaneous rate was used);
@@ -53,6 +54,10 @@ __all__ = ['BasinResult', 'DEFAULT_MARGIN', 'DEFAULT_MAX_HORIZON_STEPS',
            'horizon_steps_needed', 'integrate_batch', 'wilson_interval']
 
 CONVERGED, INCORRECT, UNSETTLED, DEADLOCK = 0, 1, 2, 3
+#: A sample is a deadlock when held at this many convergence checks in a row (measured on
+#: random shape 18 of ``bench_safety.py``, virtual law, ``slide``, D = 0.75 d_min: with 2
+#: checks 87 % converged and 13 % were called deadlocks; with 8 or 32, 98 % and 2 %).
+HELD_CHECKS = 8
 OUTCOME_NAMES = ('converged', 'incorrect', 'unsettled', 'deadlock')
 
 
@@ -303,7 +308,7 @@ def _deadlocks(spec: FormationSpec, gradient: FormationSpec | None, active: np.n
         rate = moved[np.searchsorted(active, idx)]
         stalled = np.any(asked.held, axis=-1) & (rate < DEADLOCK_RATIO * asked.nominal_rate)
         held[idx] = np.where(stalled, held[idx] + 1, 0)
-    outcome[active[held[active] >= 2]] = DEADLOCK
+    outcome[active[held[active] >= HELD_CHECKS]] = DEADLOCK
     return active[outcome[active] == UNSETTLED]
 
 
