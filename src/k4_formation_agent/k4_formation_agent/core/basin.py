@@ -22,10 +22,11 @@ Classification after the horizon (which follows from lambda_min, not a fixed tim
   checks in a row (``chunk`` steps apart: 400 steps; with 2, 11 of 100 samples of a thin
   shape were called deadlocks that escape later and converge).  The shape's change is
   measured over the ``chunk`` steps since the last check (the distances and z then and
-  now), as the simulator measures the motion made: a formation that chatters in place (an escape that pushes one way and back, or
-  turns a held pair on the spot, step after step) changes its shape at every step but not
-  over the chunk, and is held just the same (measured: 29 of 2000 paper-example samples
-  with ``slide`` at D = 0.75 d_min, counted unsettled when the instantaneous rate was used);
+  now), as the simulator measures the motion made: a formation that chatters in place (an
+  escape that pushes one way and back, or turns a held pair on the spot, step after step)
+  changes its shape at every step but not over the chunk, and is held just the same
+  (measured: 29 of 2000 paper-example samples with ``slide`` at D = 0.75 d_min, counted
+  unsettled when the instantaneous rate was used);
 * unsettled: anything else, including samples lingering near a saddle (the virtual law's
   incorrect equilibria are all saddles).  The horizon is extended (doubling) while unsettled
   samples remain, up to ``max_extensions``, and what is left is reported as such, never
