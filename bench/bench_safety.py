@@ -115,6 +115,8 @@ def main() -> int:
     parser.add_argument('--first', type=int, default=0,
                         help='start at random shape K (the same shapes: to split a run '
                              'across processes; 0 = the paper first)')
+    parser.add_argument('--skip', default='',
+                        help='random shapes to leave out, e.g. 16,9 (said in the output)')
     parser.add_argument('--json')
     parser.add_argument('--throughput', type=int, default=0, metavar='N',
                         help='only measure the throughput with N samples (basin_study\'s '
@@ -132,6 +134,10 @@ def main() -> int:
     skipped = []
     for k, (name, spec) in enumerate(shapes(args.shapes, np.random.default_rng(12))):
         if k < args.first:
+            continue
+        if name.startswith('random') and name.split()[1] in args.skip.split(','):
+            print(f'{name}: skipped (--skip)', flush=True)
+            skipped.append(f'{name}: --skip')
             continue
         n = args.paper_samples if name == 'paper' else args.samples
         why = too_slow(spec, laws)
