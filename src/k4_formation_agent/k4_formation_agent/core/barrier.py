@@ -23,12 +23,12 @@ FEASIBILITY_RTOL = 1e-9
 PAIRS = ((0, 1), (0, 2), (1, 2))
 
 
-def solve(ux: np.ndarray, uy: np.ndarray, ax: list[np.ndarray], ay: list[np.ndarray],
-          bb: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def solve(ux: np.ndarray, uy: np.ndarray, ax: np.ndarray, ay: np.ndarray,
+          bb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """
     Project ``(ux, uy)`` ``(N,)`` onto ``{x: a_j . x <= b_j}``, one array per component.
 
-    ``ax``, ``ay``, ``bb``: three ``(N,)`` arrays each (the constraints' normals and bounds).
+    ``ax``, ``ay``, ``bb``: ``(3, N)`` each (the constraints' normals and bounds).
     Returns ``(x, y, feasible)`` ``(N,)``; where infeasible, ``(x, y)`` is ``u``.  No small
     trailing axes: it runs on whole batches.
     """
@@ -69,8 +69,8 @@ def solve(ux: np.ndarray, uy: np.ndarray, ax: list[np.ndarray], ay: list[np.ndar
     return x, y, np.isfinite(best_d)
 
 
-def solve_single(ux: np.ndarray, uy: np.ndarray, ax: list[np.ndarray], ay: list[np.ndarray],
-                 bb: list[np.ndarray], over: np.ndarray
+def solve_single(ux: np.ndarray, uy: np.ndarray, ax: np.ndarray, ay: np.ndarray,
+                 bb: np.ndarray, over: np.ndarray
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """
     Project where ``u`` violates one constraint only and its line's projection is feasible.
@@ -84,8 +84,7 @@ def solve_single(ux: np.ndarray, uy: np.ndarray, ax: list[np.ndarray], ay: list[
     single = np.sum(over, axis=0) == 1
     j = np.argmax(over, axis=0)
     col = np.arange(ux.shape[0])
-    a_x, a_y = np.stack(ax), np.stack(ay)
-    bj, ajx, ajy = np.stack(bb)[j, col], a_x[j, col], a_y[j, col]
+    bj, ajx, ajy = bb[j, col], ax[j, col], ay[j, col]
     n2 = ajx * ajx + ajy * ajy
     single &= n2 > 0
     t = (ajx * ux + ajy * uy - bj) / np.where(single, n2, 1.0)
@@ -157,25 +156,20 @@ def filter_xy(ux: np.ndarray, uy: np.ndarray, rx: np.ndarray, ry: np.ndarray,
     if not idx.size:
         return x, y, moved, infeasible
     uxi, uyi = ux[idx], uy[idx]
-    ax, ay, bb = list(rx[:, idx]), list(ry[:, idx]), list(b[:, idx])
+    ax, ay, bb = rx[:, idx], ry[:, idx], b[:, idx]
     over = au[:, idx] > tol[:, idx]
     xi, yi, ok = solve_single(uxi, uyi, ax, ay, bb, over)
     rest = np.flatnonzero(~ok)                # several constraints: all candidates
     if rest.size:
-        xr, yr, okr = solve(uxi[rest], uyi[rest], [c[rest] for c in ax],
-                            [c[rest] for c in ay], [c[rest] for c in bb])
+        xr, yr, okr = solve(uxi[rest], uyi[rest], ax[:, rest], ay[:, rest], bb[:, rest])
         xi[rest], yi[rest], ok[rest] = xr, yr, okr
     if not np.all(ok):
         bad = np.flatnonzero(~ok)
-        ai = np.stack([rx[:, idx[bad]].T, ry[:, idx[bad]].T], axis=-1)      # (n, 3, 2)
-        bi = b[:, idx[bad]].T
-        s = least_violation(ai, bi)
+        axb, ayb = ax[:, bad], ay[:, bad]
+        s = least_violation(np.stack([axb.T, ayb.T], axis=-1), bb[:, bad].T)
         s = np.where(np.isfinite(s), s, 0.0)
-        slack = (s + 1e-9 * np.abs(s) + 1e-300)[:, None] * np.sqrt(
-            np.einsum('njd,njd->nj', ai, ai))
-        relaxed = bi + slack
-        xb, yb, _ = solve(uxi[bad], uyi[bad], [ai[:, j, 0] for j in range(3)],
-                          [ai[:, j, 1] for j in range(3)], [relaxed[:, j] for j in range(3)])
+        slack = (s + 1e-9 * np.abs(s) + 1e-300) * np.hypot(axb, ayb)     # (3, n)
+        xb, yb, _ = solve(uxi[bad], uyi[bad], axb, ayb, bb[:, bad] + slack)
         xi[bad], yi[bad] = xb, yb
         infeasible[idx[bad]] = True
     x[idx], y[idx] = xi, yi

@@ -214,9 +214,8 @@ def _filter_block(spec: FormationSpec, x: np.ndarray, y: np.ndarray, ux: np.ndar
     ry = y[nbr, sample] - y[agent, sample]
     ox, oy = safe_rows(vx[agent, sample], vy[agent, sample], rx, ry, spec.safety_distance,
                        spec.safety_gain, spec.deadlock_escape)
-    kk = k[agent, 0] if k.shape[0] == 4 else k.ravel()[0]
-    ux[agent, sample] = ox / kk
-    uy[agent, sample] = oy / kk
+    ux[agent, sample] = ox / k[agent, 0]
+    uy[agent, sample] = oy / k[agent, 0]
 
 
 def _min_separation(x: np.ndarray, y: np.ndarray, out: np.ndarray) -> None:
