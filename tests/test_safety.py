@@ -278,6 +278,30 @@ def test_the_basin_study_tells_a_deadlock_from_a_convergence():
         assert res.min_separation[0] >= d * (1 - 1e-12)
 
 
+def test_the_basin_study_does_not_call_a_slow_escape_a_deadlock():
+    """
+    Held for 2 checks is not held for good: on this thin shape (``bench_safety.py``'s random
+    shape 18, virtual law, ``slide``, D = 0.75 d_min) 98 of 100 starts converge; judged at 2
+    checks in a row, 13 were called deadlocks, 11 of which escape later and converge.
+    """
+    import zlib
+    from dataclasses import replace
+    from k4_formation_agent.core.basin import classify, CONVERGED
+    from k4_formation_agent.core.checks import parse_spec
+    from k4_formation_sim.basin_study import safe_starts
+    d2 = [24.09802395715002, 21.886193553770326, 2.303207856374096, 2.6421695920066006,
+          23.28196667548694, 16.78843836521202]
+    spec = replace(parse_spec({'desired_squared_distances': d2, 'alpha': 1.0}),
+                   virtual_agent=3, alpha=3.535952823610879)
+    d = 0.75 * spec.shortest_distance
+    case = replace(spec, safety_distance=d, safety_gain=40.0, deadlock_escape='slide')
+    p0 = safe_starts(np.random.default_rng(zlib.crc32(b'random 18 0.75')), 100,
+                     1.5 * spec.scale, d)
+    res = classify(case, p0, np.full(100, spec.alpha), 1e-4 * spec.shortest_distance)
+    assert res.fraction(CONVERGED) >= 0.97
+    assert res.min_separation.min() >= d * (1 - 1e-12)
+
+
 def test_the_basin_study_counts_a_formation_that_chatters_in_place_as_a_deadlock():
     """
     With ``slide`` this start ends in a held formation whose commands swing back and forth.
