@@ -127,6 +127,10 @@ def test_agent_killed_and_restarted_rejoins(tmp_path):
     summary = str(tmp_path / 'summary.json')
     try:
         _start_all(procs, cfg, summary)
+        if 'agent 2 has not sent a command' in procs.log('simulator'):
+            # under load its first command can come more than 1 s in: kill it only once it
+            # commands, or the watchdog has nothing to call silent
+            _wait_log(procs, 'simulator', 'agent 2 is commanding')
         procs.procs['agent_2'].send_signal(signal.SIGKILL)
         procs.procs['agent_2'].wait(timeout=10)
         procs.shm_clean()          # what a supervisor does after a SIGKILL

@@ -149,6 +149,8 @@ class HeldCommands:
                                          'still until it returns')
                 elif self._went_silent[i - 1]:
                     self._log('info', f'agent {i} is commanding again')
+                elif self._never_warned[i - 1]:
+                    self._log('info', f'agent {i} is commanding (its first command came late)')
             if held is None and not self._never_warned[i - 1] and run_time > 1.0:
                 self._never_warned[i - 1] = True
                 self._log('warning', f'agent {i} has not sent a command 1 s into the run '
