@@ -18,9 +18,10 @@ right; e: the excess speed into it over the allowed rate; c = gamma D / 4, the b
 speed scale; b: the allowed approach rate):
 
 * ``none``, ``tangent`` (the nominal plus min(e, c) t per holder), ``slide`` (b n plus
-  min(|u|, c) t for the strongest holder): shipped.
+  min(|u|, c) t for the strongest holder): shipped (``orbit``: see ``slide cap x4``).
 * ``tangent uncapped``: the nominal plus e t per holder.
-* ``slide cap x4``: ``slide`` with the speed capped at 4 c.
+* ``slide cap x4``: ``slide`` with the speed capped at 4 c (shipped since as ``orbit``, the
+  default: this bench's copy is what it was measured as).
 * ``slide outward`` / ``slide inward``: ``slide`` with its sideways part turned 45 deg away
   from / towards the neighbour.
 * ``gamma near``: no escape; the barrier's rate alpha(h) = gamma h^2 / (h + D^2) instead of
@@ -31,6 +32,9 @@ speed scale; b: the allowed approach rate):
   (``bench_unsettled.py``): the virtual law's unsettled samples are formations whose z
   collapsed while the barrier held them, left at the plane's incorrect equilibria (a
   saddle of the virtual law) with z regrowing from 1e-4 alpha.
+* ``slide cap x4 + z floor``: both changes at once.
+* ``slide + z floor near``: the floor only while one of the virtual agent's own three
+  pairs is closer than 1.5 D (an encounter it measures itself; elsewhere the paper's law).
 
 Prints per design, law and shape the fractions converged / deadlocked / unsettled and the
 closest approach relative to D (at or above 1 for every design: the filter comes last), and
@@ -114,6 +118,8 @@ DESIGNS = {
     'slide inward': _slide(-np.pi / 4, 1.0),
     'gamma near': 'gamma near',
     'slide + z floor': 'z floor',
+    'slide + z floor near': 'z floor near',
+    'slide cap x4 + z floor': 'z floor cap x4',
 }
 
 
@@ -121,14 +127,28 @@ DESIGNS = {
 Z_FLOOR = [0.5]
 
 
-def _z_floor(integrate, fraction: float = 0.5):
-    """Wrap the kernel so that z never falls below ``fraction`` alpha (a projection)."""
+def _z_floor(integrate, fraction: float = 0.5, near: float | None = None):
+    """
+    Wrap the kernel so that z never falls below ``fraction`` alpha (a projection).
+
+    With ``near``, only while one of the virtual agent's own pairs is closer than
+    ``near`` D (what that agent measures: an encounter of its own).
+    """
     def run(spec, p, z, h, steps, max_move=None, theta=None, separation=None):
         floor = fraction * spec.alpha
+        v = spec.virtual_index
         t = np.zeros(p.shape[0])
         for _ in range(steps):
+            if near is not None and v is not None:
+                r = p - p[:, v:v + 1, :]                       # (B, 4, 2)
+                r2 = np.sum(r * r, axis=-1)
+                r2[:, v] = np.inf
+                gate = np.min(r2, axis=1) < (near * spec.safety_distance) ** 2
             p, z, ti, theta = integrate(spec, p, z, h, 1, max_move, theta, separation)
-            np.maximum(z, floor, out=z)
+            if near is None or v is None:
+                np.maximum(z, floor, out=z)
+            else:
+                z[gate] = np.maximum(z[gate], floor)
             t += ti
         return p, z, t, theta
     return run
@@ -144,12 +164,19 @@ def design(name: str):
         return
     block = batch._filter_block
     kernel = basin.integrate_batch
-    if impl == 'z floor':
-        basin.integrate_batch = _z_floor(kernel, Z_FLOOR[0])
+    if impl in ('z floor', 'z floor near', 'z floor cap x4'):
+        basin.integrate_batch = _z_floor(kernel, Z_FLOOR[0],
+                                         1.5 if impl == 'z floor near' else None)
+        if impl == 'z floor cap x4':
+            def rows(ux, uy, rx, ry, d, gamma, escape='none'):
+                vx, vy = DESIGNS['slide cap x4'](ux, uy, rx, ry, d, gamma)
+                return filter_xy(vx, vy, rx, ry, d, gamma)[:2]
+            batch.safe_rows = rows
         try:
-            yield 'slide'
+            yield 'slide' if impl != 'z floor cap x4' else 'none'
         finally:
             basin.integrate_batch = kernel
+            batch.safe_rows = shipped
         return
     if impl == 'gamma near':
         batch._filter_block = _gamma_near_block

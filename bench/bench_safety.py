@@ -1,9 +1,10 @@
 """
 The safety filter's basin study: every law, without and with the filter and each escape.
 
-    python3 bench/bench_safety.py [--samples N] [--paper-samples N] [--shapes 20] [--first K]
+    python3 bench/bench_safety.py [--samples N] [--paper-samples N] [--shapes 21] [--first K]
                                   [--json OUT]
     python3 bench/bench_safety.py --throughput 10000
+    python3 bench/bench_safety.py --table LOG [LOG ...]
 
 Shapes: the paper's example and ``--shapes`` random ones of the paper's size
 (``bench/paper_size.py``; a random shape runs the virtual law with the recommended virtual
@@ -15,7 +16,9 @@ uniform in the square of half-side 1.5 x the formation's size with every pair at
 apart (``basin_study.safe_starts``).  Prints, per law and setting, the fractions converged /
 deadlocked / unsettled over all shapes, the number of shapes below 100 %, and the closest
 approach relative to D (the filter's runs must stay at or above 1); and the cost of one
-filter call (the agents' plain-Python path) and the vectorised throughput.
+filter call (the agents' plain-Python path) and the vectorised throughput.  ``--table``
+merges the printed case lines of runs split across processes (``--first``, ``--skip``)
+into the markdown table of docs/safety.md (shapes with all their cases only).
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ import argparse
 from dataclasses import replace
 import json
 import math
+import re
 import time
 import zlib
 
@@ -41,7 +45,7 @@ FRACTIONS = (0.25, 0.75)
 
 
 def shapes(n: int, rng: np.random.Generator):
-    """Yield (name, spec): the paper's example, then n random shapes (recommended setting)."""
+    """Yield the paper's example, then n random shapes with the recommended setting."""
     yield 'paper', parse_spec({'desired_squared_distances': PAPER_D2, 'alpha': 1.0})
     for k, spec in enumerate(random_specs(n, rng)):
         rec = recommend(spec)
@@ -70,7 +74,7 @@ def too_slow(spec, laws) -> str | None:
 def run_case(spec, d: float, escape: str | None, samples: int, seed: int) -> dict:
     rng = np.random.default_rng(seed)
     case = spec if escape is None else replace(spec, safety_distance=d, safety_gain=GAMMA,
-                                              deadlock_escape=escape)
+                                               deadlock_escape=escape)
     p0 = safe_starts(rng, samples, 1.5 * spec.scale, d)
     z0 = np.full(samples, spec.alpha)
     t0 = time.perf_counter()
@@ -106,28 +110,83 @@ def throughput(samples: int) -> None:
               f"deadlock {r['deadlock']:.2%}, unsettled {r['unsettled']:.2%})", flush=True)
 
 
+_CASE = re.compile(r'^\s*(paper|random \d+) D=([\d.]+) d_min (\w+)\s+'
+                   r'(no filter|none|tangent|slide|orbit)\s+converged\s+([\d.]+)%\s+'
+                   r'deadlock\s+([\d.]+)%\s+closest ([\d.]+) D')
+
+
+def print_table(paths: list[str]) -> None:
+    """Print docs/safety.md's basin table from the case lines of one or more runs' output."""
+    cases = {}
+    for path in paths:
+        with open(path) as fh:
+            for line in fh:
+                m = _CASE.match(line)
+                if m:
+                    cases[(m[1], float(m[2]), m[3], m[4])] = (float(m[5]), float(m[6]),
+                                                              float(m[7]))
+    count: dict = {}
+    for key in cases:
+        count[key[0]] = count.get(key[0], 0) + 1
+    full = 2 * 3 * (1 + len(ESCAPES))               # D values x laws x settings
+    done = [s for s, c in count.items() if c == full]
+    rand = sorted((s for s in done if s != 'paper'), key=lambda s: int(s.split()[1]))
+    print(f"shapes: {', '.join((['paper'] if 'paper' in done else []) + rand)}; incomplete: "
+          + (', '.join(f'{s} ({c} cases)' for s, c in count.items() if c != full) or 'none'))
+    print('| law | filter / escape | D / d_min | paper: converged | paper: deadlock | '
+          'paper: unsettled | random shapes: converged | deadlock | unsettled | '
+          'shapes below 100 % | closest / D |')
+    print('|---|---|---|---|---|---|---|---|---|---|---|')
+    for law in ('virtual', 'gradient', 'hybrid'):
+        for setting in ('no filter', *ESCAPES):
+            for frac in FRACTIONS:
+                paper = cases.get(('paper', frac, law, setting)) if 'paper' in done else None
+                rows = [(s, cases[(s, frac, law, setting)]) for s in rand]
+                cols = ['-'] * 3
+                if paper:
+                    cols = [f'{paper[0]:.2f}%', f'{paper[1]:.2f}%',
+                            f'{max(0.0, 100 - paper[0] - paper[1]):.2f}%']
+                conv = sum(r[0] for _, r in rows) / len(rows)
+                dead = sum(r[1] for _, r in rows) / len(rows)
+                below = [f'{s.split()[1]} ({r[0]:.0f}%)' for s, r in rows if r[0] < 100]
+                closest = min([r[2] for _, r in rows] + ([paper[2]] if paper else []))
+                print(f'| {law} | {setting} | {frac:g} | ' + ' | '.join(cols)
+                      + f' | {conv:.2f}% | {dead:.2f}% | {max(0.0, 100 - conv - dead):.2f}% | '
+                      + f'{len(below)} of {len(rows)}' + (': ' + ', '.join(below) if below else '')
+                      + f' | {closest:.4f} |')
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
     parser.add_argument('--samples', type=int, default=200, help='per random shape and case')
     parser.add_argument('--paper-samples', type=int, default=2000)
-    parser.add_argument('--shapes', type=int, default=20)
+    parser.add_argument('--shapes', type=int, default=21,
+                        help='random shapes 1..N (random 9 is skipped: beyond the budget)')
     parser.add_argument('--laws', default='virtual,gradient,hybrid')
     parser.add_argument('--first', type=int, default=0,
                         help='start at random shape K (the same shapes: to split a run '
                              'across processes; 0 = the paper first)')
     parser.add_argument('--skip', default='',
                         help='random shapes to leave out, e.g. 16,9 (said in the output)')
+    parser.add_argument('--settings', default=','.join(('no filter', *ESCAPES)),
+                        help="the settings to run: 'no filter' and escapes, comma-separated")
     parser.add_argument('--json')
+    parser.add_argument('--table', nargs='+', metavar='LOG',
+                        help='only print the markdown table from the output of runs, and exit')
     parser.add_argument('--throughput', type=int, default=0, metavar='N',
-                        help='only measure the throughput with N samples (basin_study\'s '
+                        help="only measure the throughput with N samples (basin_study's "
                              'default is 10000) and exit')
     args = parser.parse_args()
+    if args.table:
+        print_table(args.table)
+        return 0
     if args.throughput:
         throughput(args.throughput)
-        print(f'one filter call (plain Python, the agents\' path): {filter_cost() * 1e6:.1f} us')
+        print("one filter call (plain Python, the agents' path): "
+              f'{filter_cost() * 1e6:.1f} us')
         return 0
     laws = args.laws.split(',')
-    settings = [None, *ESCAPES]
+    settings = [None if x == 'no filter' else x for x in args.settings.split(',')]
     table: dict = {}
     per_shape = []
     sample_steps = wall_filtered = 0.0
@@ -155,7 +214,7 @@ def main() -> int:
                     continue
                 for esc in settings:
                     try:
-                        r = run_case(ls, d, esc, n, seed=zlib.crc32(f"{name} {frac}".encode()))
+                        r = run_case(ls, d, esc, n, seed=zlib.crc32(f'{name} {frac}'.encode()))
                     except HorizonError as err:          # these starts need longer
                         print(f'{name} D={frac:g} {law} {esc}: skipped ({err})', flush=True)
                         skipped.append(f'{name} D={frac:g} {law} {esc}: {err}')
@@ -189,7 +248,7 @@ def main() -> int:
     if skipped:
         print(f'shapes skipped ({len(skipped)}): ' + '; '.join(skipped))
     cost = filter_cost()
-    print(f'\none filter call (plain Python, the agents\' path): {cost * 1e6:.1f} us')
+    print(f"\none filter call (plain Python, the agents' path): {cost * 1e6:.1f} us")
     print(f'vectorised, filter on: {sample_steps / wall_filtered:.3g} sample-steps/s '
           f'({sample_steps:.3g} sample-steps in {wall_filtered:.1f} s)')
     if args.json:

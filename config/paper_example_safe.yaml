@@ -23,7 +23,7 @@
     # --- safety (all nodes) ---
     safety_distance: 0.4     # [m] no two hand points closer than this
     safety_gain: 40.0        # [1/s] the barrier's gamma; safety_gain * dt <= 1
-    deadlock_escape: slide   # what an agent held by the barrier does
+    deadlock_escape: orbit   # what an agent held by the barrier does
     # --- simulator only ---
     initial_positions: [0.5, -1.2, 2.3, 3.1, -1.0, 2.0, 3.5, -0.5]   # robot centres [m; world]
     headings: [0.3, -1.2, 2.5, 0.9]   # initial robot headings [rad]; they turn

@@ -80,7 +80,7 @@ def test_one_by_one_equals_the_batch():
         cmd, active, infeasible = filter_command(u[n], rel[n], 0.6, 40.0)
         np.testing.assert_allclose(cmd, res.command[n], rtol=1e-9, atol=1e-12)
         assert (active, infeasible) == (bool(res.active[n]), bool(res.infeasible[n]))
-    for esc in ('tangent', 'slide'):        # the escapes' plain-Python path equals theirs
+    for esc in ('tangent', 'slide', 'orbit'):        # the escapes' plain-Python path equals theirs
         batch = escape_nominal(u, rel, 0.6, 40.0, esc)
         one = np.array([escape_nominal(u[n], rel[n], 0.6, 40.0, esc) for n in range(len(u))])
         np.testing.assert_allclose(one, batch, rtol=1e-12, atol=1e-12)
@@ -113,7 +113,7 @@ def test_the_filter_is_rotation_invariant():
         rot = np.array([[c, -s], [s, c]])
         turned = filter_commands(u @ rot.T, rel @ rot.T, 0.6, 40.0)
         np.testing.assert_allclose(turned.command, res.command @ rot.T, atol=1e-9)
-        for esc in ('tangent', 'slide'):
+        for esc in ('tangent', 'slide', 'orbit'):
             a = safe_commands(u, rel, 0.6, 40.0, esc).command
             b = safe_commands(u @ rot.T, rel @ rot.T, 0.6, 40.0, esc).command
             np.testing.assert_allclose(b, a @ rot.T, atol=1e-9)
@@ -202,10 +202,32 @@ def test_the_escape_terms_change_nothing_when_no_constraint_binds():
     b = barrier_bounds(rel, 0.6, 40.0)
     free = np.all(np.einsum('njd,nd->nj', rel, u) <= b, axis=1)
     assert free.sum() > 100
-    for esc in ('tangent', 'slide'):
+    for esc in ('tangent', 'slide', 'orbit'):
         out = escape_nominal(u, rel, 0.6, 40.0, esc)
         np.testing.assert_array_equal(out[free], u[free])
         assert not np.allclose(out[~free], u[~free])
+
+
+def test_orbit_goes_around_at_up_to_gamma_d_and_slide_at_a_quarter_of_it():
+    """A held agent's sideways speed: its nominal speed, capped at gamma D (orbit), gamma D / 4."""
+    d, gamma = 0.6, 40.0
+    rel = np.array([[0.7, 0.0], [-5.0, 3.0], [-5.0, -3.0]])      # one neighbour close ahead
+    for speed in (2.0, 10.0, 40.0):
+        u = np.array([speed, 0.0])                                 # straight into it
+        for esc, cap in (('slide', gamma * d / 4), ('orbit', gamma * d)):
+            out = escape_nominal(u, rel, d, gamma, esc)
+            assert out[1] == pytest.approx(-min(speed, cap), rel=1e-12)   # to its right
+            allowed = 0.25 * gamma * (0.7 ** 2 - d ** 2) / 0.7
+            assert out[0] == pytest.approx(allowed, rel=1e-12)          # approach as allowed
+            batch = escape_nominal(u[None], rel[None], d, gamma, esc)[0]
+            np.testing.assert_allclose(batch, out, rtol=1e-12)
+
+
+def test_orbit_is_the_default_escape():
+    from k4_formation_agent.core.keys import key
+    assert FormationSpec(PAPER_D2).deadlock_escape == 'orbit'
+    assert key('deadlock_escape').default == 'orbit'
+    assert parse(paper_params(safety_distance=0.5)).spec.deadlock_escape == 'orbit'
 
 
 def test_safety_off_is_the_paper_case_exactly():
@@ -248,7 +270,7 @@ def test_the_basin_kernel_with_the_filter_equals_the_model(n):
     p0 = _safe_starts(np.random.default_rng(3), n, d)
     assert (n > batch._EDGEWISE) == (n == 2100)
     for law in ('gradient', 'virtual'):
-        for esc in ('none', 'slide'):
+        for esc in ('none', 'slide', 'orbit'):
             spec = FormationSpec(PAPER_D2, law=ControlLaw(law), safety_distance=d,
                                  safety_gain=40.0, deadlock_escape=esc)
             p, z = p0.copy(), np.ones(n)
@@ -270,7 +292,7 @@ def test_the_basin_study_tells_a_deadlock_from_a_convergence():
     from k4_formation_agent.core.basin import classify, CONVERGED, DEADLOCK
     d = 0.75 * math.sqrt(HARD_D2.min())
     tol = 1e-4 * math.sqrt(HARD_D2.min())
-    for esc, expected in (('none', DEADLOCK), ('slide', CONVERGED)):
+    for esc, expected in (('none', DEADLOCK), ('slide', CONVERGED), ('orbit', CONVERGED)):
         spec = FormationSpec(HARD_D2, law=ControlLaw.GRADIENT, safety_distance=d,
                              safety_gain=40.0, deadlock_escape=esc)
         res = classify(spec, HARD_START[None], np.zeros(1), tol)

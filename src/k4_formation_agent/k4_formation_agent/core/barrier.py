@@ -178,9 +178,13 @@ def filter_xy(ux: np.ndarray, uy: np.ndarray, rx: np.ndarray, ry: np.ndarray,
 
 
 def escape_xy(ux: np.ndarray, uy: np.ndarray, rx: np.ndarray, ry: np.ndarray,
-              safety_distance: float, safety_gain: float, escape: str
+              safety_distance: float, safety_gain: float, escape: str, cap_factor: float = 1.0
               ) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`.safety.escape_nominal` on components: ``ux, uy`` ``(N,)``, ``rx, ry`` ``(3, N)``."""
+    """
+    :func:`.safety.escape_nominal` on components: ``ux, uy`` ``(N,)``, ``rx, ry`` ``(3, N)``.
+
+    ``cap_factor``: the sideways speed cap in units of ``gamma D / 4`` (``orbit``: 4).
+    """
     r2 = rx * rx
     r2 += ry * ry
     rn = np.sqrt(np.maximum(r2, 1e-300))
@@ -192,14 +196,14 @@ def escape_xy(ux: np.ndarray, uy: np.ndarray, rx: np.ndarray, ry: np.ndarray,
     excess += ny * uy
     excess -= bound
     np.maximum(excess, 0.0, out=excess)
-    cap = 0.25 * safety_gain * safety_distance
+    cap = cap_factor * 0.25 * safety_gain * safety_distance
     if escape == 'tangent':
         # at most the barrier's own speed scale gamma D / 4: far from the target the nominal
         # is large, and a sideways term that large makes explicit Euler overshoot (measured);
         # the term is the excess turned to the right (the normal turned by -90 deg)
         np.minimum(excess, cap, out=excess)
         return ux + np.sum(excess * ny, axis=0), uy - np.sum(excess * nx, axis=0)
-    # 'slide': held by a neighbour, go around it (right) at the nominal speed, capped
+    # 'slide', 'orbit': held by a neighbour, go around it (right) at the nominal speed, capped
     j = np.argmax(excess, axis=0)
     col = np.arange(ux.shape[0])
     held = excess[j, col] > 0

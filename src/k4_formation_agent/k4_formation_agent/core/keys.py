@@ -185,7 +185,7 @@ KEYS: tuple[Key, ...] = (
        scenario='always', group='safety',
        description="the barrier's gamma: a pair's |r|^2 - D^2 shrinks by at most gamma dt "
                    'per step; safety_gain * dt <= 1'),
-    _k('deadlock_escape', 'string', 'slide', choices=ESCAPES, nodes=_FORMATION,
+    _k('deadlock_escape', 'string', 'orbit', choices=ESCAPES, nodes=_FORMATION,
        scenario='always', group='safety',
        description='what an agent held by the filter does (docs/safety.md): ' + ESCAPE_TEXT),
     # --- the hybrid law ------------------------------------------------------------------------

@@ -48,14 +48,17 @@ import numpy as np
 
 from .barrier import escape_xy, FEASIBILITY_RTOL, filter_xy, least_violation, PAIRS
 
-__all__ = ['ESCAPES', 'ESCAPE_TEXT', 'SafetyResult', 'barrier_bounds', 'escape_nominal',
-           'filter_command', 'filter_commands', 'least_violation', 'safe_commands',
-           'safe_rows']
+__all__ = ['ESCAPES', 'ESCAPE_CAP', 'ESCAPE_TEXT', 'SafetyResult', 'barrier_bounds',
+           'escape_nominal', 'filter_command', 'filter_commands', 'least_violation',
+           'safe_commands', 'safe_rows']
 
 #: The deadlock escapes (``deadlock_escape``), and their one-line description.
-ESCAPES: tuple[str, ...] = ('none', 'tangent', 'slide')
-ESCAPE_TEXT = ("'slide' (an agent the barrier holds goes around that neighbour, to its right; "
-               "the best measured), 'tangent' (a sideways term added), 'none' (the filter alone)")
+ESCAPES: tuple[str, ...] = ('none', 'tangent', 'slide', 'orbit')
+ESCAPE_TEXT = ("'orbit' (an agent the barrier holds goes around that neighbour, to its right, "
+               "at up to gamma D; the best measured), 'slide' (the same at up to gamma D / 4), "
+               "'tangent' (a sideways term added), 'none' (the filter alone)")
+#: The escapes' sideways speed cap, in units of the barrier's speed scale gamma D / 4.
+ESCAPE_CAP = {'tangent': 1.0, 'slide': 1.0, 'orbit': 4.0}
 
 
 class SafetyResult(NamedTuple):
@@ -182,8 +185,9 @@ def escape_nominal(u: np.ndarray, rel: np.ndarray, safety_distance: float, safet
     neighbour faster than that neighbour's constraint allows (the most, of its three) drops
     the rest of its nominal and goes around that neighbour, to its right, at its nominal
     speed (at most ``gamma D / 4``, the barrier's own speed scale), approaching at exactly
-    the allowed rate.  ``'tangent'`` keeps the nominal and adds, for each such neighbour,
-    the excess speed (at most ``gamma D / 4``) turned to the right.  Both turn every agent
+    the allowed rate.  ``'orbit'``: the same, at up to ``gamma D`` (:data:`ESCAPE_CAP`).
+    ``'tangent'`` keeps the nominal and adds, for each such neighbour, the excess speed (at
+    most ``gamma D / 4``) turned to the right.  All three turn every agent
     the same way (frame invariant: the frames are rotations of each other) and change no
     command the barrier does not hold.
     """
@@ -196,7 +200,7 @@ def escape_nominal(u: np.ndarray, rel: np.ndarray, safety_distance: float, safet
     uf = u.reshape(-1, 2)
     a = rel.reshape(-1, 3, 2)
     x, y = escape_xy(uf[:, 0], uf[:, 1], a[..., 0].T, a[..., 1].T, safety_distance,
-                     safety_gain, escape)
+                     safety_gain, escape, ESCAPE_CAP[escape])
     return np.stack([x, y], axis=-1).reshape(u.shape)
 
 
@@ -204,7 +208,7 @@ def _escape_one(u: np.ndarray, rel: np.ndarray, safety_distance: float, safety_g
                 escape: str) -> np.ndarray:
     """:func:`escape_nominal` for one command ``(2,)``, in plain Python floats (no numpy)."""
     ux, uy = float(u[0]), float(u[1])
-    cap = 0.25 * safety_gain * safety_distance
+    cap = ESCAPE_CAP[escape] * 0.25 * safety_gain * safety_distance
     terms = []
     for r in rel:
         rx, ry = float(r[0]), float(r[1])
@@ -236,7 +240,8 @@ def safe_rows(ux: np.ndarray, uy: np.ndarray, rx: np.ndarray, ry: np.ndarray,
     neighbours' relative positions, all in one frame (``safety_distance`` > 0).
     """
     if escape != 'none':
-        ux, uy = escape_xy(ux, uy, rx, ry, safety_distance, safety_gain, escape)
+        ux, uy = escape_xy(ux, uy, rx, ry, safety_distance, safety_gain, escape,
+                           ESCAPE_CAP[escape])
     return filter_xy(ux, uy, rx, ry, safety_distance, safety_gain)[:2]
 
 

@@ -59,7 +59,7 @@ class FormationSpec:
     #: ``safety_distance`` D [m] (0 = off); the barrier gain gamma [1/s]; the deadlock escape.
     safety_distance: float = 0.0
     safety_gain: float = 40.0
-    deadlock_escape: str = 'slide'
+    deadlock_escape: str = 'orbit'
     #: Hybrid law: switch once v(p) < switch_margin * critical_value (c* [m^4]).
     switch_margin: float = 0.9
     critical_value: float | None = None
