@@ -54,39 +54,30 @@ import zlib
 
 from bench_safety import law_spec, run_case, shapes
 from k4_formation_agent.core import basin, batch
-from k4_formation_agent.core.barrier import filter_xy, solve
+from k4_formation_agent.core.barrier import escape_xy, filter_xy, holders, solve
 from k4_formation_agent.core.basin import HorizonError
 import numpy as np
 
 
-def _held(ux, uy, rx, ry, d, gamma):
-    """Return the unit normals, allowed rates and excess speeds (3, N) of the constraints."""
-    r2 = rx * rx + ry * ry
-    rn = np.sqrt(np.maximum(r2, 1e-300))
-    nx, ny = rx / rn, ry / rn
-    bound = 0.25 * gamma * (r2 - d * d) / rn
-    excess = np.maximum(nx * ux + ny * uy - bound, 0.0)
-    return nx, ny, bound, excess
+def _capped(escape: str, factor: float):
+    """Return the shipped ``escape`` with its sideways cap at ``factor`` gamma D / 4."""
+    def fn(ux, uy, rx, ry, d, gamma):
+        return escape_xy(ux, uy, rx, ry, d, gamma, escape, factor)
+    return fn
 
 
-def _tangent_uncapped(ux, uy, rx, ry, d, gamma):
-    nx, ny, _, excess = _held(ux, uy, rx, ry, d, gamma)
-    return ux + np.sum(excess * ny, axis=0), uy - np.sum(excess * nx, axis=0)
-
-
-def _slide(turn: float, cap_factor: float):
+def _slide_turned(turn: float):
     """Return a ``slide`` with its sideways part turned by ``turn`` (+: away from the holder)."""
     c, s = np.cos(turn), np.sin(turn)
 
     def escape(ux, uy, rx, ry, d, gamma):
-        nx, ny, bound, excess = _held(ux, uy, rx, ry, d, gamma)
+        nx, ny, bound, excess = holders(ux, uy, rx, ry, d, gamma)
         j = np.argmax(excess, axis=0)
         col = np.arange(ux.shape[0])
         held = excess[j, col] > 0
         njx, njy, bj = nx[j, col], ny[j, col], bound[j, col]
-        tx, ty = njy, -njx                       # to the right of the neighbour's direction
-        dx, dy = c * tx - s * njx, c * ty - s * njy
-        speed = np.minimum(np.hypot(ux, uy), cap_factor * 0.25 * gamma * d)
+        dx, dy = c * njy + s * -njx, c * -njx + s * -njy     # right of the holder, turned
+        speed = np.minimum(np.hypot(ux, uy), 0.25 * gamma * d)
         return (np.where(held, bj * njx + speed * dx, ux),
                 np.where(held, bj * njy + speed * dy, uy))
     return escape
@@ -108,19 +99,6 @@ def _gamma_near_block(spec, x, y, ux, uy, k, w):
         vx, vy = k[a, 0] * ux[a], k[a, 0] * uy[a]
         ox, oy, ok = solve(vx, vy, rx, ry, bb)
         ux[a], uy[a] = np.where(ok, ox, 0.0) / k[a, 0], np.where(ok, oy, 0.0) / k[a, 0]
-
-
-DESIGNS = {
-    'none': None, 'tangent': None, 'slide': None,
-    'tangent uncapped': _tangent_uncapped,
-    'slide cap x4': _slide(0.0, 4.0),
-    'slide outward': _slide(np.pi / 4, 1.0),
-    'slide inward': _slide(-np.pi / 4, 1.0),
-    'gamma near': 'gamma near',
-    'slide + z floor': 'z floor',
-    'slide + z floor near': 'z floor near',
-    'slide cap x4 + z floor': 'z floor cap x4',
-}
 
 
 #: The z floor as a fraction of alpha (``--z-floor``).
@@ -154,41 +132,41 @@ def _z_floor(integrate, fraction: float = 0.5, near: float | None = None):
     return run
 
 
+#: name -> (the held agents' escape: a shipped one's name or a function of the bench; the
+#: kernel's filter block, None for its own; the z floor: None, 'always' or 'near')
+DESIGNS = {
+    'none': ('none', None, None),
+    'tangent': ('tangent', None, None),
+    'slide': ('slide', None, None),
+    'tangent uncapped': (_capped('tangent', np.inf), None, None),
+    'slide cap x4': (_capped('slide', 4.0), None, None),
+    'slide outward': (_slide_turned(np.pi / 4), None, None),
+    'slide inward': (_slide_turned(-np.pi / 4), None, None),
+    'gamma near': ('none', _gamma_near_block, None),
+    'slide + z floor': ('slide', None, 'always'),
+    'slide + z floor near': ('slide', None, 'near'),
+    'slide cap x4 + z floor': (_capped('slide', 4.0), None, 'always'),
+}
+
+
 @contextmanager
 def design(name: str):
-    """Swap ``name`` into the basin kernel's safety layer for the duration."""
-    shipped = batch.safe_rows
-    impl = DESIGNS[name]
-    if impl is None:
-        yield name                                # the shipped escape, through the hook
-        return
-    block = batch._filter_block
-    kernel = basin.integrate_batch
-    if impl in ('z floor', 'z floor near', 'z floor cap x4'):
-        basin.integrate_batch = _z_floor(kernel, Z_FLOOR[0],
-                                         1.5 if impl == 'z floor near' else None)
-        if impl == 'z floor cap x4':
-            def rows(ux, uy, rx, ry, d, gamma, escape='none'):
-                vx, vy = DESIGNS['slide cap x4'](ux, uy, rx, ry, d, gamma)
-                return filter_xy(vx, vy, rx, ry, d, gamma)[:2]
-            batch.safe_rows = rows
-        try:
-            yield 'slide' if impl != 'z floor cap x4' else 'none'
-        finally:
-            basin.integrate_batch = kernel
-            batch.safe_rows = shipped
-        return
-    if impl == 'gamma near':
-        batch._filter_block = _gamma_near_block
-    else:
-        def rows(ux, uy, rx, ry, d, gamma, escape='none'):
-            vx, vy = impl(ux, uy, rx, ry, d, gamma)
+    """Swap ``name`` into the basin kernel for the duration; yield the spec's escape."""
+    escape, block, floor = DESIGNS[name]
+    saved = batch.safe_rows, batch._filter_block, basin.integrate_batch
+    if callable(escape):
+        def rows(ux, uy, rx, ry, d, gamma, _escape='none'):
+            vx, vy = escape(ux, uy, rx, ry, d, gamma)
             return filter_xy(vx, vy, rx, ry, d, gamma)[:2]
         batch.safe_rows = rows
+    if block is not None:
+        batch._filter_block = block
+    if floor is not None:
+        basin.integrate_batch = _z_floor(saved[2], Z_FLOOR[0], 1.5 if floor == 'near' else None)
     try:
-        yield 'none'                              # the spec's escape: the hook does the rest
+        yield escape if isinstance(escape, str) else 'none'
     finally:
-        batch.safe_rows, batch._filter_block = shipped, block
+        batch.safe_rows, batch._filter_block, basin.integrate_batch = saved
 
 
 class CaseTimeout(Exception):

@@ -80,7 +80,7 @@ def test_one_by_one_equals_the_batch():
         cmd, active, infeasible = filter_command(u[n], rel[n], 0.6, 40.0)
         np.testing.assert_allclose(cmd, res.command[n], rtol=1e-9, atol=1e-12)
         assert (active, infeasible) == (bool(res.active[n]), bool(res.infeasible[n]))
-    for esc in ('tangent', 'slide', 'orbit'):        # the escapes' plain-Python path equals theirs
+    for esc in ('tangent', 'slide', 'orbit'):     # the plain-Python path equals the batch's
         batch = escape_nominal(u, rel, 0.6, 40.0, esc)
         one = np.array([escape_nominal(u[n], rel[n], 0.6, 40.0, esc) for n in range(len(u))])
         np.testing.assert_allclose(one, batch, rtol=1e-12, atol=1e-12)

@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ['escape_xy', 'FEASIBILITY_RTOL', 'filter_xy', 'least_violation', 'PAIRS', 'solve',
-           'solve_single']
+__all__ = ['escape_xy', 'FEASIBILITY_RTOL', 'filter_xy', 'holders', 'least_violation', 'PAIRS',
+           'solve', 'solve_single']
 
 #: Relative tolerance of the feasibility test (the constraints are assembled from products of
 #: lengths and speeds, exact to a few ulps).
@@ -177,6 +177,30 @@ def filter_xy(ux: np.ndarray, uy: np.ndarray, rx: np.ndarray, ry: np.ndarray,
     return x, y, moved, infeasible
 
 
+def holders(ux: np.ndarray, uy: np.ndarray, rx: np.ndarray, ry: np.ndarray,
+            safety_distance: float, safety_gain: float
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """
+    Return ``(nx, ny, bound, excess)`` ``(3, N)`` each: who holds the commands ``(ux, uy)``.
+
+    ``(nx, ny)``: the unit normals towards the neighbours; ``bound`` [m/s]: the approach
+    speed each constraint allows, ``(gamma / 4)(|r|^2 - D^2) / |r|``; ``excess`` [m/s]: how
+    much faster than that the command pushes into the neighbour (0 where it does not).
+    """
+    r2 = rx * rx
+    r2 += ry * ry
+    rn = np.sqrt(np.maximum(r2, 1e-300))
+    nx, ny = rx / rn, ry / rn
+    bound = r2 - safety_distance ** 2
+    bound *= 0.25 * safety_gain
+    bound /= rn
+    excess = nx * ux
+    excess += ny * uy
+    excess -= bound
+    np.maximum(excess, 0.0, out=excess)
+    return nx, ny, bound, excess
+
+
 def escape_xy(ux: np.ndarray, uy: np.ndarray, rx: np.ndarray, ry: np.ndarray,
               safety_distance: float, safety_gain: float, escape: str, cap_factor: float = 1.0
               ) -> tuple[np.ndarray, np.ndarray]:
@@ -185,17 +209,7 @@ def escape_xy(ux: np.ndarray, uy: np.ndarray, rx: np.ndarray, ry: np.ndarray,
 
     ``cap_factor``: the sideways speed cap in units of ``gamma D / 4`` (``orbit``: 4).
     """
-    r2 = rx * rx
-    r2 += ry * ry
-    rn = np.sqrt(np.maximum(r2, 1e-300))
-    nx, ny = rx / rn, ry / rn                                   # (3, N) unit normals
-    bound = r2 - safety_distance ** 2
-    bound *= 0.25 * safety_gain
-    bound /= rn
-    excess = nx * ux
-    excess += ny * uy
-    excess -= bound
-    np.maximum(excess, 0.0, out=excess)
+    nx, ny, bound, excess = holders(ux, uy, rx, ry, safety_distance, safety_gain)
     cap = cap_factor * 0.25 * safety_gain * safety_distance
     if escape == 'tangent':
         # at most the barrier's own speed scale gamma D / 4: far from the target the nominal
