@@ -15,9 +15,15 @@ if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
     signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
-@pytest.fixture(scope='session')
+@pytest.fixture(scope='session', autouse=True)
 def domain_id():
-    """A ROS domain id no other k4 run on this host holds, with localhost-only discovery."""
+    """
+    A ROS domain id no other k4 run on this host holds, with localhost-only discovery.
+
+    Every test gets it (autouse): a test that starts node processes without asking for it
+    would otherwise put them on the default domain 0, or on the domain of whichever earlier
+    test asked, depending on which tests run.
+    """
     lease = claim_domain_id()
     old = {k: os.environ.get(k) for k in ('ROS_DOMAIN_ID', *LOCALHOST_ENV)}
     os.environ['ROS_DOMAIN_ID'] = str(lease.domain_id)
