@@ -12,7 +12,8 @@ it, and that no import, function-local or not, closes a circle):
    ``separation``: what a run records about safety (closest approach, deadlocks).
 3. ``keys``: the key table, one record per parameter; ``spec``: FormationSpec, the formation's
    data and derived geometry; ``world``: the simulated world; ``critical``: the gradient
-   potential's critical points (it needs only the laws).
+   potential's critical points (it needs only the laws); ``jit``: the batch kernel compiled
+   (numba, optional), one sample at a time.
 4. ``settings``: per-node settings read from the key table (no model, no analysis);
    ``scenario``: what every node announces, and the check that they agree;
    ``command``: one agent's command (gain, safety filter, limits);
@@ -32,7 +33,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ('errors',),
     ('geometry', 'rosyaml', 'barrier'),
     ('laws', 'kinematics', 'safety', 'separation'),
-    ('keys', 'spec', 'world', 'critical'),
+    ('keys', 'spec', 'world', 'critical', 'jit'),
     ('settings', 'scenario', 'command', 'batch', 'keydocs'),
     ('model', 'linearization'),
     ('analysis',),

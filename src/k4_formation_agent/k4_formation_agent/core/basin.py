@@ -46,7 +46,7 @@ from .critical import gradient_potential
 from .geometry import EDGES
 from .laws import ControlLaw, potential
 from .linearization import hessian, linearize, state_gradient
-from .model import velocities
+from .model import asked
 from .separation import DEADLOCK_RATIO, pair_distances
 from .spec import FormationSpec
 
@@ -305,9 +305,9 @@ def _deadlocks(spec: FormationSpec, gradient: FormationSpec | None, active: np.n
     moved = np.sqrt(np.sum((now - shape[active]) ** 2, axis=1)) / np.where(dt > 0, dt, np.inf)
     shape[active], shape_t[active] = now, t[active]
     for law_spec, idx in _law_groups(spec, gradient, active, switched):
-        asked = velocities(law_spec, p[idx], z[idx])
+        nominal, held_now = asked(law_spec, p[idx], z[idx])
         rate = moved[np.searchsorted(active, idx)]
-        stalled = np.any(asked.held, axis=-1) & (rate < DEADLOCK_RATIO * asked.nominal_rate)
+        stalled = np.any(held_now, axis=-1) & (rate < DEADLOCK_RATIO * nominal)
         held[idx] = np.where(stalled, held[idx] + 1, 0)
     outcome[active[held[active] >= HELD_CHECKS]] = DEADLOCK
     return active[outcome[active] == UNSETTLED]

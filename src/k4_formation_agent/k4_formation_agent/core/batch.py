@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import jit
 from .geometry import EDGES
 from .kinematics import limit_factor
 from .safety import safe_rows
@@ -158,9 +159,14 @@ def integrate_batch(spec: FormationSpec, p: np.ndarray, z: np.ndarray, h: float,
     With the safety filter on, each agent's velocity (after its gain) is filtered before the
     limits, as the agents do (:func:`.safety.safe_rows`); the step's length in seconds
     is ``h / gain``, which the caller keeps at or below ``1 / safety_gain``.
+
+    Where numba is installed the same steps run compiled, sample by sample (:mod:`.jit`,
+    equal to rounding; ``K4_JIT=0`` keeps numpy).
     """
     if theta is None:
         theta = np.zeros(p.shape[:2])
+    if jit.enabled():
+        return jit.integrate(spec, p, z, h, steps, max_move, theta, separation)
     if p.shape[0] > BLOCK:
         parts = []
         for s in range(0, p.shape[0], BLOCK):

@@ -32,8 +32,8 @@ from .world import controlled_points, rotation
 
 _NBR = np.array([neighbours(i) for i in range(4)])       # (4, 3): each agent's neighbours
 
-__all__ = ['SimResult', 'Step', 'Velocities', 'euler_step', 'hybrid_summary', 'law_code',
-           'simulate', 'step', 'unicycle_step', 'velocities']
+__all__ = ['SimResult', 'Step', 'Velocities', 'asked', 'euler_step', 'hybrid_summary',
+           'law_code', 'simulate', 'step', 'unicycle_step', 'velocities']
 
 
 class Step(NamedTuple):
@@ -94,6 +94,29 @@ def _asked_rate(spec: FormationSpec, points: np.ndarray, vel: np.ndarray,
     return shape_rate(points, vel * s[..., None], z_rate * sz)
 
 
+def asked(spec: FormationSpec, points: np.ndarray, z: np.ndarray | float
+          ) -> tuple[np.ndarray, np.ndarray]:
+    """
+    Return what the deadlock watch needs of :func:`velocities`: ``(nominal, held)``.
+
+    ``nominal`` ``(...)`` [m/s] is how fast the law asks the shape to change, ``held``
+    ``(..., 6)`` which pairs the barrier holds; the filtered velocities are not computed
+    (the basin study checks thousands of samples every 50 steps).
+    """
+    u, u_z = centralized_velocity(points, z, spec.target_d2, spec.virtual_index)
+    g = np.asarray(spec.agent_gains, dtype=float)[:, None]
+    return _asked(spec, points, spec.gain * g * u, u_z)
+
+
+def _asked(spec: FormationSpec, points: np.ndarray, vel: np.ndarray, u_z: np.ndarray
+           ) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`asked` from the law's velocities ``vel`` [m/s, world] and z's unit-gain rate."""
+    nominal = _asked_rate(spec, points, vel, spec.gain * spec.virtual_gain * u_z)
+    held = (held_pairs(points, vel, spec.safety_distance, spec.safety_gain) if spec.safe
+            else np.zeros(np.shape(points)[:-2] + (6,), dtype=bool))
+    return nominal, held
+
+
 def velocities(spec: FormationSpec, points: np.ndarray, z: np.ndarray | float) -> Velocities:
     """
     Return every agent's velocity at controlled points ``points`` ``(..., 4, 2)`` and ``z``.
@@ -104,9 +127,7 @@ def velocities(spec: FormationSpec, points: np.ndarray, z: np.ndarray | float) -
     u, u_z = centralized_velocity(points, z, spec.target_d2, spec.virtual_index)
     g = np.asarray(spec.agent_gains, dtype=float)[:, None]
     vel = spec.gain * g * u                                           # world frame [m/s]
-    nominal = _asked_rate(spec, points, vel, spec.gain * spec.virtual_gain * u_z)
-    held = (held_pairs(points, vel, spec.safety_distance, spec.safety_gain) if spec.safe
-            else np.zeros(np.shape(points)[:-2] + (6,), dtype=bool))
+    nominal, held = _asked(spec, points, vel, u_z)
     vel, active, infeasible = _filtered(spec, points, vel)
     return Velocities(u, vel, u_z, active, infeasible, nominal, held)
 
