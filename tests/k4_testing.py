@@ -116,6 +116,17 @@ def wait_for(predicate, timeout: float, period: float = 0.05) -> bool:
     return bool(predicate())
 
 
+def safe_starts(rng, n: int, d: float, half: float = 3.0):
+    """``n`` starts ``(n, 4, 2)`` [m] uniform in a square of half-side ``half``, every pair >= d."""
+    from k4_formation_agent.core.separation import pair_distances
+    out = []
+    while len(out) < n:
+        q = rng.uniform(-half, half, (4, 2))
+        if np.min(pair_distances(q)) >= d:
+            out.append(q)
+    return np.array(out)
+
+
 def write_config(folder, name: str = 'cfg.yaml', **overrides: Any) -> str:
     """The paper example with ``overrides`` as a params YAML in ``folder``; returns its path."""
     import yaml

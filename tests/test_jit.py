@@ -7,22 +7,12 @@ import pytest
 from k4_formation_agent.core import batch, jit
 from k4_formation_agent.core.kinematics import Kinematics
 from k4_formation_agent.core.laws import ControlLaw
-from k4_formation_agent.core.separation import pair_distances
 from k4_formation_agent.core.spec import FormationSpec
-from k4_testing import PAPER_D2
+from k4_testing import PAPER_D2, safe_starts
 
 pytest.importorskip('numba')
 
 D = 0.75 * math.sqrt(PAPER_D2.min())
-
-
-def _starts(rng, n, d, half=3.0):
-    out = []
-    while len(out) < n:
-        q = rng.uniform(-half, half, (4, 2))
-        if np.min(pair_distances(q)) >= d:
-            out.append(q)
-    return np.array(out)
 
 
 def _both(monkeypatch, spec, p0, z0, th0, h, steps, max_move):
@@ -53,7 +43,7 @@ ROBOTS = {
 def test_the_compiled_kernel_equals_numpy(monkeypatch, law, escape, robot):
     rng = np.random.default_rng(11)
     n = 64
-    p0 = _starts(rng, n, D)
+    p0 = safe_starts(rng, n, D)
     z0 = rng.uniform(0.2, 1.5, n)
     th0 = rng.uniform(-math.pi, math.pi, (n, 4))
     safety = {} if escape == 'off' else {'safety_distance': D, 'safety_gain': 40.0,
@@ -74,7 +64,7 @@ def test_the_compiled_kernel_equals_numpy(monkeypatch, law, escape, robot):
 
 def test_the_compiled_kernel_without_a_step_cap_or_separation(monkeypatch):
     spec = FormationSpec(PAPER_D2, safety_distance=D, safety_gain=40.0)
-    p0 = _starts(np.random.default_rng(2), 16, D)
+    p0 = safe_starts(np.random.default_rng(2), 16, D)
     res = []
     for mode in ('1', '0'):
         monkeypatch.setenv(jit.ENV, mode)

@@ -12,7 +12,7 @@ from k4_formation_agent.core.safety import (barrier_bounds, escape_nominal, filt
                                             filter_commands, least_violation, safe_commands)
 from k4_formation_agent.core.separation import pair_distances
 from k4_formation_agent.core.spec import FormationSpec
-from k4_testing import PAPER_D2, paper_params
+from k4_testing import PAPER_D2, paper_params, safe_starts
 
 NBR = np.array([[j for j in range(4) if j != i] for i in range(4)])
 #: A shape where the filter holds pairs: agents 3 and 4 close together (d34 = 0.79 m); with
@@ -132,15 +132,6 @@ def test_one_filter_call_costs_well_below_a_message():
 
 # --- what it guarantees ------------------------------------------------------------------------
 
-def _safe_starts(rng, n, d, half=3.0):
-    out = []
-    while len(out) < n:
-        q = rng.uniform(-half, half, (4, 2))
-        if np.min(pair_distances(q)) >= d:
-            out.append(q)
-    return np.array(out)
-
-
 @pytest.mark.parametrize('law', ['gradient', 'virtual'])
 @pytest.mark.parametrize('max_speed', [0.0, 0.5])
 def test_no_pair_ever_comes_closer_than_d_single_integrators(law, max_speed):
@@ -148,7 +139,7 @@ def test_no_pair_ever_comes_closer_than_d_single_integrators(law, max_speed):
     d = 0.75 * math.sqrt(PAPER_D2.min())
     spec = FormationSpec(PAPER_D2, law=ControlLaw(law), safety_distance=d, safety_gain=100.0,
                          max_speed=max_speed)
-    p = _safe_starts(np.random.default_rng(0), 300, d)
+    p = safe_starts(np.random.default_rng(0), 300, d)
     z = np.ones(300)
     closest = np.inf
     for _ in range(400):                      # gamma dt = 1, the bound itself
@@ -163,7 +154,7 @@ def test_without_the_filter_pairs_come_closer():
     """The same starts without the filter: some pair goes well below D (the filter's reason)."""
     d = 0.75 * math.sqrt(PAPER_D2.min())
     spec = FormationSpec(PAPER_D2, law=ControlLaw.GRADIENT)
-    p = _safe_starts(np.random.default_rng(0), 300, d)
+    p = safe_starts(np.random.default_rng(0), 300, d)
     closest = np.inf
     for _ in range(400):
         p = step(spec, p, np.zeros((300, 4)), 0.0, 0.01).robots
@@ -178,7 +169,7 @@ def test_the_filtered_law_never_raises_its_potential(law):
     spec = FormationSpec(PAPER_D2, law=ControlLaw(law), safety_distance=d, safety_gain=40.0,
                          deadlock_escape='none')          # the filter alone
     rng = np.random.default_rng(6)
-    p = _safe_starts(rng, 2000, d)
+    p = safe_starts(rng, 2000, d)
     z = rng.uniform(0.2, 2.0, 2000)
     u, _ = centralized_velocity(p, z, spec.target_d2, spec.virtual_index)   # -grad V
     rel = p[:, NBR, :] - p[:, :, None, :]
@@ -267,7 +258,7 @@ def test_the_basin_kernel_with_the_filter_equals_the_model(n):
     """integrate_batch's screened, gathered filter gives the model's steps (fixed step)."""
     from k4_formation_agent.core import batch
     d = 0.75 * math.sqrt(PAPER_D2.min())
-    p0 = _safe_starts(np.random.default_rng(3), n, d)
+    p0 = safe_starts(np.random.default_rng(3), n, d)
     assert (n > batch._EDGEWISE) == (n == 2100)
     for law in ('gradient', 'virtual'):
         for esc in ('none', 'slide', 'orbit'):

@@ -108,7 +108,15 @@ _EDGE_I = (0, 0, 0, 1, 1, 2)
 _EDGE_J = (1, 2, 3, 2, 3, 3)
 _PAIR_I = (0, 0, 1)            # barrier.PAIRS
 _PAIR_J = (1, 2, 2)
-_HELPERS = ('_limit', '_feasible', '_project', '_least_slack', '_safe')
+_HELPERS = ('_edge', '_limit', '_feasible', '_project', '_least_slack', '_safe')
+
+
+def _edge(x, y, n, k):
+    """Edge ``k`` of sample ``n``: ``(i, j, dx, dy, |p_i - p_j|^2)``, ``d = p_i - p_j``."""
+    i, j = _EDGE_I[k], _EDGE_J[k]
+    dx = x[n, i] - x[n, j]
+    dy = y[n, i] - y[n, j]
+    return i, j, dx, dy, dx * dx + dy * dy
 
 
 def _limit(limit, magnitude):
@@ -291,10 +299,7 @@ def _integrate_py(x, y, z, th, t, sep, target, virtual, h, steps, max_move, gain
             uz = 0.0
             zz = zn * zn
             for k in range(6):
-                i, j = _EDGE_I[k], _EDGE_J[k]
-                dx = x[n, i] - x[n, j]
-                dy = y[n, i] - y[n, j]
-                e = dx * dx + dy * dy
+                i, j, dx, dy, e = _edge(x, y, n, k)
                 if e < min_d2:
                     min_d2 = e
                 e -= target[k]
@@ -366,12 +371,7 @@ def _integrate_py(x, y, z, th, t, sep, target, virtual, h, steps, max_move, gain
             tn += hb
         if track:
             for k in range(6):
-                i, j = _EDGE_I[k], _EDGE_J[k]
-                dx = x[n, i] - x[n, j]
-                dy = y[n, i] - y[n, j]
-                e = dx * dx + dy * dy
-                if e < min_d2:
-                    min_d2 = e
+                min_d2 = min(min_d2, _edge(x, y, n, k)[4])
             sep[n] = math.sqrt(min_d2)
         z[n] = zn
         t[n] = tn
