@@ -58,10 +58,16 @@ def _load():
             import numba     # here, for start-up: nodes import the core and never need it (1 s)
         except ImportError:
             return None
+        def compiled(fn):
+            try:
+                return numba.njit(cache=True, nogil=True)(fn)
+            except RuntimeError:     # no writable cache location: compile on every start
+                return numba.njit(nogil=True)(fn)
+
         # the helpers first: the kernel's globals are resolved when it compiles
         for name in _HELPERS:
-            globals()[name] = numba.njit(cache=True, nogil=True)(globals()[name])
-        _kernel = numba.njit(cache=True, nogil=True)(_integrate_py)
+            globals()[name] = compiled(globals()[name])
+        _kernel = compiled(_integrate_py)
     return _kernel
 
 
