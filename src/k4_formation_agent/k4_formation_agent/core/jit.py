@@ -58,6 +58,7 @@ def _load():
             import numba     # here, for start-up: nodes import the core and never need it (1 s)
         except ImportError:
             return None
+
         def compiled(fn):
             try:
                 return numba.njit(cache=True, nogil=True)(fn)
