@@ -179,27 +179,27 @@ class Processes:
         with open(os.path.join(self.folder, f'{name}.log')) as fh:
             return fh.read()
 
-    def shm_clean(self) -> list[str]:
+    def shm_clean(self) -> None:
         """Remove the Fast DDS shared-memory files SIGKILLed processes of this domain left."""
         from k4_formation_msgs_py.isolation import clean_shm
         domain = self.env.get('ROS_DOMAIN_ID')
         if domain is not None and domain.isdigit():
-            return clean_shm(int(domain))
-        return []
+            clean_shm(int(domain))
 
-    def kill(self, name: str, timeout: float = 10.0) -> list[str]:
+    def kill(self, name: str, timeout: float = 10.0) -> None:
         """
         SIGKILL ``name``, wait until it is gone, then clean what it left (as a supervisor does).
 
-        The wait matters: a killed process maps its segments until the kernel has torn it
-        down, the cleaner leaves files a live process maps, and a restarted node reusing such a
-        port can stay deaf on it (CI: a restarted agent 4 discovered nobody in 30 s).
+        Until the kernel has torn the process down it still maps its segments, and the
+        cleaner leaves what a live process maps.  A port the other nodes still map stays
+        either way (measured: nothing removed after an agent's SIGKILL, with or without the
+        wait), which is why a restart can still go deaf (tests/test_faults.py: _restart).
         """
         import signal
         proc = self.procs[name]
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=timeout)
-        return self.shm_clean()
+        self.shm_clean()
 
     def stop_all(self) -> None:
         import signal

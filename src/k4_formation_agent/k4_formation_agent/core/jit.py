@@ -25,22 +25,21 @@ for a few seconds.
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 
 import numpy as np
 
-from .barrier import FEASIBILITY_RTOL as _RTOL
-from .safety import ESCAPE_CAP
+from .barrier import FEASIBILITY_RTOL as _RTOL, PAIRS
+from .geometry import EDGES
+from .safety import escape_cap
 
 __all__ = ['ENV', 'enabled', 'integrate']
 
 #: Environment variable: ``0`` turns the compiled kernel off (numpy is used).
 ENV = 'K4_JIT'
 _ESCAPE_CODE = {'none': 0, 'tangent': 1, 'slide': 2, 'orbit': 2}
-
-_kernel = None
-_state = {'tried': False}
 
 
 def enabled() -> bool:
@@ -50,26 +49,24 @@ def enabled() -> bool:
     return _load() is not None
 
 
+@functools.cache
 def _load():
-    global _kernel
-    if not _state['tried']:
-        _state['tried'] = True
+    """Return the compiled kernel, or None without numba (tried once)."""
+    try:
+        import numba     # here, for start-up: nodes import the core and never need it (1 s)
+    except ImportError:
+        return None
+
+    def compiled(fn):
         try:
-            import numba     # here, for start-up: nodes import the core and never need it (1 s)
-        except ImportError:
-            return None
+            return numba.njit(cache=True, nogil=True)(fn)
+        except RuntimeError:     # no writable cache location: compile on every start
+            return numba.njit(nogil=True)(fn)
 
-        def compiled(fn):
-            try:
-                return numba.njit(cache=True, nogil=True)(fn)
-            except RuntimeError:     # no writable cache location: compile on every start
-                return numba.njit(nogil=True)(fn)
-
-        # the helpers first: the kernel's globals are resolved when it compiles
-        for name in _HELPERS:
-            globals()[name] = compiled(globals()[name])
-        _kernel = compiled(_integrate_py)
-    return _kernel
+    # the helpers first: the kernel's globals are resolved when it compiles
+    for name in _HELPERS:
+        globals()[name] = compiled(globals()[name])
+    return compiled(_integrate_py)
 
 
 def integrate(spec, p: np.ndarray, z: np.ndarray, h: float, steps: int,
@@ -83,8 +80,8 @@ def integrate(spec, p: np.ndarray, z: np.ndarray, h: float, steps: int,
     """
     kernel = _load()
     b = p.shape[0]
-    x = np.ascontiguousarray(p[:, :, 0], dtype=float).copy()
-    y = np.ascontiguousarray(p[:, :, 1], dtype=float).copy()
+    x = np.array(p[:, :, 0], dtype=float, order='C')
+    y = np.array(p[:, :, 1], dtype=float, order='C')
     zz = np.array(z, dtype=float).reshape(b)
     th = np.array(theta, dtype=float).reshape(b, 4)
     t = np.zeros(b)
@@ -93,9 +90,8 @@ def integrate(spec, p: np.ndarray, z: np.ndarray, h: float, steps: int,
     gains = np.asarray(spec.agent_gains, dtype=float)
     safe = bool(spec.safe)
     escape = _ESCAPE_CODE[spec.deadlock_escape] if safe else 0
-    cap = 0.0
-    if escape:
-        cap = ESCAPE_CAP[spec.deadlock_escape] * 0.25 * spec.safety_gain * spec.safety_distance
+    cap = (escape_cap(spec.deadlock_escape, spec.safety_distance, spec.safety_gain)
+           if escape else 0.0)
     v = spec.virtual_index
     kernel(x, y, zz, th, t, sep, np.asarray(spec.target_d2, dtype=float),
            -1 if v is None else int(v), float(h), int(steps),
@@ -111,10 +107,10 @@ def integrate(spec, p: np.ndarray, z: np.ndarray, h: float, steps: int,
 
 # --- the kernel (plain Python, compiled by numba; it also runs uncompiled, slowly) ----------
 
-_EDGE_I = (0, 0, 0, 1, 1, 2)
-_EDGE_J = (1, 2, 3, 2, 3, 3)
-_PAIR_I = (0, 0, 1)            # barrier.PAIRS
-_PAIR_J = (1, 2, 2)
+_EDGE_I = tuple(i for i, _ in EDGES)           # constants to numba
+_EDGE_J = tuple(j for _, j in EDGES)
+_PAIR_I = tuple(i for i, _ in PAIRS)
+_PAIR_J = tuple(j for _, j in PAIRS)
 _HELPERS = ('_edge', '_limit', '_feasible', '_project', '_least_slack', '_safe')
 
 
@@ -170,14 +166,14 @@ def _project(ux, uy, ax, ay, bb, nrm):
     return bx, by, best_d < math.inf
 
 
-def _least_slack(ax, ay, bb):
-    """barrier.least_violation for one command (-inf where feasible, as there)."""
+def _least_slack(ax, ay, bb, nrm):
+    """barrier.least_violation for one command (-inf where feasible, as there); nrm = |a_j|."""
     nx = np.empty(3)
     ny = np.empty(3)
     bh = np.empty(3)
     live = True
     for j in range(3):
-        n = math.sqrt(ax[j] * ax[j] + ay[j] * ay[j])
+        n = nrm[j]
         if n > 0:
             nx[j], ny[j], bh[j] = ax[j] / n, ay[j] / n, bb[j] / n
         else:
@@ -194,9 +190,7 @@ def _least_slack(ax, ay, bb):
             best = max(best, -(w0 * bh[0] + w1 * bh[1] + w2 * bh[2]))
     for q in range(3):
         i, j = _PAIR_I[q], _PAIR_J[q]
-        ni = math.sqrt(ax[i] * ax[i] + ay[i] * ay[i])
-        nj = math.sqrt(ax[j] * ax[j] + ay[j] * ay[j])
-        if ni > 0 and nj > 0 and nx[i] * nx[j] + ny[i] * ny[j] < -1.0 + 1e-9:
+        if nrm[i] > 0 and nrm[j] > 0 and nx[i] * nx[j] + ny[i] * ny[j] < -1.0 + 1e-9:
             best = max(best, -0.5 * (bh[i] + bh[j]))
     return best
 
@@ -245,8 +239,7 @@ def _safe(ux, uy, rx, ry, bb, nrm, dist, gamma, escape, cap):
         elif top > 0:
             speed = min(math.sqrt(ux * ux + uy * uy), cap)
             ux, uy, changed = tb * tnx + speed * tny, tb * tny - speed * tnx, True
-    # barrier.filter_xy
-    ax, ay = rx, ry
+    # barrier.filter_xy (the constraints' normals are rx, ry)
     over = 0
     last = -1
     speed = math.sqrt(ux * ux + uy * uy)
@@ -258,22 +251,22 @@ def _safe(ux, uy, rx, ry, bb, nrm, dist, gamma, escape, cap):
     if over == 0:
         return ux, uy, changed
     if over == 1:            # barrier.solve_single
-        n2 = ax[last] * ax[last] + ay[last] * ay[last]
+        n2 = rx[last] * rx[last] + ry[last] * ry[last]
         if n2 > 0:
-            s = (ax[last] * ux + ay[last] * uy - bb[last]) / n2
-            cx, cy = ux - s * ax[last], uy - s * ay[last]
-            if _feasible(ax, ay, bb, nrm, cx, cy, speed, last):
+            s = (rx[last] * ux + ry[last] * uy - bb[last]) / n2
+            cx, cy = ux - s * rx[last], uy - s * ry[last]
+            if _feasible(rx, ry, bb, nrm, cx, cy, speed, last):
                 return cx, cy, True
-    cx, cy, ok = _project(ux, uy, ax, ay, bb, nrm)
+    cx, cy, ok = _project(ux, uy, rx, ry, bb, nrm)
     if ok:
         return cx, cy, True
-    sl = _least_slack(ax, ay, bb)
+    sl = _least_slack(rx, ry, bb, nrm)
     if not math.isfinite(sl):
         sl = 0.0
     sl = sl + 1e-9 * abs(sl) + 1e-300
     for j in range(3):
         bb[j] += sl * nrm[j]
-    cx, cy, ok = _project(ux, uy, ax, ay, bb, nrm)
+    cx, cy, _ = _project(ux, uy, rx, ry, bb, nrm)
     return cx, cy, True
 
 
@@ -282,6 +275,7 @@ def _integrate_py(x, y, z, th, t, sep, target, virtual, h, steps, max_move, gain
                   max_turn, hand, track):
     """Integrate every sample in place (x, y, th ``(B, 4)``; z, t, sep ``(B,)``)."""
     b = x.shape[0]
+    k_of = gain * gains                    # unit gain -> [m/s], per agent
     ux = np.empty(4)
     uy = np.empty(4)
     turn = np.zeros(4)
@@ -323,7 +317,7 @@ def _integrate_py(x, y, z, th, t, sep, target, virtual, h, steps, max_move, gain
                 uz *= zn
             if safe:
                 for i in range(4):
-                    ki = gain * gains[i]
+                    ki = k_of[i]
                     m = 0
                     for j in range(4):
                         if j != i:
@@ -337,7 +331,7 @@ def _integrate_py(x, y, z, th, t, sep, target, virtual, h, steps, max_move, gain
                         uy[i] = oy / ki
             if limited:
                 for i in range(4):
-                    ki = gain * gains[i]
+                    ki = k_of[i]
                     if unicycle:
                         c, s_ = math.cos(th[n, i]), math.sin(th[n, i])
                         along = c * ux[i] + s_ * uy[i]

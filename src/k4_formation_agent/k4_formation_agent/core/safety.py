@@ -49,7 +49,7 @@ import numpy as np
 from .barrier import escape_xy, FEASIBILITY_RTOL, filter_xy, least_violation, PAIRS
 
 __all__ = ['ESCAPES', 'ESCAPE_CAP', 'ESCAPE_TEXT', 'SafetyResult', 'barrier_bounds',
-           'escape_nominal', 'filter_command', 'filter_commands', 'least_violation',
+           'escape_cap', 'escape_nominal', 'filter_command', 'filter_commands', 'least_violation',
            'safe_commands', 'safe_rows']
 
 #: The deadlock escapes (``deadlock_escape``), and their one-line description.
@@ -59,6 +59,11 @@ ESCAPE_TEXT = ("'orbit' (an agent the barrier holds goes around that neighbour, 
                "'tangent' (a sideways term added), 'none' (the filter alone)")
 #: The escapes' sideways speed cap, in units of the barrier's speed scale gamma D / 4.
 ESCAPE_CAP = {'tangent': 1.0, 'slide': 1.0, 'orbit': 4.0}
+
+
+def escape_cap(escape: str, safety_distance: float, safety_gain: float) -> float:
+    """Return the escape's sideways speed cap [m/s]: ``ESCAPE_CAP x gamma D / 4``."""
+    return ESCAPE_CAP[escape] * 0.25 * safety_gain * safety_distance
 
 
 class SafetyResult(NamedTuple):
@@ -208,7 +213,7 @@ def _escape_one(u: np.ndarray, rel: np.ndarray, safety_distance: float, safety_g
                 escape: str) -> np.ndarray:
     """:func:`escape_nominal` for one command ``(2,)``, in plain Python floats (no numpy)."""
     ux, uy = float(u[0]), float(u[1])
-    cap = ESCAPE_CAP[escape] * 0.25 * safety_gain * safety_distance
+    cap = escape_cap(escape, safety_distance, safety_gain)
     terms = []
     for r in rel:
         rx, ry = float(r[0]), float(r[1])
