@@ -116,11 +116,8 @@ def _restart(procs, i, cfg, attempts=2, wait=15.0):
     """
     Start agent ``i`` again, as a supervisor does: once more if it has not joined the run.
 
-    Fast DDS's shared-memory transport can leave a node restarted after a SIGKILL deaf: it
-    reuses the killed node's port, which the other nodes still map, and on one CI run it
-    discovered nobody in 30 s (eProsima/Fast-DDS#5053 and its kin: restarts after a crash).
-    Joining is the middleware's part; a second start is what a supervisor does about it, and
-    this test is about what the nodes do once it joined.  Returns (name, start wall time).
+    Returns (name, start wall time).  The second start does not cure the measured flake
+    (docs/robustness.md: the run can end before the restarted node has joined it).
     """
     for attempt in range(1, attempts + 1):
         name = f'agent_{i}_again' + ('' if attempt == 1 else f'_{attempt}')
