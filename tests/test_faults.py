@@ -112,26 +112,13 @@ def _start_all(procs, cfg, summary, sim_cfg=None):
     assert procs.procs['simulator'].poll() is None
 
 
-def _restart(procs, i, cfg, attempts=2, wait=15.0):
-    """
-    Start agent ``i`` again, as a supervisor does: once more if it has not joined the run.
-
-    Returns (name, start wall time).  The second start does not cure the measured flake
-    (docs/robustness.md: the run can end before the restarted node has joined it).
-    """
-    for attempt in range(1, attempts + 1):
-        name = f'agent_{i}_again' + ('' if attempt == 1 else f'_{attempt}')
-        started = time.time()
-        procs.agent(i, cfg, name=name)
-        try:
-            _wait_log(procs, name, 'joined run', timeout=wait)
-            return name, started
-        except AssertionError:
-            if attempt == attempts:
-                raise
-            print(f'agent {i} restart {attempt}: joined no run in {wait:g} s (Fast DDS shared '
-                  'memory after a SIGKILL): starting it again')
-            procs.kill(name)
+def _restart(procs, i, cfg, wait=15.0):
+    """Start agent ``i`` again, as a supervisor does; return (name, start wall time)."""
+    name = f'agent_{i}_again'
+    started = time.time()
+    procs.agent(i, cfg, name=name)
+    _wait_log(procs, name, 'joined run', timeout=wait)
+    return name, started
 
 
 def _wait_exit(procs, name, timeout=60.0):
@@ -140,10 +127,22 @@ def _wait_exit(procs, name, timeout=60.0):
     return proc.returncode
 
 
+def _wait_error_below(procs, tolerance, timeout=60.0):
+    """Wait for a simulator progress line with max|e| <= ``tolerance`` [m]; return it."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        for line in procs.log('simulator').splitlines():
+            if ' max|e|=' in line and float(line.split(' max|e|=')[1].split()[0]) <= tolerance:
+                return line
+        assert procs.procs['simulator'].poll() is None, procs.log('simulator')[-2000:]
+        time.sleep(0.1)
+    raise AssertionError(f'max|e| never reached {tolerance:g}:\n{procs.log("simulator")[-2000:]}')
+
+
 def test_agent_killed_and_restarted_rejoins(tmp_path):
-    # a tight tolerance keeps the run going (~8 s) well past the outage: three agents could
-    # otherwise finish the shape around a frozen fourth
-    cfg = write_config(tmp_path, lockstep=False, max_steps=100000, convergence_tolerance=1e-6)
+    # The three others reach the shape around the frozen agent 2 while it is down; the run
+    # must not end there (it did, measured: the restarted agent then found no run to join).
+    cfg = write_config(tmp_path, lockstep=False, max_steps=100000, convergence_tolerance=1e-5)
     procs = Processes(tmp_path)
     summary = str(tmp_path / 'summary.json')
     try:
@@ -155,22 +154,29 @@ def test_agent_killed_and_restarted_rejoins(tmp_path):
         procs.kill('agent_2')          # what a supervisor does (the others still map its files)
         # the simulator's watchdog holds agent 2 still; the others keep running
         _wait_log(procs, 'simulator', 'agent 2 silent')
+        # ... and reach the shape around it, which does not end the run
+        _wait_log(procs, 'simulator', 'within tolerance, but agent(s) 2 held still')
+        time.sleep(1.0)
         assert all(procs.procs[n].poll() is None for n in ('agent_1', 'agent_3', 'agent_4',
                                                            'simulator'))
         name, restarted = _restart(procs, 2, cfg)
         rejoin = _wait_log(procs, name, 'first measurements') - restarted
-        _wait_log(procs, 'simulator', 'agent 2 is commanding again')
+        back = _wait_log(procs, 'simulator', 'agent 2 is commanding again')
         assert _wait_exit(procs, 'simulator') == 0
         s = json.loads(open(summary).read())
-        assert s['converged'] and s['max_abs_distance_error'] <= 1e-6
+        assert s['converged'] and s['max_abs_distance_error'] <= 1e-5
+        assert _wait_log(procs, 'simulator', 'CONVERGED after') >= back
         print(f'agent 2 restart: first measurements {rejoin:.2f} s after the process started')
     finally:
         procs.stop_all()
 
 
 def test_virtual_agent_restart_reinitialises_z_and_others_hold_still(tmp_path):
+    # No convergence stop: agents 1-3 hold still by commanding zero (stale z), which the
+    # simulator cannot tell from a command, so a run with a tolerance could end around one
+    # that has not heard the new z yet.  The test ends the run once the shape is reached.
     cfg = write_config(tmp_path, lockstep=False, max_steps=100000, input_timeout=0.3,
-                       convergence_tolerance=1e-5)
+                       convergence_tolerance=0.0)
     procs = Processes(tmp_path)
     summary = str(tmp_path / 'summary.json')
     try:
@@ -181,11 +187,13 @@ def test_virtual_agent_restart_reinitialises_z_and_others_hold_still(tmp_path):
         assert procs.procs['simulator'].poll() is None
         name, restarted = _restart(procs, 4, cfg)
         t_init = _wait_log(procs, name, 'virtual z initialised to 1 ')
-        for i in (1, 2, 3):
-            _wait_log(procs, f'agent_{i}', 'resuming')
-        assert _wait_exit(procs, 'simulator') == 0
+        resumed = max(_wait_log(procs, f'agent_{i}', 'resuming') for i in (1, 2, 3))
+        line = _wait_error_below(procs, 1e-5)
+        assert float(line.split('] [')[1].split(']')[0]) >= resumed
+        procs.procs['simulator'].terminate()
+        _wait_exit(procs, 'simulator', timeout=10)
         s = json.loads(open(summary).read())
-        assert s['converged'] and abs(s['virtual_z']) > 0.5
+        assert s['max_abs_distance_error'] <= 1e-5 and abs(s['virtual_z']) > 0.5
         print(f'agent 4 restart: z re-initialised {t_init - restarted:.2f} s after start')
     finally:
         procs.stop_all()
@@ -360,3 +368,29 @@ def test_delay_bound_formula_matches_the_linearisation():
             x.append(x[-1] - a * x[-1 - d])
         assert (abs(x[-1]) < 1e-3) is stable
         assert (a < 2 * math.sin(math.pi / (2 * (2 * d + 1)))) is stable
+
+
+def test_a_run_is_not_converged_while_an_agent_is_held_for_want_of_commands():
+    from k4_formation_sim.run import HeldCommands, StopRules
+    said = []
+    held = HeldCommands(0.2, lambda level, text: said.append(text))
+    stop = StopRules(tolerance=1e-5, max_steps=1000, wall_timeout=0.0, scale=1.0)
+    s = 1_000_000_000
+    for i in range(1, 5):
+        held.command(i, 0, np.ones(2), now_ns=0)
+    held.command(2, 0, np.ones(2), now_ns=0)
+    v = held.velocities(int(0.1 * s), run_time=0.1)
+    assert held.held() == () and np.all(v == 1)
+    assert stop.verdict(10, 1e-6, 0.1, held=held.held()) == (True, 'max |distance error| <= '
+                                                                   '1e-05 m')
+    for i in (1, 3, 4):                   # agent 2 goes silent
+        held.command(i, 1, np.ones(2), now_ns=int(0.3 * s))
+    v = held.velocities(int(0.35 * s), run_time=0.35)
+    assert held.held() == (2,) and np.all(v[1] == 0) and np.all(v[[0, 2, 3]] == 1)
+    assert any('agent 2 silent' in t for t in said)
+    assert stop.verdict(10, 1e-6, 0.35, held=held.held()) is None     # the shape, not the end
+    assert stop.verdict(1000, 1e-6, 0.35, held=(2,)) == (False, 'max_steps 1000 reached')
+    held.command(2, 2, np.ones(2), now_ns=int(0.4 * s))
+    held.velocities(int(0.45 * s), run_time=0.45)
+    assert held.held() == () and 'agent 2 is commanding again' in said
+    assert stop.verdict(11, 1e-6, 0.45, held=held.held())[0]

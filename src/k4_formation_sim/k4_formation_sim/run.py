@@ -11,7 +11,8 @@ messages); this module holds the run and decides, from what arrived and when:
   and (virtual law) the virtual agent's z(k+1), have arrived; anything else is ignored.
 * :class:`HeldCommands`: real time: each agent's latest command is held until a newer one
   arrives; a command older than ``command_timeout`` (node clock) counts as zero velocity,
-  and the transitions (silent, commanding again, never commanded) are reported once each.
+  and the transitions (silent, commanding again, never commanded) are reported once each;
+  an agent held still this way keeps the run from ending as converged (:class:`StopRules`).
 * :class:`TickSchedule`: real time: the ideal schedule at ``rate_hz``, anchored at the first
   tick, and how late every tick ran against it.
 * :class:`StopRules`: convergence, ``max_steps``, ``wall_timeout`` and divergence.
@@ -157,6 +158,10 @@ class HeldCommands:
                                      '(it is held still)')
         return v
 
+    def held(self) -> tuple[int, ...]:
+        """Return the agents (1..4) the last :meth:`velocities` held still: stale or none."""
+        return tuple(i for i in range(1, 5) if not self._fresh[i - 1])
+
 
 class TickSchedule:
     """
@@ -234,6 +239,12 @@ class StopRules:
     """
     When a run ends: converged, ``max_steps``, ``wall_timeout`` or diverged.
 
+    A run is not converged while an agent is held still for want of commands (real time:
+    silent, killed, not restarted yet): the other three can reach the shape around a frozen
+    robot, and ending the run then would leave a restarted agent no run to join (measured:
+    docs/robustness.md).  It goes on until that agent commands again, or to ``max_steps``
+    / ``wall_timeout``.
+
     :ivar tolerance: convergence tolerance on max |d_ij - d_ij*| [m]; 0 disables.
     :ivar max_steps: the step limit.
     :ivar wall_timeout: [s, steady clock] since step 0; 0 = never.
@@ -249,14 +260,24 @@ class StopRules:
         """Tell whether the state turned non-finite or grew past 1e6 x the formation's size."""
         return not finite or float(np.max(np.abs(points))) > 1e6 * self.scale
 
+    def within(self, max_error: float) -> bool:
+        """Tell whether max |d_ij - d_ij*| = ``max_error`` [m] is within the tolerance."""
+        return self.tolerance > 0 and max_error <= self.tolerance
+
     def verdict(self, step: int, max_error: float, run_time: float,
-                deadlock: dict | None = None) -> tuple[bool, str] | None:
-        """Return ``(converged, note)`` when the run ends at ``step``, else None."""
+                deadlock: dict | None = None,
+                held: tuple[int, ...] = ()) -> tuple[bool, str] | None:
+        """
+        Return ``(converged, note)`` when the run ends at ``step``, else None.
+
+        ``held``: the agents (1..4) held still for want of commands; while there is one the
+        run is not converged.
+        """
         if deadlock is not None:
             pairs = ', '.join(f'{i}-{j}' for i, j in deadlock['pairs'])
             return False, (f'deadlock at step {deadlock["step"]}: the safety filter holds '
                            f'pair(s) {pairs} (see docs/safety.md)')
-        if self.tolerance > 0 and max_error <= self.tolerance:
+        if self.within(max_error) and not held:
             return True, f'max |distance error| <= {self.tolerance:g} m'
         if step >= self.max_steps:
             return False, f'max_steps {self.max_steps} reached'

@@ -113,6 +113,7 @@ class SimulatorNode(Node):
         # when a step is integrated (lockstep gate or real-time hold and ticks), when it stops
         self._gate = LockstepGate(self._dt_ns, self._virtual is not None)
         self._held = HeldCommands(self.command_timeout, self._log)
+        self._held_within: tuple[int, ...] = ()   # held agents last said to stop convergence
         self.ticks = TickSchedule(cfg.sim.rate_hz)
         self._z_latest: tuple[float, bool] | None = None     # real time: z and the law flag
         self.run_id = conv.new_run_id()
@@ -348,8 +349,16 @@ class SimulatorNode(Node):
         if self.progress_period > 0 and now - self._t_progress >= self.progress_period:
             self._t_progress = now
             self.get_logger().info(self.run.progress_line(max_err))
+        held = () if self.sim.lockstep else self._held.held()
+        if held != self._held_within and (self.run.stop.within(max_err) or not held):
+            if held:
+                names = ', '.join(map(str, held))
+                self.get_logger().warning(
+                    f'max|e|={max_err:.3e} m is within tolerance, but agent(s) {names} held '
+                    'still (no fresh command): the run goes on until they command again')
+            self._held_within = held
         verdict = self.run.stop.verdict(self.step, max_err, now - self._t_start,
-                                        self.run.deadlock)
+                                        self.run.deadlock, held)
         if verdict is not None:
             self._finish(*verdict)
             return True

@@ -206,8 +206,9 @@ KEYS: tuple[Key, ...] = (
     _k('max_steps', 'integer', 20000, lo=1, group='simulator', description='step limit, >= 1'),
     _k('convergence_tolerance', 'double', derived='1e-4 x the shortest desired distance',
        unit='m', check='nonneg', group='simulator',
-       description='stop when max |d_ij(p) - d_ij| <= this; 0 disables; above 1 % of the '
-                   'shortest d_ij warned, above 10 % refused'),
+       description='stop when max |d_ij(p) - d_ij| <= this (real time: and no agent held '
+                   'for want of commands); 0 disables; above 1 % of the shortest d_ij warned, '
+                   'above 10 % refused'),
     _k('rate_hz', 'double', 100.0, unit='Hz', check='positive', group='simulator',
        description='real-time mode: wall-clock step rate, > 0'),
     _k('command_timeout', 'double', 0.2, unit='s', check='positive', live=(_SIM,),
