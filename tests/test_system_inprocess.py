@@ -189,3 +189,44 @@ def test_lockstep_run_that_loses_an_agent_stalls_then_times_out(ros_context):
         assert sim.step <= stalled_at + 1
         assert sim.summary['converged'] is False and sim.summary['steps'] > 5
         assert 'stalled at step' in sim.summary['note']
+
+
+@pytest.mark.parametrize('law', ['virtual', 'hybrid'])
+def test_step_0_waits_until_every_agent_hears_the_agents_it_needs(ros_context, law):
+    """Agents 1-3 without the virtual agent: joined, but not ready; step 0 waits for it."""
+    from k4_formation_agent.agent_node import AGENT_KEYS, AgentNode
+    from k4_formation_agent.runtime import spin_until
+    from k4_formation_msgs_py import topics
+    from rclpy.parameter import Parameter
+
+    params = paper_params(control_law=law, lockstep=False, max_steps=100000)
+    sim, agents = make_system(ros_context, params)
+    late = agents.pop()                       # agent 4, the virtual agent: not on the graph
+    late.destroy_node()
+    with spinning(ros_context, [sim, *agents]) as executor:
+        needs = [f'agent {i} to hear the virtual z publisher' for i in (1, 2, 3)]
+        assert spin_until(executor, lambda: all(n in sim.start_gate.missing() for n in needs),
+                          10.0), sim.start_gate.missing()
+        assert all(a.run_id == sim.run_id for a in agents)        # they have joined the run
+        spin_until(executor, lambda: False, 0.5)
+        assert sim.step == 0 and not sim._started
+        keys = {k: v for k, v in params.items() if k in AGENT_KEYS}
+        agent_4 = AgentNode(context=ros_context, namespace=topics.agent_namespace(4),
+                            parameter_overrides=[Parameter(k, value=v) for k, v in
+                                                 {**keys, 'agent_id': 4}.items()])
+        # agent 1 keeps saying it cannot hear the virtual agent: the others are not enough
+        agents[0].announcer.waiting_for = lambda: ['the virtual z publisher']
+        executor.add_node(agent_4)
+        try:
+            assert spin_until(executor, lambda: sim.start_gate.missing() == [needs[0]], 15.0), \
+                sim.start_gate.missing()
+            spin_until(executor, lambda: False, 0.5)
+            assert sim.step == 0 and not sim._started
+            del agents[0].announcer.waiting_for          # it hears it now
+            assert spin_until(executor, lambda: sim.step > 0, 15.0), sim.start_gate.missing()
+            assert all(a.announcer.waiting_for() == [] for a in (*agents, agent_4))
+            assert spin_until(executor, sim.finished, 60.0)
+            assert sim.summary['converged']
+        finally:
+            executor.remove_node(agent_4)
+            agent_4.destroy_node()

@@ -12,7 +12,8 @@ with the step it answers, and (latched) the ``scenario`` it runs, which the simu
 checks against its own.
 
 Runs: an agent joins the run the simulator latches on ``NS/formation/run`` (a random id; it
-re-announces its scenario with that ``run_id``, which step 0 waits for), starts over when a
+re-announces its scenario with that ``run_id``, which step 0 waits for, once it hears the
+agents it needs: :mod:`.joining`), starts over when a
 new run is announced (a restarted simulator: the virtual agent starts z again from
 ``initial_virtual_z``) and uses only z messages of the run it joined (:mod:`.zinbox`).
 
@@ -35,7 +36,6 @@ so a base without its own command timeout stops too.
 
 from __future__ import annotations
 
-import json
 import sys
 import time
 from typing import Any
@@ -58,6 +58,7 @@ from .core.laws import agent_control
 from .core.scenario import scenario_of
 from .core.settings import AgentSettings, read_agent
 from .graphwatch import ForeignWatch
+from .joining import Announcer
 from .params import declare, declare_node_parameters, live_parameters, refuse_unknown_overrides
 from .runtime import RejectLog, run_node
 from .switch import Decision, edge_share, HybridSwitch
@@ -125,6 +126,11 @@ class AgentNode(Node):
         # intruders: publishers of its inputs that are not the formation's own (logged once)
         self.foreign = ForeignWatch(self, formation, self.get_logger().warning,
                                     self.get_logger().info)
+        # the scenario, for the simulator's consistency check; with the run once it joins one
+        # and what it still waits for (the other agents it needs: step 0 waits for them)
+        self.announcer = Announcer(self, scenario_of(self.spec, settings.dt, settings.lockstep,
+                                                     settings.initial_virtual_z),
+                                   lambda: self.run_id)
         cq = qos.control_qos()
         self._cmd_pub = self.create_publisher(TwistStamped, topics.CMD_VEL, cq,
                                               qos_overriding_options=qos.overridable())
@@ -141,24 +147,21 @@ class AgentNode(Node):
                                                     qos_overriding_options=qos.overridable())
                 self._publish_z(self._z, 0)   # z(0), latched for late joiners
             else:
-                self.create_subscription(PointStamped, z_topic, self._on_z,
-                                         qos.reader(qos.virtual_z_qos()), raw=True,
-                                         qos_overriding_options=qos.overridable())
+                self.announcer.need(self.create_subscription(
+                    PointStamped, z_topic, self._on_z, qos.reader(qos.virtual_z_qos()),
+                    raw=True, qos_overriding_options=qos.overridable()),
+                    1, 'the virtual z publisher')
                 self.foreign.add(z_topic, topics.VIRTUAL_Z, self._virtual + 1)
         share_topic = topics.resolve(formation, topics.EDGE_POTENTIAL)
         self._share_pub = None
         if self._hybrid and self._is_virtual:
-            self.create_subscription(PointStamped, share_topic, self._on_share,
-                                     qos.reader(qos.control_qos()), raw=True)
+            self.announcer.need(self.create_subscription(
+                PointStamped, share_topic, self._on_share, qos.reader(qos.control_qos()),
+                raw=True), 3, 'the 3 edge potential publishers')
             self.foreign.add(share_topic, topics.EDGE_POTENTIAL)
         elif self._hybrid:
             self._share_pub = self.create_publisher(PointStamped, share_topic, cq)
-        # The scenario this agent started with, for the simulator's consistency check; again
-        # with the run id once it joins a run.
-        self._scenario = scenario_of(self.spec, settings.dt, settings.lockstep,
-                                     settings.initial_virtual_z)
-        self._scenario_pub = self.create_publisher(String, topics.SCENARIO, qos.latched_qos())
-        self._announce()
+        self.announcer.announce()
         run_topic = topics.resolve(formation, topics.RUN)
         self.create_subscription(String, run_topic, self._on_run, qos.latched_qos())
         self.foreign.add(run_topic, topics.RUN, control=False)
@@ -205,10 +208,6 @@ class AgentNode(Node):
         """Return the simulator run this agent has joined (0: none announced)."""
         return self.z_inbox.run
 
-    def _announce(self) -> None:
-        self._scenario_pub.publish(String(data=json.dumps(
-            {**self._scenario, 'run_id': self.run_id})))
-
     def _on_run(self, msg: String) -> None:
         try:
             run = conv.run_from_msg(msg)['run_id']
@@ -228,7 +227,7 @@ class AgentNode(Node):
         if self._is_virtual:
             self._z, self._z_stamp, self._uz = self.settings.initial_virtual_z, None, 0.0
             self._publish_z(self._z, 0)   # z(0) of the new run, latched for late joiners
-        self._announce()
+        self.announcer.announce()
 
     # --- callbacks -------------------------------------------------------------------------
 

@@ -5,7 +5,9 @@ Step 0 is taken only once every endpoint of the formation is on the graph (each 
 measurements subscriber, or the pose bridge's pose subscribers, each agent's command
 publisher, the virtual agent's z publisher) and every agent has announced its scenario
 (latched, JSON) equal to the simulator's own, with this run's ``run_id`` (the agent has
-joined the run: a scenario of an earlier run is not enough); with ``publish_poses`` also
+joined the run: a scenario of an earlier run is not enough) and an empty ``waiting_for``
+(it hears the other agents it needs: :mod:`k4_formation_agent.joining`); with
+``publish_poses`` also
 once the pose bridge has announced what it uses (``kinematics``, ``hand_offset``); with
 ``wait_for_recorder`` once the recorder has latched its ready message and hears the
 simulator's topics.  A scenario that differs ends the run (exit status 2, one line naming
@@ -58,6 +60,7 @@ class StartGate:
         self._recorder_ready = False
         self.agent_scenarios: dict[int, dict[str, Any]] = {}
         self._runs_seen: dict[int, Any] = {}       # agent -> the run id it last announced
+        self._waits: dict[int, list] = {}          # agent -> what it said it waits for
         self.bridge_scenario: dict[str, Any] | None = None
         if publish_poses:
             node.create_subscription(String, topics.BRIDGE_SCENARIO, self._on_bridge,
@@ -91,8 +94,12 @@ class StartGate:
             if i in self.agent_scenarios:
                 continue
             seen = self._runs_seen.get(i)
-            missing.append(f'agent {i} scenario' if seen is None else
-                           f'agent {i} to join run {self._run_id} (it is in run {seen})')
+            if seen is None:
+                missing.append(f'agent {i} scenario')
+            elif seen != self._run_id:
+                missing.append(f'agent {i} to join run {self._run_id} (it is in run {seen})')
+            else:
+                missing.append(f'agent {i} to hear {" and ".join(self._waits[i])}')
         if self._publish_poses and self.bridge_scenario is None:
             missing.append('pose bridge scenario')
         return missing
@@ -133,8 +140,13 @@ class StartGate:
         if theirs is None:
             return
         self._runs_seen[agent_id] = theirs.get('run_id')
-        if theirs.get('run_id') == self._run_id:
+        waits = theirs.get('waiting_for') or []
+        self._waits[agent_id] = [str(w) for w in waits] if isinstance(waits, list) else [
+            str(waits)]
+        if theirs.get('run_id') == self._run_id and not self._waits[agent_id]:
             self.agent_scenarios[agent_id] = theirs
+        else:
+            self.agent_scenarios.pop(agent_id, None)
 
     def _on_bridge(self, msg: String) -> None:
         """Check the pose bridge's scenario: its kinematics and hand offset are ours."""
