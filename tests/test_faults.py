@@ -139,10 +139,17 @@ def _wait_error_below(procs, tolerance, timeout=60.0):
     raise AssertionError(f'max|e| never reached {tolerance:g}:\n{procs.log("simulator")[-2000:]}')
 
 
+#: The restart tests' gain: a = dt*gain*lambda_max = 0.72 tolerates commands one step late (the
+#: delay bound), which a loaded machine produces while six processes start (at gain 1, a =
+#: 1.45 tolerates none: one start in 32 here diverged within 0.32 s).
+RESTART_GAIN = 0.5
+
+
 def test_agent_killed_and_restarted_rejoins(tmp_path):
     # The three others reach the shape around the frozen agent 2 while it is down; the run
     # must not end there (it did, measured: the restarted agent then found no run to join).
-    cfg = write_config(tmp_path, lockstep=False, max_steps=100000, convergence_tolerance=1e-5)
+    cfg = write_config(tmp_path, lockstep=False, max_steps=100000, convergence_tolerance=1e-5,
+                       gain=RESTART_GAIN)
     procs = Processes(tmp_path)
     summary = str(tmp_path / 'summary.json')
     try:
@@ -166,7 +173,8 @@ def test_agent_killed_and_restarted_rejoins(tmp_path):
         s = json.loads(open(summary).read())
         assert s['converged'] and s['max_abs_distance_error'] <= 1e-5
         assert _wait_log(procs, 'simulator', 'CONVERGED after') >= back
-        print(f'agent 2 restart: first measurements {rejoin:.2f} s after the process started')
+        print(f'agent 2 restart: first measurements {rejoin:.2f} s after the process started; '
+              f'commands up to {s["max_command_lag_steps"]} steps late')
     finally:
         procs.stop_all()
 
@@ -176,7 +184,7 @@ def test_virtual_agent_restart_reinitialises_z_and_others_hold_still(tmp_path):
     # simulator cannot tell from a command, so a run with a tolerance could end around one
     # that has not heard the new z yet.  The test ends the run once the shape is reached.
     cfg = write_config(tmp_path, lockstep=False, max_steps=100000, input_timeout=0.3,
-                       convergence_tolerance=0.0)
+                       convergence_tolerance=0.0, gain=RESTART_GAIN)
     procs = Processes(tmp_path)
     summary = str(tmp_path / 'summary.json')
     try:
@@ -194,7 +202,8 @@ def test_virtual_agent_restart_reinitialises_z_and_others_hold_still(tmp_path):
         _wait_exit(procs, 'simulator', timeout=10)
         s = json.loads(open(summary).read())
         assert s['max_abs_distance_error'] <= 1e-5 and abs(s['virtual_z']) > 0.5
-        print(f'agent 4 restart: z re-initialised {t_init - restarted:.2f} s after start')
+        print(f'agent 4 restart: z re-initialised {t_init - restarted:.2f} s after start; '
+              f'commands up to {s["max_command_lag_steps"]} steps late')
     finally:
         procs.stop_all()
 
@@ -394,3 +403,17 @@ def test_a_run_is_not_converged_while_an_agent_is_held_for_want_of_commands():
     held.velocities(int(0.45 * s), run_time=0.45)
     assert held.held() == () and 'agent 2 is commanding again' in said
     assert stop.verdict(11, 1e-6, 0.45, held=held.held())[0]
+
+
+def test_held_commands_measure_how_late_each_integrated_command_is():
+    from k4_formation_sim.run import HeldCommands
+    dt_ns = 10_000_000
+    held = HeldCommands(0.2, lambda level, text: None, dt_ns)
+    for i in range(1, 5):
+        held.command(i, 5 * dt_ns, np.ones(2), now_ns=0)       # answers step 5
+    held.velocities(1, 0.0, step=5)                            # integrating step 5: on time
+    assert held.lag_summary() == {'max_command_lag_steps': 0, 'late_commands': 0}
+    held.command(1, 6 * dt_ns, np.ones(2), now_ns=1)          # only agent 1 answered step 6
+    held.velocities(2, 0.0, step=6)
+    held.velocities(3, 0.0, step=7)                            # nobody answered step 7
+    assert held.lag_summary() == {'max_command_lag_steps': 2, 'late_commands': 3 + 4}

@@ -113,13 +113,23 @@ class HeldCommands:
     """
     Real time: the latest command of each agent, zero once older than ``timeout``.
 
+    Each integration also measures how late the command is: its lag is the current step
+    minus the step it answers (0: the answer to the measurements just published).  A command
+    held for a lag of d steps makes the loop x(k+1) = x(k) - a x(k-d), stable only for
+    a = dt*gain*lambda_max < 2 sin(pi / (2(2d+1))) (docs/robustness.md, "Delay bound").
+
     :param timeout: command staleness limit [s, node clock] (the live ``command_timeout``).
     :param log: ``log(level, text)`` for the transitions (``'warning'`` or ``'info'``).
+    :param dt_ns: the step [ns]: commands are stamped with the step they answer.
     """
 
-    def __init__(self, timeout: float, log: Callable[[str, str], None]) -> None:
+    def __init__(self, timeout: float, log: Callable[[str, str], None],
+                 dt_ns: int = 10_000_000) -> None:
         self.timeout = timeout
         self._log = log
+        self._dt_ns = dt_ns
+        self.max_lag = 0              # the largest lag [steps] of a command integrated
+        self.late = 0                 # commands integrated with a lag of at least one step
         self._held: dict[int, _Held] = {}
         self._fresh = [False] * 4
         self._went_silent = [False] * 4
@@ -129,12 +139,13 @@ class HeldCommands:
         """Hold agent ``agent_id``'s newest command, received at ``now_ns`` (node clock)."""
         self._held[agent_id] = _Held(stamp, v, now_ns)
 
-    def velocities(self, now_ns: int, run_time: float) -> np.ndarray:
+    def velocities(self, now_ns: int, run_time: float, step: int | None = None) -> np.ndarray:
         """
         Return the commands ``(4, 2)`` to integrate now (zero for a stale or missing one).
 
         ``run_time`` [s, steady] is the time since step 0: an agent that has not commanded
-        1 s into the run is reported once.
+        1 s into the run is reported once.  ``step``: the step about to be integrated (the
+        commands' lag is measured against it).
         """
         v = np.zeros((4, 2))
         for i in range(1, 5):
@@ -142,6 +153,10 @@ class HeldCommands:
             fresh = held is not None and (now_ns - held.arrival_ns) * 1e-9 <= self.timeout
             if fresh:
                 v[i - 1] = held.v
+                lag = 0 if step is None else step - held.stamp // self._dt_ns
+                if lag > 0:
+                    self.late += 1
+                    self.max_lag = max(self.max_lag, lag)
             if fresh != self._fresh[i - 1] and held is not None:
                 self._fresh[i - 1] = fresh
                 if not fresh:
@@ -157,6 +172,10 @@ class HeldCommands:
                 self._log('warning', f'agent {i} has not sent a command 1 s into the run '
                                      '(it is held still)')
         return v
+
+    def lag_summary(self) -> dict[str, int]:
+        """Return the summary keys of the commands' lag (real time)."""
+        return {'max_command_lag_steps': self.max_lag, 'late_commands': self.late}
 
     def held(self) -> tuple[int, ...]:
         """Return the agents (1..4) the last :meth:`velocities` held still: stale or none."""

@@ -112,7 +112,7 @@ class SimulatorNode(Node):
         self._t_activity = 0.0
         # when a step is integrated (lockstep gate or real-time hold and ticks), when it stops
         self._gate = LockstepGate(self._dt_ns, self._virtual is not None)
-        self._held = HeldCommands(self.command_timeout, self._log)
+        self._held = HeldCommands(self.command_timeout, self._log, self._dt_ns)
         self._held_within: tuple[int, ...] = ()   # held agents last said to stop convergence
         self.ticks = TickSchedule(cfg.sim.rate_hz)
         self._z_latest: tuple[float, bool] | None = None     # real time: z and the law flag
@@ -323,7 +323,7 @@ class SimulatorNode(Node):
         if self.summary is not None:
             return
         v = self._held.velocities(self.get_clock().now().nanoseconds,   # staleness: node clock
-                                  now - self._t_start)
+                                  now - self._t_start, self.step)
         if self.holding:
             v = np.zeros_like(v)
         if self._virtual is not None and self._z_latest is not None:
@@ -337,6 +337,11 @@ class SimulatorNode(Node):
             self.video.step(self.step)
         self._t_activity = time.monotonic()
         if diverged:
+            if not self.sim.lockstep and self._held.max_lag > 0:
+                diverged += (f'; or the agents answered late: commands up to '
+                             f'{self._held.max_lag} step(s) old were integrated (real time '
+                             'tolerates a lag of d steps only while dt*gain*lambda_max < '
+                             '2 sin(pi/(2(2d+1))): lower gain, docs/robustness.md)')
             self._finish(False, diverged)
             return
         if self._converged_or_done():
@@ -385,7 +390,8 @@ class SimulatorNode(Node):
     def _finish(self, converged: bool, note: str, code: int | None = None) -> None:
         self.start_gate.closed = True
         wall = time.monotonic() - (self._t_start or self._t_create)
-        extra = {} if self.sim.lockstep else self.ticks.summary(wall)
+        extra = {} if self.sim.lockstep else {**self.ticks.summary(wall),
+                                              **self._held.lag_summary()}
         self.summary = self.run.summary(
             converged, wall, note=note, run_id=self.run_id,
             other_run_messages=self.other_run_messages, rejected_messages=self.rejected,
