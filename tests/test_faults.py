@@ -405,15 +405,15 @@ def test_a_run_is_not_converged_while_an_agent_is_held_for_want_of_commands():
     assert stop.verdict(11, 1e-6, 0.45, held=held.held())[0]
 
 
-def test_held_commands_measure_how_late_each_integrated_command_is():
+def test_held_commands_measure_how_late_each_command_arrives():
     from k4_formation_sim.run import HeldCommands
     dt_ns = 10_000_000
     held = HeldCommands(0.2, lambda level, text: None, dt_ns)
     for i in range(1, 5):
-        held.command(i, 5 * dt_ns, np.ones(2), now_ns=0)       # answers step 5
-    held.velocities(1, 0.0, step=5)                            # integrating step 5: on time
+        held.command(i, 5 * dt_ns, np.ones(2), now_ns=0, step=5)   # answers step 5: on time
     assert held.lag_summary() == {'max_command_lag_steps': 0, 'late_commands': 0}
-    held.command(1, 6 * dt_ns, np.ones(2), now_ns=1)          # only agent 1 answered step 6
-    held.velocities(2, 0.0, step=6)
-    held.velocities(3, 0.0, step=7)                            # nobody answered step 7
-    assert held.lag_summary() == {'max_command_lag_steps': 2, 'late_commands': 3 + 4}
+    held.command(1, 5 * dt_ns, np.ones(2), now_ns=1, step=6)       # one step late
+    held.command(2, 3 * dt_ns, np.ones(2), now_ns=1, step=7)       # from a backlog
+    for _ in range(20):                  # a held command is not late again at every tick
+        held.velocities(2, 0.0)
+    assert held.lag_summary() == {'max_command_lag_steps': 4, 'late_commands': 2}

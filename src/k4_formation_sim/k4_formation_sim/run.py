@@ -113,10 +113,11 @@ class HeldCommands:
     """
     Real time: the latest command of each agent, zero once older than ``timeout``.
 
-    Each integration also measures how late the command is: its lag is the current step
-    minus the step it answers (0: the answer to the measurements just published).  A command
-    held for a lag of d steps makes the loop x(k+1) = x(k) - a x(k-d), stable only for
-    a = dt*gain*lambda_max < 2 sin(pi / (2(2d+1))) (docs/robustness.md, "Delay bound").
+    Each command's lag is measured as it arrives: the current step minus the step it answers
+    (0: it answers the measurements just published, in time for the next integration).
+    Commands d steps late make the loop x(k+1) = x(k) - a x(k-d), stable only for
+    a = dt*gain*lambda_max < 2 sin(pi / (2(2d+1))) (docs/robustness.md, "Delay bound"); an
+    agent working through a backlog of old measurements sends such commands.
 
     :param timeout: command staleness limit [s, node clock] (the live ``command_timeout``).
     :param log: ``log(level, text)`` for the transitions (``'warning'`` or ``'info'``).
@@ -128,24 +129,32 @@ class HeldCommands:
         self.timeout = timeout
         self._log = log
         self._dt_ns = dt_ns
-        self.max_lag = 0              # the largest lag [steps] of a command integrated
-        self.late = 0                 # commands integrated with a lag of at least one step
+        self.max_lag = 0              # the largest lag [steps] of a command on arrival
+        self.late = 0                 # commands that arrived at least one step late
         self._held: dict[int, _Held] = {}
         self._fresh = [False] * 4
         self._went_silent = [False] * 4
         self._never_warned = [False] * 4
 
-    def command(self, agent_id: int, stamp: int, v: np.ndarray, now_ns: int) -> None:
-        """Hold agent ``agent_id``'s newest command, received at ``now_ns`` (node clock)."""
-        self._held[agent_id] = _Held(stamp, v, now_ns)
+    def command(self, agent_id: int, stamp: int, v: np.ndarray, now_ns: int,
+                step: int | None = None) -> None:
+        """
+        Hold agent ``agent_id``'s newest command, received at ``now_ns`` (node clock).
 
-    def velocities(self, now_ns: int, run_time: float, step: int | None = None) -> np.ndarray:
+        ``step``: the step the run is at (the lag is measured against it).
+        """
+        self._held[agent_id] = _Held(stamp, v, now_ns)
+        lag = 0 if step is None else step - stamp // self._dt_ns
+        if lag > 0:
+            self.late += 1
+            self.max_lag = max(self.max_lag, lag)
+
+    def velocities(self, now_ns: int, run_time: float) -> np.ndarray:
         """
         Return the commands ``(4, 2)`` to integrate now (zero for a stale or missing one).
 
         ``run_time`` [s, steady] is the time since step 0: an agent that has not commanded
-        1 s into the run is reported once.  ``step``: the step about to be integrated (the
-        commands' lag is measured against it).
+        1 s into the run is reported once.
         """
         v = np.zeros((4, 2))
         for i in range(1, 5):
@@ -153,10 +162,6 @@ class HeldCommands:
             fresh = held is not None and (now_ns - held.arrival_ns) * 1e-9 <= self.timeout
             if fresh:
                 v[i - 1] = held.v
-                lag = 0 if step is None else step - held.stamp // self._dt_ns
-                if lag > 0:
-                    self.late += 1
-                    self.max_lag = max(self.max_lag, lag)
             if fresh != self._fresh[i - 1] and held is not None:
                 self._fresh[i - 1] = fresh
                 if not fresh:

@@ -264,7 +264,8 @@ class SimulatorNode(Node):
             self._gate.command(agent_id, stamp, v, self.step)
             self._try_advance()
         else:
-            self._held.command(agent_id, stamp, v, self.get_clock().now().nanoseconds)
+            self._held.command(agent_id, stamp, v, self.get_clock().now().nanoseconds,
+                               self.step)
 
     def _on_z(self, data: bytes) -> None:
         try:
@@ -323,7 +324,7 @@ class SimulatorNode(Node):
         if self.summary is not None:
             return
         v = self._held.velocities(self.get_clock().now().nanoseconds,   # staleness: node clock
-                                  now - self._t_start, self.step)
+                                  now - self._t_start)
         if self.holding:
             v = np.zeros_like(v)
         if self._virtual is not None and self._z_latest is not None:
@@ -339,7 +340,7 @@ class SimulatorNode(Node):
         if diverged:
             if not self.sim.lockstep and self._held.max_lag > 0:
                 diverged += (f'; or the agents answered late: commands up to '
-                             f'{self._held.max_lag} step(s) old were integrated (real time '
+                             f'{self._held.max_lag} step(s) late arrived (real time '
                              'tolerates a lag of d steps only while dt*gain*lambda_max < '
                              '2 sin(pi/(2(2d+1))): lower gain, docs/robustness.md)')
             self._finish(False, diverged)
