@@ -7,11 +7,10 @@ publisher, the virtual agent's z publisher) and every agent has announced its sc
 (latched, JSON) equal to the simulator's own, with this run's ``run_id`` (the agent has
 joined the run: a scenario of an earlier run is not enough) and an empty ``waiting_for``
 (it hears the other agents it needs: :mod:`k4_formation_agent.joining`); with
-``publish_poses`` also
-once the pose bridge has announced what it uses (``kinematics``, ``hand_offset``); with
-``wait_for_recorder`` once the recorder has latched its ready message and hears the
-simulator's topics.  A scenario that differs ends the run (exit status 2, one line naming
-the first key that differs and both values).
+``publish_poses`` also once the pose bridge has announced what it uses (``kinematics``,
+``hand_offset``); with ``wait_for_recorder`` once the recorder has latched its ready
+message and hears the simulator's topics.  A scenario that differs ends the run (exit
+status 2, one line naming the first key that differs and both values).
 """
 
 from __future__ import annotations
