@@ -199,13 +199,14 @@ class _Probe:
         self.conv = conv
         self.node = Node('k4_test_probe', context=context)
         self.commands: list[tuple[float, int, np.ndarray]] = []
+        # depth 1000 both ways: a burst of measurements and its answers all get through
         self.pub = self.node.create_publisher(PoseArray, topics.measurements_topic(1),
-                                              qos.control_qos())
+                                              qos.reader(qos.control_qos()))
         self.sub = self.node.create_subscription(
             TwistStamped, topics.cmd_vel_topic(1),
             lambda m: self.commands.append((time.monotonic(),
                                             *conv.command_from_msg(m, 1, unicycle))),
-            qos.control_qos())
+            qos.reader(qos.control_qos()))
         self.executor = make_executor(context)
         self.executor.add_node(self.node)
 
@@ -338,6 +339,47 @@ def test_real_time_agent_holds_still_when_measurements_stop(ros_context):
         ex.shutdown()
         agent.destroy_node()
         probe.node.destroy_node()
+
+
+@pytest.mark.parametrize('lockstep', [False, True])
+def test_an_agent_that_fell_behind_answers_only_the_newest_measurement(ros_context, lockstep):
+    """Real time: 30 measurements queued while the agent did not run: one answer, the newest
+    (a junk message behind it is still rejected); lockstep answers every one."""
+    from k4_formation_agent.agent_node import AgentNode
+    from k4_formation_agent.runtime import make_executor
+    from rclpy.parameter import Parameter
+    params = {**paper_params(control_law='gradient', lockstep=lockstep), 'agent_id': 1}
+    probe = _Probe(ros_context)
+    agent = AgentNode(context=ros_context, namespace='/agent_1',
+                      parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
+    ex = make_executor(ros_context)
+    ex.add_node(agent)
+    try:
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline and not (probe.pub.get_subscription_count() > 0
+                                                   and probe.sub.get_publisher_count() > 0):
+            probe.executor.spin_once(timeout_sec=0.02)
+        for k in range(30):                     # the agent's executor does not run meanwhile
+            probe.measure(k * 10_000_000)
+        rel = np.array([[2.0, 0.5], [1.0, 3.0], [-1.5, 2.0]])
+        probe.pub.publish(probe.conv.measurements_to_msg(2, rel, 31 * 10_000_000))  # junk
+        time.sleep(0.5)
+        want = 30 if lockstep else 1
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and len(probe.commands) < want:
+            ex.spin_once(timeout_sec=0.01)
+            probe.executor.spin_once(timeout_sec=0.01)
+        end = time.monotonic() + 0.5            # and nothing more comes
+        while time.monotonic() < end:
+            ex.spin_once(timeout_sec=0.01)
+            probe.executor.spin_once(timeout_sec=0.01)
+        stamps = [c[1] for c in probe.commands]
+        assert stamps == ([k * 10_000_000 for k in range(30)] if lockstep else [290_000_000])
+        assert agent.rejected == 1
+    finally:
+        ex.shutdown()
+        agent.destroy_node()
+        probe.close()
 
 
 # --- pose bridge ---------------------------------------------------------------------------

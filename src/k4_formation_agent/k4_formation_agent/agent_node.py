@@ -2,26 +2,24 @@
 Agent node: one process per agent, local measurements in, body-frame velocity out.
 
 Run as ``ros2 run k4_formation_agent agent --ros-args -r __ns:=/agent_1 -p agent_id:=1
---params-file config/paper_example.yaml`` (in a formation namespace NS:
-``-r __ns:=/NS/agent_1``).
+--params-file config/paper_example.yaml`` (formation namespace NS: ``-r __ns:=/NS/agent_1``).
 
 The agent knows nothing of world coordinates or of its own heading.  It subscribes to its own
 ``measurements`` (neighbours' positions relative to itself, in its own frame) and, unless it is
 the virtual agent, to ``NS/formation/virtual_z``; it publishes ``cmd_vel`` (body frame), stamped
-with the step it answers, and (latched) the ``scenario`` it runs, which the simulator
-checks against its own.
+with the step it answers, and (latched) the ``scenario`` it runs, which the simulator checks.
+In real time it answers only the newest measurement queued (an agent that fell behind skips
+the older ones, logged): a command for a step long gone destabilises the loop.
 
 Runs: an agent joins the run the simulator latches on ``NS/formation/run`` (a random id; it
-re-announces its scenario with that ``run_id``, which step 0 waits for, once it hears the
-agents it needs: :mod:`.joining`), starts over when a
-new run is announced (a restarted simulator: the virtual agent starts z again from
-``initial_virtual_z``) and uses only z messages of the run it joined (:mod:`.zinbox`).
+re-announces its scenario with that ``run_id`` once it hears the agents it needs, which step 0
+waits for: :mod:`.joining`), starts over when a new run is announced (the virtual agent starts
+z again from ``initial_virtual_z``) and uses only z of the run it joined (:mod:`.zinbox`).
 
 The virtual agent integrates z with the simulator's zero-order hold,
 z(t') = z(t) + (t' - t) * gain * virtual_gain * u_z(t), and publishes z for the *next* step
 as soon as it has answered the current one, so the other agents already hold z(k+1) when the
-measurements of step k+1 arrive (one network round trip per lockstep step, not one and a
-half).
+measurements of step k+1 arrive (one network round trip per lockstep step, not 1.5).
 
 ``gain``, ``agent_gains`` (this agent's entry), ``virtual_gain`` and ``input_timeout`` can be
 set while it runs (``ros2 param set``); they apply from the next command.
@@ -60,7 +58,7 @@ from .core.settings import AgentSettings, read_agent
 from .graphwatch import ForeignWatch
 from .joining import Announcer
 from .params import declare, declare_node_parameters, live_parameters, refuse_unknown_overrides
-from .runtime import RejectLog, run_node
+from .runtime import last_valid, RejectLog, run_node, take_queued
 from .switch import Decision, edge_share, HybridSwitch
 from .zinbox import ZInbox
 
@@ -106,9 +104,7 @@ class AgentNode(Node):
         self._pending: tuple[int, np.ndarray] | None = None
         self._last_stamp: int | None = None
         # Virtual agent: z(t) at stamp t and the u_z held since then.
-        self._z = settings.initial_virtual_z
-        self._z_stamp: int | None = None
-        self._uz = 0.0
+        self._z, self._z_stamp, self._uz = settings.initial_virtual_z, None, 0.0
         # Hybrid law: the virtual agent decides the switch from the four shares of v.
         self._hybrid = self.spec.hybrid
         self.switch = HybridSwitch(agent_id, self._dt_ns, self.spec.switch_potential,
@@ -126,8 +122,7 @@ class AgentNode(Node):
         # intruders: publishers of its inputs that are not the formation's own (logged once)
         self.foreign = ForeignWatch(self, formation, self.get_logger().warning,
                                     self.get_logger().info)
-        # the scenario, for the simulator's consistency check; with the run once it joins one
-        # and what it still waits for (the other agents it needs: step 0 waits for them)
+        # the scenario, the run joined and what it still waits for (step 0 waits for it)
         self.announcer = Announcer(self, scenario_of(self.spec, settings.dt, settings.lockstep,
                                                      settings.initial_virtual_z),
                                    lambda: self.run_id)
@@ -135,9 +130,10 @@ class AgentNode(Node):
         self._cmd_pub = self.create_publisher(TwistStamped, topics.CMD_VEL, cq,
                                               qos_overriding_options=qos.overridable())
         # raw: the control loop reads and writes serialized messages (see conversions)
-        self.create_subscription(PoseArray, topics.MEASUREMENTS, self._on_measurement,
-                                 qos.reader(cq), raw=True,
-                                 qos_overriding_options=qos.overridable())
+        self._meas_sub = self.create_subscription(
+            PoseArray, topics.MEASUREMENTS, self._on_measurement, qos.reader(cq), raw=True,
+            qos_overriding_options=qos.overridable())
+        self._behind = RejectLog(self.get_logger(), 'older measurements (fell behind)', 5.0)
         self.foreign.add(topics.MEASUREMENTS, topics.MEASUREMENTS)
         self._z_pub = None
         z_topic = topics.resolve(formation, topics.VIRTUAL_Z)
@@ -237,11 +233,16 @@ class AgentNode(Node):
         return self._reject.count
 
     def _on_measurement(self, data: bytes) -> None:
-        try:
-            stamp, rel = conv.measurements_from_cdr(data, self.agent_id)
-        except conv.MessageError as err:
-            self._reject(err)
+        # real time: answer only the newest of what is queued (the others are steps long gone)
+        queued = [] if self.settings.lockstep else take_queued(self._meas_sub)
+        parsed, older = last_valid([data, *queued],
+                                   lambda m: conv.measurements_from_cdr(m, self.agent_id),
+                                   self._reject)
+        if older:
+            self._behind(f'{older} skipped')
+        if parsed is None:
             return
+        stamp, rel = parsed
         last = self._z_stamp if self._is_virtual else self._last_stamp
         if last is not None and stamp < last:
             if last - stamp <= REORDER_WINDOW_STEPS * self._dt_ns and not self.settings.lockstep:

@@ -23,7 +23,7 @@ import signal
 import sys
 import threading
 import time
-from typing import Callable, Protocol
+from typing import Any, Callable, Protocol
 
 import rclpy
 from rclpy.context import Context
@@ -88,6 +88,43 @@ class RejectLog:
         more = f' ({self._quiet} more ignored since the last report)' if self._quiet else ''
         self._quiet = 0
         self._logger.warning(f'ignored {self._what}: {reason}{more}')
+
+
+def take_queued(subscription, limit: int = 1000) -> list:
+    """
+    Take the messages already queued on ``subscription`` (oldest first, at most ``limit``).
+
+    The executor's events for them then find nothing to take and call nothing (measured with
+    the EventsExecutor, which refuses guard conditions, so a callback cannot be deferred to
+    the end of the queue instead).
+    """
+    out = []
+    with subscription.handle:
+        while len(out) < limit:
+            taken = subscription.handle.take_message(subscription.msg_type, subscription.raw)
+            if taken is None:
+                break
+            out.append(taken[0])
+    return out
+
+
+def last_valid(messages: list, parse: Callable[[Any], Any],
+               reject: Callable[[object], None]) -> tuple[Any, int]:
+    """
+    Parse every message; return the last one that parses and how many valid ones preceded it.
+
+    ``parse`` raises :class:`ValueError` (``MessageError``) for a bad one, which goes to
+    ``reject``; ``(None, n)`` when none parses.
+    """
+    newest, valid = None, 0
+    for message in messages:
+        try:
+            newest = parse(message)
+        except ValueError as err:
+            reject(err)
+            continue
+        valid += 1
+    return newest, max(valid - 1, 0)
 
 
 def make_executor(context: Context | None = None):
