@@ -235,6 +235,18 @@ class _Probe:
         self.node.destroy_node()
 
 
+def _agent_1(context, params):
+    """Agent 1 with ``params`` (overrides) in ``context`` and its own EventsExecutor."""
+    from k4_formation_agent.agent_node import AgentNode
+    from k4_formation_agent.runtime import make_executor
+    from rclpy.parameter import Parameter
+    agent = AgentNode(context=context, namespace='/agent_1',
+                      parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
+    ex = make_executor(context)
+    ex.add_node(agent)
+    return agent, ex
+
+
 @pytest.mark.parametrize('signame', ['SIGINT', 'SIGTERM'])
 def test_agent_publishes_one_zero_command_when_signalled(ros_context, tmp_path, signame):
     import signal
@@ -259,16 +271,10 @@ def test_agent_publishes_one_zero_command_when_signalled(ros_context, tmp_path, 
 
 
 def test_agent_publishes_zero_when_its_node_is_destroyed(ros_context):
-    from k4_formation_agent.agent_node import AgentNode
-    from k4_formation_agent.runtime import make_executor
-    from rclpy.parameter import Parameter
     params = {**paper_params(control_law='gradient', kinematics='unicycle', lockstep=False),
               'agent_id': 1}
     probe = _Probe(ros_context, unicycle=True)
-    agent = AgentNode(context=ros_context, namespace='/agent_1',
-                      parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
-    ex = make_executor(ros_context)
-    ex.add_node(agent)
+    agent, ex = _agent_1(ros_context, params)
     try:
         deadline = time.monotonic() + 20
         k = 0
@@ -291,16 +297,10 @@ def test_agent_publishes_zero_when_its_node_is_destroyed(ros_context):
 
 def test_real_time_agent_holds_still_when_measurements_stop(ros_context):
     """input_timeout guards the measurements too: one zero command, then silence."""
-    from k4_formation_agent.agent_node import AgentNode
-    from k4_formation_agent.runtime import make_executor
-    from rclpy.parameter import Parameter
     params = {**paper_params(control_law='gradient', lockstep=False, input_timeout=0.3),
               'agent_id': 1}
     probe = _Probe(ros_context)
-    agent = AgentNode(context=ros_context, namespace='/agent_1',
-                      parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
-    ex = make_executor(ros_context)
-    ex.add_node(agent)
+    agent, ex = _agent_1(ros_context, params)
     ex.add_node(probe.node)
     try:
         sent = 0
@@ -345,15 +345,9 @@ def test_real_time_agent_holds_still_when_measurements_stop(ros_context):
 def test_an_agent_that_fell_behind_answers_only_the_newest_measurement(ros_context, lockstep):
     """Real time: 30 measurements queued while the agent did not run: one answer, the newest
     (a junk message behind it is still rejected); lockstep answers every one."""
-    from k4_formation_agent.agent_node import AgentNode
-    from k4_formation_agent.runtime import make_executor
-    from rclpy.parameter import Parameter
     params = {**paper_params(control_law='gradient', lockstep=lockstep), 'agent_id': 1}
     probe = _Probe(ros_context)
-    agent = AgentNode(context=ros_context, namespace='/agent_1',
-                      parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
-    ex = make_executor(ros_context)
-    ex.add_node(agent)
+    agent, ex = _agent_1(ros_context, params)
     try:
         deadline = time.monotonic() + 20
         while time.monotonic() < deadline and not (probe.pub.get_subscription_count() > 0
