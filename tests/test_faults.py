@@ -89,13 +89,18 @@ def test_measurement_noise_gives_bounded_shape_error_and_drift(tmp_path):
     print(f'noise figures: {results}')
 
 
+def _stamp(line):
+    """The rcutils wall stamp [s] of a node's log line."""
+    return float(line.split('] [')[1].split(']')[0])
+
+
 def _wait_log(procs, name, text, timeout=30.0):
     """Wait until ``text`` appears in a node's log; return the wall time it was logged."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         for line in procs.log(name).splitlines():
             if text in line:
-                return float(line.split('] [')[1].split(']')[0])    # rcutils wall stamp
+                return _stamp(line)
         time.sleep(0.05)
     raise AssertionError(f'{name} never logged {text!r}:\n{procs.log(name)[-2000:]}')
 
@@ -136,7 +141,8 @@ def _wait_error_below(procs, tolerance, timeout=60.0):
                 return line
         assert procs.procs['simulator'].poll() is None, procs.log('simulator')[-2000:]
         time.sleep(0.1)
-    raise AssertionError(f'max|e| never reached {tolerance:g}:\n{procs.log("simulator")[-2000:]}')
+    log = procs.log('simulator')[-2000:]
+    raise AssertionError(f'max|e| never reached {tolerance:g}:\n{log}')
 
 
 #: The restart tests' gain: a = dt*gain*lambda_max = 0.72 tolerates commands one step late (the
@@ -197,7 +203,7 @@ def test_virtual_agent_restart_reinitialises_z_and_others_hold_still(tmp_path):
         t_init = _wait_log(procs, name, 'virtual z initialised to 1 ')
         resumed = max(_wait_log(procs, f'agent_{i}', 'resuming') for i in (1, 2, 3))
         line = _wait_error_below(procs, 1e-5)
-        assert float(line.split('] [')[1].split(']')[0]) >= resumed
+        assert _stamp(line) >= resumed
         procs.procs['simulator'].terminate()
         _wait_exit(procs, 'simulator', timeout=10)
         s = json.loads(open(summary).read())

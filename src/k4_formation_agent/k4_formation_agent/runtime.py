@@ -25,6 +25,7 @@ import threading
 import time
 from typing import Any, Callable, Protocol
 
+from k4_formation_msgs_py.qos import READER_DEPTH
 import rclpy
 from rclpy.context import Context
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -90,9 +91,11 @@ class RejectLog:
         self._logger.warning(f'ignored {self._what}: {reason}{more}')
 
 
-def take_queued(subscription, limit: int = 1000) -> list:
+def take_queued(subscription, limit: int = READER_DEPTH) -> list:
     """
-    Take the messages already queued on ``subscription`` (oldest first, at most ``limit``).
+    Take the messages already queued on ``subscription``, oldest first, at most ``limit``.
+
+    ``limit`` defaults to the readers' depth (:data:`k4_formation_msgs_py.qos.READER_DEPTH`).
 
     The executor's events for them then find nothing to take and call nothing (measured with
     the EventsExecutor, which refuses guard conditions, so a callback cannot be deferred to
