@@ -13,7 +13,8 @@ it, and that no import, function-local or not, closes a circle):
 3. ``keys``: the key table, one record per parameter; ``spec``: FormationSpec, the formation's
    data and derived geometry; ``world``: the simulated world; ``critical``: the gradient
    potential's critical points (it needs only the laws); ``jit``: the batch kernel compiled
-   (numba, optional), one sample at a time.
+   (numba, optional), one sample at a time; ``prediction``: each agent's own motion over
+   the loop's delay (``delay_compensation``).
 4. ``settings``: per-node settings read from the key table (no model, no analysis);
    ``scenario``: what every node announces, and the check that they agree;
    ``command``: one agent's command (gain, safety filter, limits);
@@ -21,7 +22,8 @@ it, and that no import, function-local or not, closes a circle):
    the docs' key table, generated from the key table.
 5. ``model``: the centralised model (one step of every agent, whole runs);
    ``linearization``: the law at its target (its fit, Hessian, spectrum, the Euler bound).
-6. ``analysis``: convergence rates, the recommended virtual agent, alpha and gains.
+6. ``analysis``: convergence rates, the recommended virtual agent, alpha and gains;
+   ``latency``: the loop's delay judged at the target (the bound, the compensation).
 7. ``checks``: the refusals, resolutions and warnings that need the model or the analysis.
 8. ``basin``: basins of attraction over many samples; ``report``: run summaries.
 
@@ -33,10 +35,10 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ('errors',),
     ('geometry', 'rosyaml', 'barrier'),
     ('laws', 'kinematics', 'safety', 'separation'),
-    ('keys', 'spec', 'world', 'critical', 'jit'),
+    ('keys', 'spec', 'world', 'critical', 'jit', 'prediction'),
     ('settings', 'scenario', 'command', 'batch', 'keydocs'),
     ('model', 'linearization'),
-    ('analysis',),
+    ('analysis', 'latency'),
     ('checks',),
     ('basin', 'report'),
 )

@@ -34,8 +34,8 @@ from .keys import AGENT
 from .laws import ControlLaw
 from .linearization import euler_stability, hybrid_dt_bound, law_fit
 from .rosyaml import load_yaml
-from .settings import (AgentSettings, FormationConfig, live_value, read_agent, read_scenario,
-                       read_spec, tolerance_warnings)
+from .settings import (AgentSettings, check_agent_loop, FormationConfig, live_value, read_agent,
+                       read_scenario, read_spec, tolerance_warnings)
 from .spec import FormationSpec
 
 __all__ = ['FIT_TOLERANCE_FACTOR', 'SLOW_WARN_MARGIN', 'STABILITY_WARN_MARGIN', 'apply_live',
@@ -272,14 +272,16 @@ def apply_live(settings: AgentSettings, changes: Mapping[str, Any]) -> AgentSett
     Validate live changes ``{name: value}`` on an agent together; return its new settings.
 
     ``gain``, ``agent_gains`` and ``virtual_gain`` are checked as at start-up (positive,
-    finite) and, all changes applied, against the explicit-Euler bound with the agent's
-    ``dt``; of ``agent_gains`` (a 4-list) each agent applies its own entry.  Raises
-    :class:`ConfigError`, or ``StabilityError`` past the bound, with a one-line reason; the
-    old settings stay.
+    finite; ``loop_delay`` below ``input_timeout``) and, all changes applied, against the
+    explicit-Euler bound with the agent's ``dt``; of ``agent_gains`` (a 4-list) each agent
+    applies its own entry.  Raises :class:`ConfigError`, or ``StabilityError`` past the
+    bound, with a one-line reason; the old settings stay.
     """
     values = {name: live_value(AGENT, name, value) for name, value in changes.items()}
-    if 'input_timeout' in values:
-        settings = replace(settings, input_timeout=values.pop('input_timeout'))
+    for name in ('input_timeout', 'loop_delay'):
+        if name in values:
+            settings = replace(settings, **{name: values.pop(name)})
+    check_agent_loop(settings.loop_delay, settings.input_timeout)
     if not values:
         return settings
     spec = replace(settings.spec, **values)

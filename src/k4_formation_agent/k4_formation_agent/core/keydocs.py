@@ -17,6 +17,7 @@ __all__ = ['BEGIN_MARK', 'END_MARK', 'default_text', 'main', 'markdown_table', '
 
 _GROUPS = (('formation', 'The formation and the law'), ('robots', 'The robots'),
            ('safety', 'Safety: robots that never touch'),
+           ('delay', "Delay: the loop's latency and its compensation"),
            ('hybrid', 'The hybrid law'), ('simulator', 'The simulator'),
            ('world', 'The world (simulator)'),
            ('faults', 'Simulated faults (simulator)'),

@@ -18,6 +18,9 @@ formation must agree on.  Everything else is derived from :data:`KEYS`:
 
 Adding a key is one record here plus the code that uses its value (see
 ``docs/development.md``, "Adding a key").
+
+Why one module over 450 lines: the table is the one place every key is spelled, with the
+reader that applies its records; split, a key's record and its checks would live apart.
 """
 
 from __future__ import annotations
@@ -188,6 +191,23 @@ KEYS: tuple[Key, ...] = (
     _k('deadlock_escape', 'string', 'orbit', choices=ESCAPES, nodes=_FORMATION,
        scenario='always', group='safety',
        description='what an agent held by the filter does (docs/safety.md): ' + ESCAPE_TEXT),
+    # --- delay: the loop's latency and each agent's own-motion compensation -------------------
+    _k('delay_compensation', 'string', 'own_motion', choices=('own_motion', 'off'),
+       nodes=_FORMATION, scenario='always', group='delay',
+       description="'own_motion': each agent predicts its own controlled point (and a "
+                   "unicycle's heading) over the loop's delay from its own commands and takes "
+                   "its neighbours as measured against it (docs/robustness.md); 'off': the "
+                   "paper's law as measured. No effect without a delay"),
+    _k('loop_delay_steps', 'integer', 0, lo=0, nodes=_FORMATION, scenario='always',
+       group='delay',
+       description='lockstep only: a command answering step k is integrated at step k + '
+                   'this (zero velocity before the first), a deterministic delayed loop; '
+                   'z is not delayed; 0 = none'),
+    _k('loop_delay', 'double', 0.0, unit='s', check='nonneg', nodes=(_AG,), live=(_AG,),
+       group='delay',
+       description='real time, where nothing reports the loop (pose bridge, real robots): '
+                   'the whole loop delay, measurement age plus command latency, the agent '
+                   "compensates; the simulator's loop report replaces it; below input_timeout"),
     # --- the hybrid law ------------------------------------------------------------------------
     _k('switch_margin', 'double', 0.9, check='positive', nodes=_FORMATION, scenario='hybrid',
        group='hybrid',
@@ -255,8 +275,15 @@ KEYS: tuple[Key, ...] = (
        description='real-time mode: delay of every measurement message (wall), >= 0'),
     _k('measurement_jitter', 'double', 0.0, unit='s', check='nonneg', group='faults',
        description='real-time mode: the delay varies uniformly by +- this, >= 0'),
+    _k('command_delay', 'double', 0.0, unit='s', check='nonneg', group='faults',
+       description='real-time mode: each command is integrated this much later than it '
+                   "arrives (the robot's side of the loop), >= 0"),
+    _k('command_jitter', 'double', 0.0, unit='s', check='nonneg', group='faults',
+       description='real-time mode: the command delay varies uniformly by +- this, at most '
+                   'command_delay; a command overtaken by a newer one is never integrated'),
     # --- agents and the pose bridge ------------------------------------------------------------
-    _k('input_timeout', 'double', 0.5, unit='s', check='nonneg', nodes=(_AG,), live=(_AG,),
+    _k('input_timeout', 'double', 0.5, unit='s', check='nonneg', nodes=(_SIM, _AG),
+       live=(_AG,),
        group='agent',
        description='real-time mode: an agent whose measurements or virtual z are older than '
                    'this (node clock) commands zero velocity; 0 disables'),

@@ -15,6 +15,7 @@ Explicit Euler is stable near the target only while dt * gain * lambda_max < 2
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass
 import math
 from typing import NamedTuple
@@ -25,6 +26,7 @@ from .critical import gradient_potential
 from .geometry import distance_errors, neighbours
 from .kinematics import speed_factor, unicycle_euler, unicycle_limited
 from .laws import centralized_velocity, ControlLaw
+from .prediction import predict_points
 from .safety import safe_commands
 from .separation import held_pairs, moved_shape, SafetyRecord, shape_rate
 from .spec import FormationSpec
@@ -32,8 +34,8 @@ from .world import controlled_points, rotation
 
 _NBR = np.array([neighbours(i) for i in range(4)])       # (4, 3): each agent's neighbours
 
-__all__ = ['SimResult', 'Step', 'Velocities', 'asked', 'euler_step', 'hybrid_summary',
-           'law_code', 'simulate', 'step', 'unicycle_step', 'velocities']
+__all__ = ['SimResult', 'Step', 'Velocities', 'asked', 'delayed_step', 'euler_step',
+           'hybrid_summary', 'law_code', 'simulate', 'step', 'unicycle_step', 'velocities']
 
 
 class Step(NamedTuple):
@@ -168,6 +170,55 @@ def step(spec: FormationSpec, robots: np.ndarray, theta: np.ndarray, z: np.ndarr
                 infeasible, nominal, held)
 
 
+def delayed_step(spec: FormationSpec, robots: np.ndarray, theta: np.ndarray,
+                 z: np.ndarray | float, dt: float, queue: deque) -> Step:
+    """
+    One step of the delayed loop (``loop_delay_steps`` d > 0), batch-capable.
+
+    Every agent computes its command at step k as :func:`step` does, except that with
+    ``delay_compensation: own_motion`` it first predicts its own controlled point (and a
+    unicycle's heading) over its d pending commands (:func:`.prediction.predict_points`) and
+    takes the others as they are at step k.  The command joins ``queue`` (the commands not
+    yet integrated, oldest first: single integrators' world-frame velocities after the
+    limits, unicycles' (v, omega)); the robots move by the command of step k - d (zero
+    before the first).  z is the virtual agent's own number, not delayed:
+    z(k+1) = z(k) + dt * gain * virtual_gain * s_v * u_z(k).  What the safety record needs
+    (the filter's activity, the law's rate, held pairs) is judged at the measured state, as
+    the simulator judges it.
+    """
+    z = np.asarray(z, dtype=float)
+    theta = np.asarray(theta, dtype=float)
+    points = controlled_points(robots, theta, spec.kinematics, spec.hand_offset)
+    measured = velocities(spec, points, z)
+    vel, u_z, heading = measured.vel, measured.u_z, theta
+    if spec.compensating and queue:
+        hat, heading = predict_points(robots, theta, list(queue), dt, spec.unicycle,
+                                      spec.hand_offset)
+        vel = np.array(vel)
+        for i in range(4):
+            seen = np.array(points)
+            seen[..., i, :] = hat[..., i, :]
+            own = velocities(spec, seen, z)
+            vel[..., i, :] = own.vel[..., i, :]
+            if i == spec.virtual_index:
+                u_z = own.u_z
+    if spec.unicycle:
+        body = np.einsum('...iba,...ib->...ia', rotation(heading), vel)   # R(theta_i)^T vel_i
+        cmd, s = unicycle_limited(body, spec.hand_offset, spec.max_speed, spec.max_turn_rate)
+    else:
+        s = speed_factor(vel, spec.max_speed)
+        cmd = vel * s[..., None]
+    queue.append(cmd)
+    applied = queue.popleft() if len(queue) > spec.loop_delay_steps else np.zeros_like(cmd)
+    if spec.unicycle:
+        robots, theta = unicycle_euler(robots, theta, applied, dt)
+    else:
+        robots = robots + dt * applied
+    sz = s[..., spec.virtual_agent] if spec.virtual_index is not None else 1.0
+    return Step(robots, theta, z + dt * spec.gain * spec.virtual_gain * sz * u_z,
+                measured.active, measured.infeasible, measured.nominal_rate, measured.held)
+
+
 def euler_step(spec: FormationSpec, p: np.ndarray, z: np.ndarray | float,
                dt: float) -> tuple[np.ndarray, np.ndarray]:
     """
@@ -234,9 +285,12 @@ def simulate(spec: FormationSpec, p0: np.ndarray, z0: float, dt: float, max_step
     headings [rad] (default 0; they change only for unicycles, whose controlled points are
     the hand points).  Converged means max |d_ij(h) - d_ij| <= ``tolerance`` on the
     controlled points h (checked before each step; a zero tolerance disables the early
-    stop).  A run whose state turns non-finite or grows beyond 1e6 times the formation's
-    size stops with ``diverged=True``; one that the safety filter holds in a deadlock
+    stop).  A run whose state (z included) turns non-finite or grows beyond 1e6 times the
+    formation's size stops with ``diverged=True``; one that the safety filter holds in a deadlock
     (:class:`.safety.DeadlockWatch`) stops there, with ``deadlock`` set.
+
+    With ``loop_delay_steps`` d > 0 each step is :func:`delayed_step`: the command answering
+    step k is integrated at step k + d (the lockstep run of the nodes does the same).
 
     The hybrid law runs the virtual law until the gradient potential of step k's controlled
     points falls below :attr:`FormationSpec.switch_potential`, and the gradient law from step
@@ -271,6 +325,7 @@ def simulate(spec: FormationSpec, p0: np.ndarray, z0: float, dt: float, max_step
     traj = []
     record_safety = SafetyRecord(spec.safety_distance, tolerance)
     record_safety.observe(0, p, robots)
+    queue: deque = deque()           # the delayed loop's commands not yet integrated
     while True:
         err = distance_errors(p, spec.d2)
         if tolerance > 0 and np.max(np.abs(err)) <= tolerance:
@@ -283,14 +338,18 @@ def simulate(spec: FormationSpec, p0: np.ndarray, z0: float, dt: float, max_step
             traj.append(row(steps))
         if steps >= max_steps:
             break
-        out = step(law_at(steps), robots, theta if unicycle else np.zeros(4), z, dt)
+        if spec.loop_delay_steps > 0:
+            out = delayed_step(law_at(steps), robots, theta, z, dt, queue)
+        else:
+            out = step(law_at(steps), robots, theta if unicycle else np.zeros(4), z, dt)
         before, z_before = p, z
         robots, z = out.robots, float(out.z)
         if unicycle:
             theta = out.theta
         p = points()
         steps += 1
-        if not (np.all(np.isfinite(p)) and np.isfinite(z)) or np.max(np.abs(p)) > limit:
+        if (not (np.all(np.isfinite(p)) and np.isfinite(z))
+                or max(np.max(np.abs(p)), abs(z)) > limit):
             diverged = True
             break
         record_safety.observe(steps, p, robots)

@@ -44,6 +44,8 @@ def scenario_of(spec: FormationSpec, dt: float, lockstep: bool,
         'safety_distance': spec.safety_distance,
         'safety_gain': spec.safety_gain,
         'deadlock_escape': spec.deadlock_escape,
+        'delay_compensation': spec.delay_compensation,
+        'loop_delay_steps': int(spec.loop_delay_steps),
     }
     return {k: values[k] for k in SCENARIO_KEYS}    # KeyError: a scenario key not announced
 

@@ -34,7 +34,7 @@ from .world import controlled_points
 __all__ = [
     'ALPHA_MAX_FACTOR', 'AgentSettings', 'BridgeSettings', 'DEFAULT_TOLERANCE_RTOL',
     'FormationConfig', 'SimSettings', 'TOLERANCE_MAX_RTOL', 'TOLERANCE_WARN_RTOL', 'WorldSettings',
-    'default_tolerance', 'live_value', 'read_agent', 'read_bridge',
+    'check_agent_loop', 'default_tolerance', 'live_value', 'read_agent', 'read_bridge',
     'read_scenario', 'read_scenario_file', 'read_spec', 'tolerance_warnings',
 ]
 
@@ -61,7 +61,16 @@ class SimSettings:
     measurement_drop: float = 0.0            # probability, real time only
     measurement_delay: float = 0.0           # [s wall], real time only
     measurement_jitter: float = 0.0          # [s wall], real time only
+    command_delay: float = 0.0               # [s wall], real time only
+    command_jitter: float = 0.0              # [s wall], real time only
     publish_poses: bool = False              # poses for pose_bridge instead of measurements
+    input_timeout: float = 0.5               # [s] the agents' watchdog (the loop stays below)
+
+    @property
+    def loop_delay(self) -> float:
+        """Return the longest loop delay declared [s]: both links' delays and jitters."""
+        return sum((self.measurement_delay, self.measurement_jitter, self.command_delay,
+                    self.command_jitter))
 
 
 @dataclass(frozen=True)
@@ -107,6 +116,7 @@ class AgentSettings:
     initial_virtual_z: float   # [m], nonzero
     lockstep: bool
     input_timeout: float = 0.5  # [s wall]; real time: stale z -> zero command; 0 disables
+    loop_delay: float = 0.0     # [s] real time: the loop compensated where none is reported
 
 
 @dataclass(frozen=True)
@@ -184,7 +194,9 @@ def read_spec(raw: Mapping[str, Any]) -> FormationSpec:
                          hand_offset=read(raw, 'hand_offset'),
                          safety_distance=read(raw, 'safety_distance'),
                          safety_gain=read(raw, 'safety_gain'),
-                         deadlock_escape=read(raw, 'deadlock_escape'))
+                         deadlock_escape=read(raw, 'deadlock_escape'),
+                         delay_compensation=read(raw, 'delay_compensation'),
+                         loop_delay_steps=read(raw, 'loop_delay_steps'))
     if spec.safety_distance >= spec.shortest_distance:
         raise ConfigError(
             f'safety_distance: {spec.safety_distance!r} m is not below the shortest desired '
@@ -309,7 +321,8 @@ def read_scenario(raw: Mapping[str, Any], *, strict: bool = True,
         measurement_drop=read(raw, 'measurement_drop'),
         measurement_delay=read(raw, 'measurement_delay'),
         measurement_jitter=read(raw, 'measurement_jitter'),
-        publish_poses=read(raw, 'publish_poses'))
+        command_delay=read(raw, 'command_delay'), command_jitter=read(raw, 'command_jitter'),
+        publish_poses=read(raw, 'publish_poses'), input_timeout=read(raw, 'input_timeout'))
     if sim.measurement_drop >= 1.0:
         raise ConfigError(f'measurement_drop: must be in [0, 1), got {sim.measurement_drop!r}')
     if sim.measurement_jitter > sim.measurement_delay:
@@ -321,7 +334,32 @@ def read_scenario(raw: Mapping[str, Any], *, strict: bool = True,
     if sim.lockstep and (sim.measurement_drop > 0 or sim.measurement_delay > 0):
         raise ConfigError('measurement_drop / measurement_delay: real-time mode only (lockstep '
                           'is the deterministic reference); set lockstep: false')
+    _check_delays(spec, sim)
+    check_agent_loop(read(raw, 'loop_delay'), sim.input_timeout)   # the agents' (check_config)
     return FormationConfig(spec=spec, sim=sim, world=_read_world(raw, spec, sim))
+
+
+def _check_delays(spec: FormationSpec, sim: SimSettings) -> None:
+    """Refuse delays the run cannot have: the wrong mode, jitter past delay, past a watchdog."""
+    if sim.command_jitter > sim.command_delay:
+        raise ConfigError(f'command_jitter: must not exceed command_delay '
+                          f'({sim.command_delay!r}), got {sim.command_jitter!r}')
+    if sim.lockstep and sim.command_delay > 0:
+        raise ConfigError(f'command_delay: {sim.command_delay!r} is real-time mode only (in '
+                          'lockstep the delayed loop is loop_delay_steps); set lockstep: false')
+    if not sim.lockstep and spec.loop_delay_steps > 0:
+        raise ConfigError(f'loop_delay_steps: {spec.loop_delay_steps!r} is lockstep only (a '
+                          'deterministic delayed loop); in real time use measurement_delay '
+                          'and command_delay, or set lockstep: true')
+    loop = spec.loop_delay_steps * sim.dt if sim.lockstep else sim.loop_delay
+    what = (f'loop_delay_steps: {spec.loop_delay_steps} (x dt = {loop:g} s)' if sim.lockstep
+            else f'measurement_delay + command_delay (+ their jitters): {loop:g} s')
+    for name, timeout in (('command_timeout', sim.command_timeout),
+                          ('input_timeout', sim.input_timeout)):
+        if loop > 0 and 0 < timeout <= loop:
+            raise ConfigError(f'{what} reaches {name} {timeout:g} s: every command would be '
+                              f'stale before it acts (the watchdog would fire first); keep the '
+                              f'loop delay below {name} or raise it')
 
 
 def _read_world(raw: Mapping[str, Any], spec: FormationSpec, sim: SimSettings) -> WorldSettings:
@@ -370,8 +408,17 @@ def read_agent(raw: Mapping[str, Any]) -> AgentSettings:
     raw = _present(raw)
     spec = read_spec(raw)
     _check_safety_step(spec, read(raw, 'dt'))
+    check_agent_loop(read(raw, 'loop_delay'), read(raw, 'input_timeout'))
     return AgentSettings(spec, read(raw, 'dt'), _initial_z(raw, spec), read(raw, 'lockstep'),
-                         read(raw, 'input_timeout'))
+                         read(raw, 'input_timeout'), read(raw, 'loop_delay'))
+
+
+def check_agent_loop(loop_delay: float, timeout: float) -> None:
+    """Refuse an agent's ``loop_delay`` [s] at or past its ``input_timeout`` (one line)."""
+    if 0 < timeout <= loop_delay:
+        raise ConfigError(f'loop_delay: {loop_delay:g} s reaches input_timeout '
+                          f'{timeout:g} s: every measurement would be stale before its command '
+                          'acts; keep the loop delay below input_timeout or raise it')
 
 
 def read_bridge(raw: Mapping[str, Any]) -> BridgeSettings:

@@ -60,6 +60,11 @@ class FormationSpec:
     safety_distance: float = 0.0
     safety_gain: float = 40.0
     deadlock_escape: str = 'orbit'
+    #: Delay (see :mod:`.prediction`): each agent's own-motion compensation (``own_motion``
+    #: or ``off``) and, in lockstep, the loop's deterministic delay [steps]: a command
+    #: answering step k is integrated at step k + loop_delay_steps.
+    delay_compensation: str = 'own_motion'
+    loop_delay_steps: int = 0
     #: Hybrid law: switch once v(p) < switch_margin * critical_value (c* [m^4]).
     switch_margin: float = 0.9
     critical_value: float | None = None
@@ -78,6 +83,11 @@ class FormationSpec:
     def safe(self) -> bool:
         """Tell whether the safety filter is on (a positive safety distance)."""
         return self.safety_distance > 0
+
+    @property
+    def compensating(self) -> bool:
+        """Tell whether the agents predict their own motion over the loop's delay."""
+        return self.delay_compensation == 'own_motion'
 
     @property
     def unicycle(self) -> bool:
