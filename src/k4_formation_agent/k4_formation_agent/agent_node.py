@@ -5,31 +5,26 @@ Run as ``ros2 run k4_formation_agent agent --ros-args -r __ns:=/agent_1 -p agent
 --params-file config/paper_example.yaml`` (formation namespace NS: ``-r __ns:=/NS/agent_1``).
 
 The agent knows nothing of world coordinates or of its own heading.  It subscribes to its own
-``measurements`` (neighbours' positions relative to itself, in its own frame) and, unless it is
-the virtual agent, to ``NS/formation/virtual_z``; it publishes ``cmd_vel`` (body frame), stamped
-with the step it answers, and (latched) the ``scenario`` it runs, which the simulator checks.
-In real time it answers only the newest measurement queued (an agent that fell behind skips
-the older ones, logged): a command for a step long gone destabilises the loop.
+``measurements`` (neighbours relative to itself, in its own frame) and, unless it is the
+virtual agent, to ``NS/formation/virtual_z``; it publishes ``cmd_vel`` (body frame), stamped
+with the step it answers, and (latched) the ``scenario`` it runs.  In real time it answers
+only the newest measurement queued (the older ones are steps long gone; skipping is logged).
+Before the law and the safety filter it predicts its own motion over the loop's delay
+(``delay_compensation``, :mod:`.ownmotion`).
 
-Runs: an agent joins the run the simulator latches on ``NS/formation/run`` (a random id; it
-re-announces its scenario with that ``run_id`` once it hears the agents it needs, which step 0
-waits for: :mod:`.joining`), starts over when a new run is announced (the virtual agent starts
-z again from ``initial_virtual_z``) and uses only z of the run it joined (:mod:`.zinbox`).
+Runs: an agent joins the run latched on ``NS/formation/run`` (it re-announces its scenario
+with that ``run_id`` once it hears the agents it needs: :mod:`.joining`), starts over when a
+new run is announced and uses only z of the run it joined (:mod:`.zinbox`).  The virtual
+agent integrates z with the simulator's zero-order hold and publishes z for the *next* step
+as soon as it has answered the current one (one round trip per lockstep step, not 1.5).
 
-The virtual agent integrates z with the simulator's zero-order hold,
-z(t') = z(t) + (t' - t) * gain * virtual_gain * u_z(t), and publishes z for the *next* step
-as soon as it has answered the current one, so the other agents already hold z(k+1) when the
-measurements of step k+1 arrive (one network round trip per lockstep step, not 1.5).
+``gain``, ``agent_gains`` (its entry), ``virtual_gain``, ``input_timeout`` and ``loop_delay``
+can be set while it runs (``ros2 param set``); they apply from the next command.
 
-``gain``, ``agent_gains`` (this agent's entry), ``virtual_gain`` and ``input_timeout`` can be
-set while it runs (``ros2 param set``); they apply from the next command.
-
-Robots (:mod:`.core.kinematics`): the law's velocity is scaled by one factor to ``max_speed``;
-for ``kinematics: unicycle`` the measurements are of hand points and the command is
-``(linear.x, angular.z) = (v, omega)`` (with ``max_turn_rate``).  In real time an agent whose
-measurements (or virtual z) are older than ``input_timeout`` commands zero once and holds
-still; an agent that stops (SIGINT, SIGTERM, node destroyed) publishes one zero command first,
-so a base without its own command timeout stops too.
+Robots (:mod:`.core.kinematics`): one factor scales the law's velocity to ``max_speed``; a
+``unicycle`` measures hand points and commands ``(linear.x, angular.z) = (v, omega)``.  In
+real time an agent whose measurements (or z) are older than ``input_timeout`` commands zero
+once and holds still; one that stops (SIGINT, SIGTERM, destroyed) publishes one zero first.
 """
 
 from __future__ import annotations
@@ -57,10 +52,11 @@ from .core.scenario import scenario_of
 from .core.settings import AgentSettings, read_agent
 from .graphwatch import ForeignWatch
 from .joining import Announcer
+from .ownmotion import OwnMotion
 from .params import declare, declare_node_parameters, live_parameters, refuse_unknown_overrides
 from .runtime import last_valid, RejectLog, run_node, take_queued
 from .switch import Decision, edge_share, HybridSwitch
-from .zinbox import ZInbox
+from .zinbox import VirtualZ, ZInbox
 
 __all__ = ['AgentNode', 'main']
 
@@ -98,13 +94,14 @@ class AgentNode(Node):
         self._virtual = self.spec.virtual_index
         self._is_virtual = self._virtual is not None and self._virtual == self.index
         self._dt_ns = conv.dt_to_ns(settings.dt)
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         # Non-virtual agents: z samples by run and stamp, the pending measurement.
         self.z_inbox = ZInbox()
         self._stale_zero = False
         self._pending: tuple[int, np.ndarray] | None = None
         self._last_stamp: int | None = None
         # Virtual agent: z(t) at stamp t and the u_z held since then.
-        self._z, self._z_stamp, self._uz = settings.initial_virtual_z, None, 0.0
+        self.vz = VirtualZ(settings.initial_virtual_z, settings.dt, self._dt_ns)
         # Hybrid law: the virtual agent decides the switch from the four shares of v.
         self._hybrid = self.spec.hybrid
         self.switch = HybridSwitch(agent_id, self._dt_ns, self.spec.switch_potential,
@@ -118,7 +115,8 @@ class AgentNode(Node):
         self._meas_stale = False
         self._stopped = False
         self._last_command_stamp = 0           # stamp of the latest command sent [ns]
-
+        # delay_compensation: its commands, the loop's delay, the measurements the law sees
+        self.own = OwnMotion(settings, self._dt_ns, RejectLog(self.get_logger(), 'loop report', 5))
         # intruders: publishers of its inputs that are not the formation's own (logged once)
         self.foreign = ForeignWatch(self, formation, self.get_logger().warning,
                                     self.get_logger().info)
@@ -135,13 +133,17 @@ class AgentNode(Node):
             qos_overriding_options=qos.overridable())
         self._behind = RejectLog(self.get_logger(), 'older measurements (fell behind)', 5.0)
         self.foreign.add(topics.MEASUREMENTS, topics.MEASUREMENTS)
+        if not settings.lockstep:           # the world's loop report (none from a bridge)
+            self.own.listen(self, self.foreign)
+            # watchdog on the measurements (a steady timer: it must run when inputs stop)
+            self.create_timer(0.05, self._watch_measurements, clock=self._steady)
         self._z_pub = None
         z_topic = topics.resolve(formation, topics.VIRTUAL_Z)
         if self._virtual is not None:
             if self._is_virtual:
                 self._z_pub = self.create_publisher(PointStamped, z_topic, qos.virtual_z_qos(),
                                                     qos_overriding_options=qos.overridable())
-                self._publish_z(self._z, 0)   # z(0), latched for late joiners
+                self._publish_z(self.vz.z, 0)   # z(0), latched for late joiners
             else:
                 self.announcer.need(self.create_subscription(
                     PointStamped, z_topic, self._on_z, qos.reader(qos.virtual_z_qos()),
@@ -161,13 +163,9 @@ class AgentNode(Node):
         run_topic = topics.resolve(formation, topics.RUN)
         self.create_subscription(String, run_topic, self._on_run, qos.latched_qos())
         self.foreign.add(run_topic, topics.RUN, control=False)
-        steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self.create_timer(0.5, lambda: self.foreign.poll(time.monotonic()), clock=steady)
+        self.create_timer(0.5, lambda: self.foreign.poll(time.monotonic()), clock=self._steady)
         live_parameters(self, self._validate_live, self._apply_live)
         refuse_unknown_overrides(self)
-        if not settings.lockstep:
-            # watchdog on the measurements (a steady timer: it must run when inputs stop)
-            self.create_timer(0.05, self._watch_measurements, clock=steady)
         role = ' (virtual agent)' if self._is_virtual else ''
         self.get_logger().info(
             f'agent {agent_id}{role}: law={self.spec.law.value} gain={self.spec.gain:g} '
@@ -187,6 +185,7 @@ class AgentNode(Node):
 
     def _apply_live(self, state: tuple[AgentSettings, dict[str, Any]]) -> None:
         self.settings, live = state
+        self.own.settings = self.settings
         if not live:
             return
         self.spec = self.settings.spec
@@ -220,9 +219,10 @@ class AgentNode(Node):
         self._pending = None
         self._last_stamp = None
         self.switch.reset()
+        self.own.reset()
         if self._is_virtual:
-            self._z, self._z_stamp, self._uz = self.settings.initial_virtual_z, None, 0.0
-            self._publish_z(self._z, 0)   # z(0) of the new run, latched for late joiners
+            self.vz.reset()
+            self._publish_z(self.vz.z, 0)   # z(0) of the new run, latched for late joiners
         self.announcer.announce()
 
     # --- callbacks -------------------------------------------------------------------------
@@ -243,7 +243,7 @@ class AgentNode(Node):
         if parsed is None:
             return
         stamp, rel = parsed
-        last = self._z_stamp if self._is_virtual else self._last_stamp
+        last = self.vz.stamp if self._is_virtual else self._last_stamp
         if last is not None and stamp < last:
             if last - stamp <= REORDER_WINDOW_STEPS * self._dt_ns and not self.settings.lockstep:
                 return                            # overtaken by a newer one (delay jitter)
@@ -251,6 +251,7 @@ class AgentNode(Node):
             if not self._is_virtual:
                 self.z_inbox.forget_after(stamp)     # z samples of the old run's future
             self.switch.reset()
+            self.own.reset()
         if self.measurements_seen == 0:
             self.get_logger().info(f'first measurements (t = {stamp * 1e-9:.3f} s): commanding')
         self.measurements_seen += 1
@@ -323,32 +324,29 @@ class AgentNode(Node):
         target, virtual = self._target_d2, self._virtual
         if gradient:              # hybrid, after the switch: the gradient law, no z
             target, virtual, z = self._gradient_d2, None, None
-        u, _ = agent_control(self.index, rel, z, target, virtual)
+        seen = self.own.seen(stamp, rel)          # against its own point over the loop
+        u, _ = agent_control(self.index, seen, z, target, virtual)
         self._pending = None
-        self._send(self.robot_command(u, rel).command, stamp)
+        self._send(self.robot_command(u, seen).command, stamp)
 
     def _step_virtual(self, stamp: int, rel: np.ndarray) -> None:
-        if self._z_stamp is None or stamp < self._z_stamp:
-            z = self.settings.initial_virtual_z           # first step, or simulator restarted
+        z, how = self.vz.at(stamp, self._kz)
+        if how == 'initial':                              # first step, or simulator restarted
             self.get_logger().info(f'virtual z initialised to {z:g} at t = {stamp * 1e-9:.3f} s')
-        elif stamp == self._z_stamp:
-            z = self._z                                   # the same step again (resend):
+        elif how == 'again':                              # the same step again (resend):
             self._publish_z(z, stamp, self._gradient_at(stamp))   # z(k) too, if it was lost
-        else:
-            elapsed = stamp - self._z_stamp
-            h = self.settings.dt if elapsed == self._dt_ns else elapsed * 1e-9
-            z = self._z + h * self._kz * self._uz
+        seen = self.own.seen(stamp, rel)          # against its own point over the loop
         if self._gradient_at(stamp):
             # hybrid, after the switch: the gradient law; z stays as it was at the switch
-            u, _ = agent_control(self.index, rel, None, self._gradient_d2, None)
-            self._z, self._z_stamp, self._uz = z, stamp, 0.0
+            u, _ = agent_control(self.index, seen, None, self._gradient_d2, None)
+            self.vz.hold(z, stamp, 0.0)
             self._publish_z(z, stamp + self._dt_ns, gradient=True)
-            self._send(self.robot_command(u, rel).command, stamp)
+            self._send(self.robot_command(u, seen).command, stamp)
             return
-        u, uz = agent_control(self.index, rel, z, self._target_d2, self._virtual)
-        cmd, s, _, _ = self.robot_command(u, rel)   # the limits' factor slows z as well
-        self._z, self._z_stamp, self._uz = z, stamp, s * float(uz)
-        z_next = z + self.settings.dt * self._kz * self._uz
+        u, uz = agent_control(self.index, seen, z, self._target_d2, self._virtual)
+        cmd, s, _, _ = self.robot_command(u, seen)   # the limits' factor slows z as well
+        self.vz.hold(z, stamp, s * float(uz))
+        z_next = z + self.settings.dt * self._kz * self.vz.rate
         self._send(cmd, stamp)
         if not self._hybrid:
             self._publish_z(z_next, stamp + self._dt_ns)
@@ -365,7 +363,7 @@ class AgentNode(Node):
         if agent_id == self.agent_id:
             self._reject(conv.MessageError(f'edge potential: agent {agent_id} is this agent'))
             return
-        self._publish_decision(self.switch.other(agent_id, stamp, share, self._z_stamp))
+        self._publish_decision(self.switch.other(agent_id, stamp, share, self.vz.stamp))
 
     def _publish_decision(self, decision: Decision | None) -> None:
         """Publish z(k+1) with the law of k+1 once the switch has decided it."""
@@ -391,11 +389,10 @@ class AgentNode(Node):
 
     def robot_command(self, u: np.ndarray, rel: np.ndarray) -> AgentCommand:
         """
-        Return the command for the unit-gain law ``u`` ``(2,)`` and measurements ``rel``.
+        Return :func:`.core.command.agent_command` for the law ``u`` ``(2,)`` and ``rel``.
 
-        :func:`.core.command.agent_command`: the gain, the safety filter (which needs the
-        measurements ``rel`` ``(3, 2)``), the limits' one factor (which the virtual agent also
-        applies to the rate of z).  An infeasible filter is logged once.
+        The gain, the safety filter (on ``rel`` ``(3, 2)``), the limits' one factor (which the
+        virtual agent also applies to the rate of z); an infeasible filter is logged once.
         """
         out = agent_command(self.spec, self.index, u, rel)
         if out.infeasible:
@@ -409,6 +406,7 @@ class AgentNode(Node):
 
     def _send(self, cmd: np.ndarray, stamp: int) -> None:
         self._last_command_stamp = stamp
+        self.own.sent(stamp, cmd)
         self._cmd_pub.publish(conv.command_to_cdr(self.agent_id, cmd, stamp,
                                                   self.spec.unicycle))
 

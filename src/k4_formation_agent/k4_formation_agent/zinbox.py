@@ -1,6 +1,9 @@
 """
 The virtual-z samples a non-virtual agent holds, by simulator run and stamp (plain Python).
 
+(:class:`VirtualZ` is the virtual agent's own z: its value at a stamp, integrated with the
+simulator's zero-order hold.)
+
 Every z message carries the run it belongs to (the simulator's random run id, 0 when no
 simulator announces one, e.g. robots behind a pose bridge).  An agent uses only the z of the
 run it has joined; samples of another run are kept (bounded) because a restarted simulator's
@@ -10,7 +13,7 @@ dropped when the agent joins a run they are not of.
 
 from __future__ import annotations
 
-__all__ = ['ZInbox', 'ZSample']
+__all__ = ['VirtualZ', 'ZInbox', 'ZSample']
 
 #: ``(z [m], gradient flag)``: the virtual coordinate and whether the hybrid law has switched.
 ZSample = tuple[float, bool]
@@ -59,3 +62,42 @@ class ZInbox:
         """Drop the joined run's samples later than ``stamp`` (its simulator went back)."""
         self._samples = {k: s for k, s in self._samples.items()
                          if k[0] != self.run or k[1] <= stamp}
+
+
+class VirtualZ:
+    """
+    The virtual agent's z: z(t) at the stamp t it answered and the rate held since then.
+
+    ``z(t') = z(t) + (t' - t) * kz * rate`` (the simulator's zero-order hold; a step of exactly
+    ``dt_ns`` integrates ``dt`` itself, not its nanosecond rounding).
+
+    :param z0: the initial z [m] (``initial_virtual_z``).
+    :param dt: the step [s]; dt_ns: the same in ns.
+    """
+
+    def __init__(self, z0: float, dt: float, dt_ns: int) -> None:
+        self.z0, self.dt, self.dt_ns = z0, dt, dt_ns
+        self.reset()
+
+    def reset(self) -> None:
+        """Start again from z0 (a new run)."""
+        self.z, self.stamp, self.rate = self.z0, None, 0.0
+
+    def at(self, stamp: int, kz: float) -> tuple[float, str]:
+        """
+        Return z at ``stamp`` and how it was found: ``'initial'``, ``'again'`` or ``'held'``.
+
+        ``'initial'``: the first step, or one before the last (the simulator restarted);
+        ``'again'``: the same stamp as the last (a re-sent step).
+        """
+        if self.stamp is None or stamp < self.stamp:
+            return self.z0, 'initial'
+        if stamp == self.stamp:
+            return self.z, 'again'
+        elapsed = stamp - self.stamp
+        h = self.dt if elapsed == self.dt_ns else elapsed * 1e-9
+        return self.z + h * kz * self.rate, 'held'
+
+    def hold(self, z: float, stamp: int, rate: float) -> None:
+        """Keep z at ``stamp`` and the rate [m/s per unit kz] it changes with from there."""
+        self.z, self.stamp, self.rate = z, stamp, rate

@@ -28,6 +28,7 @@ __all__ = [
     'command_to_cdr', 'command_to_msg', 'measurements_from_cdr', 'measurements_to_cdr',
     'virtual_z_from_cdr', 'virtual_z_to_cdr', 'edge_potential_from_cdr', 'edge_potential_to_cdr',
     'virtual_z_law_from_cdr', 'virtual_z_run_from_cdr', 'new_run_id', 'run_to_msg',
+    'loop_report_from_cdr', 'loop_report_to_cdr',
     'run_from_msg', 'RUN_ID_MAX',
     'dt_to_ns', 'measurements_from_msg', 'measurements_to_msg', 'ns_to_time', 'set_time',
     'state_from_msg', 'state_to_msg', 'summary_from_msg', 'summary_to_msg', 'time_to_ns',
@@ -488,6 +489,37 @@ def virtual_z_from_cdr(data: bytes, virtual_agent_id: int) -> tuple[int, float]:
     """:func:`virtual_z_from_msg` for a serialized PointStamped; raises MessageError."""
     stamp, z, _ = virtual_z_law_from_cdr(data, virtual_agent_id)
     return stamp, z
+
+
+# --- the world's loop report (real time) ------------------------------------------------------
+
+def loop_report_to_cdr(agent_id: int, stamp_ns: int, delay_ns: int,
+                       none_yet: bool = False) -> bytes:
+    """
+    Serialize the world's report of agent ``agent_id``'s loop at the state ``stamp_ns``.
+
+    geometry_msgs/PointStamped (CDR), frame ``agent_<id>``: point.x is the loop delay [s] the
+    world measured for the agent's command it integrated last (first integrated L steps
+    after the step it answers: L dt; 0 when every command acts at the step after its
+    measurement); point.y is 1.0 while none of the agent's commands has been integrated yet
+    (point.x is then the whole run so far: the state lacks all of them), else 0.  The agent
+    predicts its own motion over it (delay_compensation).
+    """
+    w = _CdrWriter()
+    w.header(stamp_ns, body_frame(agent_id))
+    w.doubles((int(delay_ns) * 1e-9, 1.0 if none_yet else 0.0, 0.0))
+    return bytes(w.buf)
+
+
+def loop_report_from_cdr(data: bytes, agent_id: int) -> tuple[int, int, bool]:
+    """Return ``(stamp_ns, delay_ns, none_yet)`` of a loop report (above); MessageError."""
+    what = f'loop report of agent {agent_id}'
+    stamp, frame, (x, y, z) = _point_stamped(data, what)
+    _expect_frame(frame, body_frame(agent_id), what)
+    _finite((x, y, z), what)
+    if y not in (0.0, 1.0):
+        raise MessageError(f'{what}: point.y is the none-yet flag (0 or 1), got {y!r}')
+    return stamp, int(round(x * _NS)), y == 1.0
 
 
 # --- hybrid law: edge potentials and the switch ----------------------------------------------

@@ -19,7 +19,8 @@ With no namespace, names are ``/agent_1/measurements``, ``/formation/virtual_z``
 from __future__ import annotations
 
 __all__ = [
-    'AGENT_NODE_NAME', 'CLOCK', 'CMD_VEL', 'EDGE_POTENTIAL', 'MARKERS', 'MEASUREMENTS', 'SCENARIO',
+    'AGENT_NODE_NAME', 'CLOCK', 'CMD_VEL', 'EDGE_POTENTIAL', 'LOOP', 'MARKERS', 'MEASUREMENTS',
+    'SCENARIO',
     'SIM_NODE_NAME', 'STATE', 'SUMMARY', 'VIRTUAL_Z', 'WORLD_FRAME', 'agent_namespace',
     'agent_topic', 'body_frame', 'cmd_vel_topic', 'formation_namespace', 'formation_of_agent',
     'measurements_topic', 'node_name', 'parse_body_frame', 'resolve',
@@ -42,6 +43,9 @@ MEASUREMENTS = 'measurements'
 CMD_VEL = 'cmd_vel'
 #: Latched scenario an agent started with (JSON), checked by the simulator.
 SCENARIO = 'scenario'
+#: The world's report of an agent's loop (real time): for each state it publishes, how late
+#: the agent's last integrated command was (PointStamped: the state's stamp, point.x [s]).
+LOOP = 'loop'
 
 #: Relative topics shared by the whole formation (resolved in the formation namespace).
 VIRTUAL_Z = 'formation/virtual_z'
@@ -164,6 +168,8 @@ def own_publishers(formation: str, name: str, agent_id: int | None = None) -> fr
 
     if name == MEASUREMENTS:
         return frozenset((sim, bridge))      # the simulator's own, or from poses
+    if name == LOOP:
+        return frozenset((sim,))             # the world's own report (none from a bridge)
     if name in (CMD_VEL, SCENARIO, VIRTUAL_Z):
         return frozenset((agent(agent_id),))
     if name == EDGE_POTENTIAL:

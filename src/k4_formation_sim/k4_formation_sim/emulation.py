@@ -9,8 +9,10 @@ virtual agent) z(k+1) with exactly the functions the agent nodes call
 (:func:`k4_formation_agent.core.laws.agent_control`,
 :func:`k4_formation_agent.core.command.agent_command`), the hybrid law's switch is decided
 as the virtual agent decides it (on step k's four shares, for step k + 1), and the world
-holds the commands for one control period.  A lockstep run of the five nodes on the same
-world is therefore this run, step by step (a test checks it to 1e-9).
+holds the commands for one control period (``loop_delay_steps``: each agent predicts its
+own motion as the agent nodes do, :mod:`k4_formation_agent.ownmotion`).  A lockstep run of
+the five nodes on the same world is therefore this run, step by step (a test checks it to
+1e-9).
 """
 
 from __future__ import annotations
@@ -21,7 +23,9 @@ from typing import Any
 from k4_formation_agent.core.command import agent_command
 from k4_formation_agent.core.geometry import edge_index, neighbours
 from k4_formation_agent.core.laws import agent_control
-from k4_formation_agent.core.settings import FormationConfig
+from k4_formation_agent.core.settings import AgentSettings, FormationConfig
+from k4_formation_agent.ownmotion import OwnMotion
+from k4_formation_msgs_py.conversions import dt_to_ns
 import numpy as np
 
 from .recording import Trajectory
@@ -54,6 +58,11 @@ def emulate(cfg: FormationConfig, world: Any, log=lambda level, text: None,
     stop = StopRules(sim.convergence_tolerance, sim.max_steps, 0.0, spec.scale)
     run = Run(cfg, world, Trajectory(), stop, log)
     z = sim.initial_virtual_z if virtual is not None else 0.0
+    # loop_delay_steps: each agent's own-motion compensation, as the agent nodes keep it
+    dt_ns = dt_to_ns(sim.dt)
+    own = [OwnMotion(AgentSettings(spec, sim.dt, sim.initial_virtual_z, True), dt_ns,
+                     lambda text: log('warning', text))
+           for _ in range(4)]
     switch_at = None
     t0 = time.monotonic()
     verdict = None
@@ -62,8 +71,9 @@ def emulate(cfg: FormationConfig, world: Any, log=lambda level, text: None,
         verdict = run.stop.verdict(run.step, max_err, 0.0, run.deadlock)
         if verdict is not None:
             break
-        rel = world.all_measurements()
+        measured = world.all_measurements()
         k = run.step
+        rel = [own[i].seen(k * dt_ns, measured[i]) for i in range(4)]
         gradient = switch_at is not None and k >= switch_at
         cmds = np.zeros((4, 2))
         z_next = z
@@ -77,8 +87,10 @@ def emulate(cfg: FormationConfig, world: Any, log=lambda level, text: None,
             cmds[i] = out.command
             if i == virtual:
                 z_next = z + sim.dt * kz * (out.factor * float(uz))
+        for i in range(4):
+            own[i].sent(k * dt_ns, cmds[i])
         if spec.hybrid and switch_at is None and not gradient:
-            v = 0.5 * sum(_share(i, rel[i], gradient_d2) for i in range(4))
+            v = 0.5 * sum(_share(i, measured[i], gradient_d2) for i in range(4))
             if v < spec.switch_potential:
                 switch_at = k + 1
         z = z_next

@@ -31,7 +31,7 @@ class LinkFaults:
         self._rng = np.random.default_rng(seed)
         self.noise_sigma, self.drop, self.delay, self.jitter = noise_sigma, drop, delay, jitter
         self.dropped = 0
-        self._queue: list[tuple[float, int, Any]] = []     # (release, agent index, message)
+        self._queue: list[tuple[float, int, Any, float]] = []   # (release, agent, msg, born)
 
     def noisy(self, values: np.ndarray) -> np.ndarray:
         """Return ``values`` with the links' noise added (unchanged without noise)."""
@@ -54,15 +54,15 @@ class LinkFaults:
             else:
                 yield i, None
 
-    def hold(self, release: float, agent: int, message: Any) -> None:
-        """Keep a delayed message until ``release`` [s, steady clock]."""
-        self._queue.append((release, agent, message))
+    def hold(self, release: float, agent: int, message: Any, born: float = 0.0) -> None:
+        """Keep a delayed message until ``release`` [s, steady]; ``born``: its step's time."""
+        self._queue.append((release, agent, message, born))
 
-    def due(self, now: float) -> list[tuple[int, Any]]:
-        """Return (and forget) the held messages due at ``now``, earliest first."""
+    def due(self, now: float) -> list[tuple[int, Any, float]]:
+        """Return (and forget) ``(agent, message, born)`` due at ``now``, earliest first."""
         if not self._queue:
             return []
         due = sorted((d for d in self._queue if d[0] <= now), key=lambda d: d[0])
         if due:
             self._queue = [d for d in self._queue if d[0] > now]
-        return [(i, msg) for _, i, msg in due]
+        return [(i, msg, born) for _, i, msg, born in due]

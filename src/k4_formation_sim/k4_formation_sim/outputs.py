@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import time
 
-from geometry_msgs.msg import PoseArray, PoseStamped
+from geometry_msgs.msg import PointStamped, PoseArray, PoseStamped
 from k4_formation_msgs_py import conversions as conv
 from k4_formation_msgs_py import qos, topics
 from k4_formation_msgs_py.markers import formation_markers
@@ -37,9 +37,12 @@ class StepOutputs:
     :param run: the run (:class:`.run.Run`): step, z, distance errors, law.
     :param marker_rate: RViz markers per wall second; 0: none.
     :param steady: the node's steady clock (the delayed-release timer runs on it).
+    :param stats: real time: the loop's statistics (:class:`.loop.LoopStats`), which take
+        each measurement's age; None in lockstep.
     """
 
-    def __init__(self, node: Node, cfg, world, run, marker_rate: float, steady) -> None:
+    def __init__(self, node: Node, cfg, world, run, marker_rate: float, steady,
+                 stats=None) -> None:
         self._world, self._run, self._dt = world, run, cfg.sim.dt
         self._dt_ns = conv.dt_to_ns(cfg.sim.dt)
         self._virtual = cfg.spec.virtual_index
@@ -54,6 +57,11 @@ class StepOutputs:
             if self.poses else
             node.create_publisher(PoseArray, topics.agent_topic(i, topics.MEASUREMENTS), cq,
                                   qos_overriding_options=qos.overridable())
+            for i in range(1, 5)]
+        self.stats = stats
+        #: Real time: the world's report of each agent's loop (see conversions).
+        self.loop_pubs = [] if cfg.sim.lockstep else [
+            node.create_publisher(PointStamped, topics.agent_topic(i, topics.LOOP), cq)
             for i in range(1, 5)]
         self.clock_pub = node.create_publisher(ClockMsg, topics.CLOCK, qos.clock_qos())
         self._clock_msg = ClockMsg()
@@ -72,24 +80,37 @@ class StepOutputs:
         v = self._virtual if self._virtual is not None else 3
         self._order = [v] + [i for i in range(4) if i != v]
 
-    def step(self, measurements: bool = True) -> None:
-        """Publish the current step; ``measurements`` False: everything but them (a hold)."""
+    def step(self, measurements: bool = True,
+             loop: list[tuple[int, int, bool]] = ()) -> None:
+        """
+        Publish the current step; ``measurements`` False: everything but them (a hold).
+
+        ``loop``: real time, ``(agent index, delay [ns], none yet)`` of each agent whose
+        command the step integrated (or that has none integrated yet): its loop report goes
+        out before its measurements (on the robot's own link, not through the measurement
+        faults), so it is there when they arrive.
+        """
         stamp = self._run.step * self._dt_ns
         if self.clock_pub.get_subscription_count() > 0:
             conv.set_time(self._clock_msg.clock, stamp)      # /clock first: then the step
             self.clock_pub.publish(self._clock_msg)
+        for i, delay, none_yet in loop:
+            self.loop_pubs[i].publish(conv.loop_report_to_cdr(i + 1, stamp, delay, none_yet))
         if not measurements:
             pass
         elif self.poses:
             self._poses(stamp)
         else:
             rel = self.faults.noisy(self._world.all_measurements())
-            for i, release in self.faults.deliveries(self._order, time.monotonic()):
+            now = time.monotonic()
+            for i, release in self.faults.deliveries(self._order, now):
                 msg = conv.measurements_to_cdr(i + 1, rel[i], stamp)
                 if release is None:
                     self.measurement_pubs[i].publish(msg)
+                    if self.stats is not None:
+                        self.stats.measurement_age(i + 1, time.monotonic() - now)
                 else:
-                    self.faults.hold(release, i, msg)
+                    self.faults.hold(release, i, msg, now)
         self.state()
         self.markers()
 
@@ -125,5 +146,7 @@ class StepOutputs:
 
     def _release_delayed(self) -> None:
         """Publish the delayed measurements that are due (real-time delay simulation)."""
-        for i, msg in self.faults.due(time.monotonic()):
+        for i, msg, born in self.faults.due(time.monotonic()):
             self.measurement_pubs[i].publish(msg)
+            if self.stats is not None:
+                self.stats.measurement_age(i + 1, time.monotonic() - born)

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass
+import math
 from typing import Any, Callable
 
 from k4_formation_agent.core.laws import ControlLaw
@@ -107,6 +108,8 @@ class _Held:
     stamp: int
     v: np.ndarray
     arrival_ns: int
+    arrival: float = 0.0          # [s, steady] when it reached the simulator
+    lag: int | None = None        # [steps] at its first integration (None: not yet)
 
 
 class HeldCommands:
@@ -131,37 +134,57 @@ class HeldCommands:
         self._dt_ns = dt_ns
         self.max_lag = 0              # the largest lag [steps] of a command on arrival
         self.late = 0                 # commands that arrived at least one step late
+        self.overtaken = 0            # commands older than the one held (never integrated)
+        #: The loop delay [steps] of each agent's command the last :meth:`velocities`
+        #: integrates, as measured at its first integration (a command held over a lost or
+        #: late successor keeps it: the loop is no longer for that); None: held still.  And
+        #: the commands it integrates for the first time: ``(agent_id, lag, arrival [s])``.
+        self.applied: list[int | None] = [None] * 4
+        self.first_used: list[tuple[int, int, float]] = []
         self._held: dict[int, _Held] = {}
         self._fresh = [False] * 4
         self._went_silent = [False] * 4
         self._never_warned = [False] * 4
 
     def command(self, agent_id: int, stamp: int, v: np.ndarray, now_ns: int,
-                step: int | None = None) -> None:
+                step: int | None = None, arrival: float = 0.0) -> None:
         """
         Hold agent ``agent_id``'s newest command, received at ``now_ns`` (node clock).
 
-        ``step``: the step the run is at (the lag is measured against it).
+        ``step``: the step the run is at (the lag is measured against it); ``arrival`` [s,
+        steady]: when it reached the simulator.  A command older than the one held (overtaken
+        on a jittery link) is never integrated; one of the same stamp replaces it (the zero
+        an agent sends when it stops is stamped as its last answer).
         """
-        self._held[agent_id] = _Held(stamp, v, now_ns)
         lag = 0 if step is None else step - stamp // self._dt_ns
         if lag > 0:
             self.late += 1
             self.max_lag = max(self.max_lag, lag)
+        held = self._held.get(agent_id)
+        if held is not None and stamp < held.stamp:
+            self.overtaken += 1
+            return
+        self._held[agent_id] = _Held(stamp, v, now_ns, arrival)
 
-    def velocities(self, now_ns: int, run_time: float) -> np.ndarray:
+    def velocities(self, now_ns: int, run_time: float, step: int = 0) -> np.ndarray:
         """
         Return the commands ``(4, 2)`` to integrate now (zero for a stale or missing one).
 
         ``run_time`` [s, steady] is the time since step 0: an agent that has not commanded
-        1 s into the run is reported once.
+        1 s into the run is reported once.  ``step``: the step integrated from (the loop
+        delay of a command is this minus the step it answers, at its first integration).
         """
         v = np.zeros((4, 2))
+        self.first_used = []
         for i in range(1, 5):
             held = self._held.get(i)
             fresh = held is not None and (now_ns - held.arrival_ns) * 1e-9 <= self.timeout
             if fresh:
                 v[i - 1] = held.v
+                if held.lag is None:
+                    held.lag = step - held.stamp // self._dt_ns
+                    self.first_used.append((i, held.lag, held.arrival))
+            self.applied[i - 1] = held.lag if fresh else None
             if fresh != self._fresh[i - 1] and held is not None:
                 self._fresh[i - 1] = fresh
                 if not fresh:
@@ -178,9 +201,14 @@ class HeldCommands:
                                      '(it is held still)')
         return v
 
+    def commanded(self, agent_id: int) -> bool:
+        """Tell whether agent ``agent_id`` has sent a command yet."""
+        return agent_id in self._held
+
     def lag_summary(self) -> dict[str, int]:
         """Return the summary keys of the commands' lag (real time)."""
-        return {'max_command_lag_steps': self.max_lag, 'late_commands': self.late}
+        return {'max_command_lag_steps': self.max_lag, 'late_commands': self.late,
+                'overtaken_commands': self.overtaken}
 
     def held(self) -> tuple[int, ...]:
         """Return the agents (1..4) the last :meth:`velocities` held still: stale or none."""
@@ -280,9 +308,10 @@ class StopRules:
     wall_timeout: float
     scale: float
 
-    def diverged(self, points: np.ndarray, finite: bool) -> bool:
-        """Tell whether the state turned non-finite or grew past 1e6 x the formation's size."""
-        return not finite or float(np.max(np.abs(points))) > 1e6 * self.scale
+    def diverged(self, points: np.ndarray, finite: bool, z: float = 0.0) -> bool:
+        """Tell whether the state (z too) turned non-finite or grew past 1e6 x the size."""
+        return (not finite or not math.isfinite(z)
+                or max(float(np.max(np.abs(points))), abs(z)) > 1e6 * self.scale)
 
     def within(self, max_error: float) -> bool:
         """Tell whether max |d_ij - d_ij*| = ``max_error`` [m] is within the tolerance."""
@@ -340,6 +369,9 @@ class Run:
         self._recorded = (world.p.copy(), self.z, self.spec, float(np.max(np.abs(self.errors))))
         self.safety = SafetyRecord(cfg.spec.safety_distance, cfg.sim.convergence_tolerance)
         self.safety.observe(0, world.p, world.robots)
+        # lockstep loop_delay_steps d: the commands answering the last d steps, not yet
+        # integrated (the command answering k is integrated at step k + d)
+        self._delayed: deque[np.ndarray] = deque()
 
     def take_z(self, z: float, gradient: bool, step: int) -> None:
         """Hold z (and the hybrid law's flag) for ``step``; note the switch once."""
@@ -357,6 +389,9 @@ class Run:
         """
         Integrate one step of commands ``v`` ``(4, 2)``; return a note if it diverged.
 
+        Lockstep with ``loop_delay_steps`` d: ``v`` answers the current step k and is
+        integrated at step k + d; this step integrates the commands of k - d (zero before).
+
         The safety record takes the new state: the closest approach, and (evaluated at the
         true positions of step k, as the agents did in lockstep) whether the filter changed
         a command or had no solution; the deadlock watch compares the motion made with the
@@ -364,11 +399,18 @@ class Run:
         """
         points, z, law, max_error = self._recorded
         asked = velocities(law, points, z) if self.spec.safe else None
+        if self.sim.lockstep and self.spec.loop_delay_steps > 0:
+            self._delayed.append(np.array(v, dtype=float))
+            v = (self._delayed.popleft() if len(self._delayed) > self.spec.loop_delay_steps
+                 else np.zeros((4, 2)))
         self.world.step(v, self.sim.dt)
         self.step += 1
-        if self.stop.diverged(self.world.p, self.world.is_finite()):
+        if self.stop.diverged(self.world.p, self.world.is_finite(), self.z):
+            late = (f'; the loop is {self.spec.loop_delay_steps} step(s) late with '
+                    f'delay_compensation: {self.spec.delay_compensation} (check_config judges '
+                    'the delay)' if self.sim.lockstep and self.spec.loop_delay_steps else '')
             return (f'integration diverged at step {self.step}: reduce dt '
-                    f'(dt*gain*lambda_max must stay well below 2)')
+                    f'(dt*gain*lambda_max must stay well below 2){late}')
         self.safety.observe(self.step, self.world.p, self.world.robots)
         if asked is not None:
             self.safety.filtered(bool(asked.active), bool(asked.infeasible))

@@ -57,6 +57,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from std_msgs.msg import String
 
+from .loop import CommandDelay, loop_reports, LoopStats
 from .outputs import StepOutputs
 from .recording import Trajectory
 from .run import HeldCommands, LockstepGate, Run, StopRules, TickSchedule
@@ -116,6 +117,12 @@ class SimulatorNode(Node):
         self._held_within: tuple[int, ...] = ()   # held agents last said to stop convergence
         self.ticks = TickSchedule(cfg.sim.rate_hz)
         self._z_latest: tuple[float, bool] | None = None     # real time: z and the law flag
+        # real time: the commands' simulated delay, what the loop was, the world's reports
+        self._cmd_delay = (CommandDelay(cfg.sim.seed, cfg.sim.command_delay,
+                                        cfg.sim.command_jitter)
+                           if not cfg.sim.lockstep and cfg.sim.command_delay > 0 else None)
+        self.loop_stats = None if cfg.sim.lockstep else LoopStats()
+        self._loop_reports: list[tuple[int, int, bool]] = []
         self.run_id = conv.new_run_id()
         self.other_run_messages = 0       # z messages of another run (ignored)
 
@@ -123,7 +130,7 @@ class SimulatorNode(Node):
         self._publish_poses = cfg.sim.publish_poses
         # /clock, measurements or poses (through the link faults), ground truth, markers
         self.out = StepOutputs(self, cfg, self.world, self.run, read(values, 'marker_rate'),
-                               self._steady)
+                               self._steady, self.loop_stats)
         self._cmd_subs = [
             self.create_subscription(TwistStamped, topics.agent_topic(i, topics.CMD_VEL),
                                      lambda m, i=i: self._on_command(i, m), qos.reader(cq),
@@ -263,9 +270,11 @@ class SimulatorNode(Node):
         if self.sim.lockstep:
             self._gate.command(agent_id, stamp, v, self.step)
             self._try_advance()
+        elif self._cmd_delay is not None:
+            self._cmd_delay.hold(agent_id, stamp, v, time.monotonic())   # the robot's side
         else:
             self._held.command(agent_id, stamp, v, self.get_clock().now().nanoseconds,
-                               self.step)
+                               self.step, time.monotonic())
 
     def _on_z(self, data: bytes) -> None:
         try:
@@ -323,8 +332,13 @@ class SimulatorNode(Node):
         self.ticks.tick(now)
         if self.summary is not None:
             return
-        v = self._held.velocities(self.get_clock().now().nanoseconds,   # staleness: node clock
-                                  now - self._t_start)
+        now_ns = self.get_clock().now().nanoseconds                   # staleness: node clock
+        if self._cmd_delay is not None:
+            for agent_id, stamp, cmd, arrival in self._cmd_delay.due(now):
+                self._held.command(agent_id, stamp, cmd, now_ns, self.step, arrival)
+        v = self._held.velocities(now_ns, now - self._t_start, self.step)
+        self._loop_reports = loop_reports(self._held, self.step, self._dt_ns, self.loop_stats,
+                                          now)
         if self.holding:
             v = np.zeros_like(v)
         if self._virtual is not None and self._z_latest is not None:
@@ -371,7 +385,8 @@ class SimulatorNode(Node):
         return False
 
     def _publish_step(self) -> None:
-        self.out.step(measurements=not self.holding)    # hold: no measurements
+        self.out.step(measurements=not self.holding,    # hold: no measurements
+                      loop=self._loop_reports)
 
     def _watchdog(self) -> None:
         """Lockstep: re-send a step nobody answered; end a stalled run at wall_timeout."""
@@ -391,8 +406,11 @@ class SimulatorNode(Node):
     def _finish(self, converged: bool, note: str, code: int | None = None) -> None:
         self.start_gate.closed = True
         wall = time.monotonic() - (self._t_start or self._t_create)
-        extra = {} if self.sim.lockstep else {**self.ticks.summary(wall),
-                                              **self._held.lag_summary()}
+        extra = {} if self.sim.lockstep else {
+            **self.ticks.summary(wall), **self._held.lag_summary(),
+            'loop': self.loop_stats.summary(self.spec.delay_compensation)}
+        extra.update(delay_compensation=self.spec.delay_compensation,
+                     loop_delay_steps=self.spec.loop_delay_steps)
         self.summary = self.run.summary(
             converged, wall, note=note, run_id=self.run_id,
             other_run_messages=self.other_run_messages, rejected_messages=self.rejected,
