@@ -11,10 +11,11 @@ import sys
 
 import numpy as np
 
-from .cli import run_main
+from .cli import fail, run_main
 from .core.analysis import format_kappa
 from .core.checks import load, scenario_warnings
 from .core.geometry import EDGE_LABELS
+from .core.latency import declared_delay, delay_lines, delay_verdict
 from .core.linearization import linearize
 
 PROG = 'check_config'
@@ -27,9 +28,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--node', default='/simulator',
                         help='fully qualified node whose sections apply (default /simulator)')
     parser.add_argument('--quiet', action='store_true', help='print nothing when valid')
+    parser.add_argument('--loop-delay', type=float, metavar='S',
+                        help='judge this loop delay [s] (e.g. one measured on a run: the '
+                             "summary's loop_delay_ms p99 / 1000) instead of the declared one")
     args = parser.parse_args(argv)
 
     def body() -> int:
+        if args.loop_delay is not None and not args.loop_delay >= 0:
+            return fail(f'--loop-delay: must be >= 0 s, got {args.loop_delay!r}', PROG)
         cfg = load(args.config, (args.node,))
         for warning in scenario_warnings(cfg):
             print(f'{PROG}: warning: {warning}', file=sys.stderr)
@@ -60,6 +66,12 @@ def main(argv: list[str] | None = None) -> int:
                       f'{w.robot_mass:g} kg, wheels {w.wheel_radius:g} m, {w.wheel_track:g} m '
                       f'apart, <= {w.max_wheel_speed:g} rad/s and {w.max_wheel_torque:g} N m, '
                       f'physics step {w.physics_timestep:g} s')
+            delay, source = declared_delay(cfg)
+            if args.loop_delay is not None:
+                delay, source = args.loop_delay, 'given with --loop-delay'
+            verdict = delay_verdict(spec, cfg.sim.dt, delay, source)
+            if verdict is not None:
+                print('\n'.join(delay_lines(verdict)))
             if spec.hybrid:
                 print(f'  hybrid: switch to the gradient law once v < {spec.switch_margin:g} x '
                       f'c* = {spec.switch_potential:.4g} m^4 (c* = {spec.critical_value:.4g} '

@@ -18,13 +18,14 @@ import math
 import sys
 from typing import Any
 
-from k4_formation_agent.cli import run_main
+from k4_formation_agent.cli import fail, run_main
 from k4_formation_agent.core.analysis import (conditioning_warnings, format_kappa,
                                               predicted_steps, recommend, recommend_gains,
                                               steps_per_decade, time_lower_bound, with_gains)
 from k4_formation_agent.core.checks import load, with_hybrid
 from k4_formation_agent.core.critical import find_critical_points
 from k4_formation_agent.core.geometry import distance_errors
+from k4_formation_agent.core.latency import declared_delay, delay_lines, delay_verdict
 from k4_formation_agent.core.laws import ControlLaw
 from k4_formation_agent.core.linearization import hessian, hybrid_dt_bound, linearize
 from k4_formation_agent.core.model import simulate
@@ -71,8 +72,12 @@ def _simulated(spec, sim, tol: float, predicted: float, lambda_max: float) -> di
     return out
 
 
-def analyze(cfg) -> dict[str, Any]:
-    """All the numbers ``analyze`` prints, as a JSON-ready dict (None where there is none)."""
+def analyze(cfg, loop_delay: float | None = None) -> dict[str, Any]:
+    """
+    All the numbers ``analyze`` prints, as a JSON-ready dict (None where there is none).
+
+    ``loop_delay`` [s]: judge this loop delay instead of the one the config declares.
+    """
     spec, sim = cfg.spec, cfg.sim
     tol = sim.convergence_tolerance if sim.convergence_tolerance > 0 else default_tolerance(spec)
     start = sim.initial_positions is not None
@@ -135,6 +140,17 @@ def analyze(cfg) -> dict[str, Any]:
     }
     out['comparison_margin'] = COMPARISON_MARGIN
     out['hybrid'] = _hybrid(cfg, tol)
+    delay, source = declared_delay(cfg)
+    if loop_delay is not None:
+        delay, source = loop_delay, 'given with --loop-delay'
+    verdict = delay_verdict(spec, sim.dt, delay, source)
+    out['delay'] = None if verdict is None else {
+        'loop_delay': verdict.delay, 'steps': verdict.steps, 'source': verdict.source,
+        'margin': verdict.margin, 'bound': verdict.bound,
+        'uncompensated_within_bound': verdict.within_bound,
+        'radius_delay_free': verdict.radius_free, 'radius_off': verdict.radius_off,
+        'radius_own_motion': verdict.radius_own, 'delay_compensation': verdict.compensation,
+        'lines': delay_lines(verdict)}
     if start and (spec.max_speed > 0 or spec.unicycle):
         out['robots'] = _robots(cfg, out)
     if start:
@@ -371,6 +387,8 @@ def render(res: dict[str, Any], path: str) -> str:
                          + ratio + ')')
     if res.get('safety') is not None:
         lines += _safety_lines(res['safety'])
+    if res.get('delay') is not None:
+        lines += res['delay']['lines']
     return '\n'.join(lines)
 
 
@@ -379,11 +397,15 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
     parser.add_argument('--config', required=True, help='formation YAML')
     parser.add_argument('--json', help='write the results here')
+    parser.add_argument('--loop-delay', type=float, metavar='S',
+                        help='judge this loop delay [s] instead of the declared one')
     args = parser.parse_args(argv)
 
     def body() -> int:
+        if args.loop_delay is not None and not args.loop_delay >= 0:
+            return fail(f'--loop-delay: must be >= 0 s, got {args.loop_delay!r}', PROG)
         cfg = load(args.config, positions_required=False)
-        res = analyze(cfg)
+        res = analyze(cfg, args.loop_delay)
         print(render(res, args.config))
         if args.json:
             write_json(args.json, res)

@@ -23,8 +23,9 @@ from .geometry import classical_mds, distance_errors, EDGES
 from .laws import centralized_velocity
 from .spec import FormationSpec
 
-__all__ = ['Linearization', 'ZERO_EIGEN_RTOL', 'euler_stability', 'hessian', 'hybrid_dt_bound',
-           'law_fit', 'linearize', 'state_gradient', 'target_state']
+__all__ = ['Linearization', 'ZERO_EIGEN_RTOL', 'delayed_loop_radius', 'delay_bound',
+           'euler_stability', 'hessian', 'hybrid_dt_bound', 'law_fit', 'linearize',
+           'state_gradient', 'target_state']
 
 
 def target_state(spec: FormationSpec) -> tuple[np.ndarray, float]:
@@ -224,3 +225,66 @@ def hybrid_dt_bound(spec: FormationSpec) -> tuple[float, float]:
     """
     curvature = sublevel_curvature(spec.d2, spec.switch_potential)
     return curvature, 2.0 / (spec.gain * max(spec.agent_gains) * curvature)
+
+
+def delay_bound(d: int) -> float:
+    """
+    Return the largest stable ``a = dt * gain * lambda_max`` of x(k+1) = x(k) - a x(k-d).
+
+    ``2 sin(pi / (2 (2d + 1)))``: 2, 1, 0.618, 0.445 for d = 0..3 (the scalar worst mode of
+    the uncompensated law with its commands d steps late; docs/robustness.md).
+    """
+    return 2.0 * math.sin(math.pi / (2 * (2 * d + 1)))
+
+
+def delayed_loop_radius(spec: FormationSpec, dt: float, d: int,
+                        compensated: bool | None = None) -> float:
+    """
+    Return the spectral radius of the linearised loop at the target with commands d steps late.
+
+    The loop of :func:`.model.delayed_step` near a target point: every agent's command of
+    step k, ``c_i(k) = -gain g_i (H x-hat)_i``, is integrated at step k + d; with
+    ``own_motion`` compensation agent i's own coordinates in x-hat are predicted over its d
+    pending commands, the others' are x(k); z is not delayed (its rate is the virtual
+    agent's, from its own prediction).  The state is x(k) with the d pending commands; the
+    plane's three rigid motions (eigenvalue 1 for any d) are factored out, so the loop
+    converges near the target iff the result is below 1, and -1/log10 of it is the steps
+    per tenfold error reduction.  ``compensated`` None: the spec's ``delay_compensation``.
+    """
+    if compensated is None:
+        compensated = spec.compensating
+    p, z = target_state(spec)
+    jac = -spec.gain * spec.metric[:, None] * hessian(spec, p, z)      # dx/dt = J x
+    n = jac.shape[0]
+    a_p = jac[:8]                                   # the planar commands' rows (8, n)
+    own = np.zeros((8, 8))                          # each agent's own block of a_p
+    for i in range(4):
+        own[2 * i:2 * i + 2, 2 * i:2 * i + 2] = a_p[2 * i:2 * i + 2, 2 * i:2 * i + 2]
+    if not compensated:
+        own[:] = 0.0
+    size = n + 8 * d
+    a = np.zeros((size, size))
+    a[:n, :n] = np.eye(n)
+    if d == 0:
+        a[:n, :n] += dt * jac
+    else:
+        a[:8, n + 8 * (d - 1):] += dt * np.eye(8)      # x_p(k+1) = x_p(k) + dt c(k - d)
+        if n == 9:                                      # z(k+1) = z(k) + dt u_z(k)
+            a[8, :n] += dt * jac[8]
+            if compensated:
+                v = spec.virtual_agent
+                for m in range(d):
+                    col = n + 8 * m + 2 * v
+                    a[8, col:col + 2] += dt * dt * jac[8, 2 * v:2 * v + 2]
+        a[n:n + 8, :n] = a_p                            # c(k) = a_p x(k) + sum dt own c(k-m)
+        for m in range(d):
+            a[n:n + 8, n + 8 * m:n + 8 * m + 8] = dt * own
+        for m in range(1, d):                           # the queue moves on
+            a[n + 8 * m:n + 8 * m + 8, n + 8 * (m - 1):n + 8 * m] = np.eye(8)
+    rigid = np.zeros((size, 3))
+    rigid[0:8:2, 0] = 1.0
+    rigid[1:8:2, 1] = 1.0
+    rigid[0:8:2, 2], rigid[1:8:2, 2] = -p[:, 1], p[:, 0]
+    q, _ = np.linalg.qr(np.concatenate([rigid, np.eye(size)], axis=1))
+    rest = q[:, 3:size]
+    return float(np.max(np.abs(np.linalg.eigvals(rest.T @ a @ rest))))
