@@ -35,25 +35,31 @@ def test_twenty_percent_measurement_loss_is_survived(tmp_path):
 
 
 def test_jittered_20ms_delay_is_survived_at_reduced_gain(tmp_path):
-    # dt 0.01 at 100 Hz, gain 0.25: dt*gain*lambda_max = 0.36 < 2 sin(pi/14) = 0.445, the
-    # bound for a command applied up to three steps late
+    # uncompensated (the paper's law as measured): dt 0.01 at 100 Hz, gain 0.25:
+    # dt*gain*lambda_max = 0.36 < 2 sin(pi/14) = 0.445, the bound for a command applied up
+    # to three steps late
     cfg = write_config(tmp_path, lockstep=False, measurement_delay=0.02,
-                       measurement_jitter=0.005, gain=0.25, max_steps=8000)
+                       measurement_jitter=0.005, gain=0.25, max_steps=8000,
+                       delay_compensation='off')
     rc, s = run(cfg, tmp_path, timeout=120)
     assert rc == 0 and s['converged']
 
 
-@pytest.mark.parametrize('delay,converges', [(0.005, True), (0.03, False)])
-def test_delay_bound_at_full_gain(tmp_path, delay, converges):
-    """Gain 1, dt 0.01: dt*gain*lambda_max = 1.45 only tolerates commands applied at the next
-    tick (< 2); a delay that pushes them one tick later needs < 1: it fails.
+@pytest.mark.parametrize('delay,compensation,converges', [
+    (0.005, 'off', True), (0.03, 'off', False), (0.03, 'own_motion', True)])
+def test_delay_bound_at_full_gain(tmp_path, delay, compensation, converges):
+    """Gain 1, dt 0.01: uncompensated, dt*gain*lambda_max = 1.45 only tolerates commands
+    applied at the next tick (< 2); a delay that pushes them one tick later needs < 1: it
+    fails.  Compensated (the default), the agents predict their own motion over the loop the
+    world reports, and the same delay converges.
 
     The bound counts ticks, not seconds: the ticks here are 20 ms apart (50 Hz), so 5 ms lands
     before the next tick and 30 ms one tick later with a wide margin either way, even on a
     loaded machine (at 100 Hz, 5 ms left 5 ms minus the round trip: a CI machine missed it).
     """
     cfg = write_config(tmp_path, lockstep=False, measurement_delay=delay, rate_hz=50.0,
-                       max_steps=1000)          # 20 s of wall time; 332 steps converge
+                       max_steps=1000,          # 20 s of wall time; 332 steps converge
+                       delay_compensation=compensation)
     rc, s = run(cfg, tmp_path)
     assert s['converged'] is converges, s['note']
     if not converges:
@@ -417,9 +423,11 @@ def test_held_commands_measure_how_late_each_command_arrives():
     held = HeldCommands(0.2, lambda level, text: None, dt_ns)
     for i in range(1, 5):
         held.command(i, 5 * dt_ns, np.ones(2), now_ns=0, step=5)   # answers step 5: on time
-    assert held.lag_summary() == {'max_command_lag_steps': 0, 'late_commands': 0}
+    assert held.lag_summary() == {'max_command_lag_steps': 0, 'late_commands': 0,
+                                  'overtaken_commands': 0}
     held.command(1, 5 * dt_ns, np.ones(2), now_ns=1, step=6)       # one step late
     held.command(2, 3 * dt_ns, np.ones(2), now_ns=1, step=7)       # from a backlog
     for _ in range(20):                  # a held command is not late again at every tick
         held.velocities(2, 0.0)
-    assert held.lag_summary() == {'max_command_lag_steps': 4, 'late_commands': 2}
+    assert held.lag_summary() == {'max_command_lag_steps': 4, 'late_commands': 2,
+                                  'overtaken_commands': 1}     # older than the one held

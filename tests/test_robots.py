@@ -345,7 +345,10 @@ def test_real_time_agent_holds_still_when_measurements_stop(ros_context):
 def test_an_agent_that_fell_behind_answers_only_the_newest_measurement(ros_context, lockstep):
     """Real time: 30 measurements queued while the agent did not run: one answer, the newest
     (a junk message behind it is still rejected); lockstep answers every one."""
-    params = {**paper_params(control_law='gradient', lockstep=lockstep), 'agent_id': 1}
+    # input_timeout far beyond the test's window: the watchdog's zero command (stamped like
+    # the last answer) must not count as a second answer (it did once in two suite runs)
+    params = {**paper_params(control_law='gradient', lockstep=lockstep, input_timeout=60.0),
+              'agent_id': 1}
     probe = _Probe(ros_context)
     agent, ex = _agent_1(ros_context, params)
     try:

@@ -400,7 +400,17 @@ def test_lockstep_with_the_filter_equals_the_model(ros_context, law, kinematics)
     assert s['deadlock'] == ref.deadlock
     assert s['safety_active_steps'] == ref.safety['safety_active_steps']
     assert s['min_separation'] == pytest.approx(ref.safety['min_separation'], abs=1e-6)
-    assert s['min_separation_at'] == ref.safety['min_separation_at']
+    # The step of the closest approach: a pair the barrier holds at D sits there for many
+    # steps, equal to rounding, and the nodes (each in its own frame) and the model (in the
+    # world's) round differently, so which of the tied steps is the minimum is not defined
+    # (measured: steps 136 and 125 here, for one pair held at D).  What is: the same pair,
+    # and at the run's step the model is at its minimum too.
+    at, ref_at = s['min_separation_at'], ref.safety['min_separation_at']
+    assert at['pair'] == ref_at['pair']
+    i, j = (k - 1 for k in at['pair'])
+    model = ref.trajectory[at['step'], :8].reshape(4, 2)
+    assert np.linalg.norm(model[i] - model[j]) == pytest.approx(ref.safety['min_separation'],
+                                                               abs=1e-9)
     assert ('min_robot_separation' in s) == (kinematics == 'unicycle')
 
 
