@@ -1,0 +1,155 @@
+"""
+The formation under the delays real loops have: real time through the five processes.
+
+    python3 bench/bench_latency.py [--starts 3] [--configs paper unicycle safe mujoco]
+                                   [--delays 0 0.02 0.05 0.1] [--out DIR]
+
+For each config (the paper's example at gain 1, config/paper_example_unicycle.yaml, the safe
+example, the MuJoCo example), each whole-loop delay (split evenly between the measurement
+link and the robot's command side, +- 5 ms of jitter on each: +- 10 ms on the loop; none at
+0), 10 % of the measurements lost, with and without ``delay_compensation``, and ``--starts``
+starts (the config's own, then random ones: robots in a square of half-side 1.2 x the
+formation's size, every pair of controlled points at least the safety distance (or 1.2 x
+the bodies) apart, random headings; seeded), one ``./run_formation.sh --realtime`` at 100 Hz.
+
+Reported per run: converged / diverged / not converged, steps, the time to formation
+against the delay-free compensated run from the same start, the closest approach against
+D, the loop the simulator measured (``loop_delay_ms`` p50 / p99 of agent 1).  The runs are
+capped at 6 x the delay-free model's steps (plus 3000) and a wall timeout, so a run that
+oscillates ends.  Writes ``latency.json`` and prints a markdown table (docs/robustness.md).
+One core busy or not changes the real-time loop: note the machine's state with the figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+
+from k4_formation_agent.core.checks import load
+from k4_formation_agent.core.model import simulate
+from k4_formation_agent.core.rosyaml import load_yaml
+from k4_formation_agent.core.separation import pair_distances
+from k4_formation_agent.core.world import controlled_points
+import numpy as np
+import yaml
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+CONFIGS = {'paper': 'paper_example.yaml', 'unicycle': 'paper_example_unicycle.yaml',
+           'safe': 'paper_example_safe.yaml', 'mujoco': 'paper_example_mujoco.yaml'}
+
+
+def starts(name: str, n: int, seed: int = 11) -> list[tuple[list[float], list[float]]]:
+    """Return ``n`` starts ``(initial_positions (8), headings (4))``: the config's, then random."""
+    path = os.path.join(ROOT, 'config', CONFIGS[name])
+    cfg = load(path)
+    out = [(list(cfg.sim.initial_positions.ravel()), list(cfg.sim.headings))]
+    rng = np.random.default_rng(seed)
+    half = 1.2 * cfg.spec.scale
+    gap = max(cfg.spec.safety_distance,
+              2.4 * cfg.world.robot_radius if cfg.world.physics else 0.0, 0.05 * cfg.spec.scale)
+    while len(out) < n:
+        p = rng.uniform(-half, half, (4, 2))
+        th = rng.uniform(-np.pi, np.pi, 4)
+        pts = controlled_points(p, th, cfg.spec.kinematics, cfg.spec.hand_offset)
+        if min(pair_distances(pts).min(), pair_distances(p).min()) >= gap:
+            out.append((list(p.ravel()), list(th)))
+    return out
+
+
+def model_steps(name: str, p0: list[float], th: list[float]) -> int:
+    """Return the delay-free lockstep model's steps from a start (the cap's basis)."""
+    cfg = load(os.path.join(ROOT, 'config', CONFIGS[name]))
+    if cfg.world.physics:
+        return 4000
+    res = simulate(cfg.spec, np.reshape(p0, (4, 2)), cfg.sim.initial_virtual_z, cfg.sim.dt,
+                   cfg.sim.max_steps, cfg.sim.convergence_tolerance, headings=np.array(th))
+    return res.steps
+
+
+def run(name: str, delay: float, compensation: str, p0, th, cap: int, folder: str) -> dict:
+    """One real-time run; return what the table needs."""
+    params = load_yaml(os.path.join(ROOT, 'config', CONFIGS[name]))
+    jitter = 0.005 if delay > 0 else 0.0
+    params.update(lockstep=False, initial_positions=p0, headings=th, max_steps=cap,
+                  measurement_delay=delay / 2, measurement_jitter=jitter,
+                  command_delay=delay / 2, command_jitter=jitter, measurement_drop=0.1,
+                  delay_compensation=compensation, command_timeout=0.5, input_timeout=1.0,
+                  seed=3)
+    tag = f'{name}_{int(round(delay * 1000))}_{compensation}_{time.monotonic_ns()}'
+    cfg = os.path.join(folder, f'{tag}.yaml')
+    with open(cfg, 'w') as fh:
+        yaml.safe_dump({'/**': {'ros__parameters': params}}, fh)
+    summary = os.path.join(folder, f'{tag}.json')
+    wall = cap * 0.01 * 1.5 + 30
+    proc = subprocess.run([os.path.join(ROOT, 'run_formation.sh'), '--config', cfg,
+                           '--summary', summary, '--no-trajectory', '--timeout', str(wall)],
+                          cwd=ROOT, capture_output=True, text=True, timeout=wall + 60)
+    if not os.path.exists(summary):
+        return {'outcome': 'no summary', 'stderr': proc.stderr[-500:]}
+    s = json.load(open(summary))
+    note = s.get('note') or ''
+    outcome = ('converged' if s['converged'] else 'diverged' if 'diverged' in note
+               else 'not converged')
+    loop = (s.get('loop') or {}).get('agent_1', {}).get('loop_delay_ms', {})
+    return {'outcome': outcome, 'steps': s['steps'], 'min_separation': s.get('min_separation'),
+            'safety_distance': s.get('safety_distance'), 'contacts': len(s.get('contacts') or []),
+            'loop_p50_ms': loop.get('p50'), 'loop_p99_ms': loop.get('p99'),
+            'max_abs_distance_error': s['max_abs_distance_error']}
+
+
+def main() -> int:
+    """Run the table."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
+    parser.add_argument('--starts', type=int, default=3)
+    parser.add_argument('--configs', nargs='+', default=list(CONFIGS), choices=list(CONFIGS))
+    parser.add_argument('--delays', nargs='+', type=float, default=[0.0, 0.02, 0.05, 0.1])
+    parser.add_argument('--out', default=tempfile.mkdtemp(prefix='k4_latency_'))
+    args = parser.parse_args()
+    os.makedirs(args.out, exist_ok=True)
+    rows = []
+    for name in args.configs:
+        for k, (p0, th) in enumerate(starts(name, args.starts)):
+            cap = 6 * model_steps(name, p0, th) + 3000
+            ref = None
+            for delay in args.delays:
+                for comp in ('own_motion', 'off'):
+                    r = run(name, delay, comp, p0, th, cap, args.out)
+                    r.update(config=name, start=k, delay_ms=delay * 1e3, compensation=comp)
+                    if delay == 0 and comp == 'own_motion' and r['outcome'] == 'converged':
+                        ref = r['steps']
+                    r['ratio'] = (r['steps'] / ref if ref and r['outcome'] == 'converged'
+                                  else None)
+                    rows.append(r)
+                    print(json.dumps(r), file=sys.stderr, flush=True)
+    with open(os.path.join(args.out, 'latency.json'), 'w') as fh:
+        json.dump(rows, fh, indent=1)
+    print('| config | loop delay | compensation | converged | diverged | T / T(0) per start '
+          '| closest / D | loop p50 / p99 [ms] |')
+    print('|---|---|---|---|---|---|---|---|')
+    for name in args.configs:
+        for delay in args.delays:
+            for comp in ('own_motion', 'off'):
+                g = [r for r in rows if r['config'] == name and r['delay_ms'] == delay * 1e3
+                     and r['compensation'] == comp]
+                conv = sum(r['outcome'] == 'converged' for r in g)
+                div = sum(r['outcome'] == 'diverged' for r in g)
+                ratios = ' '.join(f"{r['ratio']:.2f}" if r.get('ratio') else '-' for r in g)
+                seps = [r['min_separation'] / r['safety_distance'] for r in g
+                        if r.get('min_separation') and r.get('safety_distance')]
+                sep = f'{min(seps):.3f}' if seps else '-'
+                loops = [r for r in g if r.get('loop_p50_ms') is not None]
+                lp = (f"{loops[0]['loop_p50_ms']:.0f} / {loops[0]['loop_p99_ms']:.0f}"
+                      if loops else '-')
+                print(f'| {name} | {delay * 1e3:.0f} ms | {comp} | {conv}/{len(g)} | {div} | '
+                      f'{ratios} | {sep} | {lp} |')
+    print(f'(raw: {args.out}/latency.json)')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
