@@ -47,7 +47,8 @@ def starts(name: str, n: int, seed: int = 11) -> list[tuple[list[float], list[fl
     """Return ``n`` starts ``(initial_positions (8), headings (4))``: the config's, then random."""
     path = os.path.join(ROOT, 'config', CONFIGS[name])
     cfg = load(path)
-    out = [(list(cfg.sim.initial_positions.ravel()), list(cfg.sim.headings))]
+    out = [([float(x) for x in cfg.sim.initial_positions.ravel()],
+            [float(x) for x in cfg.sim.headings])]
     rng = np.random.default_rng(seed)
     half = 1.2 * cfg.spec.scale
     gap = max(cfg.spec.safety_distance,
@@ -57,7 +58,7 @@ def starts(name: str, n: int, seed: int = 11) -> list[tuple[list[float], list[fl
         th = rng.uniform(-np.pi, np.pi, 4)
         pts = controlled_points(p, th, cfg.spec.kinematics, cfg.spec.hand_offset)
         if min(pair_distances(pts).min(), pair_distances(p).min()) >= gap:
-            out.append((list(p.ravel()), list(th)))
+            out.append(([float(x) for x in p.ravel()], [float(x) for x in th]))
     return out
 
 
