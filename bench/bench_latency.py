@@ -9,7 +9,7 @@ example, the MuJoCo example), each whole-loop delay (split evenly between the me
 link and the robot's command side, +- 5 ms of jitter on each: +- 10 ms on the loop; none at
 0), 10 % of the measurements lost, with and without ``delay_compensation``, and ``--starts``
 starts (the config's own, then random ones: robots in a square of half-side 1.2 x the
-formation's size, every pair of controlled points at least the safety distance (or 1.2 x
+formation's size (0.75 x for the paper's unlimited law, see ``BOX``), every pair of controlled points at least the safety distance (or 1.2 x
 the bodies) apart, random headings; seeded), one ``./run_formation.sh --realtime`` at 100 Hz.
 
 Reported per run: converged / diverged / not converged, steps, the time to formation
@@ -43,6 +43,13 @@ CONFIGS = {'paper': 'paper_example.yaml', 'unicycle': 'paper_example_unicycle.ya
            'safe': 'paper_example_safe.yaml', 'mujoco': 'paper_example_mujoco.yaml'}
 
 
+#: Half-side of the random starts' square / the formation's size.  The paper's law without a
+#: speed limit at gain 1 is stiff far from the target (its fixed Euler step blows up from 57 %
+#: of the basin study's starts at 1.5 x, delay or not: docs/analysis.md); from 0.75 x every
+#: start converges without delay, so what is measured there is the delay.
+BOX = {'paper': 0.75}
+
+
 def starts(name: str, n: int, seed: int = 11) -> list[tuple[list[float], list[float]]]:
     """Return ``n`` starts ``(initial_positions (8), headings (4))``: the config's, then random."""
     path = os.path.join(ROOT, 'config', CONFIGS[name])
@@ -50,7 +57,7 @@ def starts(name: str, n: int, seed: int = 11) -> list[tuple[list[float], list[fl
     out = [([float(x) for x in cfg.sim.initial_positions.ravel()],
             [float(x) for x in cfg.sim.headings])]
     rng = np.random.default_rng(seed)
-    half = 1.2 * cfg.spec.scale
+    half = BOX.get(name, 1.2) * cfg.spec.scale
     gap = max(cfg.spec.safety_distance,
               2.4 * cfg.world.robot_radius if cfg.world.physics else 0.0, 0.05 * cfg.spec.scale)
     while len(out) < n:
