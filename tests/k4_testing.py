@@ -101,6 +101,42 @@ def run_script(args: list[str], timeout: float = 120.0, env: dict | None = None,
                           timeout=timeout, **kw)
 
 
+def run_in_pty(args: list[str], timeout: float = 120.0) -> str:
+    """Run a command with stdout and stderr on a pseudo-terminal; return what it printed."""
+    import fcntl
+    import pty
+    import select
+    import struct
+    import termios
+    master, slave = pty.openpty()
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack('HHHH', 40, 100, 0, 0))  # 100 columns
+    proc = subprocess.Popen(args, cwd=ROOT, stdin=subprocess.DEVNULL, stdout=slave,
+                            stderr=slave)
+    os.close(slave)
+    chunks, deadline = [], time.monotonic() + timeout
+    try:
+        while time.monotonic() < deadline:
+            ready, _, _ = select.select([master], [], [], 0.2)
+            if ready:
+                try:
+                    data = os.read(master, 65536)
+                except OSError:          # the other end closed: the process is done
+                    break
+                if not data:
+                    break
+                chunks.append(data)
+            elif proc.poll() is not None:
+                break
+        else:
+            raise AssertionError(f'{args[:3]} still running after {timeout} s')
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.wait(timeout=10)
+        os.close(master)
+    return b''.join(chunks).decode(errors='replace')
+
+
 def python() -> str:
     """The interpreter running the tests (the one rclpy lives in)."""
     return sys.executable

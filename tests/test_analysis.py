@@ -143,8 +143,16 @@ def test_basin_study_cli_json_and_picture(tmp_path):
         assert r['converged_fraction'] + r['incorrect_fraction'] + r['unsettled_fraction'] \
             == pytest.approx(1.0)
     assert res['virtual']['converged_fraction'] == 1.0
-    assert '100.00%' in proc.stdout and '%' in proc.stderr          # table and progress bar
+    assert '100.00%' in proc.stdout                       # the table
+    assert 'virtual' not in proc.stderr                   # no progress bar: not a terminal
     assert_png_not_blank(png)
+
+
+def test_basin_study_draws_its_progress_on_a_terminal():
+    from k4_testing import run_in_pty
+    out = run_in_pty(['./ros2run.sh', 'k4_formation_sim', 'basin_study', '--config',
+                      PAPER_YAML, '--law', 'virtual', '--samples', '50'], timeout=120)
+    assert '  virtual 100%|' in out and '100.00%' in out          # tqdm's bar, then the table
 
 
 def test_basin_study_rejects_bad_arguments():

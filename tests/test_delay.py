@@ -299,3 +299,25 @@ def test_no_delay_means_no_prediction():
     own.sent(0, np.ones(2))
     assert own.seen(DT_NS, rel) is rel
     assert math.isclose(own.delay_ns(DT_NS), 0)
+
+
+# --- the basin of the delayed loop --------------------------------------------------------
+
+def test_the_delayed_basin_converges_compensated_and_not_uncompensated():
+    """Robots at 0.5 m/s from random starts, commands five steps late: compensated every start
+    converges; uncompensated none does (the limit keeps them from diverging: they chatter)."""
+    from k4_formation_agent.core.basin import CONVERGED, UNSETTLED
+    from k4_formation_agent.core.basin_delay import classify_delayed
+    spec = replace(parse(paper_params()).spec, max_speed=0.5, loop_delay_steps=5)
+    rng = np.random.default_rng(3)
+    p0 = rng.uniform(-0.75 * spec.scale, 0.75 * spec.scale, (24, 4, 2))
+    z0 = np.ones(24)
+    own = classify_delayed(spec, p0, z0, 1e-3, 0.01, max_extensions=0)
+    off = classify_delayed(replace(spec, delay_compensation='off'), p0, z0, 1e-3, 0.01,
+                           max_extensions=0)
+    assert np.all(own.outcome == CONVERGED)
+    assert np.all(off.outcome == UNSETTLED)
+    free = classify_delayed(replace(spec, loop_delay_steps=0), p0, z0, 1e-3, 0.01,
+                            max_extensions=0)
+    assert np.all(free.outcome == CONVERGED)      # d = 0 here is the undelayed fixed-step law
+    assert np.nanmedian(own.settling_time) <= 1.2 * np.nanmedian(free.settling_time)

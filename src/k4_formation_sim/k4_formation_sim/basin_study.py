@@ -33,6 +33,7 @@ from k4_formation_agent.core.basin import (classify, CONVERGED, DEFAULT_MARGIN,
                                            DEFAULT_MAX_HORIZON_STEPS,
                                            horizon_steps_needed, HorizonError,
                                            OUTCOME_NAMES, wilson_interval)
+from k4_formation_agent.core.basin_delay import classify_delayed, delayed_horizon_steps
 from k4_formation_agent.core.checks import fit_tolerance, load, with_hybrid
 from k4_formation_agent.core.geometry import distance_errors
 from k4_formation_agent.core.laws import ControlLaw
@@ -46,22 +47,26 @@ PROG = 'basin_study'
 
 
 class ProgressBar:
-    """A one-line progress bar on stderr (redrawn in place on a terminal)."""
+    """
+    The study's progress as tqdm draws it (rate and time left; quiet when not a terminal).
 
-    def __init__(self, label: str, width: int = 30) -> None:
-        self.label, self.width = label, width
-        self.tty = sys.stderr.isatty()
-        self.last = -1
+    Called with the fraction done (0..1), as :func:`k4_formation_agent.core.basin.classify`
+    reports it; closed at 1.
+    """
+
+    def __init__(self, label: str) -> None:
+        from tqdm import tqdm                # deferred for start-up
+        self._bar = tqdm(total=100, desc=f'{label:>9}', unit='%', disable=None,
+                         bar_format='{desc} {percentage:3.0f}%|{bar}| {elapsed}<{remaining}')
+        self._done = 0
 
     def __call__(self, frac: float) -> None:
         pct = int(frac * 100)
-        if pct == self.last or (not self.tty and pct % 10 and pct != 100):
-            return
-        self.last = pct
-        bar = '#' * int(frac * self.width)
-        end = '\r' if self.tty and pct < 100 else '\n'
-        print(f'{self.label:>9} [{bar:<{self.width}}] {pct:3d}%', end=end, file=sys.stderr,
-              flush=True)
+        if pct > self._done:
+            self._bar.update(pct - self._done)
+            self._done = pct
+        if pct >= 100:
+            self._bar.close()
 
 
 def safe_starts(rng: np.random.Generator, n: int, half: float,
@@ -86,17 +91,30 @@ def safe_starts(rng: np.random.Generator, n: int, half: float,
     return np.concatenate(kept)
 
 
-def study(spec, p0, z0, tolerance, label, theta0=None, budget=DEFAULT_MAX_HORIZON_STEPS):
+def classify_any(spec, p0, z0, tolerance, dt, **kw):
+    """Classify the samples: the delayed loop at ``dt`` (loop_delay_steps), else the law's."""
+    if spec.loop_delay_steps > 0:
+        return classify_delayed(spec, p0, z0, tolerance, dt, **kw)
+    return classify(spec, p0, z0, tolerance, **kw)
+
+
+def study(spec, p0, z0, tolerance, label, theta0=None, budget=DEFAULT_MAX_HORIZON_STEPS,
+          dt=0.01):
     """Classify one law; return (result, wall seconds)."""
     t0 = time.monotonic()
-    res = classify(spec, p0, z0, tolerance, progress=ProgressBar(label), theta0=theta0,
-                   max_horizon_steps=budget)
+    res = classify_any(spec, p0, z0, tolerance, dt, progress=ProgressBar(label),
+                       theta0=theta0, max_horizon_steps=budget)
     return res, time.monotonic() - t0
 
 
-def horizon_refusal(spec, law: str, e0: float, tol: float, budget: float) -> str | None:
+def horizon_refusal(spec, law: str, e0: float, tol: float, budget: float,
+                    dt: float = 0.01) -> str | None:
     """Return the one-line refusal when ``law`` needs a horizon past ``budget``, else None."""
-    needed = horizon_steps_needed(spec, e0, tol, DEFAULT_MARGIN)
+    if spec.loop_delay_steps > 0 and spec.hybrid:
+        return (f'--law {law}: loop_delay_steps: the basin study of the delayed loop runs the '
+                'virtual and gradient laws, not hybrid')
+    needed = (delayed_horizon_steps(spec, e0, tol, dt) if spec.loop_delay_steps > 0
+              else horizon_steps_needed(spec, e0, tol, DEFAULT_MARGIN))
     if needed <= budget:
         return None
     err = HorizonError(needed, budget, linearize(spec).kappa)
@@ -233,12 +251,13 @@ def main(argv: list[str] | None = None) -> int:
         specs = {law: law_spec(cfg.spec, law) for law in laws}
         tols = {law: law_tolerance(spec, tol) for law, spec in specs.items()}
         for law, spec in specs.items():       # refuse up front: nothing is run in vain
-            refusal = horizon_refusal(spec, law, e0, tols[law], args.max_horizon)
+            refusal = horizon_refusal(spec, law, e0, tols[law], args.max_horizon, cfg.sim.dt)
             if refusal:
                 return fail(refusal, PROG)
         results = {}
         for law, spec in specs.items():
-            res, wall = study(spec, p0, z0, tols[law], law, theta0, args.max_horizon)
+            res, wall = study(spec, p0, z0, tols[law], law, theta0, args.max_horizon,
+                              cfg.sim.dt)
             results[law] = {**summarize(res, wall), 'tolerance': tols[law]}
         print(render(results))
         out = {'config': args.config, 'seed': args.seed, 'box': args.box, 'tolerance': tol,
@@ -266,8 +285,8 @@ def slice_plot(cfg, laws, tol, half, n, path) -> dict[str, Any]:
     panels, fractions = [], {}
     for law in laws:
         spec = law_spec(cfg.spec, law)
-        res = classify(spec, p0, z0, fit_tolerance(spec, tol)[0],
-                       progress=ProgressBar(f'slice {law[:4]}'))
+        res = classify_any(spec, p0, z0, fit_tolerance(spec, tol)[0], cfg.sim.dt,
+                           progress=ProgressBar(f'slice {law[:4]}'))
         grid = res.outcome.reshape(n, n)
         panels.append((law, grid))
         fractions[law] = {name: float(np.mean(grid == k)) for k, name in enumerate(OUTCOME_NAMES)}

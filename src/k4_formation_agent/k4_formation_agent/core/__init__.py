@@ -26,6 +26,7 @@ it, and that no import, function-local or not, closes a circle):
    ``latency``: the loop's delay judged at the target (the bound, the compensation).
 7. ``checks``: the refusals, resolutions and warnings that need the model or the analysis.
 8. ``basin``: basins of attraction over many samples; ``report``: run summaries.
+9. ``basin_delay``: the basin of the delayed loop (``loop_delay_steps``) at the scenario's dt.
 
 New code goes into the lowest layer whose imports it needs (see docs/development.md).
 """
@@ -41,6 +42,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ('analysis', 'latency'),
     ('checks',),
     ('basin', 'report'),
+    ('basin_delay',),
 )
 
 __all__ = ['LAYERS']

@@ -50,16 +50,19 @@ from .model import asked
 from .separation import DEADLOCK_RATIO, pair_distances
 from .spec import FormationSpec
 
-__all__ = ['BasinResult', 'DEFAULT_MARGIN', 'DEFAULT_MAX_HORIZON_STEPS',
+__all__ = ['BasinResult', 'CONVERGED', 'DEADLOCK', 'DEFAULT_MARGIN', 'DEFAULT_MAX_HORIZON_STEPS',
+           'DIVERGED', 'INCORRECT', 'OUTCOME_NAMES', 'UNSETTLED',
            'Equilibrium', 'HorizonError', 'classify',
            'horizon_steps_needed', 'integrate_batch', 'wilson_interval']
 
-CONVERGED, INCORRECT, UNSETTLED, DEADLOCK = 0, 1, 2, 3
+CONVERGED, INCORRECT, UNSETTLED, DEADLOCK, DIVERGED = 0, 1, 2, 3, 4
 #: A sample is a deadlock when held at this many convergence checks in a row (measured on
 #: random shape 18 of ``bench_safety.py``, virtual law, ``slide``, D = 0.75 d_min: with 2
 #: checks 87 % converged and 13 % were called deadlocks; with 8 or 32, 98 % and 2 %).
 HELD_CHECKS = 8
-OUTCOME_NAMES = ('converged', 'incorrect', 'unsettled', 'deadlock')
+#: ``diverged`` only the delayed loop's study gives (:mod:`.basin_delay`): the undelayed
+#: one integrates the continuous law with shortened steps, which cannot blow up.
+OUTCOME_NAMES = ('converged', 'incorrect', 'unsettled', 'deadlock', 'diverged')
 
 
 def _max_abs_error(spec: FormationSpec, p: np.ndarray) -> np.ndarray:
@@ -83,7 +86,7 @@ class Equilibrium:
 class BasinResult:
     """Outcome of :func:`classify` for one law."""
 
-    outcome: np.ndarray           # (B,) CONVERGED / INCORRECT / UNSETTLED / DEADLOCK
+    outcome: np.ndarray           # (B,) CONVERGED / INCORRECT / UNSETTLED / DEADLOCK / DIVERGED
     settling_time: np.ndarray     # (B,) [s] (nan unless converged)
     horizon_time: float           # [s] final horizon reached
     extensions: int
