@@ -19,7 +19,7 @@ import math
 
 import numpy as np
 
-from .geometry import distance_errors
+from .geometry import classical_mds, distance_errors
 from .laws import ControlLaw
 from .linearization import Linearization, linearize
 from .spec import FormationSpec
@@ -27,7 +27,8 @@ from .spec import FormationSpec
 __all__ = ['ALPHA_NEGLIGIBLE', 'GainRecommendation', 'KAPPA_WARN_ABSOLUTE', 'KAPPA_WARN_RATIO',
            'Recommendation', 'conditioning_warnings', 'format_kappa', 'kappa_of',
            'predicted_steps', 'recommend', 'recommend_gains',
-           'steps_per_decade', 'time_lower_bound', 'with_gains', 'working_virtual_agents']
+           'controlled_point_speed', 'min_enclosing_circle', 'steps_per_decade',
+           'time_lower_bound', 'time_lower_bound_opt', 'with_gains', 'working_virtual_agents']
 
 
 def time_lower_bound(spec: FormationSpec, points: np.ndarray) -> float:
@@ -41,6 +42,87 @@ def time_lower_bound(spec: FormationSpec, points: np.ndarray) -> float:
     if spec.max_speed <= 0:
         return 0.0
     return float(np.max(np.abs(distance_errors(points, spec.d2)))) / (2.0 * spec.max_speed)
+
+
+def min_enclosing_circle(points: np.ndarray) -> tuple[np.ndarray, float]:
+    """
+    Return the smallest circle ``(centre (2,), radius)`` holding ``points`` ``(n, 2)`` [m].
+
+    Exact for the few points here: the circle is the diametral circle of two points or the
+    circumcircle of three; the smallest candidate that holds every point is it.
+    """
+    origin = np.mean(np.asarray(points, dtype=float), axis=0)
+    pts = np.asarray(points, dtype=float) - origin      # centred: no cancellation below
+    slack = 1e-12 * max(float(np.max(np.abs(pts))), 1e-300)
+    best_c, best_r = pts[0], math.inf
+    n = len(pts)
+    cands = [((pts[i] + pts[j]) / 2, np.linalg.norm(pts[i] - pts[j]) / 2)
+             for i in range(n) for j in range(i + 1, n)]
+    for i in range(n):
+        for j in range(i + 1, n):
+            for k in range(j + 1, n):
+                a, b, c = pts[i], pts[j], pts[k]
+                d = 2 * (a[0] * (b[1] - c[1]) + b[0] * (c[1] - a[1]) + c[0] * (a[1] - b[1]))
+                if abs(d) < 1e-300:
+                    continue
+                sa, sb, sc = a @ a, b @ b, c @ c
+                centre = np.array([sa * (b[1] - c[1]) + sb * (c[1] - a[1]) + sc * (a[1] - b[1]),
+                                   sa * (c[0] - b[0]) + sb * (a[0] - c[0]) + sc * (b[0] - a[0])]
+                                  ) / d
+                cands.append((centre, float(np.linalg.norm(a - centre))))
+    for centre, r in cands:
+        if r < best_r and np.all(np.linalg.norm(pts - centre, axis=1) <= r + slack):
+            best_c, best_r = centre, r
+    return best_c + origin, float(best_r)
+
+
+def controlled_point_speed(spec: FormationSpec) -> float:
+    """Top speed [m/s] of a controlled point: max_speed; a hand point's turns add l omega."""
+    if spec.unicycle and spec.max_turn_rate > 0:
+        return math.hypot(spec.max_speed, spec.hand_offset * spec.max_turn_rate)
+    return spec.max_speed
+
+
+def time_lower_bound_opt(spec: FormationSpec, points: np.ndarray, grid: int = 720) -> float:
+    """
+    Lower bound T_opt [s] on the time to the formation: every robot must reach its place.
+
+    ``T_opt = min over rigid placements (rotation, reflection, translation) of the target of
+    max_i |p_i - q_i| / v_max`` from the controlled points ``points`` ``(4, 2)`` [m].  For a
+    fixed rotation the best translation is the centre of the minimum enclosing circle of the
+    points ``p_i - R q_i``, so the placement is a search over the rotation (and the
+    reflection): a grid of ``grid`` angles, then golden-section refinement around the best.
+    Unicycles: the hand point moves at most at ``hypot(max_speed, l max_turn_rate)``, and at
+    most ``2 l`` beyond the robot centre's travel at ``max_speed``; the larger of the two
+    bounds is T_opt.  0 without a speed limit.
+    """
+    if spec.max_speed <= 0:
+        return 0.0
+    p = np.asarray(points, dtype=float).reshape(4, 2)
+    q = classical_mds(spec.d2)
+
+    def radius(theta: float, flip: float) -> float:
+        c, s_ = math.cos(theta), math.sin(theta)
+        rq = (q * [1.0, flip]) @ np.array([[c, s_], [-s_, c]])
+        return min_enclosing_circle(p - rq)[1]
+
+    best = math.inf
+    step = 2 * math.pi / grid
+    for flip in (1.0, -1.0):
+        values = [radius(k * step, flip) for k in range(grid)]
+        k = int(np.argmin(values))
+        lo, hi = (k - 1) * step, (k + 1) * step
+        for _ in range(40):
+            m1, m2 = lo + (hi - lo) * 0.382, lo + (hi - lo) * 0.618
+            if radius(m1, flip) < radius(m2, flip):
+                hi = m2
+            else:
+                lo = m1
+        best = min(best, values[k], radius(0.5 * (lo + hi), flip))
+    bound = best / controlled_point_speed(spec)
+    if spec.unicycle:
+        bound = max(bound, (best - 2 * spec.hand_offset) / spec.max_speed)
+    return float(bound)
 
 
 def predicted_steps(lin: Linearization, h: float, initial_error: float,
