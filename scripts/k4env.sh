@@ -31,7 +31,7 @@ k4_prepare_python() {
       # shellcheck disable=SC1091
       . "$venv/bin/activate"
     fi
-    if ! python3 -c 'import pytest, pytest_timeout, matplotlib, yaml, numpy, rosbags, quadprog, mujoco, imageio' 2>/dev/null; then
+    if ! python3 -c 'import pytest, pytest_timeout, matplotlib, yaml, numpy, rosbags, quadprog, mujoco, imageio, dask, distributed, tqdm, pyarrow' 2>/dev/null; then
       k4_log "installing Python extras into .venv (system site packages visible)"
       rm -rf "$venv"
       python3 -m venv --system-site-packages "$venv" || return 1

@@ -38,6 +38,9 @@ setup(
             'basin_study = k4_formation_sim.basin_study:main',
             'plot_run = k4_formation_sim.plot_run:main',
             'recorder = k4_formation_sim.recorder:main',
+            'sweep = k4_formation_sim.sweep:main',
+            'sweep_scheduler = k4_formation_sim.sweep_cluster:scheduler_main',
+            'sweep_worker = k4_formation_sim.sweep_cluster:worker_main',
         ],
     },
 )

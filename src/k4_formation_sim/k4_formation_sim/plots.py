@@ -1,4 +1,4 @@
-"""Pictures (matplotlib, headless Agg backend): a run like the paper's Fig. 2, basin slices."""
+"""Pictures (matplotlib, headless Agg): a run like the paper's Fig. 2, basin slices, sweeps."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import os
 from k4_formation_agent.core.geometry import EDGE_LABELS, EDGES
 import numpy as np
 
-__all__ = ['plot_basin_slice', 'plot_run']
+__all__ = ['plot_basin_slice', 'plot_run', 'plot_sweep']
 
 _COLORS = ('tab:blue', 'tab:orange', 'tab:green', 'tab:red')
 
@@ -157,3 +157,47 @@ def plot_basin_slice(panels: list[tuple[str, np.ndarray]],
         cmap.colors, ('converged', 'incorrect equilibrium', 'unsettled'))],
         loc='lower center', ncol=3, fontsize=9)
     _save(plt, fig, path, title, bottom=0.06)
+
+
+def plot_sweep(rows: dict, x: str, y: str | None, value: str, path: str) -> None:
+    """
+    Draw a sweep's table over its axes: ``value`` averaged over the shapes and other axes.
+
+    With ``y`` a heat map (x along, y up, each cell's mean printed in it); without, one line
+    over ``x`` with the shapes' range shaded.  Axis values keep the table's order.
+    """
+    plt = _pyplot()
+    table = [r for r in rows.values() if r.get(value) is not None]
+    xs = list(dict.fromkeys(str(r[x]) for r in table))
+    fig, ax = plt.subplots(figsize=(7.5, 5))
+    if y is not None:
+        ys = list(dict.fromkeys(str(r[y]) for r in table))
+        grid = np.full((len(ys), len(xs)), np.nan)
+        for j, yv in enumerate(ys):
+            for i, xv in enumerate(xs):
+                vals = [float(r[value]) for r in table if str(r[x]) == xv and str(r[y]) == yv]
+                if vals:
+                    grid[j, i] = float(np.mean(vals))
+        im = ax.imshow(grid, origin='lower', aspect='auto', cmap='viridis')
+        for j in range(len(ys)):
+            for i in range(len(xs)):
+                if np.isfinite(grid[j, i]):
+                    ax.text(i, j, f'{grid[j, i]:.3g}', ha='center', va='center', color='w',
+                            fontsize=8)
+        ax.set_yticks(range(len(ys)), ys)
+        ax.set_ylabel(y)
+        fig.colorbar(im, ax=ax, label=value)
+    else:
+        mean, lo, hi = [], [], []
+        for xv in xs:
+            vals = [float(r[value]) for r in table if str(r[x]) == xv]
+            mean.append(np.mean(vals))
+            lo.append(np.min(vals))
+            hi.append(np.max(vals))
+        ax.plot(range(len(xs)), mean, 'o-', label=f'{value} (mean over shapes)')
+        ax.fill_between(range(len(xs)), lo, hi, alpha=0.25, label='min..max over shapes')
+        ax.set_ylabel(value)
+        ax.legend(fontsize=9)
+    ax.set_xticks(range(len(xs)), xs, rotation=30, ha='right')
+    ax.set_xlabel(x)
+    _save(plt, fig, path, f'{value} over {x}' + (f' and {y}' if y else ''))
