@@ -9,7 +9,8 @@ and alpha, the virtual and gradient laws with the safety filter at D = 0.75 d_mi
 own table: serially (``--workers 1``), on an embedded LocalCluster of 1 and of 2 workers, and
 on a cluster started as a user would start one on separate hosts (``sweep_scheduler`` and
 two ``sweep_worker`` processes talking over TCP on this machine, ``--scheduler``).  Prints the
-wall times, the speed-up from 1 to 2 workers, the cluster's overhead per task against the
+seconds each spent running its tasks (the sweep's own line: the cells' checks and the
+imports, a few seconds, are not in it; the embedded cluster's start is), the speed-up from 1 to 2 workers, the cluster's overhead per task against the
 local run, and whether the four tables are equal (every column but the wall time).
 """
 
@@ -17,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import logging
 import os
 import signal
 import socket
@@ -44,12 +46,12 @@ def sweep_file(folder: str, samples: int, chunk: int, shapes: int) -> str:
 
 
 def run(args: list[str]) -> float:
-    t0 = time.monotonic()
+    """Run a sweep; return the seconds it spent running its tasks (checks and imports aside)."""
     proc = subprocess.run([os.path.join(ROOT, 'ros2run.sh'), 'k4_formation_sim', 'sweep',
                            *args], cwd=ROOT, capture_output=True, text=True)
     if proc.returncode != 0:
         raise SystemExit(proc.stderr[-2000:])
-    return time.monotonic() - t0
+    return float(proc.stdout.rsplit('(', 1)[1].split()[0])
 
 
 def table(path: str) -> list[dict]:
@@ -68,9 +70,9 @@ def free_port() -> int:
 def main() -> int:
     """Run the four ways and print the figures."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
-    parser.add_argument('--samples', type=int, default=100)
-    parser.add_argument('--chunk', type=int, default=25)
-    parser.add_argument('--shapes', type=int, default=3)
+    parser.add_argument('--samples', type=int, default=1000)
+    parser.add_argument('--chunk', type=int, default=100)
+    parser.add_argument('--shapes', type=int, default=5)
     parser.add_argument('--out', default=tempfile.mkdtemp(prefix='k4_sweep_'))
     args = parser.parse_args()
     sweep = sweep_file(args.out, args.samples, args.chunk, args.shapes)
@@ -84,7 +86,8 @@ def main() -> int:
     # LocalClusters started here (their start-up outside the timing): 1 and 2 workers
     from distributed import LocalCluster   # the same engine the sweep embeds
     for n in (1, 2):
-        with LocalCluster(n_workers=n, threads_per_worker=1, dashboard_address=None) as lc:
+        with LocalCluster(n_workers=n, threads_per_worker=1, dashboard_address=None,
+                          silence_logs=logging.ERROR) as lc:
             name = f'{n} worker' + ('s' if n > 1 else '')
             walls[name] = run([sweep, '--out', os.path.join(args.out, f'local{n}.csv'),
                                '--scheduler', lc.scheduler_address])

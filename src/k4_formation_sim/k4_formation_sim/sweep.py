@@ -185,6 +185,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.scheduler is not None and args.workers is not None:
             return fail("--workers: the workers of --scheduler are the cluster's; give one "
                         'of the two', PROG)
+        t_start = time.monotonic()
         sweep = load_sweep(args.sweep)
         if args.plot and args.x not in sweep.axes:
             return fail(f'--x: {args.x!r} is not an axis of {args.sweep} '
@@ -192,13 +193,15 @@ def main(argv: list[str] | None = None) -> int:
         if args.plot and args.y is not None and args.y not in sweep.axes:
             return fail(f'--y: {args.y!r} is not an axis of {args.sweep}', PROG)
         t0 = time.monotonic()
+        print(f'{PROG}: {len(sweep.cells)} cells checked ({t0 - t_start:.1f} s)', file=sys.stderr)
         try:
             done, total, failures = run_sweep(sweep, args.out, workers, args.scheduler)
         except KeyboardInterrupt:
             print(f'{PROG}: interrupted: rerun the same command to resume from {args.out}',
                   file=sys.stderr)
             return 1
-        print(f'{PROG}: {done} of {total} cells in {args.out} ({time.monotonic() - t0:.1f} s)')
+        print(f'{PROG}: {done} of {total} cells in {args.out} ({time.monotonic() - t0:.1f} s '
+              'running)')
         for line in failures[:5]:
             print(f'{PROG}: task failed: {line}', file=sys.stderr)
         if args.plot and done:
