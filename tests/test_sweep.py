@@ -171,6 +171,23 @@ def test_a_scheduler_and_two_workers_started_by_hand_give_the_same_table(tmp_pat
                 p.kill()
 
 
+def test_cases_cross_the_axes_and_a_key_left_out_keeps_the_base(tmp_path):
+    sweep = _sweep_file(tmp_path, shapes='config', samples=8, chunk=8,
+                        axes={'control_law': ['virtual', 'gradient']},
+                        cases=[{'safety_distance': 0}, {'safety_distance': '0.25 x d_min',
+                                                        'deadlock_escape': 'none'}])
+    out = tmp_path / 'cases.csv'
+    proc = _sweep([sweep, '--out', str(out), '--workers', '1'])
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    with open(out, newline='') as fh:
+        rows = list(csv.DictReader(fh))
+    assert [(r['control_law'], r['safety_distance'], r['deadlock_escape']) for r in rows] == [
+        ('virtual', '0', ''), ('virtual', '0.25 x d_min', 'none'),
+        ('gradient', '0', ''), ('gradient', '0.25 x d_min', 'none')]
+    again = _sweep([sweep, '--out', str(out), '--workers', '1'])       # all there: resumed
+    assert again.returncode == 0 and 'sweep: 4 of 4 cells' in again.stdout
+
+
 def test_run_cells_give_the_time_against_the_lower_bound_and_a_plot(tmp_path):
     sweep = _sweep_file(tmp_path, kind='runs', shapes='config', samples=4, chunk=2,
                         axes={'max_speed': [0.5], 'control_law': ['virtual', 'gradient'],

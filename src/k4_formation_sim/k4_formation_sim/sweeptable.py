@@ -67,8 +67,10 @@ def row(cell, kind: str, results: list[dict[str, Any]], version: str) -> dict[st
     n = len(outcome)
     out: dict[str, Any] = {'shape': cell.shape, 'size': cell.size, 'd_min': cell.d_min}
     for name, value in cell.values:
-        out[name] = (('true' if value else 'false') if isinstance(value, bool) else value
-                     if isinstance(value, (int, float, str)) else json.dumps(list(value)))
+        out[name] = (None if value is None              # a case that leaves the key out
+                     else ('true' if value else 'false') if isinstance(value, bool)
+                     else value if isinstance(value, (int, float, str))
+                     else json.dumps(list(value)))
     out.update(kind=kind, samples=n)
     for k, name in enumerate(OUTCOME_NAMES):
         hits = sum(1 for o in outcome if o == k)
