@@ -1,6 +1,7 @@
 """Safety: the filter is exact, keeps every pair apart, keeps the laws descending; deadlocks."""
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -277,6 +278,51 @@ def test_the_basin_kernel_with_the_filter_equals_the_model(n):
             np.testing.assert_allclose(q, p, rtol=0, atol=1e-9 * spec.scale)
             np.testing.assert_allclose(zq, z, rtol=0, atol=1e-9 * spec.scale)
             assert np.min(sep) >= d * (1 - 1e-12)
+
+
+def test_the_basin_kernel_with_the_filter_and_a_limit_equals_the_model():
+    """limit_first in the batch kernel as in the model, fixed step (single integrators; the
+    unicycles' kernel, a continuous hand-point flow, equals numpy's in test_jit.py)."""
+    from k4_formation_agent.core import batch
+    d = 0.25 * math.sqrt(PAPER_D2.min())
+    n = 60
+    p0 = safe_starts(np.random.default_rng(4), n, d)
+    for law in ('gradient', 'virtual'):
+        spec = FormationSpec(PAPER_D2, law=ControlLaw(law), safety_distance=d,
+                             safety_gain=40.0, max_speed=0.5)
+        assert spec.limit_first
+        p, z = p0.copy(), np.ones(n)
+        for _ in range(150):
+            out = step(spec, p, np.zeros((n, 4)), z, 0.002)
+            p, z = out.robots, out.z
+        q, zq, _, _ = batch.integrate_batch(spec, p0, np.ones(n), 0.002, 150)
+        np.testing.assert_allclose(q, p, rtol=0, atol=1e-9 * spec.scale)
+        np.testing.assert_allclose(zq, z, rtol=0, atol=1e-9 * spec.scale)
+
+
+@pytest.mark.parametrize('kinematics', ['single_integrator', 'unicycle'])
+def test_limited_commands_are_filtered_only_near_a_collision(kinematics):
+    """With a limit the filter sees what the robot would do (limit_first): a command of at
+    most v cannot reach a barrier of a pair farther than r* = 2v/gamma + sqrt((2v/gamma)^2 +
+    D^2) apart, so the filter never acts there; closer, it does (the test bites)."""
+    from k4_formation_agent.core.model import velocities
+    d, gamma, vmax = 0.4, 40.0, 0.22
+    spec = FormationSpec(PAPER_D2, safety_distance=d, safety_gain=gamma, max_speed=vmax,
+                         kinematics=kinematics, hand_offset=0.05,
+                         max_turn_rate=2.8 if kinematics == 'unicycle' else 0.0)
+    speed = math.hypot(vmax, 0.05 * 2.8) if kinematics == 'unicycle' else vmax
+    r_star = 2 * speed / gamma + math.sqrt((2 * speed / gamma) ** 2 + d * d)
+    rng = np.random.default_rng(8)
+    p = rng.uniform(-3, 3, (4000, 4, 2))
+    theta = rng.uniform(-np.pi, np.pi, (4000, 4))
+    sep = pair_distances(p).min(axis=-1)
+    out = velocities(spec, p, np.ones(4000), theta)
+    far, near = sep > r_star, (sep > d) & (sep < r_star)
+    assert np.sum(far) > 1000 and np.sum(near) > 10
+    assert not np.any(out.active[far])
+    assert np.any(out.active[near])
+    old = velocities(replace(spec, max_speed=0.0, max_turn_rate=0.0), p, np.ones(4000))
+    assert np.sum(old.active[far]) > 100          # filtered before the limit: far too
 
 
 def test_the_basin_study_tells_a_deadlock_from_a_convergence():

@@ -366,7 +366,8 @@ class Run:
         self._gradient = cfg.spec.with_law(ControlLaw.GRADIENT)
         # the recorded step k: its points, z and law (the safety record and the deadlock
         # watch compare step k + 1 with what the law asked at step k)
-        self._recorded = (world.p.copy(), self.z, self.spec, float(np.max(np.abs(self.errors))))
+        self._recorded = (world.p.copy(), self.z, self.spec, float(np.max(np.abs(self.errors))),
+                          world.headings.copy())
         self.safety = SafetyRecord(cfg.spec.safety_distance, cfg.sim.convergence_tolerance)
         self.safety.observe(0, world.p, world.robots)
         # lockstep loop_delay_steps d: the commands answering the last d steps, not yet
@@ -397,8 +398,8 @@ class Run:
         a command or had no solution; the deadlock watch compares the motion made with the
         motion the law asked (:class:`k4_formation_agent.core.safety.DeadlockWatch`).
         """
-        points, z, law, max_error = self._recorded
-        asked = velocities(law, points, z) if self.spec.safe else None
+        points, z, law, max_error, headings = self._recorded
+        asked = velocities(law, points, z, headings) if self.spec.safe else None
         if self.sim.lockstep and self.spec.loop_delay_steps > 0:
             self._delayed.append(np.array(v, dtype=float))
             v = (self._delayed.popleft() if len(self._delayed) > self.spec.loop_delay_steps
@@ -431,7 +432,8 @@ class Run:
                                self.world.headings, self.law_code())
         max_error = float(np.max(np.abs(err)))
         law = self._gradient if self.gradient_phase else self.spec
-        self._recorded = (self.world.p.copy(), self.z, law, max_error)
+        self._recorded = (self.world.p.copy(), self.z, law, max_error,
+                          self.world.headings.copy())
         return max_error
 
     def progress_line(self, max_error: float) -> str:

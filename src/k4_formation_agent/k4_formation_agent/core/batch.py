@@ -157,7 +157,8 @@ def integrate_batch(spec: FormationSpec, p: np.ndarray, z: np.ndarray, h: float,
     Unicycles are integrated as the continuous flow of their hand points, an exact single
     integrator scaled by the limits' factor, with the heading turning at the commanded rate.
     With the safety filter on, each agent's velocity (after its gain) is filtered before the
-    limits, as the agents do (:func:`.safety.safe_rows`); the step's length in seconds
+    limits, as the agents do (:func:`.safety.safe_rows`), and with a limit too it is limited
+    first (:attr:`.spec.FormationSpec.limit_first`); the step's length in seconds
     is ``h / gain``, which the caller keeps at or below ``1 / safety_gain``.
 
     Where numba is installed the same steps run compiled, sample by sample (:mod:`.jit`,
@@ -285,12 +286,16 @@ def _integrate_block(spec, p, z, h, steps, max_move, theta, sep):
         _velocity(x, y, z, target, v, ux, uy, uz, work)
         if min_d2 is not None:
             np.minimum(min_d2, np.min(work.r2, axis=0), out=min_d2)
+        if spec.limit_first:        # the filter sees the limited velocities (the agents')
+            pre = _robot_factor(spec, ux, uy, th, gains, turn)
         if spec.safe:
             _filter_block(spec, x, y, ux, uy, k, work)
         if limited:
             fac = _robot_factor(spec, ux, uy, th, gains, turn)
             if v is not None:
                 uz *= fac[v]
+                if spec.limit_first:
+                    uz *= pre[v]
         if max_move is not None:
             np.abs(ux, out=speed)
             speed += np.abs(uy, out=work.a4)

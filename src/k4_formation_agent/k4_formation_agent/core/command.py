@@ -3,10 +3,13 @@ One agent's command: the law's velocity after its gain, its safety filter, its r
 
 What an agent computes from its unit-gain law ``u`` (:func:`.laws.agent_control`) and its
 measurements, all in its own frame: the nominal velocity ``gain * agent_gain * u`` [m/s];
+with the filter and a limit on, that velocity limited (the filter then sees what the robot
+would do, and acts only where a collision is near: :attr:`.spec.FormationSpec.limit_first`);
 then, with ``safety_distance`` > 0, the safety layer (:func:`.safety.safe_commands`: the
 deadlock escape's term, then the filter); then the robot's limits (:mod:`.kinematics`: one
 factor keeping the direction; a unicycle takes the result as its hand point's velocity,
-``(v, omega)``), here in plain Python floats for one agent (``tests/test_robots.py`` checks
+``(v, omega)``; the two factors' product is what the virtual agent also applies to the rate
+of z), here in plain Python floats for one agent (``tests/test_robots.py`` checks
 it against :mod:`.kinematics`).  The centralised model does the same for all agents at once
 (:func:`.model.velocities` and :func:`.model.step`).
 """
@@ -42,6 +45,10 @@ def agent_command(spec: FormationSpec, agent: int, u: np.ndarray,
     """
     vel = spec.gain * spec.agent_gains[agent] * np.asarray(u, dtype=float)
     active = infeasible = False
+    pre = 1.0
+    if spec.limit_first:          # the filter sees what the robot would do: limited first
+        pre = _limits(spec, float(vel[0]), float(vel[1]))
+        vel = pre * vel
     if spec.safe:
         vel, active, infeasible = safe_commands(vel, rel, spec.safety_distance,
                                                 spec.safety_gain, spec.deadlock_escape)
@@ -49,12 +56,20 @@ def agent_command(spec: FormationSpec, agent: int, u: np.ndarray,
     vx, vy = float(vel[0]), float(vel[1])
     if spec.unicycle:            # (v, omega) = s (u_x, u_y / l), as kinematics.unicycle_limited
         v, w = vx, vy / spec.hand_offset
-        s = min(_factor(spec.max_speed, abs(v)), _factor(spec.max_turn_rate, abs(w)))
-        return AgentCommand(np.array([s * v, s * w]), s, active, infeasible)
+        s = _limits(spec, vx, vy)
+        return AgentCommand(np.array([s * v, s * w]), s * pre, active, infeasible)
     if spec.max_speed <= 0:
         return AgentCommand(vel, 1.0, active, infeasible)
-    s = _factor(spec.max_speed, float(np.hypot(vx, vy)))   # as kinematics.speed_factor
-    return AgentCommand(s * vel, s, active, infeasible)
+    s = _limits(spec, vx, vy)
+    return AgentCommand(s * vel, s * pre, active, infeasible)
+
+
+def _limits(spec: FormationSpec, vx: float, vy: float) -> float:
+    """Return the robot's limit factor for the body-frame velocity ``(vx, vy)`` [m/s]."""
+    if spec.unicycle:            # as kinematics.unicycle_limited: (v, omega) = (vx, vy / l)
+        return min(_factor(spec.max_speed, abs(vx)),
+                   _factor(spec.max_turn_rate, abs(vy / spec.hand_offset)))
+    return _factor(spec.max_speed, float(np.hypot(vx, vy)))   # as kinematics.speed_factor
 
 
 def _factor(limit: float, magnitude: float) -> float:

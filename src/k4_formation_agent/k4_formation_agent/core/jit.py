@@ -99,7 +99,7 @@ def integrate(spec, p: np.ndarray, z: np.ndarray, h: float, steps: int,
            float(spec.virtual_gain), safe, float(spec.safety_distance) if safe else 0.0,
            float(spec.safety_gain) if safe else 0.0, escape, cap, float(spec.max_speed),
            bool(spec.unicycle), float(spec.max_turn_rate) if spec.unicycle else 0.0,
-           float(spec.hand_offset) if spec.unicycle else 1.0, track)
+           float(spec.hand_offset) if spec.unicycle else 1.0, track, bool(spec.limit_first))
     if track:
         separation[...] = sep
     return np.stack([x, y], axis=-1), zz, t, th
@@ -272,7 +272,7 @@ def _safe(ux, uy, rx, ry, bb, nrm, dist, gamma, escape, cap):
 
 def _integrate_py(x, y, z, th, t, sep, target, virtual, h, steps, max_move, gains, gain,
                   virtual_gain, safe, dist, gamma, escape, cap, max_speed, unicycle,
-                  max_turn, hand, track):
+                  max_turn, hand, track, first):
     """Integrate every sample in place (x, y, th ``(B, 4)``; z, t, sep ``(B,)``)."""
     b = x.shape[0]
     k_of = gain * gains                    # unit gain -> [m/s], per agent
@@ -315,6 +315,19 @@ def _integrate_py(x, y, z, th, t, sep, target, virtual, h, steps, max_move, gain
                 uy[j] += dy
             if virtual >= 0:
                 uz *= zn
+            if first:                  # limit_first: the filter sees the limited velocities
+                for i in range(4):
+                    ki = k_of[i]
+                    if unicycle:
+                        c, s_ = math.cos(th[n, i]), math.sin(th[n, i])
+                        fac = min(_limit(max_speed, abs(ki * (c * ux[i] + s_ * uy[i]))),
+                                  _limit(max_turn, abs(ki * (c * uy[i] - s_ * ux[i]) / hand)))
+                    else:
+                        fac = _limit(max_speed, ki * math.sqrt(ux[i] * ux[i] + uy[i] * uy[i]))
+                    ux[i] *= fac
+                    uy[i] *= fac
+                    if i == virtual:
+                        uz *= fac
             if safe:
                 for i in range(4):
                     ki = k_of[i]

@@ -65,12 +65,30 @@ class Velocities(NamedTuple):
     """What every agent commands at one state (batch-shaped), in the world frame."""
 
     u: np.ndarray               # (..., 4, 2) the law's unit-gain velocities
-    vel: np.ndarray             # (..., 4, 2) after the gains and the safety filter [m/s]
+    vel: np.ndarray             # (..., 4, 2) after the gains (the limits: limit_first) and
+    #                             the safety filter [m/s]
     u_z: np.ndarray             # (...) the law's unit-gain rate of z
     active: np.ndarray          # (...) bool: the safety filter changed some agent's command
     infeasible: np.ndarray      # (...) bool: some agent's safety constraints had no solution
     nominal_rate: np.ndarray    # (...) [m/s]: how fast the law's velocities change the shape
     held: np.ndarray            # (..., 6) bool: the pairs the barrier holds (edge order)
+    pre: np.ndarray             # (..., 4) the limits' factor applied before the filter (1 but
+    #                             with limit_first); the virtual agent's slows z too
+
+
+def limit_factors(spec: FormationSpec, vel: np.ndarray, theta: np.ndarray | None
+                  ) -> np.ndarray:
+    """
+    Return each agent's limit factor ``(..., 4)`` for velocities ``vel`` ``(..., 4, 2)`` [world].
+
+    A single integrator's speed limit; a unicycle's (v, omega) limits in its body frame at
+    headings ``theta`` ``(..., 4)`` (:func:`.kinematics.unicycle_limited`).
+    """
+    if spec.unicycle:
+        th = np.zeros(np.shape(vel)[:-1]) if theta is None else np.asarray(theta, dtype=float)
+        body = np.einsum('...iba,...ib->...ia', rotation(th), vel)      # R(theta_i)^T vel_i
+        return unicycle_limited(body, spec.hand_offset, spec.max_speed, spec.max_turn_rate)[1]
+    return speed_factor(vel, spec.max_speed)
 
 
 def _asked_rate(spec: FormationSpec, points: np.ndarray, vel: np.ndarray,
@@ -119,19 +137,26 @@ def _asked(spec: FormationSpec, points: np.ndarray, vel: np.ndarray, u_z: np.nda
     return nominal, held
 
 
-def velocities(spec: FormationSpec, points: np.ndarray, z: np.ndarray | float) -> Velocities:
+def velocities(spec: FormationSpec, points: np.ndarray, z: np.ndarray | float,
+               theta: np.ndarray | None = None) -> Velocities:
     """
     Return every agent's velocity at controlled points ``points`` ``(..., 4, 2)`` and ``z``.
 
     The law's (after each agent's gain), then each agent's safety filter (when on), in the
-    world frame; the robots' limits are applied by :func:`step`.
+    world frame; the robots' limits are applied by :func:`step`.  With the filter and a limit
+    on (:attr:`.spec.FormationSpec.limit_first`) the filter sees the limited velocity (a
+    unicycle's limits need its headings ``theta`` ``(..., 4)``), and ``pre`` is that factor.
     """
     u, u_z = centralized_velocity(points, z, spec.target_d2, spec.virtual_index)
     g = np.asarray(spec.agent_gains, dtype=float)[:, None]
     vel = spec.gain * g * u                                           # world frame [m/s]
     nominal, held = _asked(spec, points, vel, u_z)
+    pre = np.ones(np.shape(vel)[:-1])
+    if spec.limit_first:
+        pre = limit_factors(spec, vel, theta)
+        vel = vel * pre[..., None]
     vel, active, infeasible = _filtered(spec, points, vel)
-    return Velocities(u, vel, u_z, active, infeasible, nominal, held)
+    return Velocities(u, vel, u_z, active, infeasible, nominal, held, pre)
 
 
 def step(spec: FormationSpec, robots: np.ndarray, theta: np.ndarray, z: np.ndarray | float,
@@ -152,14 +177,16 @@ def step(spec: FormationSpec, robots: np.ndarray, theta: np.ndarray, z: np.ndarr
     z = np.asarray(z, dtype=float)
     theta = np.asarray(theta, dtype=float)
     points = controlled_points(robots, theta, spec.kinematics, spec.hand_offset)
-    u, vel, u_z, active, infeasible, nominal, held = velocities(spec, points, z)
+    u, vel, u_z, active, infeasible, nominal, held, pre = velocities(spec, points, z, theta)
     if spec.unicycle:
         body = np.einsum('...iba,...ib->...ia', rotation(theta), vel)   # R(theta_i)^T vel_i
         cmd, s = unicycle_limited(body, spec.hand_offset, spec.max_speed, spec.max_turn_rate)
         robots, theta = unicycle_euler(robots, theta, cmd, dt)
+        s = s * pre                                  # z takes both factors (limit_first)
     elif spec.max_speed > 0 or spec.safe:
         s = speed_factor(vel, spec.max_speed)                           # (..., 4)
         robots = robots + dt * vel * s[..., None]
+        s = s * pre
     else:                                     # the paper's case, exactly as it always was
         g = np.asarray(spec.agent_gains, dtype=float)[:, None]
         return Step(robots + dt * spec.gain * g * u, theta,
@@ -189,17 +216,18 @@ def delayed_step(spec: FormationSpec, robots: np.ndarray, theta: np.ndarray,
     z = np.asarray(z, dtype=float)
     theta = np.asarray(theta, dtype=float)
     points = controlled_points(robots, theta, spec.kinematics, spec.hand_offset)
-    measured = velocities(spec, points, z)
-    vel, u_z, heading = measured.vel, measured.u_z, theta
+    measured = velocities(spec, points, z, theta)
+    vel, u_z, heading, pre = measured.vel, measured.u_z, theta, measured.pre
     if spec.compensating and queue:
         hat, heading = predict_points(robots, theta, list(queue), dt, spec.unicycle,
                                       spec.hand_offset)
-        vel = np.array(vel)
+        vel, pre = np.array(vel), np.array(pre)
         for i in range(4):
             seen = np.array(points)
             seen[..., i, :] = hat[..., i, :]
-            own = velocities(spec, seen, z)
+            own = velocities(spec, seen, z, heading)
             vel[..., i, :] = own.vel[..., i, :]
+            pre[..., i] = own.pre[..., i]
             if i == spec.virtual_index:
                 u_z = own.u_z
     if spec.unicycle:
@@ -208,6 +236,7 @@ def delayed_step(spec: FormationSpec, robots: np.ndarray, theta: np.ndarray,
     else:
         s = speed_factor(vel, spec.max_speed)
         cmd = vel * s[..., None]
+    s = s * pre                                      # z takes both factors (limit_first)
     queue.append(cmd)
     applied = queue.popleft() if len(queue) > spec.loop_delay_steps else np.zeros_like(cmd)
     if spec.unicycle:

@@ -85,6 +85,21 @@ class FormationSpec:
         return self.safety_distance > 0
 
     @property
+    def limited(self) -> bool:
+        """Tell whether the robots' commands are limited (a speed or a turn-rate limit)."""
+        return self.max_speed > 0 or (self.unicycle and self.max_turn_rate > 0)
+
+    @property
+    def limit_first(self) -> bool:
+        """
+        Tell whether the safety filter sees the limited command (the filter and a limit on).
+
+        The filter then bends only what the robot would do: far from a collision a limited
+        command cannot reach a barrier, so the filter acts only where one is near.
+        """
+        return self.safe and self.limited
+
+    @property
     def compensating(self) -> bool:
         """Tell whether the agents predict their own motion over the loop's delay."""
         return self.delay_compensation == 'own_motion'
