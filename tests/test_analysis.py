@@ -214,7 +214,7 @@ def test_trajectory_recording_csv_and_npz_round_trip(tmp_path):
 
 
 def test_tick_schedule_percentiles_and_minutes_with_bounded_memory():
-    from k4_formation_sim.run import TickSchedule
+    from k4_formation_sim.loop import TickSchedule
     sched = TickSchedule(100.0)
     rng = np.random.default_rng(1)
     late = np.abs(rng.normal(0.0, 2e-3, size=30000))     # five minutes at 100 Hz
@@ -235,7 +235,7 @@ def test_tick_schedule_percentiles_and_minutes_with_bounded_memory():
 
 def test_tick_schedule_resident_memory_stays_flat_as_lateness_grows():
     """The 30-minute soak's last +0.5 MB: histogram pages touched as the lateness grew."""
-    from k4_formation_sim.run import TickSchedule
+    from k4_formation_sim.loop import TickSchedule
 
     def rss_mb():
         with open('/proc/self/status') as fh:

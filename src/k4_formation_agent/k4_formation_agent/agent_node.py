@@ -38,7 +38,6 @@ from k4_formation_msgs_py import conversions as conv
 from k4_formation_msgs_py import qos, topics
 import numpy as np
 from rclpy.clock import Clock, ClockType
-from rclpy.duration import Duration
 from rclpy.node import Node
 from std_msgs.msg import String
 
@@ -54,8 +53,8 @@ from .graphwatch import ForeignWatch
 from .joining import Announcer
 from .ownmotion import OwnMotion
 from .params import declare, declare_node_parameters, live_parameters, refuse_unknown_overrides
-from .runtime import last_valid, RejectLog, run_node, take_queued
-from .switch import Decision, edge_share, HybridSwitch
+from .runtime import last_valid, RejectLog, run_node, StopsWithZero, take_queued
+from .switch import Decision, decision_note, edge_share, HybridSwitch
 from .zinbox import VirtualZ, ZInbox
 
 __all__ = ['AgentNode', 'main']
@@ -69,7 +68,7 @@ LIVE_KEYS = live_keys(AGENT)
 REORDER_WINDOW_STEPS = 20
 
 
-class AgentNode(Node):
+class AgentNode(StopsWithZero, Node):
     """One agent of the formation (see the module docstring)."""
 
     def __init__(self, **kwargs: Any) -> None:
@@ -102,10 +101,11 @@ class AgentNode(Node):
         self._last_stamp: int | None = None
         # Virtual agent: z(t) at stamp t and the u_z held since then.
         self.vz = VirtualZ(settings.initial_virtual_z, settings.dt, self._dt_ns)
-        # Hybrid law: the virtual agent decides the switch from the four shares of v.
-        self._hybrid = self.spec.hybrid
+        # Switching laws: the virtual agent decides the law from the four shares of v.
+        self._hybrid = self.spec.switching
         self.switch = HybridSwitch(agent_id, self._dt_ns, self.spec.switch_potential,
-                                   settings.lockstep)
+                                   settings.lockstep, self.spec.lifted,
+                                   int(round(self.spec.lift_window / settings.dt)))
         self._gradient_d2 = np.array(self.spec.d2, dtype=float)
         self._own_edges = [edge_index(self.index, j) for j in neighbours(self.index)]
         self._reject = RejectLog(self.get_logger())   # malformed messages: logged, counted
@@ -143,7 +143,7 @@ class AgentNode(Node):
             if self._is_virtual:
                 self._z_pub = self.create_publisher(PointStamped, z_topic, qos.virtual_z_qos(),
                                                     qos_overriding_options=qos.overridable())
-                self._publish_z(self.vz.z, 0)   # z(0), latched for late joiners
+                self._publish_z(self.vz.z, 0, self.spec.lifted)   # z(0), latched
             else:
                 self.announcer.need(self.create_subscription(
                     PointStamped, z_topic, self._on_z, qos.reader(qos.virtual_z_qos()),
@@ -222,7 +222,7 @@ class AgentNode(Node):
         self.own.reset()
         if self._is_virtual:
             self.vz.reset()
-            self._publish_z(self.vz.z, 0)   # z(0) of the new run, latched for late joiners
+            self._publish_z(self.vz.z, 0, self.spec.lifted)   # z(0) of the new run, latched
         self.announcer.announce()
 
     # --- callbacks -------------------------------------------------------------------------
@@ -264,7 +264,7 @@ class AgentNode(Node):
             return
         self._last_stamp = stamp
         self._pending = (stamp, rel)
-        if self._share_pub is not None and not self._gradient_at(stamp):
+        if self._share_pub is not None and (self.spec.lifted or not self._gradient_at(stamp)):
             self._share_pub.publish(conv.edge_potential_to_cdr(
                 self.agent_id, self._share(rel), stamp))
         self._try_command()
@@ -322,7 +322,7 @@ class AgentNode(Node):
                 self.get_logger().info('virtual z is fresh again: resuming')
                 self._stale_zero = False
         target, virtual = self._target_d2, self._virtual
-        if gradient:              # hybrid, after the switch: the gradient law, no z
+        if gradient:              # a gradient phase of a switching law: no z
             target, virtual, z = self._gradient_d2, None, None
         seen = self.own.seen(stamp, rel)          # against its own point over the loop
         u, _ = agent_control(self.index, seen, z, target, virtual)
@@ -337,11 +337,15 @@ class AgentNode(Node):
             self._publish_z(z, stamp, self._gradient_at(stamp))   # z(k) too, if it was lost
         seen = self.own.seen(stamp, rel)          # against its own point over the loop
         if self._gradient_at(stamp):
-            # hybrid, after the switch: the gradient law; z stays as it was at the switch
+            # a gradient phase: z stays as it was (hybrid: at the switch)
             u, _ = agent_control(self.index, seen, None, self._gradient_d2, None)
             self.vz.hold(z, stamp, 0.0)
-            self._publish_z(z, stamp + self._dt_ns, gradient=True)
             self._send(self.robot_command(u, seen).command, stamp)
+            if self.switch.final or not self.spec.lifted:
+                self._publish_z(z, stamp + self._dt_ns, gradient=True)
+                return
+            # lifted, the first gradient phase: v(p(k)) decides whether to lift for k + 1
+            self._publish_decision(self.switch.own(stamp, self._share(rel), z))
             return
         u, uz = agent_control(self.index, seen, z, self._target_d2, self._virtual)
         cmd, s, _, _ = self.robot_command(u, seen)   # the limits' factor slows z as well
@@ -369,12 +373,14 @@ class AgentNode(Node):
         """Publish z(k+1) with the law of k+1 once the switch has decided it."""
         if decision is None:
             return
-        if decision.switched is not None:
-            self.get_logger().info(
-                f'hybrid: v = {decision.switched:.4g} m^4 < {self.spec.switch_margin:g} x c* = '
-                f'{self.spec.switch_potential:.4g} at t = {decision.stamp * 1e-9:.3f} s: the '
-                'gradient law from the next step')
-        self._publish_z(decision.z_next, decision.stamp + self._dt_ns, gradient=decision.gradient)
+        z_next = decision.z_next
+        if decision.lifted is not None:        # the virtual law, z from its start again
+            z_next = self.settings.initial_virtual_z
+            self.vz.hold(z_next, decision.stamp, 0.0)
+        note = decision_note(self.spec, decision, z_next)
+        if note:
+            self.get_logger().info(note)
+        self._publish_z(z_next, decision.stamp + self._dt_ns, gradient=decision.gradient)
 
     def _watch_measurements(self) -> None:
         """Real time: measurements older than input_timeout -> one zero command, hold still."""
@@ -409,30 +415,6 @@ class AgentNode(Node):
         self.own.sent(stamp, cmd)
         self._cmd_pub.publish(conv.command_to_cdr(self.agent_id, cmd, stamp,
                                                   self.spec.unicycle))
-
-    def _publish_zero(self) -> None:
-        self._send(np.zeros(2), self._last_command_stamp)
-
-    def stop_robot(self, timeout: float = 0.5) -> None:
-        """
-        Publish one zero command (stamped as the last one) and wait for it to be delivered.
-
-        Called once when the agent stops; a base without a command timeout then stops too.
-        Waits at most ``timeout`` [s] for reliable subscribers to acknowledge it.
-        """
-        if self._stopped or not self.context.ok():
-            return
-        self._stopped = True
-        try:
-            self._publish_zero()
-            self._cmd_pub.wait_for_all_acked(Duration(seconds=timeout))
-        except Exception as err:   # noqa: B902 - never fail a shutdown over the last message
-            self.get_logger().warning(f'zero command on stop failed: {err}')
-
-    def destroy_node(self) -> None:
-        """Stop the robot (one zero command), then destroy the node."""
-        self.stop_robot()
-        super().destroy_node()
 
     def _publish_z(self, z: float, stamp: int, gradient: bool = False) -> None:
         self._z_pub.publish(conv.virtual_z_to_cdr(self.agent_id, z, stamp, gradient,

@@ -26,8 +26,10 @@ import time
 from typing import Any, Callable, Protocol
 
 from k4_formation_msgs_py.qos import READER_DEPTH
+import numpy as np
 import rclpy
 from rclpy.context import Context
+from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 # rclpy's documented access to its C extension (its exception types live there)
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
@@ -47,7 +49,8 @@ from .security import explain, first_line, quiet
 RCLError = _rclpy.RCLError
 UnknownROSArgsError = _rclpy.UnknownROSArgsError
 
-__all__ = ['FinishingNode', 'RejectLog', 'make_executor', 'run_node', 'spin_until']
+__all__ = ['FinishingNode', 'RejectLog', 'StopsWithZero', 'make_executor', 'run_node',
+           'spin_until']
 
 #: Longest time [s] one spin_once may block.
 POLL = 0.05
@@ -89,6 +92,39 @@ class RejectLog:
         more = f' ({self._quiet} more ignored since the last report)' if self._quiet else ''
         self._quiet = 0
         self._logger.warning(f'ignored {self._what}: {reason}{more}')
+
+
+class StopsWithZero:
+    """
+    An agent node's stop: one zero command first, so a base without a command timeout stops.
+
+    A mixin ahead of ``rclpy.node.Node``; the node provides ``_send(command, stamp)``,
+    ``_cmd_pub``, ``_last_command_stamp`` and ``_stopped``.
+    """
+
+    def _publish_zero(self) -> None:
+        self._send(np.zeros(2), self._last_command_stamp)
+
+    def stop_robot(self, timeout: float = 0.5) -> None:
+        """
+        Publish one zero command (stamped as the last one) and wait for it to be delivered.
+
+        Called once when the agent stops; a base without a command timeout then stops too.
+        Waits at most ``timeout`` [s] for reliable subscribers to acknowledge it.
+        """
+        if self._stopped or not self.context.ok():
+            return
+        self._stopped = True
+        try:
+            self._publish_zero()
+            self._cmd_pub.wait_for_all_acked(Duration(seconds=timeout))
+        except Exception as err:   # noqa: B902 - never fail a shutdown over the last message
+            self.get_logger().warning(f'zero command on stop failed: {err}')
+
+    def destroy_node(self) -> None:
+        """Stop the robot (one zero command), then destroy the node."""
+        self.stop_robot()
+        super().destroy_node()
 
 
 def take_queued(subscription, limit: int = READER_DEPTH) -> list:

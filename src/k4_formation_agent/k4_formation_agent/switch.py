@@ -1,13 +1,16 @@
 """
-The hybrid law's switch, as the virtual agent decides it (numpy, no ROS).
+The switching laws' switch (hybrid, lifted), as the virtual agent decides it (numpy, no ROS).
 
 Each agent publishes its share of the gradient potential at step k, the quarter sum of its
 three edges' squared errors: ``v(p(k))`` is half the sum of the four shares.  The virtual
 agent holds z(k+1) until it can decide the law of step k+1 (lockstep: once the four shares
 of step k are in; real time: at once, on the latest share of every agent, unless one is
-older than :data:`SHARE_MAX_AGE_STEPS` steps), switches for good once v falls below the
-level, and flags the law on the z it publishes: every agent then runs the same law at the
-same step, and lockstep equals the centralised model, switch step included.
+older than :data:`SHARE_MAX_AGE_STEPS` steps) by the law's schedule
+(:class:`.core.schedule.LawSchedule`: the hybrid law switches for good once v falls below
+the level; the lifted law runs the gradient law first, is lifted to the virtual law when it
+stalls above the level, and switches back for good below it), and flags the law on the z it
+publishes: every agent then runs the same law at the same step, and lockstep equals the
+centralised model, switch (and lift) steps included.
 """
 
 from __future__ import annotations
@@ -16,7 +19,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-__all__ = ['Decision', 'edge_share', 'HybridSwitch', 'SHARE_MAX_AGE_STEPS']
+from .core.schedule import LawSchedule
+
+__all__ = ['Decision', 'decision_note', 'edge_share', 'HybridSwitch', 'SHARE_MAX_AGE_STEPS']
 
 #: Real time: the oldest share of v (in steps behind the virtual agent's own) that still
 #: counts; the switch is never decided on an older picture of the formation.
@@ -41,6 +46,7 @@ class Decision(NamedTuple):
     z_next: float              # z(k+1) [m]
     gradient: bool             # step k+1 runs the gradient law
     switched: float | None     # v(p(k)) [m^4] when this decision made the switch, else None
+    lifted: float | None = None    # v(p(k)) when this decision lifted the law (lifted law)
 
 
 class HybridSwitch:
@@ -51,22 +57,30 @@ class HybridSwitch:
     :param dt_ns: the step [ns].
     :param level: the switch level ``switch_margin x c*`` [m^4].
     :param lockstep: decide on step k's four shares (True) or on the latest ones.
+    :param lifted: the lifted law (gradient first); ``window``: its lift window [steps].
     """
 
-    def __init__(self, agent_id: int, dt_ns: int, level: float, lockstep: bool) -> None:
+    def __init__(self, agent_id: int, dt_ns: int, level: float, lockstep: bool,
+                 lifted: bool = False, window: int = 1) -> None:
         self.agent_id, self.dt_ns, self.level, self.lockstep = agent_id, dt_ns, level, lockstep
+        self.schedule = LawSchedule(lifted, level, window)
         self.reset()
 
     def reset(self) -> None:
         """Forget everything (the simulator restarted)."""
-        self.switch_at: int | None = None          # the first gradient-law stamp [ns]
+        self.schedule.reset()
         self._shares: dict[int, dict[int, float]] = {}            # lockstep: stamp -> id -> s
         self._latest: dict[int, tuple[int, float]] = {}           # real time: id -> (stamp, s)
         self._held: tuple[int, float] | None = None               # (stamp k, z(k+1))
 
     def gradient_at(self, stamp: int) -> bool:
         """Tell whether step ``stamp`` runs the gradient law (as decided so far)."""
-        return self.switch_at is not None and stamp >= self.switch_at
+        return self.schedule.gradient_at(stamp // self.dt_ns)
+
+    @property
+    def final(self) -> bool:
+        """Tell whether no switch (or lift) can come any more."""
+        return self.schedule.final
 
     def own(self, stamp: int, share: float, z_next: float) -> Decision | None:
         """Take the virtual agent's own share of step ``stamp`` and its z(k+1)."""
@@ -109,8 +123,21 @@ class HybridSwitch:
         return self._decide(stamp, total, z_next)
 
     def _decide(self, stamp: int, potential: float | None, z_next: float) -> Decision:
-        switched = None
-        if self.switch_at is None and potential is not None and potential < self.level:
-            self.switch_at = stamp + self.dt_ns
-            switched = potential
-        return Decision(stamp, z_next, self.gradient_at(stamp + self.dt_ns), switched)
+        what = self.schedule.decide(stamp // self.dt_ns, potential)
+        return Decision(stamp, z_next, self.gradient_at(stamp + self.dt_ns),
+                        potential if what == 'switch' else None,
+                        potential if what == 'lift' else None)
+
+
+def decision_note(spec, decision: Decision, z_next: float) -> str | None:
+    """Return the log line of a decision that switched or lifted the law (None otherwise)."""
+    t = decision.stamp * 1e-9
+    if decision.switched is not None:
+        return (f'{spec.law.value}: v = {decision.switched:.4g} m^4 < {spec.switch_margin:g} x '
+                f'c* = {spec.switch_potential:.4g} at t = {t:.3f} s: the gradient law from the '
+                'next step')
+    if decision.lifted is not None:
+        return (f'lifted: v = {decision.lifted:.4g} m^4 stalled above '
+                f'{spec.switch_potential:.4g} at t = {t:.3f} s: the virtual law from the next '
+                f'step, z = {z_next:g}')
+    return None

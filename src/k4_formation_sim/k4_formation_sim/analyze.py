@@ -221,7 +221,7 @@ def _hybrid(cfg, tol: float) -> dict[str, Any]:
                        'reaches is missed'}
     if not out['available']:
         return out
-    hyb = spec if spec.hybrid else with_hybrid(spec)
+    hyb = spec if spec.hybrid else with_hybrid(spec.with_law(ControlLaw.VIRTUAL))
     curvature, dt_max = hybrid_dt_bound(hyb)
     out.update(switch_margin=hyb.switch_margin, switch_potential=hyb.switch_potential,
                configured_critical_value=hyb.critical_value,

@@ -110,9 +110,9 @@ def study(spec, p0, z0, tolerance, label, theta0=None, budget=DEFAULT_MAX_HORIZO
 def horizon_refusal(spec, law: str, e0: float, tol: float, budget: float,
                     dt: float = 0.01) -> str | None:
     """Return the one-line refusal when ``law`` needs a horizon past ``budget``, else None."""
-    if spec.loop_delay_steps > 0 and spec.hybrid:
+    if spec.loop_delay_steps > 0 and spec.switching:
         return (f'--law {law}: loop_delay_steps: the basin study of the delayed loop runs the '
-                'virtual and gradient laws, not hybrid')
+                f'virtual and gradient laws, not {law}')
     needed = (delayed_horizon_steps(spec, e0, tol, dt) if spec.loop_delay_steps > 0
               else horizon_steps_needed(spec, e0, tol, DEFAULT_MARGIN))
     if needed <= budget:
@@ -131,9 +131,12 @@ def horizon_refusal(spec, law: str, e0: float, tol: float, budget: float,
 
 
 def law_spec(spec, law: str):
-    """Return ``spec`` under ``law``; the hybrid law gets c* (the config's, or searched)."""
-    if law == 'hybrid':
-        return spec if spec.hybrid else with_hybrid(spec)
+    """Return ``spec`` under ``law``; the switching laws get c* (the config's, or searched)."""
+    if law in ('hybrid', 'lifted'):
+        if spec.law.value == law:
+            return spec
+        base = spec.with_law(ControlLaw.LIFTED if law == 'lifted' else ControlLaw.VIRTUAL)
+        return with_hybrid(base, spec.switch_margin, spec.critical_value)
     return spec.with_law(ControlLaw(law))
 
 
@@ -202,7 +205,8 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point."""
     parser = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
     parser.add_argument('--config', required=True)
-    parser.add_argument('--law', choices=('virtual', 'gradient', 'hybrid', 'both', 'all'),
+    parser.add_argument('--law', choices=('virtual', 'gradient', 'hybrid', 'lifted', 'both',
+                                          'all'),
                         default='both', help='both: virtual and gradient; all: and hybrid')
     parser.add_argument('--samples', type=int, default=10000)
     parser.add_argument('--seed', type=int, default=0)

@@ -45,7 +45,8 @@ def _model_run(cfg) -> tuple[dict, np.ndarray]:
                            headings=res.headings, robot_positions=res.robot_positions,
                            model='centralised (core, one process)', note=note,
                            **res.safety, world='kinematic',
-                           **hybrid_summary(cfg.spec, res.switched_at_step))
+                           **hybrid_summary(cfg.spec, res.switched_at_step,
+                                            res.lifted_at_step))
     traj = res.trajectory
     rows = np.zeros((len(traj), len(COLUMNS)))
     rows[:, 0] = np.arange(len(traj))

@@ -8,7 +8,8 @@ measurements from the world (in its own frame), computes its law, its command an
 virtual agent) z(k+1) with exactly the functions the agent nodes call
 (:func:`k4_formation_agent.core.laws.agent_control`,
 :func:`k4_formation_agent.core.command.agent_command`), the hybrid law's switch is decided
-as the virtual agent decides it (on step k's four shares, for step k + 1), and the world
+as the virtual agent decides it (on step k's four shares, for step k + 1; the lifted law's
+lift too), and the world
 holds the commands for one control period (``loop_delay_steps``: each agent predicts its
 own motion as the agent nodes do, :mod:`k4_formation_agent.ownmotion`).  A lockstep run of
 the five nodes on the same world is therefore this run, step by step (a test checks it to
@@ -23,6 +24,7 @@ from typing import Any
 from k4_formation_agent.core.command import agent_command
 from k4_formation_agent.core.geometry import edge_index, neighbours
 from k4_formation_agent.core.laws import agent_control
+from k4_formation_agent.core.schedule import LawSchedule
 from k4_formation_agent.core.settings import AgentSettings, FormationConfig
 from k4_formation_agent.ownmotion import OwnMotion
 from k4_formation_msgs_py.conversions import dt_to_ns
@@ -63,7 +65,8 @@ def emulate(cfg: FormationConfig, world: Any, log=lambda level, text: None,
     own = [OwnMotion(AgentSettings(spec, sim.dt, sim.initial_virtual_z, True), dt_ns,
                      lambda text: log('warning', text))
            for _ in range(4)]
-    switch_at = None
+    schedule = (LawSchedule(spec.lifted, spec.switch_potential,
+                            int(round(spec.lift_window / sim.dt))) if spec.switching else None)
     t0 = time.monotonic()
     verdict = None
     while True:
@@ -74,7 +77,7 @@ def emulate(cfg: FormationConfig, world: Any, log=lambda level, text: None,
         measured = world.all_measurements()
         k = run.step
         rel = [own[i].seen(k * dt_ns, measured[i]) for i in range(4)]
-        gradient = switch_at is not None and k >= switch_at
+        gradient = schedule is not None and schedule.gradient_at(k)
         cmds = np.zeros((4, 2))
         z_next = z
         for i in range(4):
@@ -89,12 +92,12 @@ def emulate(cfg: FormationConfig, world: Any, log=lambda level, text: None,
                 z_next = z + sim.dt * kz * (out.factor * float(uz))
         for i in range(4):
             own[i].sent(k * dt_ns, cmds[i])
-        if spec.hybrid and switch_at is None and not gradient:
+        if schedule is not None and not schedule.final:
             v = 0.5 * sum(_share(i, measured[i], gradient_d2) for i in range(4))
-            if v < spec.switch_potential:
-                switch_at = k + 1
+            if schedule.decide(k, v) == 'lift':
+                z_next = sim.initial_virtual_z          # the virtual phase starts from z0
         z = z_next
-        run.take_z(z, switch_at is not None and k + 1 >= switch_at, k + 1)
+        run.take_z(z, schedule is not None and schedule.gradient_at(k + 1), k + 1)
         diverged = run.integrate(cmds)
         if video is not None:
             video.step(run.step)

@@ -8,6 +8,8 @@ The real-time loop's delays: the commands' simulated delay and what the loop rea
   waits behind a later-released one), so jitter delays commands but never reorders them.
   Seeded from ``seed`` in a stream of its own, so the measurement faults draw the same
   numbers with or without it.
+* :class:`TickSchedule`: the ideal tick schedule at ``rate_hz``, anchored at the first tick,
+  and how late every tick ran against it.
 * :class:`LoopStats`: per agent, what each part of the loop measured in the simulator's own
   steady clock (no other clock is needed): the **measurement age** (from the tick that
   produced a state to the moment its measurement went to DDS: the simulated link delay; the
@@ -24,9 +26,11 @@ Numpy, no ROS.
 
 from __future__ import annotations
 
+from collections import deque
+
 import numpy as np
 
-__all__ = ['CommandDelay', 'LoopStats', 'loop_reports']
+__all__ = ['CommandDelay', 'LoopStats', 'TickSchedule', 'loop_reports']
 
 
 class CommandDelay:
@@ -66,7 +70,7 @@ class _Histogram:
     SPAN = 2.0
 
     def __init__(self) -> None:
-        # written, not np.zeros: pages resident from the start (see run.TickSchedule)
+        # written, not np.zeros: pages resident from the start (see TickSchedule)
         self._counts = np.full(int(round(self.SPAN / self.BIN)) + 1, 0, dtype=np.int64)
         self.n = 0
         self.max = 0.0
@@ -130,3 +134,74 @@ def loop_reports(held, step: int, dt_ns: int, stats: LoopStats,
     return [(i, (lag if lag is not None else step + 1) * dt_ns, lag is None)
             for i, lag in enumerate(held.applied)
             if lag is not None or not held.commanded(i + 1)]
+
+
+class TickSchedule:
+    """
+    Real time: the ideal tick schedule at ``rate_hz`` and every tick's lateness against it.
+
+    The schedule is anchored at the first tick; a tick the timer skips (it runs late past a
+    whole period) adds one period to every later lateness, which ``ticks_behind_schedule``
+    counts.  Memory stays flat however long the run: the whole run's lateness is kept as a
+    histogram (:data:`LATENESS_BIN` wide bins, so its percentiles are good to 10 us), the
+    first minute as it came, the last minute in a ring.
+    """
+
+    #: Histogram bin [s] and range [s] of the lateness over the whole run (outside: the edge
+    #: bins, i.e. "at most -50 ms early" / "at least 1 s late").
+    LATENESS_BIN = 1e-5
+    LATENESS_RANGE = (-0.05, 1.0)
+
+    def __init__(self, rate_hz: float) -> None:
+        self.period = 1.0 / rate_hz
+        self.rate_hz = rate_hz
+        self.count = 0
+        self.last = 0.0
+        self._next = 0.0
+        lo, hi = self.LATENESS_RANGE
+        # written, not np.zeros: calloc'ed pages would become resident one by one as the
+        # lateness reaches new bins (measured: +0.5 MB over a 30-minute soak); 0.8 MB now
+        self._hist = np.full(int(round((hi - lo) / self.LATENESS_BIN)) + 1, 0, dtype=np.int64)
+        self._minute = int(60 * rate_hz)
+        self._first: list[float] = []
+        self._recent: deque[float] = deque(maxlen=self._minute + 1)
+
+    def tick(self, now: float) -> None:
+        """Record a tick at ``now`` [s, steady clock]."""
+        if not self.count:
+            self._next = now
+        late = now - self._next
+        self._next += self.period
+        self.count += 1
+        self.last = late
+        lo = self.LATENESS_RANGE[0]
+        k = int(round((late - lo) / self.LATENESS_BIN))
+        self._hist[min(max(k, 0), len(self._hist) - 1)] += 1
+        if len(self._first) < self._minute:
+            self._first.append(late)
+        self._recent.append(late)
+
+    def _percentile(self, q: float) -> float:
+        cum = np.cumsum(self._hist)
+        k = int(np.searchsorted(cum, q / 100.0 * cum[-1]))
+        return self.LATENESS_RANGE[0] + k * self.LATENESS_BIN
+
+    def summary(self, wall: float) -> dict[str, float]:
+        """Return the summary keys of the ticks (none before the first tick)."""
+        if not self.count:
+            return {}
+        out = {'rate_hz': self.rate_hz,
+               'achieved_rate_hz': self.count / wall if wall > 0 else 0.0,
+               'tick_lateness_p50_ms': self._percentile(50) * 1e3,
+               'tick_lateness_p99_ms': self._percentile(99) * 1e3,
+               'ticks_behind_schedule': int(round(self.last / self.period))}
+        if self.count >= 2 * self._minute:   # long runs: does the loop get later as it runs?
+            first, last = np.array(self._first), np.array(self._recent)
+            out.update(
+                tick_lateness_first_minute_p99_ms=float(np.percentile(first, 99) * 1e3),
+                tick_lateness_last_minute_p99_ms=float(np.percentile(last[1:], 99) * 1e3),
+                tick_interval_first_minute_p99_ms=float(
+                    np.percentile(self.period + np.diff(first), 99) * 1e3),
+                tick_interval_last_minute_p99_ms=float(
+                    np.percentile(self.period + np.diff(last), 99) * 1e3))
+        return out

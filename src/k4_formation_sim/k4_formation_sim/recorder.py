@@ -139,8 +139,9 @@ class RecorderNode(Node):
                 (topics.agent_topic(i, topics.SCENARIO), String, lq, True),
                 (topics.robot_topic(i, topics.POSE), PoseStamped, cq, poses)]
         wanted += [
-            (topics.VIRTUAL_Z, PointStamped, qos.virtual_z_qos(), law in ('virtual', 'hybrid')),
-            (topics.EDGE_POTENTIAL, PointStamped, qos.control_qos(), law == 'hybrid'),
+            (topics.VIRTUAL_Z, PointStamped, qos.virtual_z_qos(),
+             law in ('virtual', 'hybrid', 'lifted')),
+            (topics.EDGE_POTENTIAL, PointStamped, qos.control_qos(), law in ('hybrid', 'lifted')),
             (topics.STATE, Float64MultiArray, qos.monitoring_qos(), True),
             (topics.SUMMARY, String, lq, False),
             (topics.CLOCK, ClockMsg, qos.clock_qos(), True)]

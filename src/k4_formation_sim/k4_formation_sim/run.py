@@ -13,8 +13,6 @@ messages); this module holds the run and decides, from what arrived and when:
   arrives; a command older than ``command_timeout`` (node clock) counts as zero velocity,
   and the transitions (silent, commanding again, never commanded) are reported once each;
   an agent held still this way keeps the run from ending as converged (:class:`StopRules`).
-* :class:`TickSchedule`: real time: the ideal schedule at ``rate_hz``, anchored at the first
-  tick, and how late every tick ran against it.
 * :class:`StopRules`: convergence, ``max_steps``, ``wall_timeout`` and divergence.
 
 Integration: ``p_i += dt * R(theta_i) * v_i`` with the agents' body-frame commands
@@ -42,7 +40,7 @@ from k4_formation_agent.core.separation import moved_shape, SafetyRecord
 from k4_formation_agent.core.settings import FormationConfig
 import numpy as np
 
-__all__ = ['HeldCommands', 'LockstepGate', 'Run', 'StopRules', 'TickSchedule']
+__all__ = ['HeldCommands', 'LockstepGate', 'Run', 'StopRules']
 
 #: A z message: (z [m], True once the hybrid law runs the gradient law).
 ZSample = tuple[float, bool]
@@ -215,77 +213,6 @@ class HeldCommands:
         return tuple(i for i in range(1, 5) if not self._fresh[i - 1])
 
 
-class TickSchedule:
-    """
-    Real time: the ideal tick schedule at ``rate_hz`` and every tick's lateness against it.
-
-    The schedule is anchored at the first tick; a tick the timer skips (it runs late past a
-    whole period) adds one period to every later lateness, which ``ticks_behind_schedule``
-    counts.  Memory stays flat however long the run: the whole run's lateness is kept as a
-    histogram (:data:`LATENESS_BIN` wide bins, so its percentiles are good to 10 us), the
-    first minute as it came, the last minute in a ring.
-    """
-
-    #: Histogram bin [s] and range [s] of the lateness over the whole run (outside: the edge
-    #: bins, i.e. "at most -50 ms early" / "at least 1 s late").
-    LATENESS_BIN = 1e-5
-    LATENESS_RANGE = (-0.05, 1.0)
-
-    def __init__(self, rate_hz: float) -> None:
-        self.period = 1.0 / rate_hz
-        self.rate_hz = rate_hz
-        self.count = 0
-        self.last = 0.0
-        self._next = 0.0
-        lo, hi = self.LATENESS_RANGE
-        # written, not np.zeros: calloc'ed pages would become resident one by one as the
-        # lateness reaches new bins (measured: +0.5 MB over a 30-minute soak); 0.8 MB now
-        self._hist = np.full(int(round((hi - lo) / self.LATENESS_BIN)) + 1, 0, dtype=np.int64)
-        self._minute = int(60 * rate_hz)
-        self._first: list[float] = []
-        self._recent: deque[float] = deque(maxlen=self._minute + 1)
-
-    def tick(self, now: float) -> None:
-        """Record a tick at ``now`` [s, steady clock]."""
-        if not self.count:
-            self._next = now
-        late = now - self._next
-        self._next += self.period
-        self.count += 1
-        self.last = late
-        lo = self.LATENESS_RANGE[0]
-        k = int(round((late - lo) / self.LATENESS_BIN))
-        self._hist[min(max(k, 0), len(self._hist) - 1)] += 1
-        if len(self._first) < self._minute:
-            self._first.append(late)
-        self._recent.append(late)
-
-    def _percentile(self, q: float) -> float:
-        cum = np.cumsum(self._hist)
-        k = int(np.searchsorted(cum, q / 100.0 * cum[-1]))
-        return self.LATENESS_RANGE[0] + k * self.LATENESS_BIN
-
-    def summary(self, wall: float) -> dict[str, float]:
-        """Return the summary keys of the ticks (none before the first tick)."""
-        if not self.count:
-            return {}
-        out = {'rate_hz': self.rate_hz,
-               'achieved_rate_hz': self.count / wall if wall > 0 else 0.0,
-               'tick_lateness_p50_ms': self._percentile(50) * 1e3,
-               'tick_lateness_p99_ms': self._percentile(99) * 1e3,
-               'ticks_behind_schedule': int(round(self.last / self.period))}
-        if self.count >= 2 * self._minute:   # long runs: does the loop get later as it runs?
-            first, last = np.array(self._first), np.array(self._recent)
-            out.update(
-                tick_lateness_first_minute_p99_ms=float(np.percentile(first, 99) * 1e3),
-                tick_lateness_last_minute_p99_ms=float(np.percentile(last[1:], 99) * 1e3),
-                tick_interval_first_minute_p99_ms=float(
-                    np.percentile(self.period + np.diff(first), 99) * 1e3),
-                tick_interval_last_minute_p99_ms=float(
-                    np.percentile(self.period + np.diff(last), 99) * 1e3))
-        return out
-
-
 @dataclass(frozen=True)
 class StopRules:
     """
@@ -360,8 +287,10 @@ class Run:
         self._virtual = cfg.spec.virtual_index
         self.step = 0
         self.z = cfg.sim.initial_virtual_z if self._virtual is not None else 0.0
-        self.gradient_phase = False              # hybrid: the gradient law is in force
+        # switching laws: the gradient law in force (lifted: from step 0), the phases' steps
+        self.gradient_phase = cfg.spec.lifted
         self.switched_at_step: int | None = None
+        self.lifted_at_step: int | None = None
         self.errors = world.errors()
         self._gradient = cfg.spec.with_law(ControlLaw.GRADIENT)
         # the recorded step k: its points, z and law (the safety record and the deadlock
@@ -375,12 +304,17 @@ class Run:
         self._delayed: deque[np.ndarray] = deque()
 
     def take_z(self, z: float, gradient: bool, step: int) -> None:
-        """Hold z (and the hybrid law's flag) for ``step``; note the switch once."""
+        """Hold z (and the switching law's flag) for ``step``; note each change once."""
         self.z = z
         if gradient and not self.gradient_phase:
             self.gradient_phase = True
             self.switched_at_step = step
-            self._log('info', f'hybrid: the gradient law from step {step}')
+            self._log('info', f'{self.spec.law.value}: the gradient law from step {step}')
+        elif not gradient and self.gradient_phase and self.spec.lifted:
+            self.gradient_phase = False
+            self.lifted_at_step = step
+            self._log('info', f'lifted: the gradient law stalled; the virtual law from step '
+                              f'{step}')
 
     def law_code(self) -> float:
         """Return the law in force at the current step: 0 virtual, 1 gradient."""
@@ -449,4 +383,4 @@ class Run:
             mode='lockstep' if self.sim.lockstep else 'realtime',
             model='distributed (5 processes or nodes)',
             **self.safety.summary(self.spec.unicycle), **self.world.summary(), **extra,
-            **hybrid_summary(self.spec, self.switched_at_step))
+            **hybrid_summary(self.spec, self.switched_at_step, self.lifted_at_step))

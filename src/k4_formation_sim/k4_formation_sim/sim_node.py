@@ -57,10 +57,10 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from std_msgs.msg import String
 
-from .loop import CommandDelay, loop_reports, LoopStats
+from .loop import CommandDelay, loop_reports, LoopStats, TickSchedule
 from .outputs import StepOutputs
 from .recording import Trajectory
-from .run import HeldCommands, LockstepGate, Run, StopRules, TickSchedule
+from .run import HeldCommands, LockstepGate, Run, StopRules
 from .startup import StartGate
 from .video import open_video
 from .worlds import make_world
@@ -154,7 +154,7 @@ class SimulatorNode(Node):
         self.foreign = ForeignWatch(self, self.get_namespace(), self.get_logger().warning,
                                     self.get_logger().info)
         self.foreign.add_formation(None if self._virtual is None else self._virtual + 1,
-                                   cfg.spec.hybrid, self._publish_poses)
+                                   cfg.spec.switching, self._publish_poses)
         self._hold_policy = read(values, 'foreign_publishers') == 'hold'
         self.holding = False            # hold: a foreign publisher is on a control topic now
         self.foreign_hold_s = 0.0
@@ -285,7 +285,7 @@ class SimulatorNode(Node):
         if run != self.run_id:
             self.other_run_messages += 1      # an earlier run's (latched), or not yet joined
             return
-        if gradient and not self.spec.hybrid:
+        if gradient and not self.spec.switching:
             self._reject(conv.MessageError('virtual z: a law switch, but this formation runs '
                                            f'the {self.spec.law.value} law'))
             return

@@ -6,7 +6,8 @@ it, and that no import, function-local or not, closes a circle):
 
 0. ``errors``: the one-line refusals every layer raises (ConfigError, StabilityError).
 1. ``geometry``: the K4 graph, realizability, MDS; ``rosyaml``: params files as rcl types them;
-   ``barrier``: the safety filter's exact solver and escapes on component arrays (batches).
+   ``barrier``: the safety filter's exact solver and escapes on component arrays (batches);
+   ``schedule``: which law a switching law (hybrid, lifted) runs at each step.
 2. ``laws``: the paper's two laws (and their enum); ``kinematics``: robots' command maps and
    limits (and their enum); ``safety``: the safety filter and the deadlock escapes;
    ``separation``: what a run records about safety (closest approach, deadlocks).
@@ -34,7 +35,7 @@ New code goes into the lowest layer whose imports it needs (see docs/development
 #: The layers of the core, lowest first (see the module docstring).
 LAYERS: tuple[tuple[str, ...], ...] = (
     ('errors',),
-    ('geometry', 'rosyaml', 'barrier'),
+    ('geometry', 'rosyaml', 'barrier', 'schedule'),
     ('laws', 'kinematics', 'safety', 'separation'),
     ('keys', 'spec', 'world', 'critical', 'jit', 'prediction'),
     ('settings', 'scenario', 'command', 'batch', 'keydocs'),

@@ -83,6 +83,34 @@ def controlled_point_speed(spec: FormationSpec) -> float:
     return spec.max_speed
 
 
+def _enclosing_radii(pts: np.ndarray) -> np.ndarray:
+    """Return the minimum enclosing circle's radius ``(n,)`` of each set ``pts`` ``(n, 4, 2)``."""
+    pts = pts - pts.mean(axis=1, keepdims=True)
+    slack = 1e-12 * np.max(np.abs(pts), axis=(1, 2)) + 1e-300
+    centres, radii = [], []
+    for i in range(4):
+        for j in range(i + 1, 4):
+            centres.append(0.5 * (pts[:, i] + pts[:, j]))
+            radii.append(0.5 * np.linalg.norm(pts[:, i] - pts[:, j], axis=-1))
+    for i, j, k in ((0, 1, 2), (0, 1, 3), (0, 2, 3), (1, 2, 3)):
+        a, b, c = pts[:, i], pts[:, j], pts[:, k]
+        d = 2 * (a[:, 0] * (b[:, 1] - c[:, 1]) + b[:, 0] * (c[:, 1] - a[:, 1])
+                 + c[:, 0] * (a[:, 1] - b[:, 1]))
+        ok = np.abs(d) > 1e-300
+        d = np.where(ok, d, 1.0)
+        sa, sb, sc = (np.einsum('nd,nd->n', v, v) for v in (a, b, c))
+        cx = (sa * (b[:, 1] - c[:, 1]) + sb * (c[:, 1] - a[:, 1]) + sc * (a[:, 1] - b[:, 1])) / d
+        cy = (sa * (c[:, 0] - b[:, 0]) + sb * (a[:, 0] - c[:, 0]) + sc * (b[:, 0] - a[:, 0])) / d
+        centre = np.stack([cx, cy], axis=-1)
+        centres.append(centre)
+        radii.append(np.where(ok, np.linalg.norm(a - centre, axis=-1), np.inf))
+    c = np.stack(centres, axis=1)                            # (n, 10, 2)
+    r = np.stack(radii, axis=1)                              # (n, 10)
+    reach = np.max(np.linalg.norm(pts[:, None, :, :] - c[:, :, None, :], axis=-1), axis=-1)
+    r = np.where(reach <= r + slack[:, None], r, np.inf)     # the candidates holding all four
+    return np.min(r, axis=1)
+
+
 def time_lower_bound_opt(spec: FormationSpec, points: np.ndarray, grid: int = 720) -> float:
     """
     Lower bound T_opt [s] on the time to the formation: every robot must reach its place.
@@ -90,35 +118,34 @@ def time_lower_bound_opt(spec: FormationSpec, points: np.ndarray, grid: int = 72
     ``T_opt = min over rigid placements (rotation, reflection, translation) of the target of
     max_i |p_i - q_i| / v_max`` from the controlled points ``points`` ``(4, 2)`` [m].  For a
     fixed rotation the best translation is the centre of the minimum enclosing circle of the
-    points ``p_i - R q_i``, so the placement is a search over the rotation (and the
-    reflection): a grid of ``grid`` angles, then golden-section refinement around the best.
-    Unicycles: the hand point moves at most at ``hypot(max_speed, l max_turn_rate)``, and at
-    most ``2 l`` beyond the robot centre's travel at ``max_speed``; the larger of the two
-    bounds is T_opt.  0 without a speed limit.
+    points ``p_i - R q_i`` (:func:`min_enclosing_circle`), so the placement is a search over
+    the rotation and the reflection: ``grid`` angles, then twice a finer grid around the
+    best (the angle to 2e-5 rad).  Unicycles: the hand point moves at most at
+    ``hypot(max_speed, l max_turn_rate)``, and at most ``2 l`` beyond the robot centre's
+    travel at ``max_speed``; the larger of the two bounds is T_opt.  0 without a speed limit.
     """
     if spec.max_speed <= 0:
         return 0.0
     p = np.asarray(points, dtype=float).reshape(4, 2)
     q = classical_mds(spec.d2)
 
-    def radius(theta: float, flip: float) -> float:
-        c, s_ = math.cos(theta), math.sin(theta)
-        rq = (q * [1.0, flip]) @ np.array([[c, s_], [-s_, c]])
-        return min_enclosing_circle(p - rq)[1]
+    def radii(theta: np.ndarray, flip: float) -> np.ndarray:
+        c, s_ = np.cos(theta), np.sin(theta)
+        qx, qy = q[:, 0], flip * q[:, 1]
+        rq = np.stack([qx[None] * c[:, None] - qy[None] * s_[:, None],
+                       qx[None] * s_[:, None] + qy[None] * c[:, None]], axis=-1)
+        return _enclosing_radii(p[None] - rq)
 
     best = math.inf
-    step = 2 * math.pi / grid
     for flip in (1.0, -1.0):
-        values = [radius(k * step, flip) for k in range(grid)]
-        k = int(np.argmin(values))
-        lo, hi = (k - 1) * step, (k + 1) * step
-        for _ in range(40):
-            m1, m2 = lo + (hi - lo) * 0.382, lo + (hi - lo) * 0.618
-            if radius(m1, flip) < radius(m2, flip):
-                hi = m2
-            else:
-                lo = m1
-        best = min(best, values[k], radius(0.5 * (lo + hi), flip))
+        theta = np.arange(grid) * (2 * math.pi / grid)
+        width = 2 * math.pi / grid
+        for _ in range(3):
+            r = radii(theta, flip)
+            k = int(np.argmin(r))
+            best = min(best, float(r[k]))
+            theta = theta[k] + np.linspace(-width, width, 33)
+            width /= 16
     bound = best / controlled_point_speed(spec)
     if spec.unicycle:
         bound = max(bound, (best - 2 * spec.hand_offset) / spec.max_speed)

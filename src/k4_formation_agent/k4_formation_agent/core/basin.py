@@ -47,6 +47,7 @@ from .geometry import EDGES
 from .laws import ControlLaw, potential
 from .linearization import hessian, linearize, state_gradient
 from .model import asked
+from .schedule import LIFT_DROP
 from .separation import DEADLOCK_RATIO, pair_distances
 from .spec import FormationSpec
 
@@ -60,6 +61,9 @@ CONVERGED, INCORRECT, UNSETTLED, DEADLOCK, DIVERGED = 0, 1, 2, 3, 4
 #: random shape 18 of ``bench_safety.py``, virtual law, ``slide``, D = 0.75 d_min: with 2
 #: checks 87 % converged and 13 % were called deadlocks; with 8 or 32, 98 % and 2 %).
 HELD_CHECKS = 8
+#: The motion a deadlock is judged on is the shape's change over this many steps (the
+#: default chunk; a finer chunk checks convergence more often, not the deadlock).
+DEADLOCK_STEPS = 50
 #: ``diverged`` only the delayed loop's study gives (:mod:`.basin_delay`): the undelayed
 #: one integrates the continuous law with shortened steps, which cannot blow up.
 OUTCOME_NAMES = ('converged', 'incorrect', 'unsettled', 'deadlock', 'diverged')
@@ -145,7 +149,7 @@ def _step_of(spec: FormationSpec, margin: float):
     lin = linearize(spec)
     # the safety filter's discrete-time guarantee needs steps of at most 1 / safety_gain [s]
     cap = spec.gain / spec.safety_gain if spec.safe else math.inf
-    if not spec.hybrid:
+    if not spec.switching:
         return lin, min(margin / lin.lambda_max, cap)
     final = linearize(spec.with_law(ControlLaw.GRADIENT))
     return final, min(margin / max(lin.lambda_max, final.lambda_max), cap)
@@ -159,12 +163,13 @@ def horizon_steps_needed(spec: FormationSpec, e0: float, tolerance: float, margi
 
     From the largest initial error ``e0`` [m] to ``tolerance`` [m] at the slowest mode's rate
     with ``h = margin / lambda_max``, plus the speed limit's travel time; ``inf`` when the
-    target is degenerate (lambda_min at rounding level) and no ``horizon_steps`` is given.
+    target is degenerate (lambda_min at rounding level).  A given ``horizon_steps`` is the
+    horizon as it is (a sweep fixes each cell's whole horizon up front).
     """
     lin, h = _step_of(spec, margin)
     if horizon_steps is not None:
-        base = float(horizon_steps)
-    elif lin.degenerate:
+        return float(horizon_steps)
+    if lin.degenerate:
         return math.inf
     else:
         base = horizon_factor * math.log(max(e0, 10 * tolerance) / tolerance) / lin.decay_rate(h)
@@ -180,7 +185,8 @@ def classify(spec: FormationSpec, p0: np.ndarray, z0: np.ndarray, tolerance: flo
              progress: Callable[[float], None] | None = None,
              horizon_steps: int | None = None,
              theta0: np.ndarray | None = None,
-             max_horizon_steps: float = DEFAULT_MAX_HORIZON_STEPS) -> BasinResult:
+             max_horizon_steps: float = DEFAULT_MAX_HORIZON_STEPS,
+             step: float | None = None) -> BasinResult:
     """
     Integrate every sample and classify it (see the module docstring).
 
@@ -188,7 +194,8 @@ def classify(spec: FormationSpec, p0: np.ndarray, z0: np.ndarray, tolerance: flo
     :param p0: ``(B, 4, 2)`` initial positions [m]; z0: ``(B,)`` initial virtual z [m].
     :param tolerance: convergence tolerance on max |d_ij(p) - d_ij| [m].
     :param margin: h * lambda_max at the target (< 2).
-    :param max_move: displacement cap per step as a fraction of the formation's size.
+    :param max_move: displacement cap per step as a fraction of the formation's size; None:
+        no cap (every sample steps ``step`` or ``margin / lambda_max`` throughout).
     :param horizon_factor: the horizon is this many times the linear settling time of the slowest
         mode from the largest initial error.
     :param max_extensions: how many times the horizon may double while samples are unsettled.
@@ -200,15 +207,21 @@ def classify(spec: FormationSpec, p0: np.ndarray, z0: np.ndarray, tolerance: flo
     :param max_horizon_steps: budget of steps per sample, extensions included: a horizon
         beyond it raises :class:`HorizonError` before anything runs, and an extension that
         would pass it is not made (``budget_reached``).
+    :param step: the unit-gain step ``dt * gain`` to run at instead of ``margin /
+        lambda_max``: with ``max_move`` None the samples are the discrete system as the
+        robots run it (settling times in its seconds).
 
     The robots' limits of ``spec`` apply (see :func:`integrate_batch`); near the target they
     are inactive, so the horizon from the linearisation still describes the last phase.
     """
     lin, h = _step_of(spec, margin)
+    if step is not None:
+        h = float(step)
     scale = spec.scale
     b = p0.shape[0]
     p = np.array(p0, dtype=float)
     z = np.array(z0, dtype=float)
+    z0 = np.array(z0, dtype=float).reshape(b)
     th = np.zeros((b, 4)) if theta0 is None else np.array(theta0, dtype=float).reshape(b, 4)
     t = np.zeros(b)
     outcome = np.full(b, UNSETTLED)
@@ -221,11 +234,17 @@ def classify(spec: FormationSpec, p0: np.ndarray, z0: np.ndarray, tolerance: flo
     total_steps = int(math.ceil(base_steps / chunk)) * chunk
     active = np.arange(b)
     # hybrid: each sample runs the virtual law until its v is below the switch level (checked
-    # every chunk), the gradient law after
-    gradient = spec.with_law(ControlLaw.GRADIENT) if spec.hybrid else None
-    switched = np.zeros(b, dtype=bool)
+    # every chunk), the gradient law after; lifted: the gradient law first, the virtual law
+    # from its start z0 once it stalls above the level (judged at the checks), the gradient
+    # law for good below it (core/schedule.py's rule)
+    gradient = spec.with_law(ControlLaw.GRADIENT) if spec.switching else None
+    switched = np.full(b, spec.lifted)                 # running the gradient law
+    final = np.zeros(b, dtype=bool)
+    ref_v, ref_t = np.full(b, np.nan), np.zeros(b)     # lifted: the stall's reference
+    lifted = np.zeros(b, dtype=bool)
     budget_reached = False
     done_steps = 0
+    judged = 0                         # the step of the last deadlock judgement
     extensions = 0
     sample_steps = 0
     grad_tol = 1e-9 * scale ** 3       # |grad V| [m^3] that counts as an equilibrium
@@ -239,12 +258,15 @@ def classify(spec: FormationSpec, p0: np.ndarray, z0: np.ndarray, tolerance: flo
             for law_spec, idx in _law_groups(spec, gradient, active, switched):
                 sep = separation[idx]
                 pi, zi, ti, thi = integrate_batch(law_spec, p[idx], z[idx], h, chunk,
+                                                  None if max_move is None else
                                                   max_move * scale, th[idx], sep)
                 p[idx], z[idx], th[idx], separation[idx] = pi, zi, thi, sep
                 t[idx] += ti
             sample_steps += chunk * active.size
             done_steps += chunk
-            if gradient is not None:
+            if gradient is not None and spec.lifted:
+                _lift(spec, active, p, z, z0, t, switched, final, lifted, ref_v, ref_t)
+            elif gradient is not None:
                 cand = active[~switched[active]]
                 below = gradient_potential(p[cand], spec.d2) < spec.switch_potential
                 switched[cand[below]] = True
@@ -254,7 +276,9 @@ def classify(spec: FormationSpec, p0: np.ndarray, z0: np.ndarray, tolerance: flo
             outcome[idx] = CONVERGED
             settle[idx] = t[idx] / spec.gain
             active = active[~conv]
-            if spec.safe and active.size:
+            # the deadlock is judged over DEADLOCK_STEPS, whatever the convergence checks' chunk
+            if spec.safe and active.size and done_steps - judged >= DEADLOCK_STEPS:
+                judged = done_steps
                 active = _deadlocks(spec, gradient, active, switched, p, z, t, held,
                                     shape, shape_t, outcome)
             if progress is not None:
@@ -291,6 +315,30 @@ def classify(spec: FormationSpec, p0: np.ndarray, z0: np.ndarray, tolerance: flo
     return BasinResult(outcome, settle, total_steps * h / spec.gain, extensions, equilibria,
                        sample_steps, budget_reached, switched if gradient is not None else None,
                        separation)
+
+
+def _lift(spec: FormationSpec, active: np.ndarray, p: np.ndarray, z: np.ndarray,
+          z0: np.ndarray, t: np.ndarray, switched: np.ndarray, final: np.ndarray,
+          lifted: np.ndarray, ref_v: np.ndarray, ref_t: np.ndarray) -> None:
+    """Apply the lifted law's schedule at a check to every active sample (in place)."""
+    cand = active[~final[active]]
+    if not cand.size:
+        return
+    v = gradient_potential(p[cand], spec.d2)
+    below = v < spec.switch_potential
+    switched[cand[below]] = True                       # the gradient law for good
+    final[cand[below]] = True
+    first = ~below & switched[cand] & ~lifted[cand]    # the first gradient phase, above it
+    idx, vi = cand[first], v[first]
+    fresh = np.isnan(ref_v[idx])
+    ref_v[idx[fresh]], ref_t[idx[fresh]] = vi[fresh], t[idx[fresh]]
+    due = ~fresh & ((t[idx] - ref_t[idx]) / spec.gain >= spec.lift_window)
+    stall = due & (vi > (1.0 - LIFT_DROP) * ref_v[idx])
+    go = idx[stall]
+    switched[go], lifted[go] = False, True             # the virtual law, from z0
+    z[go] = z0[go]
+    again = idx[due & ~stall]
+    ref_v[again], ref_t[again] = vi[due & ~stall], t[again]
 
 
 def _deadlocks(spec: FormationSpec, gradient: FormationSpec | None, active: np.ndarray,

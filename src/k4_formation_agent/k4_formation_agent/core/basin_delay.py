@@ -17,7 +17,8 @@ its own motion or not, z not delayed), all samples at once.  Outcomes:
   not told apart here (the deadlock watch and the Hessian test are the undelayed study's):
   a sample held there is unsettled.
 
-The hybrid law is not run here (its per-sample switch would split the delay queues).
+The switching laws (hybrid, lifted) are not run here (their per-sample switch would split
+the delay queues).
 """
 
 from __future__ import annotations
@@ -67,9 +68,9 @@ def classify_delayed(spec: FormationSpec, p0: np.ndarray, z0: np.ndarray, tolera
     :param horizon_steps: the initial horizon [steps], instead of :func:`delayed_horizon_steps`.
     :param max_horizon_steps: budget of steps, extensions included.
     """
-    if spec.hybrid:
+    if spec.switching:
         raise ConfigError('loop_delay_steps: the basin study of the delayed loop runs the '
-                          'virtual and gradient laws, not hybrid')
+                          f'virtual and gradient laws, not {spec.law.value}')
     b = p0.shape[0]
     robots = np.array(p0, dtype=float)
     z = np.array(z0, dtype=float)

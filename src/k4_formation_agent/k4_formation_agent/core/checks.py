@@ -71,7 +71,7 @@ def check_spec(spec: FormationSpec) -> FormationSpec:
         spec = replace(spec, realizability=real, input_warning=real.warning)
     if spec.law is not ControlLaw.GRADIENT:
         _check_virtual_base(spec)
-    if spec.hybrid:
+    if spec.switching:
         spec = with_hybrid(spec, spec.switch_margin, spec.critical_value)
     return spec
 
@@ -106,7 +106,9 @@ def _check_virtual_base(spec: FormationSpec) -> None:
 def with_hybrid(spec: FormationSpec, switch_margin: float | None = None,
                 critical_value: float | None = None) -> FormationSpec:
     """
-    Return ``spec`` under the hybrid law, c* given or searched (:mod:`.critical`, cached).
+    Return ``spec`` under the hybrid law (the lifted one stays), c* given or searched.
+
+    The search is :mod:`.critical`'s (cached).
 
     Raises a one-line :class:`ConfigError` when the search finds no incorrect critical point
     (the switch would certify nothing).
@@ -116,11 +118,12 @@ def with_hybrid(spec: FormationSpec, switch_margin: float | None = None,
         critical_value = search.critical_value
         if critical_value is None:
             raise ConfigError(
-                f'control_law: hybrid needs an incorrect critical point of the gradient '
-                f'potential to switch below, and none was found from {search.starts} starts; '
-                'use control_law: virtual')
+                f'control_law: {spec.law.value if spec.switching else "hybrid"} needs an '
+                f'incorrect critical point of the gradient potential to switch below, and none '
+                f'was found from {search.starts} starts; use control_law: virtual')
     margin = spec.switch_margin if switch_margin is None else switch_margin
-    return replace(spec, law=ControlLaw.HYBRID, switch_margin=margin,
+    law = spec.law if spec.switching else ControlLaw.HYBRID
+    return replace(spec, law=law, switch_margin=margin,
                    critical_value=critical_value)
 
 
@@ -134,7 +137,7 @@ def fit_tolerance(spec: FormationSpec, tolerance: float) -> tuple[float, str | N
     """
     if spec.input_warning is None or tolerance <= 0:
         return tolerance, None
-    final = spec.with_law(ControlLaw.GRADIENT) if spec.hybrid else spec   # where it settles
+    final = spec.with_law(ControlLaw.GRADIENT) if spec.switching else spec   # where it settles
     residual = law_fit(final)[2]
     if tolerance >= FIT_TOLERANCE_FACTOR * residual:
         return tolerance, None
@@ -212,8 +215,8 @@ def config_warnings(spec: FormationSpec, dt: float, conditioning: bool = True,
     out = [spec.input_warning] if spec.input_warning else []
     if tolerance is not None:
         out += tolerance_warnings(spec, tolerance)
-    if spec.hybrid:
-        euler_stability(spec.with_law(ControlLaw.GRADIENT), dt)   # the phase after the switch
+    if spec.switching:
+        euler_stability(spec.with_law(ControlLaw.GRADIENT), dt)   # the gradient phases
         if conditioning:
             out += hybrid_warnings(spec, dt)
     margin, lin = euler_stability(spec, dt)

@@ -69,7 +69,8 @@ class Key:
     :ivar nodes: the nodes that read it (a tool reads the simulator's view).
     :ivar live: the nodes on which it may change while running (``ros2 param set``).
     :ivar scenario: part of the scenario every node announces: ``'always'``, or the laws it
-        matters for (``'virtual'``: virtual and hybrid; ``'hybrid'``); ``''`` if not.
+        matters for (``'virtual'``: virtual, hybrid, lifted; ``'hybrid'``: hybrid, lifted);
+        ``''`` if not.
     :ivar check: ``positive`` (> 0), ``nonneg`` (>= 0) or ``nonzero``, applied to a number
         or to every element of an array; ``''``: none.
     :ivar size: the element count of an array key (None: any).
@@ -139,8 +140,10 @@ KEYS: tuple[Key, ...] = (
        description='d_ij, 6 values, edges 12 13 14 23 24 34 (instead of squared)'),
     _k('control_law', 'string', 'virtual', choices=_LAWS, nodes=(_SIM, _AG, _REC),
        scenario='always',
-       description="'virtual' (Park et al.), 'gradient' (Krick et al.) or 'hybrid' (virtual "
-                   'until the gradient potential is below switch_margin x c*)'),
+       description="'virtual' (Park et al.), 'gradient' (Krick et al.), 'hybrid' (virtual "
+                   "until the gradient potential is below switch_margin x c*) or 'lifted' "
+                   '(gradient first, lifted to the virtual law if it stalls above that level, '
+                   'the gradient law for good below it; docs/safety.md)'),
     _k('virtual_agent', 'integer', 4, lo=1, hi=4, nodes=_FORMATION, scenario='virtual',
        description='agent 1..4 carrying the virtual coordinate (paper: 4)'),
     _k('alpha', 'double', derived="the formation's size (rms d_ij)", unit='m',
@@ -217,6 +220,10 @@ KEYS: tuple[Key, ...] = (
        description='hybrid: c*, the smallest incorrect critical value of the gradient '
                    'potential; searched by every node at start-up (0.2 s, deterministic) '
                    'unless given (analyze prints it: give it to pin it across hosts)'),
+    _k('lift_window', 'double', 2.0, unit='s', check='positive', nodes=_FORMATION,
+       scenario='hybrid', group='hybrid',
+       description='lifted: the gradient law is stalled (and lifted to the virtual law) when '
+                   'v has fallen by less than 1 % over this long above switch_margin x c*'),
     # --- the simulator: initial conditions and stopping ---------------------------------------
     _k('initial_positions', 'double_array', derived='required (simulator)', unit='m', size=8,
        group='simulator', description='x1 y1 ... x4 y4, world frame, 8 values'),

@@ -47,6 +47,9 @@ class ControlLaw(str, Enum):
     #: The virtual law until the gradient potential falls below switch_margin * c*, then the
     #: gradient law for good (see :mod:`.critical`).
     HYBRID = 'hybrid'
+    #: The gradient law first; lifted to the virtual law if it stalls above switch_margin * c*,
+    #: back to the gradient law for good below it (see :mod:`.schedule`).
+    LIFTED = 'lifted'
 
 
 def _virtual_mask(virtual_agent: int) -> np.ndarray:

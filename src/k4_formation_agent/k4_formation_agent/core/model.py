@@ -28,6 +28,7 @@ from .kinematics import speed_factor, unicycle_euler, unicycle_limited
 from .laws import centralized_velocity, ControlLaw
 from .prediction import predict_points
 from .safety import safe_commands
+from .schedule import LawSchedule
 from .separation import held_pairs, moved_shape, SafetyRecord, shape_rate
 from .spec import FormationSpec
 from .world import controlled_points, rotation
@@ -287,8 +288,10 @@ class SimResult:
     diverged: bool = False
     headings: np.ndarray | None = None         # (4,) final [rad]
     robot_positions: np.ndarray | None = None  # (4, 2) robot centres [m] (= positions, SI)
-    #: Hybrid law: the first step run with the gradient law (None: never switched).
+    #: Hybrid, lifted law: the first step of the final gradient phase (None: never switched).
     switched_at_step: int | None = None
+    #: Lifted law: the first step of the virtual phase (None: never lifted).
+    lifted_at_step: int | None = None
     #: The summary's safety keys (:meth:`.safety.SafetyRecord.summary`): closest approach,
     #: the filter's activity, the deadlock (None without one).
     safety: dict | None = None
@@ -325,7 +328,9 @@ def simulate(spec: FormationSpec, p0: np.ndarray, z0: float, dt: float, max_step
     points falls below :attr:`FormationSpec.switch_potential`, and the gradient law from step
     k + 1 on (the distributed agents decide with the same one-step delay: the edge errors of
     step k reach the virtual agent with the commands of step k); ``switched_at_step`` is that
-    k + 1, and the trajectory's last column the law in force at each step.
+    k + 1, and the trajectory's last column the law in force at each step.  The lifted law
+    runs the gradient law first and is lifted to the virtual law (z from ``z0`` again) when it
+    stalls above that level (:class:`.schedule.LawSchedule`, ``lifted_at_step``).
     """
     robots = np.array(p0, dtype=float).reshape(4, 2)
     theta = np.zeros(4) if headings is None else np.array(headings, dtype=float).reshape(4)
@@ -337,11 +342,12 @@ def simulate(spec: FormationSpec, p0: np.ndarray, z0: float, dt: float, max_step
 
     p = points()
     gradient = spec.with_law(ControlLaw.GRADIENT)
-    switched_at = None
+    schedule = (LawSchedule(spec.lifted, spec.switch_potential,
+                            int(round(spec.lift_window / dt))) if spec.switching else None)
 
     def law_at(k: int) -> FormationSpec:
-        if spec.hybrid:
-            return gradient if switched_at is not None and k >= switched_at else spec
+        if schedule is not None:
+            return gradient if schedule.gradient_at(k) else spec
         return spec
 
     def row(k: int) -> np.ndarray:
@@ -360,9 +366,10 @@ def simulate(spec: FormationSpec, p0: np.ndarray, z0: float, dt: float, max_step
         if tolerance > 0 and np.max(np.abs(err)) <= tolerance:
             converged = True
             break
-        if (spec.hybrid and switched_at is None
-                and gradient_potential(p, spec.d2) < spec.switch_potential):
-            switched_at = steps + 1          # decided on p(k), in force from step k + 1
+        lift = None
+        if schedule is not None and not schedule.final:
+            # decided on p(k), in force from step k + 1; a lift starts z again
+            lift = schedule.decide(steps, float(gradient_potential(p, spec.d2))) == 'lift'
         if record:
             traj.append(row(steps))
         if steps >= max_steps:
@@ -373,6 +380,8 @@ def simulate(spec: FormationSpec, p0: np.ndarray, z0: float, dt: float, max_step
             out = step(law_at(steps), robots, theta if unicycle else np.zeros(4), z, dt)
         before, z_before = p, z
         robots, z = out.robots, float(out.z)
+        if lift:
+            z = z0                                    # the virtual phase starts from z0
         if unicycle:
             theta = out.theta
         p = points()
@@ -392,21 +401,27 @@ def simulate(spec: FormationSpec, p0: np.ndarray, z0: float, dt: float, max_step
     return SimResult(converged, steps, p, z, distance_errors(p, spec.d2),
                      np.array(traj) if record else None, diverged,
                      headings=theta.copy(), robot_positions=robots.copy(),
-                     switched_at_step=switched_at,
+                     switched_at_step=None if schedule is None else schedule.switched_at,
+                     lifted_at_step=None if schedule is None else schedule.lifted_at,
                      safety=record_safety.summary(spec.unicycle))
 
 
-def hybrid_summary(spec: FormationSpec, switched_at_step: int | None) -> dict:
+def hybrid_summary(spec: FormationSpec, switched_at_step: int | None,
+                   lifted_at_step: int | None = None) -> dict:
     """
-    Return the summary keys of a hybrid run (none for the other laws).
+    Return the summary keys of a hybrid or lifted run (none for the other laws).
 
-    ``switched_at_step`` (the first gradient-law step, None if it never switched),
-    ``switch_level`` (the c* used [m^4]) and ``switch_margin``.
+    ``switched_at_step`` (the first step of the final gradient phase, None if it never
+    switched), ``switch_level`` (the c* used [m^4]) and ``switch_margin``; lifted also
+    ``lifted_at_step`` (the first virtual-law step, None if it never stalled).
     """
-    if not spec.hybrid:
+    if not spec.switching:
         return {}
-    return {'switched_at_step': switched_at_step, 'switch_level': spec.critical_value,
-            'switch_margin': spec.switch_margin}
+    out = {'switched_at_step': switched_at_step, 'switch_level': spec.critical_value,
+           'switch_margin': spec.switch_margin}
+    if spec.lifted:
+        out['lifted_at_step'] = lifted_at_step
+    return out
 
 
 def law_code(spec: FormationSpec) -> float:

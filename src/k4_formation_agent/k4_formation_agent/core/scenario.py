@@ -41,6 +41,7 @@ def scenario_of(spec: FormationSpec, dt: float, lockstep: bool,
         'hand_offset': spec.hand_offset,
         'switch_margin': spec.switch_margin,
         'critical_value': spec.critical_value,
+        'lift_window': spec.lift_window,
         'safety_distance': spec.safety_distance,
         'safety_gain': spec.safety_gain,
         'deadlock_escape': spec.deadlock_escape,
@@ -75,8 +76,8 @@ def first_difference(mine: Mapping[str, Any], theirs: Mapping[str, Any],
     hybrid) law, ``hybrid`` only when both run the hybrid law.
     """
     laws = (mine.get('control_law'), theirs.get('control_law'))
-    virtual = all(law in ('virtual', 'hybrid') for law in laws)
-    hybrid = all(law == 'hybrid' for law in laws)
+    virtual = all(law in ('virtual', 'hybrid', 'lifted') for law in laws)
+    hybrid = all(law in ('hybrid', 'lifted') for law in laws)
     for name in names:
         when = key(name).scenario
         if (when == 'virtual' and not virtual) or (when == 'hybrid' and not hybrid):

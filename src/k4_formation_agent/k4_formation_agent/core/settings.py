@@ -207,12 +207,13 @@ def read_spec(raw: Mapping[str, Any]) -> FormationSpec:
             f'rounding (bound: {ALPHA_MAX_FACTOR:.3g} x the shortest distance = '
             f'{ALPHA_MAX_FACTOR * spec.shortest_distance:.3g} m); choose alpha near the '
             f'formation size ({spec.scale:.3g} m)')
-    if law is ControlLaw.HYBRID:
+    if law in (ControlLaw.HYBRID, ControlLaw.LIFTED):
         margin = read(raw, 'switch_margin')
         if margin > 1.0:
             raise ConfigError(f'switch_margin: must be in (0, 1] (a fraction of c*), '
                               f'got {margin!r}')
-        spec = replace(spec, switch_margin=margin, critical_value=read(raw, 'critical_value'))
+        spec = replace(spec, switch_margin=margin, critical_value=read(raw, 'critical_value'),
+                       lift_window=read(raw, 'lift_window'))
     return spec
 
 

@@ -68,11 +68,23 @@ class FormationSpec:
     #: Hybrid law: switch once v(p) < switch_margin * critical_value (c* [m^4]).
     switch_margin: float = 0.9
     critical_value: float | None = None
+    #: Lifted law: the stall window [s] (see :mod:`.schedule`).
+    lift_window: float = 2.0
 
     @property
     def hybrid(self) -> bool:
         """Tell whether the law is the hybrid one (virtual first, gradient after the switch)."""
         return self.law is ControlLaw.HYBRID
+
+    @property
+    def switching(self) -> bool:
+        """Tell whether the law switches on v below c* (hybrid, lifted): shares, c*, a flag."""
+        return self.law in (ControlLaw.HYBRID, ControlLaw.LIFTED)
+
+    @property
+    def lifted(self) -> bool:
+        """Tell whether the law is the lifted one (gradient first, virtual if it stalls)."""
+        return self.law is ControlLaw.LIFTED
 
     @property
     def switch_potential(self) -> float:
@@ -86,7 +98,7 @@ class FormationSpec:
 
     @property
     def limited(self) -> bool:
-        """Tell whether the robots' commands are limited (a speed or a turn-rate limit)."""
+        """Tell whether the robots' commands have a limit (on the speed or the turn rate)."""
         return self.max_speed > 0 or (self.unicycle and self.max_turn_rate > 0)
 
     @property

@@ -1,0 +1,133 @@
+"""The lifted law: gradient first, lifted to the virtual law on a stall, distributed = model."""
+
+import numpy as np
+import pytest
+from k4_formation_agent.core.checks import parse
+from k4_formation_agent.core.critical import find_critical_points
+from k4_formation_agent.core.errors import ConfigError
+from k4_formation_agent.core.geometry import classical_mds
+from k4_formation_agent.core.model import simulate
+from k4_formation_agent.core.schedule import LIFT_DROP, LawSchedule
+from k4_testing import PAPER_D2, paper_params, run_system
+
+# A random shape of config/sweeps/arrival.yaml (seed 12, shape 5) at 0.5 m/s and D = 0.25 d_min
+# with analyze's recommended virtual agent and alpha, gain margin 1, and one of the basin
+# study's starts: the virtual law (and the hybrid, virtual first) lets z collapse to 1e-32
+# while the filter and the limit hold the plane, and is not there after 20 T_opt.
+SHAPE5 = {'desired_squared_distances': [25.217369702602195, 38.93335682953901,
+                                        19.767513064653972, 1.5905260161737933,
+                                        0.9217091121484619, 4.569525274882568],
+          'desired_distances': None, 'alpha': 1.1725790135199072,
+          'initial_virtual_z': 1.1725790135199072, 'virtual_agent': 2,
+          'gain': 0.43387051120886955, 'safety_distance': 0.24, 'max_speed': 0.5,
+          'initial_positions': [-5.5414, 3.6657, -1.2169, -1.2772, -5.6412, 2.1355,
+                                4.1706, -4.2654]}
+SHAPE5_T_OPT = 11.4506        # [s], time_lower_bound_opt of that start
+
+
+def centralised(params, steps=None):
+    cfg = parse(params)
+    return simulate(cfg.spec, cfg.sim.initial_positions, cfg.sim.initial_virtual_z,
+                    cfg.sim.dt, steps or cfg.sim.max_steps, cfg.sim.convergence_tolerance,
+                    record=True, headings=cfg.sim.headings)
+
+
+def _near_saddle(eps=1e-10):
+    """The paper example's lowest incorrect critical point (v = 81.6), moved by eps [m]."""
+    c = find_critical_points(PAPER_D2).incorrect[0]
+    p = classical_mds(np.array(c.distances) ** 2)
+    return (p + eps * np.array([[1, 0], [0, 1], [-1, 0], [0, -1]])).ravel().tolist()
+
+
+def test_the_schedule_lifts_a_stall_once_and_switches_below_the_level():
+    s = LawSchedule(lifted=True, level=10.0, window=5)
+    assert s.gradient and s.gradient_at(0)
+    v = 20.0
+    for k in range(5):                         # v falls by less than LIFT_DROP: a stall
+        assert s.decide(k, v) is None
+        v *= 1 - LIFT_DROP / 10
+    assert s.decide(5, v) == 'lift' and not s.gradient and s.lifted_at == 6
+    assert s.gradient_at(5) and not s.gradient_at(6)
+    for k in range(6, 40):                     # the virtual phase never lifts again
+        assert s.decide(k, 30.0) is None
+    assert s.decide(40, 9.9) == 'switch' and s.switched_at == 41 and s.final
+    assert s.gradient_at(41) and not s.gradient_at(40)
+    assert s.decide(41, 50.0) is None and s.gradient        # for good
+
+
+def test_the_schedule_keeps_a_falling_gradient_phase_and_the_hybrid_never_lifts():
+    s = LawSchedule(lifted=True, level=1.0, window=5)
+    v = 100.0
+    for k in range(200):                       # falls by 2 % per window: no stall
+        assert s.decide(k, v) is None
+        v *= (1 - 2 * LIFT_DROP) ** 0.2
+    assert s.gradient and s.lifted_at is None
+    assert s.decide(200, 0.5) is None and s.final and s.switched_at is None   # got there
+    h = LawSchedule(lifted=False, level=1.0, window=5)
+    assert all(h.decide(k, 50.0) is None for k in range(100)) and not h.gradient
+    assert h.decide(100, 0.9) == 'switch' and h.gradient_at(101)
+    assert LawSchedule(True, 1.0, 5).decide(0, None) is None                  # unknown v
+
+
+def test_a_start_where_the_virtual_law_lets_z_collapse_arrives_with_the_lifted_law():
+    out = {}
+    for law in ('virtual', 'lifted'):
+        steps = int(20 * SHAPE5_T_OPT / 0.01)
+        out[law] = centralised(paper_params(control_law=law, convergence_tolerance=1e-3,
+                                            **SHAPE5), steps)
+    v, lifted = out['virtual'], out['lifted']
+    assert not v.converged and v.trajectory[:, 8].min() < 1e-20       # z collapsed
+    assert lifted.converged and lifted.steps * 0.01 < 2.0 * SHAPE5_T_OPT
+    assert lifted.lifted_at_step is None        # the gradient law got there without a stall
+    d = np.linalg.norm(lifted.trajectory[:, :8].reshape(-1, 4, 1, 2)
+                       - lifted.trajectory[:, :8].reshape(-1, 1, 4, 2), axis=-1)
+    assert d[:, np.triu_indices(4, 1)[0], np.triu_indices(4, 1)[1]].min() >= 0.24 - 1e-9
+
+
+def test_the_model_lifts_a_stalled_gradient_phase_resets_z_and_switches_back():
+    res = centralised(paper_params(control_law='lifted', lift_window=0.1,
+                                   initial_positions=_near_saddle(), max_steps=2000,
+                                   convergence_tolerance=1e-3))
+    k, s = res.lifted_at_step, res.switched_at_step
+    assert res.converged and k == 11 and s > k
+    law = res.trajectory[:, 13]
+    assert np.all(law[:k] == 1.0) and np.all(law[k:s] == 0.0) and np.all(law[s:] == 1.0)
+    z = res.trajectory[:, 8]
+    assert np.all(z[:k] == 1.0) and z[k] == 1.0 and z[k + 1] != 1.0   # from z0 again
+    # the default window: the paper example's gradient phase escapes the saddle on its own
+    plain = centralised(paper_params(control_law='lifted', initial_positions=_near_saddle(),
+                                     convergence_tolerance=1e-3))
+    assert plain.converged and plain.lifted_at_step is None and plain.switched_at_step is None
+
+
+@pytest.mark.parametrize('case', ['single_integrator', 'unicycle', 'unicycle_filter'])
+def test_lifted_lockstep_equals_the_centralised_model_lift_and_switch_included(ros_context,
+                                                                               case):
+    extra = {'unicycle': {'kinematics': 'unicycle', 'max_speed': 0.5, 'max_turn_rate': 2.0},
+             'unicycle_filter': {'kinematics': 'unicycle', 'max_speed': 0.5,
+                                 'max_turn_rate': 2.0, 'safety_distance': 0.5}
+             }.get(case, {})
+    params = paper_params(control_law='lifted', lift_window=0.1, convergence_tolerance=0.0,
+                          max_steps=300, initial_positions=_near_saddle(), **extra)
+    ref = centralised(params)
+    assert ref.lifted_at_step == 11 and 11 < ref.switched_at_step < 300
+    run = run_system(ros_context, params, timeout=120)
+    s = run.summary
+    assert s['control_law'] == 'lifted' and s['steps'] == 300
+    assert s['lifted_at_step'] == ref.lifted_at_step
+    assert s['switched_at_step'] == ref.switched_at_step
+    np.testing.assert_allclose(run.trajectory[:, 2:11], ref.trajectory[:, :9], rtol=0, atol=1e-6)
+    np.testing.assert_array_equal(run.trajectory[:, 21], ref.trajectory[:, 13])   # the law
+
+
+@pytest.mark.parametrize('value', [0.0, -1.0])
+def test_a_lift_window_that_is_not_positive_is_refused(value):
+    with pytest.raises(ConfigError, match=rf'lift_window.*{value}'):
+        parse(paper_params(control_law='lifted', lift_window=value))
+
+
+def test_the_paper_case_is_untouched_by_the_lifted_law_keys():
+    base = centralised(paper_params())
+    with_key = centralised(paper_params(lift_window=0.3))     # read only by the lifted law
+    assert base.lifted_at_step is None and base.switched_at_step is None
+    np.testing.assert_array_equal(base.trajectory, with_key.trajectory)
