@@ -328,7 +328,10 @@ def test_configs_and_rviz_are_installed_into_share(tmp_path):
     from ament_index_python.packages import get_package_share_directory
 
     share = get_package_share_directory('k4_formation_sim')
-    for name in os.listdir(os.path.join(ROOT, 'config')):
+    names = [os.path.relpath(os.path.join(d, f), os.path.join(ROOT, 'config'))
+             for d, _, files in os.walk(os.path.join(ROOT, 'config')) for f in files]
+    assert 'paper_example.yaml' in names and 'sweeps/safety.yaml' in names
+    for name in names:
         with open(os.path.join(ROOT, 'config', name)) as a, \
                 open(os.path.join(share, 'config', name)) as b:
             assert a.read() == b.read(), name

@@ -37,7 +37,7 @@ def _rows(path, sweep_path=None):
     from k4_formation_sim.sweepfile import _text, load_sweep
     from k4_formation_sim.sweeptable import _typed, columns, Table
     sweep = load_sweep(sweep_path or os.path.join(os.path.dirname(str(path)), 'sweep.yaml'))
-    table = Table(str(path), columns(sweep.axes, sweep.kind), sweep.axes)
+    table = Table(str(path), columns(sweep.axes, sweep.kind, sweep.fixed_step), sweep.axes)
     return {key: {k: (_text(_typed(v)) if k in sweep.axes else _typed(v) if isinstance(v, str)
                       else v) for k, v in r.items() if k not in SKIP}
             for key, r in table.rows.items()}
@@ -205,6 +205,47 @@ def test_run_cells_give_the_time_against_the_lower_bound_and_a_plot(tmp_path):
     assert os.path.getsize(png) > 10_000
 
 
+def test_fixed_step_basin_cells_time_the_robots_loop_against_t_opt(tmp_path):
+    from k4_formation_agent.core.analysis import recommend_gains
+    from k4_formation_agent.core.checks import parse
+    from k4_formation_agent.core.laws import ControlLaw
+    from k4_formation_agent.core.linearization import linearize
+    from k4_formation_sim.sweepfile import load_sweep
+    sweep = _sweep_file(tmp_path, shapes='config', samples=8, chunk=8, fixed_step=True,
+                        t_opt_limit=20, axes={'control_law': ['gradient', 'lifted'],
+                                              'safety_distance': ['0.25 x d_min']},
+                        cases=[{'max_speed': 0.5, 'gain': 'margin 1'},
+                               {'max_speed': 0.5, 'agent_gains': 'recommended',
+                                'gain': 'margin 1.5'},
+                               {'kinematics': 'unicycle', 'max_speed': 0.22,
+                                'max_turn_rate': 2.8, 'hand_offset': 0.05,
+                                'gain': 'margin 1'}])
+    # the relative forms: the gain at dt x gain x lambda_max = M for the cell's law and gains, and
+    # analyze's per-agent gains for the gradient law the cell ends in
+    cells = load_sweep(sweep).cells
+    assert len(cells) == 6
+    for cell in cells:
+        spec = parse(cell.params, positions_required=False).spec
+        laws = ((ControlLaw.GRADIENT,) if spec.law is ControlLaw.GRADIENT   # and the phases
+                else (ControlLaw.VIRTUAL, ControlLaw.GRADIENT))             # it switches to
+        lam = max(linearize(spec.with_law(law)).lambda_max for law in laws)
+        margin = 1.5 if dict(cell.values).get('agent_gains') == 'recommended' else 1.0
+        assert spec.gain * 0.01 * lam == pytest.approx(margin, rel=1e-9)
+    gains = parse(cells[1].params, positions_required=False).spec
+    rec = recommend_gains(gains.with_law(ControlLaw.GRADIENT)).agent_gains
+    assert list(gains.agent_gains) == pytest.approx(list(rec)) and min(rec) < 1.0
+    proc = _sweep([sweep, '--out', str(tmp_path / 'fixed.csv'), '--workers', '1'])
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    rows = _rows(tmp_path / 'fixed.csv')
+    assert len(rows) == 6
+    for r in rows.values():
+        assert r['converged_fraction'] == 1.0 and r['kind'] == 'basin'
+        assert 1.0 <= r['t_over_t_opt_median'] <= r['t_over_t_opt_p90'] \
+            <= r['t_over_t_opt_max'] < 20.0
+        # the unicycles' hand points too (the kernel starts from them, not from the centres)
+        assert r['min_separation'] >= 0.25 * r['d_min'] * (1 - 1e-9), r
+
+
 @pytest.mark.parametrize('change,fragment', [
     ({'samples_per_cell': 5}, 'samples_per_cell: unknown key'),
     ({'axes': {'summary_file': ['a.json']}}, 'summary_file: not a scenario key'),
@@ -212,6 +253,10 @@ def test_run_cells_give_the_time_against_the_lower_bound_and_a_plot(tmp_path):
     ({'axes': {'safety_distance': ['2 x d_min']}}, 'cell 0 (shape random 1, '
                                                    'safety_distance=2 x d_min): safety_distance'),
     ({'kind': 'movie'}, "kind: expected 'basin' or 'runs'"),
+    ({'axes': {'gain': ['margin 2.5']}}, "gain: 'margin 2.5': the margin M"),
+    ({'t_opt_limit': -1}, 't_opt_limit: must be > 0, got -1'),
+    ({'fixed_step': True, 't_opt_limit': 20}, 'fixed_step: the robots\' own discrete loop'),
+    ({'fixed_step': 'yes'}, "fixed_step: expected true or false, got 'yes'"),
     ({'axes': {'desired_squared_distances': [[1, 1, 1, 1, 1, 1]]}}, 'the distances are the '
                                                                      'shapes'),
 ])

@@ -7,10 +7,12 @@ package_name = 'k4_formation_sim'
 
 # The scenario files and the RViz view live at the repository's top level (config/, a fixed
 # layout); they are installed into this package's share/ so that
-# get_package_share_directory('k4_formation_sim') + '/config/paper_example.yaml' finds them.
+# get_package_share_directory('k4_formation_sim') + '/config/paper_example.yaml' finds them;
+# the sweep files (config/sweeps, their base ../paper_example.yaml) beside them.
 _here = os.path.dirname(os.path.abspath(__file__))
 _config = sorted(glob(os.path.join(_here, '..', '..', 'config', '*.yaml'))
                  + glob(os.path.join(_here, '..', '..', 'config', '*.rviz')))
+_sweeps = sorted(glob(os.path.join(_here, '..', '..', 'config', 'sweeps', '*.yaml')))
 
 setup(
     name=package_name,
@@ -20,6 +22,7 @@ setup(
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/config', [os.path.relpath(f) for f in _config]),
+        ('share/' + package_name + '/config/sweeps', [os.path.relpath(f) for f in _sweeps]),
     ],
     install_requires=['setuptools'],
     tests_require=['pytest'],

@@ -61,7 +61,8 @@ def plan(sweep: Sweep, cells, journal: Journal) -> list[Task]:
             tasks.append(Task(cell.key, k, sweep.kind, params, cell.shape_index, sweep.seed,
                               sweep.box, tuple(range(start, min(start + sweep.chunk,
                                                                 sweep.samples))),
-                              cell.tolerance, cell.horizon_steps, sweep.max_horizon))
+                              cell.tolerance, cell.horizon_steps, sweep.max_horizon,
+                              sweep.t_opt_limit, sweep.fixed_step))
     return tasks
 
 
@@ -118,7 +119,7 @@ def _progress(total: int, cells: int):
 def run_sweep(sweep: Sweep, out: str, workers: int, scheduler: str | None,
               log=print) -> tuple[int, int, list[str]]:
     """Run what the table and journal at ``out`` lack; return (cells done, cells, failures)."""
-    table = Table(out, columns(sweep.axes, sweep.kind), sweep.axes)
+    table = Table(out, columns(sweep.axes, sweep.kind, sweep.fixed_step), sweep.axes)
     journal = Journal(out)
     version = code_version()
     pending = [c for c in sweep.cells if c.key not in table.rows]
@@ -127,7 +128,7 @@ def run_sweep(sweep: Sweep, out: str, workers: int, scheduler: str | None,
     chunks = -(-sweep.samples // sweep.chunk)
     for key, res in list(results.items()):        # complete in the journal, not yet a row
         if len(res) == chunks:
-            table.add(key, row(by_key[key], sweep.kind, res, version))
+            table.add(key, row(by_key[key], sweep.kind, res, version, sweep.fixed_step))
             del results[key]
     tasks = plan(sweep, [by_key[k] for k in results], journal)
     if len(sweep.cells) != len(pending):
@@ -151,7 +152,8 @@ def run_sweep(sweep: Sweep, out: str, workers: int, scheduler: str | None,
                 results[task.cell_key].append(result)
                 if len(results[task.cell_key]) == chunks:
                     table.add(task.cell_key, row(by_key[task.cell_key], sweep.kind,
-                                                 results[task.cell_key], version))
+                                                 results[task.cell_key], version,
+                                                 sweep.fixed_step))
                     done_cells += 1
             bar.set_postfix(cells=f'{done_cells}/{len(results)}', failed=len(failures))
         complete = len(table.rows) == len(sweep.cells)
@@ -206,8 +208,9 @@ def main(argv: list[str] | None = None) -> int:
             print(f'{PROG}: task failed: {line}', file=sys.stderr)
         if args.plot and done:
             from .plots import plot_sweep          # deferred for start-up: matplotlib
-            plot_sweep(Table(args.out, columns(sweep.axes, sweep.kind), sweep.axes).rows,
-                       args.x, args.y, args.value, args.plot)
+            cols = columns(sweep.axes, sweep.kind, sweep.fixed_step)
+            plot_sweep(Table(args.out, cols, sweep.axes).rows, args.x, args.y, args.value,
+                       args.plot)
             print(f'{PROG}: plot written to {args.plot}')
         return 0 if done == total and not failures else 1
 

@@ -13,7 +13,11 @@ A sweep file is YAML with these top-level keys (any other is refused):
   params file takes, or a relative form: ``'K x size'`` (K times the formation's rms
   distance) or ``'K x d_min'`` (K times its shortest distance) for a length, and
   ``recommended`` for ``alpha`` and ``virtual_agent`` (``analyze``'s recommendation for the
-  shape);
+  shape), ``'margin M'`` for ``gain`` (the gain at which dt * gain * lambda_max = M, the
+  largest lambda_max of the cell's law and, any law but ``gradient``, of the gradient law
+  it may run, with the cell's own law, gains and dt; 0 < M < 2, Euler's bound), and
+  ``recommended`` for ``agent_gains`` (``analyze``'s per-agent gains for the law the cell
+  ends in: the virtual law's for ``virtual``, the gradient law's for the others);
 * ``cases``: a list of mappings (scenario key: value) crossed with the axes where a full
   product would repeat cells (``{safety_distance: 0}`` once, then each escape with the
   filter on); a key a case leaves out keeps the base's value;
@@ -25,7 +29,14 @@ A sweep file is YAML with these top-level keys (any other is refused):
 * ``box`` (default 1.5): starts uniform in a square of half-side ``box`` x the size, every
   pair of controlled points at least ``safety_distance`` apart (MuJoCo: the bodies too);
 * ``tolerance`` (default: the cell's ``convergence_tolerance``), ``max_horizon`` (the basin
-  study's step budget per sample, default 1e6), ``chunk`` (samples per task, default 50).
+  study's step budget per sample, default 1e6), ``chunk`` (samples per task, default 50),
+  ``t_opt_limit`` (a sample not at the formation after this many T_opt is not converged;
+  run cells default to their ``max_steps`` only), ``fixed_step`` (basin cells: run the basin
+  kernel at the robots' own step ``dt * gain`` without the displacement cap, so each sample
+  is the discrete loop the robots run, its time to the formation against T_opt in the table
+  as for run cells, to ``t_opt_limit``; the kernel's unicycles are the continuous flow of
+  their hand points, where run cells integrate their centres: the same to O(dt); thousands
+  of times faster than run cells).
 
 The cells are every shape x every combination of the axes' values x every case, in file
 order.  Each
@@ -44,14 +55,17 @@ import os
 import re
 from typing import Any
 
-from k4_formation_agent.core.analysis import recommend
+from k4_formation_agent.core.analysis import recommend, recommend_gains
 from k4_formation_agent.core.basin import (DEFAULT_MARGIN, DEFAULT_MAX_HORIZON_STEPS,
                                            horizon_steps_needed)
 from k4_formation_agent.core.basin_delay import delayed_horizon_steps
 from k4_formation_agent.core.checks import config_warnings, parse
 from k4_formation_agent.core.errors import ConfigError
-from k4_formation_agent.core.geometry import distance_errors, pairwise_squared_distances
+from k4_formation_agent.core.geometry import (classical_mds, distance_errors,
+                                              pairwise_squared_distances)
 from k4_formation_agent.core.keys import key, SCENARIO_KEYS
+from k4_formation_agent.core.laws import ControlLaw
+from k4_formation_agent.core.linearization import linearize
 from k4_formation_agent.core.rosyaml import load_yaml
 from k4_formation_agent.core.separation import pair_distances
 from k4_formation_agent.core.settings import default_tolerance, FormationConfig
@@ -63,8 +77,10 @@ __all__ = ['Cell', 'Sweep', 'TOP_KEYS', 'load_sweep', 'sample_starts']
 
 #: The keys a sweep file may have.
 TOP_KEYS = ('base', 'shapes', 'axes', 'cases', 'kind', 'samples', 'seed', 'box', 'tolerance',
-            'max_horizon', 'chunk')
+            'max_horizon', 'chunk', 't_opt_limit', 'fixed_step')
 _RELATIVE = re.compile(r'^\s*([-+0-9.eE]+)\s*x\s*(size|d_min)\s*$')
+_LATE = ('agent_gains', 'gain')      # resolved after the cell's other keys, in this order
+_MARGIN = re.compile(r'^\s*margin\s+([-+0-9.eE]+)\s*$')
 
 
 @dataclass(frozen=True)
@@ -105,6 +121,8 @@ class Sweep:
     max_horizon: float
     axes: tuple[str, ...]
     cells: tuple[Cell, ...]
+    t_opt_limit: float = 0.0         # not converged after this many T_opt (0: off)
+    fixed_step: bool = False         # basin cells: the robots' own discrete loop, timed
 
 
 def _text(v: Any) -> str:
@@ -193,7 +211,7 @@ def _check_axis_key(name: str, path: str, where: str = 'axes') -> None:
 _RECOMMENDED: dict[tuple, Any] = {}      # a shape's recommendation (0.2 s each) for its cells
 
 
-def _resolve(name: str, value: Any, spec) -> Any:
+def _resolve(name: str, value: Any, spec, dt: float = 0.01) -> Any:
     """Return an axis value for the params file: relative forms resolved for the shape."""
     if value == 'recommended' and name in ('alpha', 'virtual_agent'):
         which = (tuple(spec.d2), spec.agent_gains, spec.virtual_gain)
@@ -201,6 +219,18 @@ def _resolve(name: str, value: Any, spec) -> Any:
         if rec is None:
             rec = _RECOMMENDED[which] = recommend(spec)
         return float(rec.alpha) if name == 'alpha' else rec.virtual_agent + 1
+    if value == 'recommended' and name == 'agent_gains':
+        final = ControlLaw.VIRTUAL if spec.law is ControlLaw.VIRTUAL else ControlLaw.GRADIENT
+        return list(recommend_gains(spec.with_law(final)).agent_gains)
+    m = _MARGIN.match(value) if isinstance(value, str) and name == 'gain' else None
+    if m:                          # the gain at which dt * gain * lambda_max = M (every phase)
+        if not 0.0 < float(m.group(1)) < 2.0:
+            raise ConfigError(f'gain: {value!r}: the margin M = dt x gain x lambda_max must '
+                              "be in (0, 2) (explicit Euler's bound)")
+        laws = ([ControlLaw.VIRTUAL, ControlLaw.GRADIENT] if spec.law is not ControlLaw.GRADIENT
+                else [ControlLaw.GRADIENT])
+        lam = max(linearize(spec.with_law(law)).lambda_max for law in laws)
+        return float(m.group(1)) / (dt * lam)
     m = _RELATIVE.match(value) if isinstance(value, str) else None
     if m and key(name).ros_type == 'double':
         unit = spec.scale if m.group(2) == 'size' else spec.shortest_distance
@@ -275,6 +305,14 @@ def load_sweep(path: str) -> Sweep:
     box = _number(raw, 'box', 1.5, float, path)
     chunk = _number(raw, 'chunk', 50, int, path)
     max_horizon = _number(raw, 'max_horizon', DEFAULT_MAX_HORIZON_STEPS, float, path)
+    fixed_step = raw.get('fixed_step', False)
+    if not isinstance(fixed_step, bool):
+        raise _fail(path, f'fixed_step: expected true or false, got {fixed_step!r}')
+    if fixed_step and kind != 'basin':
+        raise _fail(path, 'fixed_step: basin cells only (run cells step at dt already)')
+    t_opt_limit = raw.get('t_opt_limit')
+    if t_opt_limit is not None:
+        t_opt_limit = _number(raw, 't_opt_limit', None, float, path)
     tolerance = raw.get('tolerance')
     if tolerance is not None:
         tolerance = _number(raw, 'tolerance', None, float, path)
@@ -305,36 +343,54 @@ def load_sweep(path: str) -> Sweep:
                 values = tuple(zip(axes, combo)) + tuple((k, case.get(k)) for k in case_keys)
                 cell = Cell(len(cells), label, s_index, values, {})
                 cells.append(_checked(cell, base, d2, over, kind, samples, seed, box,
-                                      tolerance, max_horizon))
-    return Sweep(path, kind, samples, seed, box, chunk, max_horizon, names, tuple(cells))
+                                      tolerance, max_horizon, fixed_step, t_opt_limit or 0.0))
+    return Sweep(path, kind, samples, seed, box, chunk, max_horizon, names, tuple(cells),
+                 t_opt_limit or 0.0, fixed_step)
 
 
-_ERRORS: dict[tuple, float] = {}         # the starts' largest error, by what decides them
+_ERRORS: dict[tuple, tuple[float, float]] = {}   # the starts' errors, by what decides them
 
 
 def _largest_error(cfg: FormationConfig, box: float, seed: int, shape_index: int,
-                   samples: int) -> float:
-    """Return the largest initial distance error [m] over a cell's starts (the horizon's)."""
+                   samples: int) -> tuple[float, float]:
+    """
+    Return a cell's starts' largest distance error [m] (the horizon's) and a travel bound.
+
+    The bound [m] is no point's distance to its place in any placement of the target centred
+    at the starts' centroid beyond: the farthest point from the centroid plus the target's
+    largest distance from its own (with the hand offset's 2 l for unicycles).
+    """
     spec = cfg.spec
     key = (tuple(spec.d2), box, seed, shape_index, samples, spec.safety_distance,
            spec.kinematics, spec.hand_offset, cfg.world.physics, cfg.world.robot_radius)
     if key not in _ERRORS:
         robots, th = sample_starts(cfg, box, seed, shape_index, range(samples))
         pts = controlled_points(robots, th, spec.kinematics, spec.hand_offset)
-        _ERRORS[key] = float(np.max(np.abs(distance_errors(pts, spec.d2))))
+        q = classical_mds(spec.d2)
+        reach = (np.max(np.linalg.norm(pts - pts.mean(axis=1, keepdims=True), axis=-1))
+                 + np.max(np.linalg.norm(q - q.mean(axis=0), axis=-1))
+                 + (2 * spec.hand_offset if spec.unicycle else 0.0))
+        _ERRORS[key] = (float(np.max(np.abs(distance_errors(pts, spec.d2)))), float(reach))
     return _ERRORS[key]
 
 
 def _checked(cell: Cell, base: dict, d2: list[float], over: dict, kind: str, samples: int,
-             seed: int, box: float, tolerance: float | None, max_horizon: float) -> Cell:
+             seed: int, box: float, tolerance: float | None, max_horizon: float,
+             fixed_step: bool = False, t_opt_limit: float = 0.0) -> Cell:
     """Resolve and check one cell; return it with its scenario, tolerance and horizon."""
     params = {**base, 'desired_squared_distances': d2}
     params.pop('desired_distances', None)
     try:
         shape_spec = parse(params, positions_required=False).spec
         values = [*over.items(), *((k, v) for k, v in cell.values if v is not None)]
-        for name, value in values:           # a case that leaves a key out keeps the base's
+        # a case that leaves a key out keeps the base's; the forms that depend on the rest of
+        # the cell (recommended gains: its law; a margin: its law, gains and dt) come last
+        late = [(n, v) for n, v in values if n in _LATE]
+        for name, value in [(n, v) for n, v in values if n not in _LATE]:
             params[name] = _resolve(name, value, shape_spec)
+        for name, value in sorted(late, key=lambda nv: _LATE.index(nv[0])):
+            params[name] = _resolve(name, value, parse(params, positions_required=False).spec,
+                                    float(params.get('dt', 0.01)))
         cfg = parse(params, positions_required=False)
         if kind == 'runs' or cfg.spec.loop_delay_steps > 0:     # they step at dt: Euler's 2
             config_warnings(cfg.spec, cfg.sim.dt, conditioning=False)
@@ -343,11 +399,20 @@ def _checked(cell: Cell, base: dict, d2: list[float], over: dict, kind: str, sam
     tol = tolerance or cfg.sim.convergence_tolerance or default_tolerance(cfg.spec)
     horizon = 0.0
     if kind == 'basin':
-        e0 = _largest_error(cfg, box, seed, cell.shape_index, samples)
-        if cfg.spec.loop_delay_steps > 0:
-            if cfg.spec.hybrid:
+        e0, reach = _largest_error(cfg, box, seed, cell.shape_index, samples)
+        if fixed_step:
+            if not (cfg.spec.limited and t_opt_limit):
+                raise ConfigError(f"{cell.label()}: fixed_step: the robots' own discrete loop "
+                                  'is timed against T_opt: it needs a speed limit and '
+                                  't_opt_limit')
+            config_warnings(cfg.spec, cfg.sim.dt, conditioning=False)   # it steps at dt
+            # an upper bound on every sample's T_opt: its farthest point to the target's
+            horizon = t_opt_limit * reach / (cfg.spec.max_speed * cfg.sim.dt)
+        elif cfg.spec.loop_delay_steps > 0:
+            if cfg.spec.switching:
                 raise ConfigError(f'{cell.label()}: loop_delay_steps: the basin study of the '
-                                  'delayed loop runs the virtual and gradient laws, not hybrid')
+                                  'delayed loop runs the virtual and gradient laws, not '
+                                  f'{cfg.spec.law.value}')
             horizon = delayed_horizon_steps(cfg.spec, e0, tol, cfg.sim.dt)
         else:
             horizon = horizon_steps_needed(cfg.spec, e0, tol, DEFAULT_MARGIN)

@@ -45,14 +45,16 @@ def code_version() -> str:
     return 'k4_formation_sim 0.1.0'
 
 
-def columns(axes: tuple[str, ...], kind: str) -> list[str]:
-    """Return the table's columns, in order."""
+def columns(axes: tuple[str, ...], kind: str, timed: bool = False) -> list[str]:
+    """Return the table's columns, in order (``timed``: a fixed-step basin's T / T_opt too)."""
     cols = ['shape', 'size', 'd_min', *axes, 'kind', 'samples']
     for name in OUTCOME_NAMES:
         cols += [f'{name}_fraction', f'{name}_low', f'{name}_high']
     cols += ['min_separation', 'median_steps', 'p90_steps']
+    if kind == 'runs' or timed:
+        cols += ['t_over_t_opt_median', 't_over_t_opt_p90', 't_over_t_opt_max']
     if kind == 'runs':
-        cols += ['t_over_t_opt_median', 't_over_t_opt_p90', 't_over_t_opt_max', 'contact_runs']
+        cols += ['contact_runs']
     return cols + ['wall_time', 'version']
 
 
@@ -61,7 +63,8 @@ def _percentile(values: list, q: float) -> float | None:
     return float(np.percentile(vals, q)) if vals else None
 
 
-def row(cell, kind: str, results: list[dict[str, Any]], version: str) -> dict[str, Any]:
+def row(cell, kind: str, results: list[dict[str, Any]], version: str,
+        timed: bool = False) -> dict[str, Any]:
     """Return the cell's row from its tasks' results (in any order)."""
     outcome = [o for r in results for o in r['outcome']]
     n = len(outcome)
@@ -82,11 +85,12 @@ def row(cell, kind: str, results: list[dict[str, Any]], version: str) -> dict[st
     steps = [s for r in results for s in r['steps']]
     out['median_steps'] = _percentile(steps, 50)
     out['p90_steps'] = _percentile(steps, 90)
-    if kind == 'runs':
+    if kind == 'runs' or timed:
         ratio = [x for r in results for x in r['t_over_t_opt']]
         out['t_over_t_opt_median'] = _percentile(ratio, 50)
         out['t_over_t_opt_p90'] = _percentile(ratio, 90)
         out['t_over_t_opt_max'] = _percentile(ratio, 100)
+    if kind == 'runs':
         out['contact_runs'] = sum(1 for r in results for c in r['contacts'] if c > 0)
     out['wall_time'] = float(sum(r['wall'] for r in results))
     out['version'] = version

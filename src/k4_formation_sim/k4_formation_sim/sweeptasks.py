@@ -24,6 +24,7 @@ from dataclasses import dataclass, replace
 import functools
 import hashlib
 import json
+import math
 import time
 from typing import Any
 
@@ -56,6 +57,8 @@ class Task:
     tolerance: float
     horizon_steps: float
     max_horizon: float
+    t_opt_limit: float = 0.0
+    fixed_step: bool = False
 
     @property
     def name(self) -> str:
@@ -86,18 +89,36 @@ def _basin(task: Task, cfg, robots: np.ndarray, theta: np.ndarray) -> dict[str, 
     spec, sim = cfg.spec, cfg.sim
     z0 = np.full(len(robots), sim.initial_virtual_z)
     theta0 = theta if spec.unicycle else None
+    # the basin kernel integrates the controlled points (a unicycle's hand point), the delayed
+    # loop's the robots themselves: the same starts either way
+    points = controlled_points(robots, theta, spec.kinematics, spec.hand_offset)
     if spec.loop_delay_steps > 0:
         res = classify_delayed(spec, robots, z0, task.tolerance, sim.dt,
                                horizon_steps=int(task.horizon_steps), theta0=theta0,
                                max_horizon_steps=task.max_horizon)
+    elif task.fixed_step:          # the robots' own loop: dt * gain, no cap, checked often
+        res = classify(spec, points, z0, task.tolerance, max_move=None, step=sim.dt * spec.gain,
+                       horizon_steps=int(math.ceil(task.horizon_steps)), max_extensions=0,
+                       chunk=5, theta0=theta0, max_horizon_steps=task.max_horizon)
     else:
-        res = classify(spec, robots, z0, task.tolerance, horizon_steps=int(task.horizon_steps),
+        res = classify(spec, points, z0, task.tolerance, horizon_steps=int(task.horizon_steps),
                        theta0=theta0, max_horizon_steps=task.max_horizon)
+    outcome = res.outcome.copy()
     steps = res.settling_time / sim.dt
-    return {'outcome': res.outcome.tolist(),
-            'steps': [None if not np.isfinite(s) else float(s) for s in steps],
-            'min_separation': [float(x) for x in res.min_separation],
-            'sample_steps': int(res.sample_steps)}
+    out = {'min_separation': [float(x) for x in res.min_separation],
+           'sample_steps': int(res.sample_steps)}
+    if task.fixed_step:
+        t_opt = np.array([time_lower_bound_opt(spec, p) for p in points])
+        ratio = res.settling_time / t_opt
+        late = (outcome == CONVERGED) & ~(ratio <= task.t_opt_limit)
+        outcome[late] = UNSETTLED                   # at the formation, but past the limit
+        steps[late] = np.nan
+        out['t_opt'] = t_opt.tolist()
+        out['t_over_t_opt'] = [float(r) if o == CONVERGED else None
+                               for r, o in zip(ratio, outcome)]
+    out.update(outcome=outcome.tolist(),
+               steps=[None if not np.isfinite(s) else float(s) for s in steps])
+    return out
 
 
 def _runs(task: Task, cfg, robots: np.ndarray, theta: np.ndarray) -> dict[str, Any]:
@@ -110,8 +131,11 @@ def _runs(task: Task, cfg, robots: np.ndarray, theta: np.ndarray) -> dict[str, A
         if cfg.world.physics:
             converged, diverged, deadlock, steps, sep, contacts = _mujoco(cfg, p0, th, task)
         else:
-            res = simulate(spec, p0, sim.initial_virtual_z, sim.dt, sim.max_steps,
-                           task.tolerance, headings=th)
+            steps = sim.max_steps
+            if task.t_opt_limit > 0 and t_opt > 0:
+                steps = min(steps, int(math.ceil(task.t_opt_limit * t_opt / sim.dt)))
+            res = simulate(spec, p0, sim.initial_virtual_z, sim.dt, steps, task.tolerance,
+                           headings=th)
             converged, diverged, deadlock = res.converged, res.diverged, res.deadlock
             steps, sep, contacts = res.steps, res.safety['min_separation'], 0
         outcome = (CONVERGED if converged else DIVERGED if diverged
@@ -130,8 +154,14 @@ def _mujoco(cfg, p0: np.ndarray, th: np.ndarray, task: Task):
     """One run of the agents' computations on a MuJoCo world from ``(p0, th)``."""
     from .emulation import emulate        # deferred for start-up: mujoco loads only for
     from .worlds import make_world        # physics cells (start-up)
+    steps = cfg.sim.max_steps
+    t_opt = time_lower_bound_opt(cfg.spec, controlled_points(p0, th, cfg.spec.kinematics,
+                                                             cfg.spec.hand_offset))
+    if task.t_opt_limit > 0 and t_opt > 0:
+        steps = min(steps, int(math.ceil(task.t_opt_limit * t_opt / cfg.sim.dt)))
     start = replace(cfg, sim=replace(cfg.sim, initial_positions=np.array(p0),
-                                     headings=np.array(th), convergence_tolerance=task.tolerance))
+                                     headings=np.array(th), convergence_tolerance=task.tolerance,
+                                     max_steps=steps))
     summary, _ = emulate(start, make_world(start))
     note = summary.get('note') or ''
     return (summary['converged'], 'diverged' in note, summary.get('deadlock') is not None,
