@@ -105,12 +105,14 @@ def test_lifted_lockstep_equals_the_centralised_model_lift_and_switch_included(r
                                                                                case):
     extra = {'unicycle': {'kinematics': 'unicycle', 'max_speed': 0.5, 'max_turn_rate': 2.0},
              'unicycle_filter': {'kinematics': 'unicycle', 'max_speed': 0.5,
-                                 'max_turn_rate': 2.0, 'safety_distance': 0.5}
+                                 'max_turn_rate': 2.0, 'safety_distance': 0.45}
              }.get(case, {})
     params = paper_params(control_law='lifted', lift_window=0.1, convergence_tolerance=0.0,
                           max_steps=300, initial_positions=_near_saddle(), **extra)
     ref = centralised(params)
     assert ref.lifted_at_step == 11 and 11 < ref.switched_at_step < 300
+    if case == 'unicycle_filter':                       # the filter is in the loop
+        assert ref.safety['safety_active_steps'] > 0
     run = run_system(ros_context, params, timeout=120)
     s = run.summary
     assert s['control_law'] == 'lifted' and s['steps'] == 300

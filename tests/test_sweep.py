@@ -274,7 +274,9 @@ def test_an_unreachable_scheduler_is_one_line_within_a_bounded_wait(tmp_path):
     t0 = time.monotonic()
     proc = _sweep([sweep, '--out', str(tmp_path / 't.csv'), '--scheduler',
                    f'tcp://127.0.0.1:{_free_port()}'], timeout=90)
-    lines = [ln for ln in proc.stderr.splitlines() if not ln.startswith('[k4]')]
+    lines = [ln for ln in proc.stderr.splitlines()
+             if not ln.startswith('[k4]') and 'cells checked' not in ln]   # progress
     assert proc.returncode == 2 and len(lines) == 1, proc.stderr
+    assert 'Traceback' not in proc.stderr
     assert 'no Dask scheduler answered within 10 s' in lines[0] and 'tcp://127.0.0.1' in lines[0]
     assert time.monotonic() - t0 < 60
