@@ -2,12 +2,14 @@
 
 import numpy as np
 import pytest
+from k4_formation_agent.core.analysis import time_lower_bound_opt
 from k4_formation_agent.core.checks import parse
 from k4_formation_agent.core.critical import find_critical_points
 from k4_formation_agent.core.errors import ConfigError
 from k4_formation_agent.core.geometry import classical_mds
 from k4_formation_agent.core.model import simulate
 from k4_formation_agent.core.schedule import LIFT_DROP, LawSchedule
+from k4_formation_agent.core.world import controlled_points
 from k4_testing import PAPER_D2, paper_params, run_system
 
 # A random shape of config/sweeps/arrival.yaml (seed 12, shape 5) at 0.5 m/s and D = 0.25 d_min
@@ -118,6 +120,12 @@ def test_lifted_lockstep_equals_the_centralised_model_lift_and_switch_included(r
     assert s['control_law'] == 'lifted' and s['steps'] == 300
     assert s['lifted_at_step'] == ref.lifted_at_step
     assert s['switched_at_step'] == ref.switched_at_step
+    if extra:                                   # speed-limited: timed against T_opt
+        cfg = parse(params)
+        start = controlled_points(cfg.sim.initial_positions, cfg.sim.headings,
+                                  cfg.spec.kinematics, cfg.spec.hand_offset)
+        assert s['time_lower_bound_opt'] == pytest.approx(time_lower_bound_opt(cfg.spec, start))
+        assert s['time_over_t_opt'] is None     # convergence_tolerance 0: never converged
     np.testing.assert_allclose(run.trajectory[:, 2:11], ref.trajectory[:, :9], rtol=0, atol=1e-6)
     np.testing.assert_array_equal(run.trajectory[:, 21], ref.trajectory[:, 13])   # the law
 

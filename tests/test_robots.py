@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 import os
 import time
 
@@ -9,6 +10,7 @@ from k4_testing import paper_params, PAPER_D2, ROOT, run_system
 import numpy as np
 import pytest
 
+from k4_formation_agent.core.analysis import time_lower_bound, time_lower_bound_opt
 from k4_formation_agent.core.checks import load, parse
 from k4_formation_agent.core.errors import ConfigError
 from k4_formation_agent.core.kinematics import (hand_points, limit_speed, speed_factor,
@@ -538,7 +540,6 @@ def test_a_stale_pose_holds_the_agents_still(ros_context):
 def test_analyze_reports_the_limited_model_against_the_physical_bound(tmp_path):
     import json
     from k4_testing import executable, run_script
-    from k4_formation_agent.core.analysis import time_lower_bound
     out = tmp_path / 'a.json'
     proc = run_script([executable('k4_formation_sim', 'analyze'), '--config', UNICYCLE_YAML,
                        '--json', str(out)])
@@ -551,7 +552,33 @@ def test_analyze_reports_the_limited_model_against_the_physical_bound(tmp_path):
                    headings=cfg.sim.headings)
     assert rb['virtual']['steps'] == ref.steps and rb['virtual']['converged']
     assert rb['virtual']['ratio_to_lower_bound'] >= 1.0 and rb['gradient']['ratio_to_lower_bound'] >= 1.0
-    assert 'physical lower bound T_lb' in proc.stdout
+    t_opt = time_lower_bound_opt(cfg.spec, h0)
+    assert rb['time_lower_bound_opt'] == pytest.approx(t_opt) and t_opt > 0
+    for law in ('gradient', 'virtual'):
+        assert rb[law]['ratio_to_t_opt'] == pytest.approx(rb[law]['sim_time'] / t_opt)
+        assert rb[law]['ratio_to_t_opt'] >= 1.0
+    assert 'physical lower bounds: T_opt' in proc.stdout and 'x T_opt' in proc.stdout
+
+
+def test_a_speed_limited_summary_times_the_run_against_t_opt():
+    from k4_formation_agent.core.report import format_summary, make_summary
+    cfg = load(UNICYCLE_YAML)
+    h0 = hand_points(cfg.sim.initial_positions, cfg.sim.headings, 0.1)
+    res = simulate(cfg.spec, cfg.sim.initial_positions, 1.0, 0.01, 20000, 1e-3,
+                   headings=cfg.sim.headings)
+    s = make_summary(cfg.spec, res.positions, res.virtual_z, res.steps, 0.01, res.converged,
+                     0.0, headings=res.headings, start_points=h0)
+    t_opt = time_lower_bound_opt(cfg.spec, h0)
+    assert res.converged and s['time_lower_bound_opt'] == t_opt
+    assert s['time_lower_bound'] == time_lower_bound(cfg.spec, h0)
+    assert s['time_over_t_opt'] == pytest.approx(res.steps * 0.01 / t_opt) and s['time_over_t_opt'] > 1
+    assert 'x T_opt' in format_summary(s)
+    late = make_summary(cfg.spec, res.positions, res.virtual_z, res.steps, 0.01, False, 0.0,
+                        headings=res.headings, start_points=h0)
+    assert late['time_over_t_opt'] is None            # not converged: no ratio
+    bare = make_summary(replace(cfg.spec, max_speed=0.0), res.positions, res.virtual_z,
+                        res.steps, 0.01, True, 0.0, headings=res.headings, start_points=h0)
+    assert 'time_lower_bound_opt' not in bare          # no speed limit: no bound
 
 
 def test_unicycle_commands_use_linear_x_and_angular_z_only():

@@ -21,7 +21,8 @@ from typing import Any
 from k4_formation_agent.cli import fail, run_main
 from k4_formation_agent.core.analysis import (conditioning_warnings, format_kappa,
                                               predicted_steps, recommend, recommend_gains,
-                                              steps_per_decade, time_lower_bound, with_gains)
+                                              steps_per_decade, time_lower_bound,
+                                              time_lower_bound_opt, with_gains)
 from k4_formation_agent.core.checks import load, with_hybrid
 from k4_formation_agent.core.critical import find_critical_points
 from k4_formation_agent.core.geometry import distance_errors
@@ -237,26 +238,37 @@ def _hybrid(cfg, tol: float) -> dict[str, Any]:
 
 def _robots(cfg, res: dict[str, Any]) -> dict[str, Any]:
     """
-    Report the robots' limits: the physical lower bound against the limited model.
+    Report the robots' limits: the physical lower bounds against the limited model.
 
     The linear prediction holds near the target, where the limits are inactive; far from it
     the limits decide: the centralised model (with the limits, both laws, up to
-    ``max_steps``) already ran for the prediction's check, and its time is compared here.
+    ``max_steps``) already ran for the prediction's check, and its time is compared here
+    with the edge bound T_lb and with T_opt (every robot to its place in the best placement
+    of the target).  A configured hybrid or lifted law is run too.
     """
     spec, sim = cfg.spec, cfg.sim
     points = controlled_points(sim.initial_positions, sim.headings, spec.kinematics,
                                spec.hand_offset)
     t_lb = time_lower_bound(spec, points)
+    t_opt = time_lower_bound_opt(spec, points)
     out: dict[str, Any] = {'kinematics': spec.kinematics.value, 'max_speed': spec.max_speed,
-                           'max_turn_rate': spec.max_turn_rate, 'lower_bound_time': t_lb}
-    for law in ('gradient', 'virtual'):
-        run = res[law].get('simulated')
+                           'max_turn_rate': spec.max_turn_rate, 'lower_bound_time': t_lb,
+                           'time_lower_bound_opt': t_opt}
+    runs = {law: res[law].get('simulated') for law in ('gradient', 'virtual')}
+    if spec.hybrid or spec.lifted:
+        tol = res['tolerance']
+        r = simulate(spec, sim.initial_positions, sim.initial_virtual_z, sim.dt,
+                     sim.max_steps, tol, headings=sim.headings)
+        runs[spec.law.value] = {'converged': r.converged, 'steps': r.steps,
+                                'sim_time': r.steps * sim.dt}
+    for law, run in runs.items():
         if run is None:
             continue
         t = run['sim_time']
         out[law] = {'converged': run['converged'], 'steps': run['steps'], 'sim_time': t,
                     'ratio_to_lower_bound': t / t_lb if t_lb > 0 and run['converged']
-                    else None}
+                    else None,
+                    'ratio_to_t_opt': t / t_opt if t_opt > 0 and run['converged'] else None}
     return out
 
 
@@ -374,14 +386,16 @@ def render(res: dict[str, Any], path: str) -> str:
                      'the target, where the limits are inactive; the limited model from the '
                      'configured start:')
         if rb['max_speed'] > 0:
-            lines.append(f"  physical lower bound T_lb = {rb['lower_bound_time']:.3g} s "
-                         '(a distance changes at most 2 max_speed)')
-        for law in ('gradient', 'virtual'):
+            lines.append(f"  physical lower bounds: T_opt = {rb['time_lower_bound_opt']:.3g} s "
+                         '(every robot to its place, best placement of the target), T_lb = '
+                         f"{rb['lower_bound_time']:.3g} s (a distance changes at most "
+                         '2 max_speed)')
+        for law in ('gradient', 'virtual', 'hybrid', 'lifted'):
             d = rb.get(law)
             if d is None:
                 continue
-            ratio = (f", {d['ratio_to_lower_bound']:.3g} x T_lb"
-                     if d['ratio_to_lower_bound'] is not None else '')
+            ratio = (f", {d['ratio_to_t_opt']:.3g} x T_opt, {d['ratio_to_lower_bound']:.3g} "
+                     'x T_lb' if d['ratio_to_t_opt'] is not None else '')
             state = 'converged' if d['converged'] else 'NOT converged'
             lines.append(f"  {law:<9} {state} in {d['steps']} steps ({d['sim_time']:.3g} s"
                          + ratio + ')')

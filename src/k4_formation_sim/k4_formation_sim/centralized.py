@@ -22,6 +22,7 @@ from k4_formation_agent.core.geometry import distance_errors
 from k4_formation_agent.core.model import hybrid_summary, simulate
 from k4_formation_agent.core.report import format_summary, make_summary, write_json
 from k4_formation_agent.core.rosyaml import load_yaml
+from k4_formation_agent.core.world import controlled_points
 import numpy as np
 
 from .emulation import emulate
@@ -43,6 +44,9 @@ def _model_run(cfg) -> tuple[dict, np.ndarray]:
     summary = make_summary(cfg.spec, res.positions, res.virtual_z, res.steps, cfg.sim.dt,
                            res.converged, time.monotonic() - t0,
                            headings=res.headings, robot_positions=res.robot_positions,
+                           start_points=controlled_points(
+                               cfg.sim.initial_positions, cfg.sim.headings, cfg.spec.kinematics,
+                               cfg.spec.hand_offset),
                            model='centralised (core, one process)', note=note,
                            **res.safety, world='kinematic',
                            **hybrid_summary(cfg.spec, res.switched_at_step,

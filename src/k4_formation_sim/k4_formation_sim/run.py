@@ -292,6 +292,7 @@ class Run:
         self.switched_at_step: int | None = None
         self.lifted_at_step: int | None = None
         self.errors = world.errors()
+        self._start = world.p.copy()            # the controlled points at step 0 (T_opt)
         self._gradient = cfg.spec.with_law(ControlLaw.GRADIENT)
         # the recorded step k: its points, z and law (the safety record and the deadlock
         # watch compare step k + 1 with what the law asked at step k)
@@ -380,7 +381,7 @@ class Run:
         return make_summary(
             self.spec, self.world.p, self.z, self.step, self.sim.dt, converged, wall,
             headings=self.world.headings, robot_positions=self.world.robots,
-            mode='lockstep' if self.sim.lockstep else 'realtime',
+            start_points=self._start, mode='lockstep' if self.sim.lockstep else 'realtime',
             model='distributed (5 processes or nodes)',
             **self.safety.summary(self.spec.unicycle), **self.world.summary(), **extra,
             **hybrid_summary(self.spec, self.switched_at_step, self.lifted_at_step))

@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from .analysis import time_lower_bound, time_lower_bound_opt
 from .geometry import distance_errors, EDGE_LABELS
 from .spec import FormationSpec
 
@@ -18,7 +19,7 @@ __all__ = ['format_summary', 'make_summary', 'position_decimals', 'safety_lines'
 def make_summary(spec: FormationSpec, positions: np.ndarray, virtual_z: float, steps: int,
                  dt: float, converged: bool, wall_time: float,
                  headings: np.ndarray | None = None, robot_positions: np.ndarray | None = None,
-                 **extra: Any) -> dict[str, Any]:
+                 start_points: np.ndarray | None = None, **extra: Any) -> dict[str, Any]:
     """
     Build the summary every run writes.
 
@@ -30,6 +31,12 @@ def make_summary(spec: FormationSpec, positions: np.ndarray, virtual_z: float, s
     ``kinematics``, ``max_speed``, ``shortest_desired_distance`` [m], ``safety_distance``
     [m], ``wall_time`` [s], plus ``extra`` (the safety record's keys among them:
     ``min_separation``, ``min_separation_at``, ``safety_active_steps``, ``deadlock``).
+
+    With a speed limit and ``start_points`` (the controlled points at step 0, ``(4, 2)``
+    [m; world]), also the time to the formation against its lower bounds:
+    ``time_lower_bound`` (the edge bound [s]), ``time_lower_bound_opt`` (T_opt [s], every
+    robot to its place in the best placement) and ``time_over_t_opt`` (``sim_time / T_opt``
+    of a converged run, else None).
     """
     p = np.asarray(positions, dtype=float).reshape(4, 2)
     robots = p if robot_positions is None else np.asarray(robot_positions,
@@ -62,6 +69,12 @@ def make_summary(spec: FormationSpec, positions: np.ndarray, virtual_z: float, s
     }
     if spec.unicycle:
         out.update(max_turn_rate=spec.max_turn_rate, hand_offset=spec.hand_offset)
+    if spec.max_speed > 0 and start_points is not None:
+        start = np.asarray(start_points, dtype=float).reshape(4, 2)
+        t_opt = time_lower_bound_opt(spec, start)
+        out.update(time_lower_bound=time_lower_bound(spec, start), time_lower_bound_opt=t_opt,
+                   time_over_t_opt=(out['sim_time'] / t_opt if converged and t_opt > 0
+                                    else None))
     out.update(extra)
     return out
 
@@ -93,6 +106,12 @@ def format_summary(s: dict[str, Any]) -> str:
         '  distance errors [m]: ' + '  '.join(
             f'e{lab}={e:+.2e}' for lab, e in zip(s['edge_order'], s['distance_errors'])),
     ]
+    if s.get('time_lower_bound_opt'):
+        ratio = s.get('time_over_t_opt')
+        lines.append(f"  time to formation vs its lower bounds: T_opt = "
+                     f"{s['time_lower_bound_opt']:.3g} s (every robot to its place), edge bound "
+                     f"{s['time_lower_bound']:.3g} s"
+                     + (f'; {ratio:.3g} x T_opt' if ratio is not None else ''))
     lines += safety_lines(s)
     foreign = s.get('foreign_publishers')
     if foreign:
