@@ -108,7 +108,7 @@ def format_summary(s: dict[str, Any]) -> str:
     ]
     if s.get('time_lower_bound_opt'):
         ratio = s.get('time_over_t_opt')
-        lines.append(f"  time to formation vs its lower bounds: T_opt = "
+        lines.append('  time to formation vs its lower bounds: T_opt = '
                      f"{s['time_lower_bound_opt']:.3g} s (every robot to its place), edge bound "
                      f"{s['time_lower_bound']:.3g} s"
                      + (f'; {ratio:.3g} x T_opt' if ratio is not None else ''))
