@@ -4,13 +4,17 @@
 # two hand points come closer than safety_distance 0.4 m (docs/safety.md): bodies of radius
 # rho with hand offset l cannot touch while D >= 2 rho + 2 l = 0.32 m, and 0.08 m is kept for
 # the unicycles' first-order Euler error, noise and delay.
+# The robots' law is `lifted` (docs/safety.md, "Arrival: the robots' law"): the gradient law,
+# the fastest to the formation under a speed limit, lifted to the paper's virtual law only if
+# it stalls above 0.9 c*, and the gradient law again below that level.  From this start it
+# never stalls: 12.8 s = 1.06 T_opt, where the virtual law alone takes 15.4 s (1.27 T_opt).
 # Edge order everywhere: (1,2) (1,3) (1,4) (2,3) (2,4) (3,4).
 /**:
   ros__parameters:
     # --- formation (all nodes) ---
     desired_squared_distances: [16, 25, 10, 17, 18, 5]   # d_ij^2 [m^2] of the hand points
     alpha: 1.0
-    control_law: virtual
+    control_law: lifted      # gradient first, virtual only on a stall (lift_window 2 s)
     gain: 1.0
     virtual_agent: 4
     dt: 0.01

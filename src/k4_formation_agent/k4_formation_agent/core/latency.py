@@ -19,6 +19,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 import math
 
+from .laws import ControlLaw
 from .linearization import delay_bound, delayed_loop_radius, linearize
 from .settings import FormationConfig
 from .spec import FormationSpec
@@ -63,9 +64,16 @@ def declared_delay(cfg: FormationConfig) -> tuple[float, str]:
 
 def delay_verdict(spec: FormationSpec, dt: float, delay: float,
                   source: str = 'given') -> DelayVerdict | None:
-    """Judge a loop delay [s] at the target (None for no delay or one too long to analyse)."""
+    """
+    Judge a loop delay [s] at the target (None for no delay or one too long to analyse).
+
+    At the target a hybrid or lifted law runs the gradient law (it switched for good), so
+    that is the law judged there.
+    """
     if delay <= 0:
         return None
+    if spec.switching:
+        spec = spec.with_law(ControlLaw.GRADIENT)
     d = max(1, math.ceil(delay / dt - 1e-9))
     if d > MAX_ANALYSED_STEPS:
         return None
