@@ -4,6 +4,7 @@ The docs' tables from sweep tables (``sweep ... --out TABLE.csv``).
     python3 bench/sweep_tables.py safety TABLE.csv      # docs/safety.md's basin table
     python3 bench/sweep_tables.py hybrid TABLE.csv      # docs/analysis.md's hybrid basin
     python3 bench/sweep_tables.py arrival TABLE.csv     # docs/safety.md's arrival table
+    python3 bench/sweep_tables.py robots TABLE.csv      # docs/safety.md's robot table
 
 ``safety``: config/sweeps/safety.yaml's table: per law, setting (no filter, or the filter
 with each escape) and D / d_min, the paper's outcome fractions, the random shapes' means, the
@@ -13,6 +14,7 @@ virtual phase, the shapes at 100 % and the worst.  ``arrival``: config/sweeps/ar
 per law, robot, gains and D / d_min over every shape, the outcome fractions (pooled), the
 cells (shapes) at 100 %, T / T_opt of the converged samples (the median cell's and the
 worst cell's median and 90th percentile, the largest) and the closest approach / D.
+``robots``: config/sweeps/robots.yaml's: the same columns per law and gains (D = 0.4 m).
 """
 
 from __future__ import annotations
@@ -104,49 +106,73 @@ def _median(xs: list[float]) -> float:
     return xs[n // 2] if n % 2 else 0.5 * (xs[n // 2 - 1] + xs[n // 2])
 
 
+def _timed_row(cell: list[dict], safety_distance: float | None = None) -> str:
+    """The outcome, T / T_opt and closest-approach columns of one table row (a list of cells)."""
+    mean = {k: sum(r[f'{k}_fraction'] for r in cell) / len(cell)
+            for k in ('converged', 'unsettled', 'deadlock')}
+    full = sum(1 for r in cell if r['converged_fraction'] >= 1)
+    timed = [r for r in cell if isinstance(r['t_over_t_opt_median'], float)]
+    med = [r['t_over_t_opt_median'] for r in timed]
+    p90 = [r['t_over_t_opt_p90'] for r in timed]
+    top = max((r['t_over_t_opt_max'] for r in timed), default=float('nan'))
+    closest = min(r['min_separation'] / (safety_distance or r['_d']) for r in cell)
+    return (f"{_pct(mean['converged'])} | {_pct(mean['unsettled'])} | "
+            f"{_pct(mean['deadlock'])} | {full} of {len(cell)} | "
+            f'{_median(med):.2f}, {max(med):.2f} | '
+            f'{_median(p90):.2f}, {max(p90):.2f} | {top:.2f} | {closest:.4f} |')
+
+
+def _header(path: str, rows: list[dict], first: str) -> None:
+    print(f"{len(set(r['shape'] for r in rows))} shapes, {int(rows[0]['samples'])} samples "
+          f"per cell, {sum(r['wall_time'] for r in rows) / 60:.1f} CPU-minutes in the tasks")
+    print(f'| law | {first}converged | unsettled | deadlock | shapes at 100 % | '
+          'T/T_opt median: median cell, worst | p90: median cell, worst | max | closest / D |')
+    print('|---|' + '---|' * (first.count('|') + 8))
+
+
+def _recommended(r: dict) -> bool:
+    return r.get('agent_gains') == 'recommended'
+
+
 def arrival(path: str) -> None:
     """Print docs/safety.md's arrival table."""
     rows = _rows(path)
-    print(f"{len(set(r['shape'] for r in rows))} shapes, {int(rows[0]['samples'])} samples "
-          f"per cell, {sum(r['wall_time'] for r in rows) / 60:.1f} CPU-minutes in the tasks")
-    print('| law | robots | gains | D / d_min | converged | unsettled | deadlock | '
-          'shapes at 100 % | T/T_opt median: median cell, worst | p90: median cell, worst '
-          '| max | closest / D |')
-    print('|---|---|---|---|---|---|---|---|---|---|---|---|')
+    _header(path, rows, 'robots | gains | D / d_min | ')
     laws = list(dict.fromkeys(r['control_law'] for r in rows))
     for kin in dict.fromkeys(r['kinematics'] for r in rows):
         for gains in ('one', 'recommended'):
             for law in laws:
                 for frac in (0.25, 0.75):
-                    cell = [r for r in rows if r['kinematics'] == kin
-                            and r['control_law'] == law
+                    cell = [{**r, '_d': frac * r['d_min']} for r in rows
+                            if r['kinematics'] == kin and r['control_law'] == law
                             and r['safety_distance'] == f'{frac:g} x d_min'
-                            and (r.get('agent_gains') == 'recommended') == (gains != 'one')]
+                            and _recommended(r) == (gains != 'one')]
                     if not cell:
                         continue
-                    mean = {k: sum(r[f'{k}_fraction'] for r in cell) / len(cell)
-                            for k in ('converged', 'unsettled', 'deadlock')}
-                    full = sum(1 for r in cell if r['converged_fraction'] >= 1)
-                    timed = [r for r in cell if isinstance(r['t_over_t_opt_median'], float)]
-                    med = [r['t_over_t_opt_median'] for r in timed]
-                    p90 = [r['t_over_t_opt_p90'] for r in timed]
-                    top = max((r['t_over_t_opt_max'] for r in timed), default=float('nan'))
-                    closest = min(r['min_separation'] / (frac * r['d_min']) for r in cell)
                     robot = ('single integrator' if kin == 'single_integrator' else kin) + \
                         f" {cell[0]['max_speed']:g} m/s"
-                    print(f'| {law} | {robot} | {gains} | {frac:g} | '
-                          f"{_pct(mean['converged'])} | {_pct(mean['unsettled'])} | "
-                          f"{_pct(mean['deadlock'])} | {full} of {len(cell)} | "
-                          f'{_median(med):.2f}, {max(med):.2f} | '
-                          f'{_median(p90):.2f}, {max(p90):.2f} | {top:.1f} | {closest:.4f} |')
+                    print(f'| {law} | {robot} | {gains} | {frac:g} | ' + _timed_row(cell))
+
+
+def robots(path: str, safety_distance: float = 0.4) -> None:
+    """Print docs/safety.md's realistic-robot table (config/sweeps/robots.yaml: D = 0.4 m)."""
+    rows = _rows(path)
+    _header(path, rows, 'gains | ')
+    for gains in ('one', 'recommended'):
+        for law in dict.fromkeys(r['control_law'] for r in rows):
+            cell = [r for r in rows if r['control_law'] == law
+                    and _recommended(r) == (gains != 'one')]
+            if cell:
+                print(f'| {law} | {gains} | ' + _timed_row(cell, safety_distance))
 
 
 def main() -> int:
     """Dispatch."""
-    if len(sys.argv) != 3 or sys.argv[1] not in ('safety', 'hybrid', 'arrival'):
+    tables = {'safety': safety, 'hybrid': hybrid, 'arrival': arrival, 'robots': robots}
+    if len(sys.argv) != 3 or sys.argv[1] not in tables:
         print(__doc__.splitlines()[3], file=sys.stderr)
         return 2
-    {'safety': safety, 'hybrid': hybrid, 'arrival': arrival}[sys.argv[1]](sys.argv[2])
+    tables[sys.argv[1]](sys.argv[2])
     return 0
 
 

@@ -16,7 +16,7 @@ from k4_formation_agent.core.errors import ConfigError
 from k4_formation_agent.core.kinematics import (hand_points, limit_speed, speed_factor,
                                                 unicycle_command, unicycle_euler)
 from k4_formation_agent.core.laws import centralized_velocity, potential
-from k4_formation_agent.core.linearization import target_state
+from k4_formation_agent.core.linearization import linearize, target_state
 from k4_formation_agent.core.model import euler_step, simulate
 from k4_formation_agent.core.world import rotation
 
@@ -558,6 +558,12 @@ def test_analyze_reports_the_limited_model_against_the_physical_bound(tmp_path):
         assert rb[law]['ratio_to_t_opt'] == pytest.approx(rb[law]['sim_time'] / t_opt)
         assert rb[law]['ratio_to_t_opt'] >= 1.0
     assert 'physical lower bounds: T_opt' in proc.stdout and 'x T_opt' in proc.stdout
+    rl = rb['robots_law']                      # the robots' law for this shape and dt
+    assert rl['control_law'] == 'lifted' and max(rl['agent_gains']) == 1.0
+    assert rl['kappa'] <= rl['kappa_equal_gains']
+    tuned = replace(cfg.spec, agent_gains=tuple(rl['agent_gains']))
+    lam = max(linearize(tuned.with_law(law)).lambda_max for law in ('virtual', 'gradient'))
+    assert cfg.sim.dt * rl['gain'] * lam == pytest.approx(1.5)
 
 
 def test_a_speed_limited_summary_times_the_run_against_t_opt():

@@ -21,8 +21,9 @@ from typing import Any
 from k4_formation_agent.cli import fail, run_main
 from k4_formation_agent.core.analysis import (conditioning_warnings, format_kappa,
                                               predicted_steps, recommend, recommend_gains,
-                                              steps_per_decade, time_lower_bound,
-                                              time_lower_bound_opt, with_gains)
+                                              robots_law, ROBOTS_MARGIN, steps_per_decade,
+                                              time_lower_bound, time_lower_bound_opt,
+                                              with_gains)
 from k4_formation_agent.core.checks import load, with_hybrid
 from k4_formation_agent.core.critical import find_critical_points
 from k4_formation_agent.core.geometry import distance_errors
@@ -251,9 +252,14 @@ def _robots(cfg, res: dict[str, Any]) -> dict[str, Any]:
                                spec.hand_offset)
     t_lb = time_lower_bound(spec, points)
     t_opt = time_lower_bound_opt(spec, points)
+    rl = robots_law(spec, sim.dt)
     out: dict[str, Any] = {'kinematics': spec.kinematics.value, 'max_speed': spec.max_speed,
                            'max_turn_rate': spec.max_turn_rate, 'lower_bound_time': t_lb,
-                           'time_lower_bound_opt': t_opt}
+                           'time_lower_bound_opt': t_opt,
+                           'robots_law': {'control_law': 'lifted', 'agent_gains':
+                                          list(rl.agent_gains), 'gain': rl.gain,
+                                          'margin': ROBOTS_MARGIN, 'kappa': rl.kappa,
+                                          'kappa_equal_gains': rl.kappa_equal}}
     runs = {law: res[law].get('simulated') for law in ('gradient', 'virtual')}
     if spec.hybrid or spec.lifted:
         tol = res['tolerance']
@@ -399,6 +405,11 @@ def render(res: dict[str, Any], path: str) -> str:
             state = 'converged' if d['converged'] else 'NOT converged'
             lines.append(f"  {law:<9} {state} in {d['steps']} steps ({d['sim_time']:.3g} s"
                          + ratio + ')')
+        rl = rb['robots_law']
+        lines.append(f"  the robots' law (docs/safety.md, Arrival): control_law: lifted, "
+                     f"agent_gains: [{', '.join(f'{x:.3g}' for x in rl['agent_gains'])}], gain: "
+                     f"{rl['gain']:.3g} (dt*gain*lambda_max = {rl['margin']:g}; gradient kappa "
+                     f"{rl['kappa']:.3g}, {rl['kappa_equal_gains']:.3g} with equal gains)")
     if res.get('safety') is not None:
         lines += _safety_lines(res['safety'])
     if res.get('delay') is not None:

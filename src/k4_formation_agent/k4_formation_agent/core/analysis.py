@@ -28,7 +28,8 @@ __all__ = ['ALPHA_NEGLIGIBLE', 'GainRecommendation', 'KAPPA_WARN_ABSOLUTE', 'KAP
            'Recommendation', 'conditioning_warnings', 'format_kappa', 'kappa_of',
            'predicted_steps', 'recommend', 'recommend_gains',
            'controlled_point_speed', 'min_enclosing_circle', 'steps_per_decade',
-           'time_lower_bound', 'time_lower_bound_opt', 'with_gains', 'working_virtual_agents']
+           'ROBOTS_MARGIN', 'RobotsLaw', 'robots_law', 'time_lower_bound', 'time_lower_bound_opt',
+           'with_gains', 'working_virtual_agents']
 
 
 def time_lower_bound(spec: FormationSpec, points: np.ndarray) -> float:
@@ -325,6 +326,40 @@ def recommend_gains(spec: FormationSpec, sweeps: int = 6) -> GainRecommendation:
     g = g / np.max(g)
     return GainRecommendation(tuple(float(x) for x in g[:4]),  # type: ignore[arg-type]
                               float(g[4]) if n > 4 else 1.0, float(k_of(g)))
+
+
+#: The stability margin ``dt * gain * lambda_max`` of :func:`robots_law` (below Euler's 2,
+#: with room for the lifted phase and a delayed loop; docs/safety.md, "Arrival").
+ROBOTS_MARGIN = 1.5
+
+
+@dataclass(frozen=True)
+class RobotsLaw:
+    """The robots' law for a shape: lifted, the gradient law's per-agent gains, a gain."""
+
+    agent_gains: tuple[float, float, float, float]
+    gain: float             # [1/(m^2 s)] the gain at ROBOTS_MARGIN for the given dt
+    kappa: float            # the gradient law's kappa with those gains
+    kappa_equal: float      # ... with equal gains
+
+
+def robots_law(spec: FormationSpec, dt: float, margin: float = ROBOTS_MARGIN) -> RobotsLaw:
+    """
+    Recommend the lifted law's settings for robots at step ``dt`` [s].
+
+    The lifted law ends in the gradient law, so the per-agent gains are the gradient law's
+    (:func:`recommend_gains`); the gain puts ``dt * gain * lambda_max`` at ``margin`` for the
+    larger lambda_max of its two phases (the virtual phase with the configured virtual
+    agent, alpha and z gain).  Measured, not proven (docs/safety.md's arrival table).
+    """
+    grad = recommend_gains(spec.with_law(ControlLaw.GRADIENT))
+    lifted = replace(spec.with_law(ControlLaw.LIFTED), agent_gains=grad.agent_gains,
+                     input_warning=None)
+    lam = max(linearize(lifted.with_law(law)).lambda_max
+              for law in (ControlLaw.VIRTUAL, ControlLaw.GRADIENT))
+    return RobotsLaw(grad.agent_gains, margin / (dt * lam), grad.kappa,
+                     linearize(replace(spec.with_law(ControlLaw.GRADIENT),
+                                       agent_gains=(1.0,) * 4)).kappa)
 
 
 #: A virtual-law config whose kappa exceeds the recommendation's by this factor, or exceeds
