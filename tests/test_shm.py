@@ -21,6 +21,7 @@ def _wait_log(procs, name, text, timeout=60.0):
 
 def test_sigkilled_nodes_leave_segments_that_clean_shm_removes(tmp_path, domain_id):
     before = set(domain_shm_files(domain_id))
+    shared_before = set(domain_shm_files(None))
     cfg = write_config(tmp_path, lockstep=False, max_steps=10_000_000,
                        convergence_tolerance=0.0)
     procs = Processes(tmp_path)
@@ -35,8 +36,11 @@ def test_sigkilled_nodes_leave_segments_that_clean_shm_removes(tmp_path, domain_
             p.wait(timeout=10)
         left = set(domain_shm_files(domain_id)) - before
         assert left, 'SIGKILLed participants left nothing: this test would not see a leak'
-        procs.shm_clean()                  # the domain's unused segments only
+        shared = set(domain_shm_files(None)) - shared_before     # the ports from 7000 up
+        assert shared, 'SIGKILLed participants left no shared port: the test would miss it'
+        procs.shm_clean()                  # the domain's and the shared ports' unused files
         assert set(domain_shm_files(domain_id)) <= before
+        assert not shared & set(domain_shm_files(None))
     finally:
         procs.stop_all()
 
@@ -47,12 +51,16 @@ def test_clean_shm_touches_only_its_domain(tmp_path):
     mine = ['fastrtps_port14661', 'sem.fastrtps_port14661_mutex',       # domain 29
             'fastrtps_port14661_el']                                     # (its lock file)
     orphans = ['fastrtps_974c2475fb1b3e2e', 'fastrtps_974c2475fb1b3e2e_el']  # nobody's
+    shared = ['fastrtps_port7000', 'sem.fastrtps_port7000_mutex',         # every domain's
+              'fastrtps_port7000_el']                                    # (dead: unlocked)
     others = ['fastrtps_port14911', 'sem.fastrtps_port14911_mutex',      # domain 30
-              'fastrtps_port14911_el', 'fastrtps_port7000', 'unrelated_file']
-    for n in mine + orphans + others:
+              'fastrtps_port14911_el', 'fastrtps_port7400', 'fastrtps_port6999',
+              'unrelated_file']
+    for n in mine + orphans + shared + others:
         (folder / n).write_text('x')
     assert domain_shm_files(29, str(folder)) == sorted(mine)
-    assert sorted(clean_shm(29, str(folder))) == sorted(mine + orphans)
+    assert domain_shm_files(None, str(folder)) == sorted(shared)
+    assert sorted(clean_shm(29, str(folder))) == sorted(mine + orphans + shared)
     assert sorted(os.listdir(folder)) == sorted(others)
 
 
@@ -62,10 +70,11 @@ def test_a_held_lock_keeps_a_port_and_a_segment(tmp_path):
     folder = tmp_path / 'shm'
     folder.mkdir()
     names = ['fastrtps_port14661', 'fastrtps_port14661_el', 'fastrtps_0123456789abcdef',
-             'fastrtps_0123456789abcdef_el']
+             'fastrtps_0123456789abcdef_el', 'fastrtps_port7001', 'fastrtps_port7001_el']
     for n in names:
         (folder / n).write_text('x')
-    held = [open(folder / 'fastrtps_port14661_el'), open(folder / 'fastrtps_0123456789abcdef_el')]
+    held = [open(folder / 'fastrtps_port14661_el'), open(folder / 'fastrtps_0123456789abcdef_el'),
+            open(folder / 'fastrtps_port7001_el')]
     try:
         for fh in held:
             fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -85,10 +94,12 @@ def test_a_live_participants_segments_are_never_removed(ros_context, domain_id):
     try:
         live = set(domain_shm_files(domain_id))
         assert live, 'a live participant on this domain maps shared memory'
+        mine = {n for n in domain_shm_files(None) if _mapped_by_me(n)}
         clean_shm(domain_id)
         mapped = {n for n in live if n.startswith('fastrtps_port')
                   and _mapped_by_me(n)}
         assert mapped and mapped <= set(domain_shm_files(domain_id))
+        assert mine and mine <= set(domain_shm_files(None))     # its port from 7000 up
     finally:
         node.destroy_node()
 

@@ -10,10 +10,15 @@ Shared memory.  Fast DDS's shared-memory transport keeps, per port of a domain,
 ``fastrtps_port<P>_el``, and per participant a data segment ``fastrtps_<16 hex>`` with its
 ``_el``; a participant that is killed (SIGKILL) cannot remove its own, and the ``fastdds shm
 clean`` shipped with the PyPI wheels looks for another file prefix and removes none of them
-(measured: "0 zombie ports cleaned" with 60 stale files present).  :func:`clean_shm`
-removes exactly the files of one domain's ports (``7400 + 250 d`` up to the next domain),
-and the participant segments of nobody, that no live process uses (none maps the segment,
-none holds its ``_el`` lock), so a live run's files, or another domain's ports, are never
+(measured: "0 zombie ports cleaned" with 60 stale files present).  Besides its domain's
+ports, every participant also opens one port numbered from 7000 up, the lowest one free,
+whatever its domain (measured: participants of domains 3 and 4 alive together opened
+``fastrtps_port7000`` and ``7001``; a clean exit removes them, a SIGKILL leaves the segment,
+the mutex and the lock): a port below the RTPS domain ports (``7400 + 250 d``), Fast DDS's
+own, shared by every domain on the host.  :func:`clean_shm` removes exactly the files of one
+domain's ports (``7400 + 250 d`` up to the next domain), of the shared ports 7000-7399 and
+the participant segments of nobody, that no live process uses (none maps the segment, none
+holds its ``_el`` lock), so a live run's files, or another domain's ports, are never
 touched.  ``python -m
 k4_formation_msgs_py.isolation clean-shm D`` does the same from a script.
 """
@@ -27,7 +32,8 @@ import sys
 import tempfile
 from typing import IO
 
-__all__ = ['DomainLease', 'claim_domain_id', 'clean_shm', 'domain_shm_files', 'LOCALHOST_ENV']
+__all__ = ['DomainLease', 'claim_domain_id', 'clean_shm', 'domain_shm_files', 'LOCALHOST_ENV',
+           'SHARED_PORTS']
 
 #: Where Fast DDS keeps its shared-memory segments, and their names.
 SHM_DIR = '/dev/shm'
@@ -84,9 +90,18 @@ def _domain_ports(domain_id: int) -> range:
     return range(base, base + 250)
 
 
-def domain_shm_files(domain_id: int, folder: str = SHM_DIR) -> list[str]:
-    """Names of the Fast DDS shared-memory files of ``domain_id``'s ports in ``folder``."""
-    ports = _domain_ports(domain_id)
+#: The ports every participant opens besides its domain's (one each, from 7000 up): below
+#: the lowest RTPS domain port, 7400.
+SHARED_PORTS = range(7000, 7400)
+
+
+def domain_shm_files(domain_id: int | None, folder: str = SHM_DIR) -> list[str]:
+    """
+    Names of the Fast DDS shared-memory files of ``domain_id``'s ports in ``folder``.
+
+    ``None``: the files of the ports every domain shares (:data:`SHARED_PORTS`).
+    """
+    ports = SHARED_PORTS if domain_id is None else _domain_ports(domain_id)
     try:
         names = os.listdir(folder)
     except OSError:
@@ -132,9 +147,10 @@ def clean_shm(domain_id: int, folder: str = SHM_DIR) -> list[str]:
     """
     Remove the unused Fast DDS shared-memory files of ``domain_id``; return their names.
 
-    A port's segment, mutex and lock go together, and only if no live process maps the
-    segment and none holds the lock; participant segments (``fastrtps_<hex>``, no domain of
-    their own) go by the same rule.
+    The domain's ports, the ports every domain shares (:data:`SHARED_PORTS`) and the
+    participant segments.  A port's segment, mutex and lock go together, and only if no live
+    process maps the segment and none holds the lock; participant segments
+    (``fastrtps_<hex>``, no domain of their own) go by the same rule.
     """
     mapped = _mapped_paths() if folder == SHM_DIR else set()
 
@@ -142,7 +158,7 @@ def clean_shm(domain_id: int, folder: str = SHM_DIR) -> list[str]:
         return (os.path.join(SHM_DIR, base) in mapped
                 or _locked(os.path.join(folder, f'{base}_el')))
 
-    names = domain_shm_files(domain_id, folder)
+    names = domain_shm_files(domain_id, folder) + domain_shm_files(None, folder)
     try:
         segments = sorted(n for n in os.listdir(folder) if _SEGMENT_FILE.match(n))
     except OSError:
