@@ -104,3 +104,12 @@ def test_every_readme_command_resolves_in_a_fresh_shell():
             for w in words[1:]:
                 if w.startswith(('config/', 'docs/', 'scripts/')):
                     assert os.path.exists(os.path.join(ROOT, w)), f'{where}: no file {w}'
+
+
+def test_the_readme_reads_in_five_minutes():
+    """Issue 29: at most 12,000 characters; the detail lives in docs/ (the map links it)."""
+    text = open(os.path.join(ROOT, 'README.md'), encoding='utf-8').read()
+    assert len(text) <= 12_000, len(text)
+    for doc in sorted(os.listdir(os.path.join(ROOT, 'docs'))):
+        if doc.endswith('.md'):
+            assert f'](docs/{doc})' in text, f'docs/{doc} is not in the documentation map'
