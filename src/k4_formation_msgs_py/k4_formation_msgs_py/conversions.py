@@ -7,6 +7,18 @@ messages, see there); :func:`state_to_msg` accepts ``out=`` to refill a message 
 Every ``*_from_msg`` function raises :class:`MessageError` (a ``ValueError`` with a one-line
 reason) on malformed input: wrong sizes, non-finite numbers, unexpected frame ids.  Nodes log
 that line and ignore the message; they never crash on a bad message.
+
+Why one module (about 600 lines; issue 29 asked to split it or say why).  The seam the issue
+names, the message objects against the serialized fast path, is not a seam of this code:
+each message of the contract is one set of rules (its fields, its frame id, its stamp, what
+is refused and with which line), and both encodings apply those same rules through the same
+helpers (``_finite``, ``_expect_frame``, ``_twist`` / ``_untwist``, ``_planar_pose``); the
+fast path falls back to the message converters for any payload that is not plain XCDR1
+(``_fallback``); and the tests hold the two encodings of each message equal, byte for byte
+and in what they refuse.  Split along that seam, a change to one message (a field, a frame,
+a refusal) would have to be made in two files that must not drift apart, and the shared
+helpers would become a third module both import.  The module has no other
+job (no ROS entities, no QoS, no topic names: those are ``qos.py`` and ``topics.py``).
 """
 
 from __future__ import annotations
