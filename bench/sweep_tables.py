@@ -5,6 +5,7 @@ The docs' tables from sweep tables (``sweep ... --out TABLE.csv``).
     python3 bench/sweep_tables.py hybrid TABLE.csv      # docs/analysis.md's hybrid basin
     python3 bench/sweep_tables.py arrival TABLE.csv     # docs/safety.md's arrival table
     python3 bench/sweep_tables.py robots TABLE.csv      # docs/safety.md's robot table
+    python3 bench/sweep_tables.py physics TABLE.csv     # docs/physics.md's contacts table
 
 ``safety``: config/sweeps/safety.yaml's table: per law, setting (no filter, or the filter
 with each escape) and D / d_min, the paper's outcome fractions, the random shapes' means, the
@@ -166,9 +167,25 @@ def robots(path: str, safety_distance: float = 0.4) -> None:
                 print(f'| {law} | {gains} | ' + _timed_row(cell, safety_distance))
 
 
+def physics(path: str) -> None:
+    """Print docs/physics.md's contacts table (config/sweeps/physics_contacts.yaml)."""
+    rows = _rows(path)
+    print('| safety filter | runs | converged | runs with a contact | closest hand points [m] '
+          '| median steps | T/T_opt median, p90 | CPU minutes |')
+    print('|---|---|---|---|---|---|---|---|')
+    for r in rows:
+        d = r['safety_distance']
+        print(f"| {'off' if not d else f'D = {d:g} m'} | {int(r['samples'])} | "
+              f"{_pct(r['converged_fraction'])} | {int(r['contact_runs'])} | "
+              f"{r['min_separation']:.3f} | {r['median_steps']:.0f} | "
+              f"{r['t_over_t_opt_median']:.2f}, {r['t_over_t_opt_p90']:.2f} | "
+              f"{r['wall_time'] / 60:.1f} |")
+
+
 def main() -> int:
     """Dispatch."""
-    tables = {'safety': safety, 'hybrid': hybrid, 'arrival': arrival, 'robots': robots}
+    tables = {'safety': safety, 'hybrid': hybrid, 'arrival': arrival, 'robots': robots,
+              'physics': physics}
     if len(sys.argv) != 3 or sys.argv[1] not in tables:
         print(__doc__.splitlines()[3], file=sys.stderr)
         return 2
