@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from k4_formation_agent.core.checks import parse
 from k4_formation_agent.core.rosyaml import load_yaml
-from k4_testing import ROOT, run_script, run_system
+from k4_testing import PAPER_D2, ROOT, run_script, run_system
 
 os.environ.setdefault('MUJOCO_GL', 'egl')       # offscreen: MuJoCo picks GL when imported
 mujoco = pytest.importorskip('mujoco')
@@ -130,20 +130,49 @@ def test_a_stiff_light_robot_follows_the_kinematic_model_closely():
 
 
 def test_the_video_renders_frames_or_says_in_one_line_why_not(tmp_path):
-    from k4_formation_sim.video import Video, VideoError
+    from k4_formation_sim.video import make_video, VideoError
     cfg = parse(_params(max_steps=20))
     world = make_world(cfg)
     try:
-        video = Video(world, str(tmp_path / 'frames'), 10.0, 5, 20.0)
+        video = make_video(world, cfg, str(tmp_path / 'frames'))
     except VideoError as err:                      # no offscreen GL on this machine
         assert '\n' not in str(err) and 'video_file' in str(err)
         pytest.skip(str(err))
+    video.every = 5
     summary, _ = emulate(cfg, world, video=video)
     frames = sorted(os.listdir(tmp_path / 'frames'))
     assert len(frames) == 4                        # steps 5, 10, 15, 20
     import imageio.v2 as iio
-    image = iio.imread(tmp_path / 'frames' / frames[0])
+    image = iio.imread(tmp_path / 'frames' / frames[-1])
     assert image.ndim == 3 and image.std() > 5     # not blank: the robots are drawn
+    # the overlay: a black dot on each controlled point, where the camera put it
+    ov = video.overlay
+    h, w = image.shape[:2]
+    for p in world.p:
+        u = int(round(w / 2 + (p[0] - ov.centre[0]) * h / ov.span))
+        v = int(round(h / 2 - (p[1] - ov.centre[1]) * h / ov.span))
+        assert 0 <= u < w and 0 <= v < h, 'a robot is outside the view'
+        assert image[v - 1:v + 2, u - 1:u + 2].max() < 60, 'no dot on a controlled point'
+
+
+def test_the_video_places_the_target_and_frames_the_formation():
+    from k4_formation_agent.core.geometry import classical_mds
+    from k4_formation_sim.video import best_placement, Overlay
+    q = classical_mds(PAPER_D2)
+    a = 0.7
+    rot = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+    placed = (q * [1, -1]) @ rot.T + [5.0, -2.0]   # reflected, turned and moved
+    np.testing.assert_allclose(best_placement(placed, PAPER_D2), placed, atol=1e-9)
+    ov = Overlay(PAPER_D2, 0.4, 0.01, 4, min_span=1.0)
+    spread = placed + np.array([[8.0, 0], [0, 0], [0, 0], [-8.0, 6.0]])   # scattered
+    centre, span = ov.camera(spread, spread, aspect=4 / 3)
+    pts = np.vstack([spread, best_placement(spread, PAPER_D2)])
+    assert np.all(np.abs(pts[:, 1] - centre[1]) < span / 2)          # all in view
+    assert np.all(np.abs(pts[:, 0] - centre[0]) < span * 4 / 3 / 2)
+    for _ in range(200):                            # gathered: it zooms in, smoothly
+        c2, s2 = ov.camera(placed, placed, aspect=4 / 3)
+    box_centre = (placed.min(axis=0) + placed.max(axis=0)) / 2
+    assert s2 < span / 2 and np.allclose(c2, box_centre, atol=0.05)
 
 
 @pytest.mark.parametrize('override,key,fragment', [

@@ -305,32 +305,35 @@ def test_real_time_agent_holds_still_when_measurements_stop(ros_context):
     agent, ex = _agent_1(ros_context, params)
     ex.add_node(probe.node)
     try:
-        sent = 0
+        # measurements until the first answer; under load an answer can come after the
+        # watchdog's zero (0.3 s after a measurement), so answers and the zero are told apart
+        # by their value, not by their count (counting raced the watchdog)
+        sent, t_sent = 0, 0.0
         deadline = time.monotonic() + 20
         while not probe.commands and time.monotonic() < deadline:
             if probe.pub.get_subscription_count() > 0 and probe.sub.get_publisher_count() > 0:
                 probe.measure(sent)
-                sent += 1
+                sent, t_sent = sent + 1, time.monotonic()
             end = time.monotonic() + 0.5
             while time.monotonic() < end and not probe.commands:
                 ex.spin_once(timeout_sec=0.02)
-        # every measurement sent is answered once (and before the watchdog's 0.3 s)
-        while time.monotonic() < deadline and len(probe.commands) < sent:
-            ex.spin_once(timeout_sec=0.01)
-        t_last = time.monotonic()
-        assert probe.commands and np.any(probe.commands[-1][2] != 0)
-        n = len(probe.commands)
+        assert probe.commands and np.any(probe.commands[0][2] != 0)
+
+        def zero(c) -> bool:
+            return bool(np.all(c[2] == 0))
+        # the measurements have stopped: wait for a zero and then 0.5 s of silence
         deadline = time.monotonic() + 10
-        while time.monotonic() < deadline and len(probe.commands) == n:
+        while time.monotonic() < deadline:
             ex.spin_once(timeout_sec=0.02)
-        assert len(probe.commands) == n + 1, 'no zero command after the timeout'
-        t_zero, _, cmd = probe.commands[n]
-        assert np.all(cmd == 0) and t_zero - t_last >= 0.3 - 0.05
-        # once, not a stream: nothing more while the measurements stay away
-        end = time.monotonic() + 0.5
-        while time.monotonic() < end:
-            ex.spin_once(timeout_sec=0.02)
-        assert len(probe.commands) == n + 1
+            if (probe.commands and zero(probe.commands[-1])
+                    and time.monotonic() - probe.commands[-1][0] > 0.5):
+                break
+        cmds = probe.commands
+        assert cmds and zero(cmds[-1]), 'no zero command after the timeout'
+        assert cmds[-1][0] - t_sent >= 0.3 - 0.05   # not before input_timeout after the last
+        # once, not a stream: never two zeros in a row, and nothing after the last
+        assert not any(zero(a) and zero(b) for a, b in zip(cmds, cmds[1:]))
+        n = len(cmds) - 1
         # fresh measurements again: it commands again
         probe.measure(10**9)
         deadline = time.monotonic() + 5

@@ -27,7 +27,7 @@ import numpy as np
 
 from .emulation import emulate
 from .recording import COLUMNS, Trajectory
-from .video import Video, VideoError
+from .video import make_video, VideoError
 from .worlds import make_world
 
 PROG = 'centralized'
@@ -86,10 +86,8 @@ def main(argv: list[str] | None = None) -> int:
             world = make_world(cfg)
             video = None
             if args.video:
-                every = max(1, round(1.0 / (25.0 * cfg.sim.dt)))
                 try:
-                    video = Video(world, args.video, 1.6 * cfg.spec.scale, every,
-                                  1.0 / (every * cfg.sim.dt))
+                    video = make_video(world, cfg, args.video)
                 except VideoError as err:
                     print(f'{PROG}: warning: {err}', file=sys.stderr)
             summary, rows = emulate(cfg, world, video=video)

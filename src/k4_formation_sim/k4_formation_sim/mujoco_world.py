@@ -275,7 +275,12 @@ class MujocoWorld:
         return self._mj.Renderer(self.model, height, width)
 
     def frame(self, renderer, span: float, centre: np.ndarray) -> np.ndarray:
-        """Return a top-down picture ``(H, W, 3)`` uint8 of the robots around ``centre``."""
+        """
+        Return a top-down picture ``(H, W, 3)`` uint8 around ``centre`` [m; world].
+
+        ``span``: the camera's distance above the floor [m]; the view's height there is
+        ``2 span tan(fovy / 2)`` (``model.vis.global_.fovy``), x to the right, y up.
+        """
         mj = self._mj
         cam = mj.MjvCamera()
         cam.type = mj.mjtCamera.mjCAMERA_FREE
