@@ -111,7 +111,7 @@ _EDGE_I = tuple(i for i, _ in EDGES)           # constants to numba
 _EDGE_J = tuple(j for _, j in EDGES)
 _PAIR_I = tuple(i for i, _ in PAIRS)
 _PAIR_J = tuple(j for _, j in PAIRS)
-_HELPERS = ('_edge', '_limit', '_feasible', '_project', '_least_slack', '_safe')
+_HELPERS = ('_edge', '_limit', '_factor', '_feasible', '_project', '_least_slack', '_safe')
 
 
 def _edge(x, y, n, k):
@@ -126,6 +126,17 @@ def _limit(limit, magnitude):
     if limit > 0 and magnitude > limit:
         return limit / max(magnitude, limit)
     return 1.0
+
+
+def _factor(unicycle, theta, ux, uy, ki, max_speed, max_turn, hand):
+    """Return the one limit factor of velocity (ux, uy) x ki and its across component."""
+    if unicycle:
+        c, s_ = math.cos(theta), math.sin(theta)
+        along = c * ux + s_ * uy
+        across = c * uy - s_ * ux
+        return min(_limit(max_speed, abs(ki * along)),
+                   _limit(max_turn, abs(ki * across / hand))), across
+    return _limit(max_speed, ki * math.sqrt(ux * ux + uy * uy)), 0.0
 
 
 def _feasible(ax, ay, bb, nrm, cx, cy, speed, skip):
@@ -317,13 +328,8 @@ def _integrate_py(x, y, z, th, t, sep, target, virtual, h, steps, max_move, gain
                 uz *= zn
             if first:                  # limit_first: the filter sees the limited velocities
                 for i in range(4):
-                    ki = k_of[i]
-                    if unicycle:
-                        c, s_ = math.cos(th[n, i]), math.sin(th[n, i])
-                        fac = min(_limit(max_speed, abs(ki * (c * ux[i] + s_ * uy[i]))),
-                                  _limit(max_turn, abs(ki * (c * uy[i] - s_ * ux[i]) / hand)))
-                    else:
-                        fac = _limit(max_speed, ki * math.sqrt(ux[i] * ux[i] + uy[i] * uy[i]))
+                    fac, _ = _factor(unicycle, th[n, i], ux[i], uy[i], k_of[i], max_speed,
+                                     max_turn, hand)
                     ux[i] *= fac
                     uy[i] *= fac
                     if i == virtual:
@@ -344,16 +350,10 @@ def _integrate_py(x, y, z, th, t, sep, target, virtual, h, steps, max_move, gain
                         uy[i] = oy / ki
             if limited:
                 for i in range(4):
-                    ki = k_of[i]
+                    fac, across = _factor(unicycle, th[n, i], ux[i], uy[i], k_of[i], max_speed,
+                                          max_turn, hand)
                     if unicycle:
-                        c, s_ = math.cos(th[n, i]), math.sin(th[n, i])
-                        along = c * ux[i] + s_ * uy[i]
-                        across = c * uy[i] - s_ * ux[i]
-                        fac = min(_limit(max_speed, abs(ki * along)),
-                                  _limit(max_turn, abs(ki * across / hand)))
                         turn[i] = fac * across * (1.0 / hand)
-                    else:
-                        fac = _limit(max_speed, ki * math.sqrt(ux[i] * ux[i] + uy[i] * uy[i]))
                     ux[i] *= fac
                     uy[i] *= fac
                     if i == virtual:
