@@ -5,7 +5,10 @@ compensation.
     python3 bench/bench_delay_basin.py [--samples 200] [--shapes 4] [--delays 0 2 5 10]
 
 The paper's example and ``--shapes`` random shapes of its size (``bench/paper_size.py``,
-the recommended virtual agent and alpha), virtual law, gain 1, dt 0.01, in two settings:
+the recommended virtual agent and alpha), virtual law, dt 0.01, gain 1 or, where that
+is beyond Euler's bound, the gain at the paper example's margin dt x gain x lambda_max =
+1.45 (random shapes are often stiffer: at gain 1 the delayed loop of random 1 has no stable
+step at all), in two settings:
 robots at 0.5 m/s from starts in a square of half-side 1.5 x the size (the limit keeps the
 fixed-step Euler of the delayed loop stable far from the target), and the paper's unlimited
 law from half-side 0.75 x the size (further out the fixed step itself blows up, delay or
@@ -27,8 +30,13 @@ from k4_formation_agent.core.analysis import recommend
 from k4_formation_agent.core.basin import CONVERGED, DIVERGED, UNSETTLED
 from k4_formation_agent.core.basin_delay import classify_delayed
 from k4_formation_agent.core.checks import parse_spec
+from k4_formation_agent.core.linearization import linearize
 import numpy as np
 from paper_size import PAPER_D2, random_specs
+
+
+#: dt x gain x lambda_max of the paper's example at gain 1 (the margin kept on stiffer shapes).
+PAPER_MARGIN = 1.45
 
 
 def shapes(n: int):
@@ -54,6 +62,8 @@ def main() -> int:
     for setting, max_speed, box in (('0.5 m/s, box 1.5', 0.5, 1.5),
                                     ('unlimited, box 0.75', 0.0, 0.75)):
         for name, spec in shapes(args.shapes):
+            lam = linearize(spec).lambda_max
+            spec = replace(spec, gain=min(1.0, PAPER_MARGIN / (0.01 * lam)))
             rng = np.random.default_rng(7)
             half = box * spec.scale
             p0 = rng.uniform(-half, half, (args.samples, 4, 2))
@@ -67,7 +77,8 @@ def main() -> int:
                                            max_extensions=args.extensions)
                     settle = res.settling_time[res.outcome == CONVERGED]
                     med = f'{np.median(settle):.3g}' if settle.size else '-'
-                    print(f'| {setting} | {name} | {d} | {comp if d else "-"} | '
+                    print(f'| {setting} | {name} (gain {spec.gain:.3g}) | {d} | '
+                          f'{comp if d else "-"} | '
                           f'{res.fraction(CONVERGED):.1%} | {res.fraction(DIVERGED):.1%} | '
                           f'{res.fraction(UNSETTLED):.1%} | {med} |', flush=True)
                     print(f'  ({time.monotonic() - t0:.1f} s)', file=sys.stderr, flush=True)
