@@ -7,7 +7,7 @@ compensation.
 The paper's example and ``--shapes`` random shapes of its size (``bench/paper_size.py``,
 the recommended virtual agent and alpha), virtual law, dt 0.01, gain 1 or, where that
 is beyond Euler's bound, the gain at the paper example's margin dt x gain x lambda_max =
-1.45 (random shapes are often stiffer: at gain 1 the delayed loop of random 1 has no stable
+1.46 (random shapes are often stiffer: at gain 1 the delayed loop of random 1 has no stable
 step at all), in two settings:
 robots at 0.5 m/s from starts in a square of half-side 1.5 x the size (the limit keeps the
 fixed-step Euler of the delayed loop stable far from the target), and the paper's unlimited
@@ -36,7 +36,7 @@ from paper_size import PAPER_D2, random_specs
 
 
 #: dt x gain x lambda_max of the paper's example at gain 1 (the margin kept on stiffer shapes).
-PAPER_MARGIN = 1.45
+PAPER_MARGIN = 1.46
 
 
 def shapes(n: int):
@@ -63,7 +63,8 @@ def main() -> int:
                                     ('unlimited, box 0.75', 0.0, 0.75)):
         for name, spec in shapes(args.shapes):
             lam = linearize(spec).lambda_max
-            spec = replace(spec, gain=min(1.0, PAPER_MARGIN / (0.01 * lam)))
+            if 0.01 * lam > PAPER_MARGIN:          # stiffer than the paper's: its margin
+                spec = replace(spec, gain=PAPER_MARGIN / (0.01 * lam))
             rng = np.random.default_rng(7)
             half = box * spec.scale
             p0 = rng.uniform(-half, half, (args.samples, 4, 2))
