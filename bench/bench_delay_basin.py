@@ -6,8 +6,8 @@ compensation.
 
 The paper's example and ``--shapes`` random shapes of its size (``bench/paper_size.py``,
 the recommended virtual agent and alpha), virtual law, dt 0.01, gain 1 or, where that
-is beyond Euler's bound, the gain at the paper example's margin dt x gain x lambda_max =
-1.46 (random shapes are often stiffer: at gain 1 the delayed loop of random 1 has no stable
+is beyond Euler's bound, the gain at about the paper example's margin, dt x gain x
+lambda_max = 1.46 (the paper's is 1.451; random shapes are often stiffer: at gain 1 the delayed loop of random 1 has no stable
 step at all), in two settings:
 robots at 0.5 m/s from starts in a square of half-side 1.5 x the size (the limit keeps the
 fixed-step Euler of the delayed loop stable far from the target), and the paper's unlimited
