@@ -258,3 +258,22 @@ def test_real_time_switch_is_never_decided_on_stale_shares(ros_context):
         assert decide(SHARE_MAX_AGE_STEPS + 1) == (k + dt, False)
     finally:
         node.destroy_node()
+
+
+def test_the_basin_follows_a_slow_virtual_phase_to_the_budget_not_four_doublings():
+    """A switching law's horizon follows the gradient law; a virtual phase far slower than
+    it (the paper's shape with agent 2 virtual: kappa 1e4) is followed to the step budget."""
+    from k4_formation_agent.core.basin import (classify, CONVERGED, DEFAULT_MARGIN,
+                                               horizon_steps_needed, UNSETTLED)
+    spec = parse(paper_params(control_law='hybrid', virtual_agent=2)).spec
+    rng = np.random.default_rng(3)
+    p0 = rng.uniform(-4.0, 4.0, (12, 4, 2))
+    z0 = np.full(12, spec.alpha)
+    tol = 1e-3
+    e0 = max(float(np.max(np.abs(np.linalg.norm(p[:, None] - p[None], axis=-1)[
+        np.triu_indices(4, 1)] - np.sqrt(spec.d2)))) for p in p0)
+    base = horizon_steps_needed(spec, e0, tol, DEFAULT_MARGIN)
+    short = classify(spec, p0, z0, tol, max_extensions=4, max_horizon_steps=1.01 * base)
+    assert short.fraction(UNSETTLED) > 0           # the gradient law's horizon is not enough
+    full = classify(spec, p0, z0, tol, max_extensions=0, max_horizon_steps=4e6)
+    assert full.fraction(CONVERGED) == 1.0   # no doublings asked, yet followed to the budget

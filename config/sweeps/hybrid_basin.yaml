@@ -10,6 +10,7 @@ shapes:
 samples: 200
 seed: 0
 box: 1.5
+max_horizon: 4.0e+6          # the slowest virtual phases need more than the default 1e6
 axes:
   control_law: [hybrid]
 cases:

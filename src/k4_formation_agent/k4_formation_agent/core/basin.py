@@ -198,7 +198,8 @@ def classify(spec: FormationSpec, p0: np.ndarray, z0: np.ndarray, tolerance: flo
         no cap (every sample steps ``step`` or ``margin / lambda_max`` throughout).
     :param horizon_factor: the horizon is this many times the linear settling time of the slowest
         mode from the largest initial error.
-    :param max_extensions: how many times the horizon may double while samples are unsettled.
+    :param max_extensions: how many times the horizon may double while samples are unsettled
+        (a switching law's, without ``step``: as many as ``max_horizon_steps`` allows).
     :param chunk: steps between convergence checks (settling times are resolved to it).
     :param progress: called with the fraction done (0..1).
     :param horizon_steps: initial horizon in steps, instead of the one derived from lambda_min
@@ -232,6 +233,12 @@ def classify(spec: FormationSpec, p0: np.ndarray, z0: np.ndarray, tolerance: flo
     if base_steps > max_horizon_steps:
         raise HorizonError(base_steps, max_horizon_steps, lin.kappa)
     total_steps = int(math.ceil(base_steps / chunk)) * chunk
+    if spec.switching and step is None:
+        # the horizon follows the gradient law, where a switching law ends; a virtual phase
+        # that is slower (on thin shapes hundreds of times) is followed to the step budget,
+        # not cut off after max_extensions doublings as unsettled while still on its way
+        max_extensions = max(max_extensions, int(math.ceil(math.log2(
+            max(max_horizon_steps / max(total_steps, 1), 1.0)))))
     active = np.arange(b)
     # hybrid: each sample runs the virtual law until its v is below the switch level (checked
     # every chunk), the gradient law after; lifted: the gradient law first, the virtual law
