@@ -123,7 +123,7 @@ def _timed_row(cell: list[dict], safety_distance: float | None = None) -> str:
             f'{_median(p90):.2f}, {max(p90):.2f} | {top:.2f} | {closest:.4f} |')
 
 
-def _header(path: str, rows: list[dict], first: str) -> None:
+def _header(rows: list[dict], first: str) -> None:
     print(f"{len(set(r['shape'] for r in rows))} shapes, {int(rows[0]['samples'])} samples "
           f"per cell, {sum(r['wall_time'] for r in rows) / 60:.1f} CPU-minutes in the tasks")
     print(f'| law | {first}converged | unsettled | deadlock | shapes at 100 % | '
@@ -138,7 +138,7 @@ def _recommended(r: dict) -> bool:
 def arrival(path: str) -> None:
     """Print docs/safety.md's arrival table."""
     rows = _rows(path)
-    _header(path, rows, 'robots | gains | D / d_min | ')
+    _header(rows, 'robots | gains | D / d_min | ')
     laws = list(dict.fromkeys(r['control_law'] for r in rows))
     for kin in dict.fromkeys(r['kinematics'] for r in rows):
         for gains in ('one', 'recommended'):
@@ -158,7 +158,7 @@ def arrival(path: str) -> None:
 def robots(path: str, safety_distance: float = 0.4) -> None:
     """Print docs/safety.md's realistic-robot table (config/sweeps/robots.yaml: D = 0.4 m)."""
     rows = _rows(path)
-    _header(path, rows, 'gains | ')
+    _header(rows, 'gains | ')
     for gains in ('one', 'recommended'):
         for law in dict.fromkeys(r['control_law'] for r in rows):
             cell = [r for r in rows if r['control_law'] == law

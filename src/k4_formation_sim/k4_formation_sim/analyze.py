@@ -261,16 +261,16 @@ def _robots(cfg, res: dict[str, Any]) -> dict[str, Any]:
                                           'margin': ROBOTS_MARGIN, 'kappa': rl.kappa,
                                           'kappa_equal_gains': rl.kappa_equal}}
     runs = {law: res[law].get('simulated') for law in ('gradient', 'virtual')}
-    if spec.hybrid or spec.lifted:
-        tol = res['tolerance']
+    if spec.hybrid:                 # _hybrid ran this very law from this start already
+        runs['hybrid'] = res['hybrid'].get('simulated')
+    elif spec.lifted:
         r = simulate(spec, sim.initial_positions, sim.initial_virtual_z, sim.dt,
-                     sim.max_steps, tol, headings=sim.headings)
-        runs[spec.law.value] = {'converged': r.converged, 'steps': r.steps,
-                                'sim_time': r.steps * sim.dt}
+                     sim.max_steps, res['tolerance'], headings=sim.headings)
+        runs['lifted'] = {'converged': r.converged, 'steps': r.steps}
     for law, run in runs.items():
         if run is None:
             continue
-        t = run['sim_time']
+        t = run['steps'] * sim.dt
         out[law] = {'converged': run['converged'], 'steps': run['steps'], 'sim_time': t,
                     'ratio_to_lower_bound': t / t_lb if t_lb > 0 and run['converged']
                     else None,

@@ -73,9 +73,15 @@ class Overlay:
         self.centre: np.ndarray | None = None
         self.span = 0.0
 
-    def camera(self, robots: np.ndarray, points: np.ndarray, aspect: float) -> tuple:
-        """Return the view ``(centre (2,), height [m])`` for this frame, smoothed."""
-        target = best_placement(points, self.d2)
+    def camera(self, robots: np.ndarray, points: np.ndarray, aspect: float,
+               target: np.ndarray | None = None) -> tuple:
+        """
+        Return the view ``(centre (2,), height [m])`` for this frame, smoothed.
+
+        ``target``: the placed target shape ``(4, 2)``, if the caller has it already.
+        """
+        if target is None:
+            target = best_placement(points, self.d2)
         pts = np.vstack([robots, points, target])
         lo, hi = pts.min(axis=0), pts.max(axis=0)
         centre = (lo + hi) / 2
@@ -89,7 +95,7 @@ class Overlay:
         return self.centre.copy(), self.span
 
     def draw(self, image: np.ndarray, points: np.ndarray, robots: np.ndarray, step: int,
-             centre: np.ndarray, span: float) -> np.ndarray:
+             centre: np.ndarray, span: float, target: np.ndarray | None = None) -> np.ndarray:
         """Draw on ``image`` ``(H, W, 3)`` uint8 (the view of height ``span`` at ``centre``)."""
         from PIL import Image, ImageDraw, ImageFont   # deferred for start-up: videos only
         h, w = image.shape[:2]
@@ -102,7 +108,8 @@ class Overlay:
         pic = Image.fromarray(image)
         draw = ImageDraw.Draw(pic, 'RGBA')
         font = ImageFont.load_default(size=max(11, h // 32))
-        target = best_placement(points, self.d2)
+        if target is None:
+            target = best_placement(points, self.d2)
         for i, j in EDGES:                     # the target shape, dashed
             _dashed(draw, px(target[i]), px(target[j]), (90, 90, 90, 200))
         for a, p in enumerate(target):        # each robot's place in it, numbered
@@ -189,11 +196,12 @@ class Video:
             return
         w = self._world
         aspect = self._renderer.width / self._renderer.height
-        centre, span = self.overlay.camera(w.robots, w.p, aspect)
+        target = best_placement(w.p, self.overlay.d2)     # once: the camera frames it too
+        centre, span = self.overlay.camera(w.robots, w.p, aspect, target)
         # the free camera's view height at the floor is 2 distance tan(fovy / 2)
         distance = span / (2.0 * math.tan(math.radians(float(w.model.vis.global_.fovy)) / 2))
         image = w.frame(self._renderer, distance, centre)
-        image = self.overlay.draw(image, w.p, w.robots, k, centre, span)
+        image = self.overlay.draw(image, w.p, w.robots, k, centre, span, target)
         if self._mp4:
             self._writer.append_data(image)
         else:
