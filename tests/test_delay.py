@@ -119,6 +119,17 @@ def test_the_linearised_loop_agrees_with_the_bound_and_the_model():
     assert v.steps == 5 and not v.within_bound and v.radius_off > 1 > v.radius_own
 
 
+@pytest.mark.parametrize('law', ['hybrid', 'lifted'])
+def test_a_switching_law_is_judged_at_the_target_on_the_gradient_law(law):
+    """At the target a hybrid or lifted law runs the gradient law: its loop is judged."""
+    spec = parse(paper_params(control_law=law)).spec
+    got = delay_verdict(spec, 0.01, 0.05)
+    grad = delay_verdict(parse(paper_params(control_law='gradient')).spec, 0.01, 0.05)
+    virt = delay_verdict(parse(paper_params()).spec, 0.01, 0.05)
+    assert got.radius_own == grad.radius_own and got.radius_free == grad.radius_free
+    assert got.radius_own != virt.radius_own          # not the virtual law's loop
+
+
 # --- lockstep through the nodes == the delayed model ----------------------------------------
 
 CASES = {

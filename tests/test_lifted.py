@@ -141,3 +141,23 @@ def test_the_paper_case_is_untouched_by_the_lifted_law_keys():
     with_key = centralised(paper_params(lift_window=0.3))     # read only by the lifted law
     assert base.lifted_at_step is None and base.switched_at_step is None
     np.testing.assert_array_equal(base.trajectory, with_key.trajectory)
+
+
+def test_analyze_times_the_configured_lifted_law_against_t_opt(tmp_path):
+    """The robots' example: analyze runs its lifted law too, beside both plain laws."""
+    import json
+    from k4_formation_agent.core.checks import load
+    from k4_testing import executable, ROOT, run_script
+    path = f'{ROOT}/config/paper_example_safe.yaml'
+    out = tmp_path / 'a.json'
+    proc = run_script([executable('k4_formation_sim', 'analyze'), '--config', path,
+                       '--json', str(out)])
+    assert proc.returncode == 0, proc.stderr
+    rb = json.loads(out.read_text())['robots']
+    cfg = load(path)
+    ref = simulate(cfg.spec, cfg.sim.initial_positions, cfg.sim.initial_virtual_z, cfg.sim.dt,
+                   cfg.sim.max_steps, cfg.sim.convergence_tolerance, headings=cfg.sim.headings)
+    assert rb['lifted']['steps'] == ref.steps and rb['lifted']['converged']
+    assert rb['lifted']['ratio_to_t_opt'] == pytest.approx(
+        ref.steps * cfg.sim.dt / rb['time_lower_bound_opt'])
+    assert 'lifted    converged' in proc.stdout
