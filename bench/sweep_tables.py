@@ -52,7 +52,8 @@ def safety(path: str) -> None:
           'paper: unsettled | random shapes: converged | deadlock | unsettled | '
           'shapes below 100 % | closest / D |')
     print('|---|---|---|---|---|---|---|---|---|---|---|')
-    for law in ('virtual', 'gradient', 'hybrid'):
+    present = {r['control_law'] for r in rows}     # a sweep of some of the laws: their rows
+    for law in [law for law in ('virtual', 'gradient', 'hybrid') if law in present]:
         for setting in ('no filter', *ESCAPES):
             for frac in (0.25, 0.75):
                 if setting == 'no filter':

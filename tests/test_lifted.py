@@ -1,5 +1,7 @@
 """The lifted law: gradient first, lifted to the virtual law on a stall, distributed = model."""
 
+import math
+
 import numpy as np
 import pytest
 from k4_formation_agent.core.analysis import time_lower_bound_opt
@@ -25,6 +27,24 @@ SHAPE5 = {'desired_squared_distances': [25.217369702602195, 38.93335682953901,
           'initial_positions': [-5.5414, 3.6657, -1.2169, -1.2772, -5.6412, 2.1355,
                                 4.1706, -4.2654]}
 SHAPE5_T_OPT = 11.4506        # [s], time_lower_bound_opt of that start
+
+# Random shape 3 of config/sweeps/arrival.yaml at 0.5 m/s, D = 0.75 d_min (0.906 m), the
+# robots' default (analyze's per-agent gains at margin 1.5), basin sample 2: the filter holds
+# a pair and the gradient law stalls; lifted there (step 601, the rule before the reach
+# gate) the virtual law starved z against the same barrier and was not at the formation
+# after 20 T_opt (10,432 steps); without the lift the gradient law slides off in 1,207.
+SHAPE3 = {'desired_squared_distances': [20.884009798509904, 1.4602565245793901,
+                                        7.385174656982475, 26.33797734654047,
+                                        32.527086788831795, 2.4054948845559494],
+          'desired_distances': None, 'alpha': 3.191281579415326,
+          'initial_virtual_z': 3.191281579415326, 'virtual_agent': 3,
+          'gain': 1.5630662891784495,
+          'agent_gains': [1.0, 0.050000040254457125, 1.0, 0.6758380162714795],
+          'safety_distance': 0.9063080574925431, 'max_speed': 0.5,
+          'initial_positions': [-1.6869535226794543, -3.1911814462754173, 4.235991834112516,
+                                -0.3044022304907976, -0.17030988860768126, 2.863728842646637,
+                                -1.3473103474382766, -0.6323834106071233]}
+SHAPE3_T_OPT = 5.2164         # [s]
 
 
 def centralised(params, steps=None):
@@ -71,6 +91,25 @@ def test_the_schedule_keeps_a_falling_gradient_phase_and_the_hybrid_never_lifts(
     assert LawSchedule(True, 1.0, 5).decide(0, None) is None                  # unknown v
 
 
+def test_the_schedule_does_not_lift_a_stall_with_a_pair_near_the_barrier():
+    s = LawSchedule(lifted=True, level=10.0, window=5)
+    for k in range(5):
+        assert s.decide(k, 20.0, near=True) is None
+    assert s.decide(5, 20.0, near=True) is None and s.gradient      # held: no lift
+    for k in range(6, 10):                     # the window starts again from step 5
+        assert s.decide(k, 20.0) is None
+    assert s.decide(10, 20.0) == 'lift' and s.lifted_at == 11      # released: a stall
+
+
+def test_a_stall_the_barrier_makes_is_not_lifted_and_the_robots_arrive():
+    steps = int(20 * SHAPE3_T_OPT / 0.01)
+    res = centralised(paper_params(control_law='lifted', convergence_tolerance=1e-3, **SHAPE3),
+                      steps)
+    assert res.lifted_at_step is None and res.safety['safety_active_steps'] > 0
+    assert res.converged and res.steps * 0.01 < 3.0 * SHAPE3_T_OPT
+    assert res.safety['min_separation'] >= SHAPE3['safety_distance'] - 1e-9
+
+
 def test_a_start_where_the_virtual_law_lets_z_collapse_arrives_with_the_lifted_law():
     out = {}
     for law in ('virtual', 'lifted'):
@@ -100,6 +139,15 @@ def test_the_model_lifts_a_stalled_gradient_phase_resets_z_and_switches_back():
     plain = centralised(paper_params(control_law='lifted', initial_positions=_near_saddle(),
                                      convergence_tolerance=1e-3))
     assert plain.converged and plain.lifted_at_step is None and plain.switched_at_step is None
+    # unicycles at 0.5 m/s, D = 0.45 m: the same stall has a pair within the filter's reach
+    held = paper_params(control_law='lifted', lift_window=0.1, initial_positions=_near_saddle(),
+                        max_steps=300, kinematics='unicycle', max_speed=0.5, max_turn_rate=2.0,
+                        safety_distance=0.45)
+    spec = parse(held).spec
+    assert centralised(held).lifted_at_step is None
+    assert centralised({**held, 'safety_distance': 0.4}).lifted_at_step == 11   # beyond r*
+    a = 2 * math.hypot(0.5, spec.hand_offset * 2.0) / spec.safety_gain
+    assert spec.filter_reach == pytest.approx(a + math.sqrt(a * a + 0.45 ** 2))
 
 
 @pytest.mark.parametrize('case', ['single_integrator', 'unicycle', 'unicycle_filter'])
@@ -107,7 +155,7 @@ def test_lifted_lockstep_equals_the_centralised_model_lift_and_switch_included(r
                                                                                case):
     extra = {'unicycle': {'kinematics': 'unicycle', 'max_speed': 0.5, 'max_turn_rate': 2.0},
              'unicycle_filter': {'kinematics': 'unicycle', 'max_speed': 0.5,
-                                 'max_turn_rate': 2.0, 'safety_distance': 0.45}
+                                 'max_turn_rate': 2.0, 'safety_distance': 0.4}
              }.get(case, {})
     params = paper_params(control_law='lifted', lift_window=0.1, convergence_tolerance=0.0,
                           max_steps=300, initial_positions=_near_saddle(), **extra)

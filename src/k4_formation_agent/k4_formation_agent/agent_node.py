@@ -54,7 +54,7 @@ from .joining import Announcer
 from .ownmotion import OwnMotion
 from .params import declare, declare_node_parameters, live_parameters, refuse_unknown_overrides
 from .runtime import last_valid, RejectLog, run_node, StopsWithZero, take_queued
-from .switch import Decision, decision_note, edge_share, HybridSwitch
+from .switch import Decision, decision_note, edge_share, HybridSwitch, seen_near
 from .zinbox import VirtualZ, ZInbox
 
 __all__ = ['AgentNode', 'main']
@@ -345,7 +345,8 @@ class AgentNode(StopsWithZero, Node):
                 self._publish_z(z, stamp + self._dt_ns, gradient=True)
                 return
             # lifted, the first gradient phase: v(p(k)) decides whether to lift for k + 1
-            self._publish_decision(self.switch.own(stamp, self._share(rel), z))
+            near = seen_near(rel, self.spec.filter_reach)     # the barrier's stall: no lift
+            self._publish_decision(self.switch.own(stamp, self._share(rel), z, near))
             return
         u, uz = agent_control(self.index, seen, z, self._target_d2, self._virtual)
         cmd, s, _, _ = self.robot_command(u, seen)   # the limits' factor slows z as well

@@ -20,8 +20,10 @@ from typing import NamedTuple
 import numpy as np
 
 from .core.schedule import LawSchedule
+from .core.separation import near_barrier
 
-__all__ = ['Decision', 'decision_note', 'edge_share', 'HybridSwitch', 'SHARE_MAX_AGE_STEPS']
+__all__ = ['Decision', 'decision_note', 'edge_share', 'HybridSwitch', 'SHARE_MAX_AGE_STEPS',
+           'seen_near']
 
 #: Real time: the oldest share of v (in steps behind the virtual agent's own) that still
 #: counts; the switch is never decided on an older picture of the formation.
@@ -37,6 +39,16 @@ def edge_share(rel: np.ndarray, d2: np.ndarray) -> float:
     """
     e = np.einsum('jd,jd->j', rel, rel) - d2
     return 0.25 * float(e @ e)
+
+
+def seen_near(rel: np.ndarray, reach: float | None) -> bool:
+    """
+    Tell whether an agent's measurements put a pair within the filter's ``reach`` [m].
+
+    :param rel: its measurements ``(3, 2)`` [m, its own frame]; with itself at the origin
+        they give all six distances (:func:`.core.separation.near_barrier`).
+    """
+    return bool(near_barrier(np.vstack([np.zeros((1, 2)), rel]), reach))
 
 
 class Decision(NamedTuple):
@@ -71,7 +83,7 @@ class HybridSwitch:
         self.schedule.reset()
         self._shares: dict[int, dict[int, float]] = {}            # lockstep: stamp -> id -> s
         self._latest: dict[int, tuple[int, float]] = {}           # real time: id -> (stamp, s)
-        self._held: tuple[int, float] | None = None               # (stamp k, z(k+1))
+        self._held: tuple[int, float, bool] | None = None         # (stamp k, z(k+1), near)
 
     def gradient_at(self, stamp: int) -> bool:
         """Tell whether step ``stamp`` runs the gradient law (as decided so far)."""
@@ -82,10 +94,16 @@ class HybridSwitch:
         """Tell whether no switch (or lift) can come any more."""
         return self.schedule.final
 
-    def own(self, stamp: int, share: float, z_next: float) -> Decision | None:
-        """Take the virtual agent's own share of step ``stamp`` and its z(k+1)."""
+    def own(self, stamp: int, share: float, z_next: float,
+            near: bool = False) -> Decision | None:
+        """
+        Take the virtual agent's own share of step ``stamp`` and its z(k+1).
+
+        ``near``: its measurements of that step put a pair within the filter's reach
+        (:func:`.core.separation.near_barrier`): the lifted law does not lift on it.
+        """
         self._shares.setdefault(stamp, {})[self.agent_id] = share
-        self._held = (stamp, z_next)
+        self._held = (stamp, z_next, near)
         return self._try() if self.lockstep else self.decide_latest()
 
     def other(self, agent_id: int, stamp: int, share: float,
@@ -103,27 +121,28 @@ class HybridSwitch:
         """Lockstep: once step k's four shares are in, decide the law of k+1."""
         if self._held is None:
             return None
-        stamp, z_next = self._held
+        stamp, z_next, near = self._held
         shares = self._shares.get(stamp, {})
         if len(shares) < 4:
             return None
         self._held = None
         self._shares = {t: s for t, s in self._shares.items() if t >= stamp}
-        return self._decide(stamp, 0.5 * sum(shares.values()), z_next)
+        return self._decide(stamp, 0.5 * sum(shares.values()), z_next, near)
 
     def decide_latest(self) -> Decision:
         """Real time: decide on the latest share of every agent, if none is stale."""
-        stamp, z_next = self._held
+        stamp, z_next, near = self._held
         self._held = None
         own = self._shares.pop(stamp)[self.agent_id]
         self._shares = {}
         fresh = [s for t, s in self._latest.values()
                  if stamp - t <= SHARE_MAX_AGE_STEPS * self.dt_ns]
         total = 0.5 * (own + sum(fresh)) if len(fresh) == 3 else None
-        return self._decide(stamp, total, z_next)
+        return self._decide(stamp, total, z_next, near)
 
-    def _decide(self, stamp: int, potential: float | None, z_next: float) -> Decision:
-        what = self.schedule.decide(stamp // self.dt_ns, potential)
+    def _decide(self, stamp: int, potential: float | None, z_next: float,
+                near: bool) -> Decision:
+        what = self.schedule.decide(stamp // self.dt_ns, potential, near)
         return Decision(stamp, z_next, self.gradient_at(stamp + self.dt_ns),
                         potential if what == 'switch' else None,
                         potential if what == 'lift' else None)

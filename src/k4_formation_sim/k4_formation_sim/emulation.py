@@ -27,6 +27,7 @@ from k4_formation_agent.core.laws import agent_control
 from k4_formation_agent.core.schedule import LawSchedule
 from k4_formation_agent.core.settings import AgentSettings, FormationConfig
 from k4_formation_agent.ownmotion import OwnMotion
+from k4_formation_agent.switch import seen_near
 from k4_formation_msgs_py.conversions import dt_to_ns
 import numpy as np
 
@@ -94,7 +95,8 @@ def emulate(cfg: FormationConfig, world: Any, log=lambda level, text: None,
             own[i].sent(k * dt_ns, cmds[i])
         if schedule is not None and not schedule.final:
             v = 0.5 * sum(_share(i, measured[i], gradient_d2) for i in range(4))
-            if schedule.decide(k, v) == 'lift':
+            near = seen_near(measured[virtual], spec.filter_reach)    # as the agent sees it
+            if schedule.decide(k, v, near) == 'lift':
                 z_next = sim.initial_virtual_z          # the virtual phase starts from z0
         z = z_next
         run.take_z(z, schedule is not None and schedule.gradient_at(k + 1), k + 1)

@@ -79,9 +79,7 @@ def min_enclosing_circle(points: np.ndarray) -> tuple[np.ndarray, float]:
 
 def controlled_point_speed(spec: FormationSpec) -> float:
     """Top speed [m/s] of a controlled point: max_speed; a hand point's turns add l omega."""
-    if spec.unicycle and spec.max_turn_rate > 0:
-        return math.hypot(spec.max_speed, spec.hand_offset * spec.max_turn_rate)
-    return spec.max_speed
+    return spec.point_speed
 
 
 def _enclosing_radii(pts: np.ndarray) -> np.ndarray:

@@ -48,7 +48,7 @@ from .laws import ControlLaw, potential
 from .linearization import hessian, linearize, state_gradient
 from .model import asked
 from .schedule import LIFT_DROP
-from .separation import DEADLOCK_RATIO, pair_distances
+from .separation import DEADLOCK_RATIO, near_barrier, pair_distances
 from .spec import FormationSpec
 
 __all__ = ['BasinResult', 'CONVERGED', 'DEADLOCK', 'DEFAULT_MARGIN', 'DEFAULT_MAX_HORIZON_STEPS',
@@ -341,6 +341,7 @@ def _lift(spec: FormationSpec, active: np.ndarray, p: np.ndarray, z: np.ndarray,
     ref_v[idx[fresh]], ref_t[idx[fresh]] = vi[fresh], t[idx[fresh]]
     due = ~fresh & ((t[idx] - ref_t[idx]) / spec.gain >= spec.lift_window)
     stall = due & (vi > (1.0 - LIFT_DROP) * ref_v[idx])
+    stall &= ~near_barrier(p[idx], spec.filter_reach)   # the barrier's stall: no lift
     go = idx[stall]
     switched[go], lifted[go] = False, True             # the virtual law, from z0
     z[go] = z0[go]

@@ -29,7 +29,7 @@ from .laws import centralized_velocity, ControlLaw
 from .prediction import predict_points
 from .safety import safe_commands
 from .schedule import LawSchedule
-from .separation import held_pairs, moved_shape, SafetyRecord, shape_rate
+from .separation import held_pairs, moved_shape, near_barrier, SafetyRecord, shape_rate
 from .spec import FormationSpec
 from .world import controlled_points, rotation
 
@@ -361,6 +361,7 @@ def simulate(spec: FormationSpec, p0: np.ndarray, z0: float, dt: float, max_step
     record_safety = SafetyRecord(spec.safety_distance, tolerance)
     record_safety.observe(0, p, robots)
     queue: deque = deque()           # the delayed loop's commands not yet integrated
+    reach = spec.filter_reach        # lifted: no lift with a pair this close (the barrier's)
     while True:
         err = distance_errors(p, spec.d2)
         if tolerance > 0 and np.max(np.abs(err)) <= tolerance:
@@ -369,7 +370,8 @@ def simulate(spec: FormationSpec, p0: np.ndarray, z0: float, dt: float, max_step
         lift = None
         if schedule is not None and not schedule.final:
             # decided on p(k), in force from step k + 1; a lift starts z again
-            lift = schedule.decide(steps, float(gradient_potential(p, spec.d2))) == 'lift'
+            lift = schedule.decide(steps, float(gradient_potential(p, spec.d2)),
+                                   bool(near_barrier(p, reach))) == 'lift'
         if record:
             traj.append(row(steps))
         if steps >= max_steps:

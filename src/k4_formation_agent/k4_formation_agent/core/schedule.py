@@ -11,15 +11,20 @@ potential v(p(k)) of step k (the four agents' shares), for step k + 1:
   (z starts again from ``initial_virtual_z``) until v < ``switch_margin`` x c*, then the
   gradient law for good.  At most one lift: the virtual law's almost global convergence
   brings v below the level, after which the gradient law cannot stall.  A first gradient
-  phase that reaches the level itself is final at once.
+  phase that reaches the level itself is final at once.  No lift while a pair of controlled
+  points is within the safety filter's reach (:attr:`.spec.FormationSpec.filter_reach`, with
+  a speed limit): a stall the barrier makes is not a saddle of the law, and lifted there the
+  virtual law starves z against the same barrier (measured in the arrival table,
+  docs/safety.md); the window then starts again.
 
 The stall is judged against a reference: at step k_ref the potential was v_ref; once k is
-``lift_window`` steps past k_ref, the law is lifted if v(k) > (1 - LIFT_DROP) v_ref, and
-otherwise (k, v(k)) becomes the reference.  O(1) memory, and the same rule for the agents,
-the centralised model and the basin study (which applies it at its checks).
+``lift_window`` steps past k_ref, the law is lifted if v(k) > (1 - LIFT_DROP) v_ref and no
+pair is near the barrier, and otherwise (k, v(k)) becomes the reference.  O(1) memory, and
+the same rule for the agents, the centralised model and the basin study (which applies it at
+its checks).
 
 What is proven (the paper, and the switch below c*) and what is only measured (the lift's
-window and drop, and that it catches the stalls the filter makes) is in docs/safety.md.
+window and drop, and the rule near the barrier) is in docs/safety.md.
 """
 
 from __future__ import annotations
@@ -52,9 +57,11 @@ class LawSchedule:
         self.switched_at: int | None = None   # the first step of the final gradient phase
         self._ref: tuple[int, float] | None = None
 
-    def decide(self, k: int, v: float | None) -> str | None:
+    def decide(self, k: int, v: float | None, near: bool = False) -> str | None:
         """
         Take v(p(k)) [m^4] (None: unknown, nothing changes); set the law of step k + 1.
+
+        ``near``: a pair of step k is within the filter's reach (no lift on this step).
 
         Returns what happened: ``'lift'`` (the virtual law from k + 1, z from its start),
         ``'switch'`` (the gradient law for good from k + 1), or None.
@@ -72,7 +79,7 @@ class LawSchedule:
         if self._ref is None:
             self._ref = (k, v)
         elif k - self._ref[0] >= self.window:
-            if v > (1.0 - LIFT_DROP) * self._ref[1]:
+            if v > (1.0 - LIFT_DROP) * self._ref[1] and not near:
                 self.gradient, self.lifted_at = False, k + 1
                 return 'lift'
             self._ref = (k, v)

@@ -15,7 +15,7 @@ import math
 import numpy as np
 
 __all__ = ['DEADLOCK_RATIO', 'DEADLOCK_STEPS', 'DeadlockWatch', 'SafetyRecord', 'held_pairs',
-           'moved_shape', 'pair_distances', 'shape_rate']
+           'moved_shape', 'near_barrier', 'pair_distances', 'shape_rate']
 
 #: A deadlock: the formation moves at less than this fraction of the speed its law asks for...
 DEADLOCK_RATIO = 1e-3
@@ -67,6 +67,19 @@ def moved_shape(before: np.ndarray, after: np.ndarray, dz: float, dt: float) -> 
     """Return the shape's rate of change [m/s] over one step from ``before`` to ``after``."""
     dd = pair_distances(after) - pair_distances(before)
     return math.sqrt(float(np.sum(dd * dd)) + dz * dz) / dt
+
+
+def near_barrier(points: np.ndarray, reach: float | None) -> np.ndarray:
+    """
+    Tell whether a pair of ``points`` ``(..., 4, 2)`` [m, any one frame] is closer than ``reach``.
+
+    ``reach`` is the filter's :attr:`.spec.FormationSpec.filter_reach` (None: never near).  An
+    agent passes itself at the origin and its three measurements: the six distances are its
+    three and the three between its neighbours.  Returns ``(...)`` booleans.
+    """
+    if reach is None:
+        return np.zeros(np.shape(points)[:-2], dtype=bool)
+    return pair_distances(points).min(axis=-1) < reach
 
 
 def pair_distances(points: np.ndarray) -> np.ndarray:

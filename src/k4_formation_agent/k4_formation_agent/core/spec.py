@@ -10,6 +10,7 @@ the shortest distance).  It is built by :mod:`.settings` from the key table and 
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+import math
 
 import numpy as np
 
@@ -110,6 +111,28 @@ class FormationSpec:
         command cannot reach a barrier, so the filter acts only where one is near.
         """
         return self.safe and self.limited
+
+    @property
+    def point_speed(self) -> float:
+        """Top speed [m/s] of a controlled point (0: unlimited); a hand turning adds l omega."""
+        if self.unicycle and self.max_turn_rate > 0:
+            return math.hypot(self.max_speed, self.hand_offset * self.max_turn_rate)
+        return self.max_speed
+
+    @property
+    def filter_reach(self) -> float | None:
+        """
+        Return r* [m]: beyond it no command of a robot with a top speed meets the barrier.
+
+        r* = 2v/gamma + sqrt((2v/gamma)^2 + D^2), v the controlled point's top speed: the
+        filter (``limit_first``) acts only on pairs closer than that.  None without the
+        filter or without a speed limit (the law's command, unlimited, can reach a barrier
+        from any distance).
+        """
+        if not self.safe or self.max_speed <= 0:
+            return None
+        a = 2.0 * self.point_speed / self.safety_gain
+        return a + math.sqrt(a * a + self.safety_distance ** 2)
 
     @property
     def compensating(self) -> bool:
