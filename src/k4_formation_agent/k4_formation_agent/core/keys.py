@@ -142,8 +142,9 @@ KEYS: tuple[Key, ...] = (
        scenario='always',
        description="'virtual' (Park et al.), 'gradient' (Krick et al.), 'hybrid' (virtual "
                    "until the gradient potential is below switch_margin x c*) or 'lifted' "
-                   '(gradient first, lifted to the virtual law if it stalls above that level, '
-                   'the gradient law for good below it; docs/safety.md)'),
+                   '(gradient first, lifted to the virtual law if it stalls above that level '
+                   "with no pair within the safety filter's reach r*, the gradient law for good "
+                   'below it; docs/safety.md)'),
     _k('virtual_agent', 'integer', 4, lo=1, hi=4, nodes=_FORMATION, scenario='virtual',
        description='agent 1..4 carrying the virtual coordinate (paper: 4)'),
     _k('alpha', 'double', derived="the formation's size (rms d_ij)", unit='m',
