@@ -95,7 +95,7 @@ def emulate(cfg: FormationConfig, world: Any, log=lambda level, text: None,
             own[i].sent(k * dt_ns, cmds[i])
         if schedule is not None and not schedule.final:
             v = 0.5 * sum(_share(i, measured[i], gradient_d2) for i in range(4))
-            near = seen_near(measured[virtual], spec.filter_reach)    # as the agent sees it
+            near = spec.lifted and seen_near(measured[virtual], spec.filter_reach)   # as seen
             if schedule.decide(k, v, near) == 'lift':
                 z_next = sim.initial_virtual_z          # the virtual phase starts from z0
         z = z_next

@@ -27,7 +27,7 @@ from .spec import FormationSpec
 __all__ = ['ALPHA_NEGLIGIBLE', 'GainRecommendation', 'KAPPA_WARN_ABSOLUTE', 'KAPPA_WARN_RATIO',
            'Recommendation', 'conditioning_warnings', 'format_kappa', 'kappa_of',
            'predicted_steps', 'recommend', 'recommend_gains',
-           'controlled_point_speed', 'min_enclosing_circle', 'steps_per_decade',
+           'min_enclosing_circle', 'steps_per_decade',
            'ROBOTS_MARGIN', 'RobotsLaw', 'robots_law', 'time_lower_bound', 'time_lower_bound_opt',
            'with_gains', 'working_virtual_agents']
 
@@ -75,11 +75,6 @@ def min_enclosing_circle(points: np.ndarray) -> tuple[np.ndarray, float]:
         if r < best_r and np.all(np.linalg.norm(pts - centre, axis=1) <= r + slack):
             best_c, best_r = centre, r
     return best_c + origin, float(best_r)
-
-
-def controlled_point_speed(spec: FormationSpec) -> float:
-    """Top speed [m/s] of a controlled point: max_speed; a hand point's turns add l omega."""
-    return spec.point_speed
 
 
 def _enclosing_radii(pts: np.ndarray) -> np.ndarray:
@@ -145,7 +140,7 @@ def time_lower_bound_opt(spec: FormationSpec, points: np.ndarray, grid: int = 72
             best = min(best, float(r[k]))
             theta = theta[k] + np.linspace(-width, width, 33)
             width /= 16
-    bound = best / controlled_point_speed(spec)
+    bound = best / spec.point_speed
     if spec.unicycle:
         bound = max(bound, (best - 2 * spec.hand_offset) / spec.max_speed)
     return float(bound)

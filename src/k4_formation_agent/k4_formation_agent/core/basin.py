@@ -341,7 +341,7 @@ def _lift(spec: FormationSpec, active: np.ndarray, p: np.ndarray, z: np.ndarray,
     ref_v[idx[fresh]], ref_t[idx[fresh]] = vi[fresh], t[idx[fresh]]
     due = ~fresh & ((t[idx] - ref_t[idx]) / spec.gain >= spec.lift_window)
     stall = due & (vi > (1.0 - LIFT_DROP) * ref_v[idx])
-    stall &= ~near_barrier(p[idx], spec.filter_reach)   # the barrier's stall: no lift
+    stall[stall] = ~near_barrier(p[idx[stall]], spec.filter_reach)   # the barrier's: no lift
     go = idx[stall]
     switched[go], lifted[go] = False, True             # the virtual law, from z0
     z[go] = z0[go]

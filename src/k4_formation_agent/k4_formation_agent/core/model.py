@@ -361,7 +361,8 @@ def simulate(spec: FormationSpec, p0: np.ndarray, z0: float, dt: float, max_step
     record_safety = SafetyRecord(spec.safety_distance, tolerance)
     record_safety.observe(0, p, robots)
     queue: deque = deque()           # the delayed loop's commands not yet integrated
-    reach = spec.filter_reach        # lifted: no lift with a pair this close (the barrier's)
+    # lifted: no lift with a pair this close (the barrier's); nothing to check otherwise
+    reach = spec.filter_reach if spec.lifted else None
     while True:
         err = distance_errors(p, spec.d2)
         if tolerance > 0 and np.max(np.abs(err)) <= tolerance:
@@ -371,7 +372,8 @@ def simulate(spec: FormationSpec, p0: np.ndarray, z0: float, dt: float, max_step
         if schedule is not None and not schedule.final:
             # decided on p(k), in force from step k + 1; a lift starts z again
             lift = schedule.decide(steps, float(gradient_potential(p, spec.d2)),
-                                   bool(near_barrier(p, reach))) == 'lift'
+                                   reach is not None and bool(near_barrier(p, reach))
+                                   ) == 'lift'
         if record:
             traj.append(row(steps))
         if steps >= max_steps:
