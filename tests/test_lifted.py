@@ -178,6 +178,25 @@ def test_lifted_lockstep_equals_the_centralised_model_lift_and_switch_included(r
     np.testing.assert_array_equal(run.trajectory[:, 21], ref.trajectory[:, 13])   # the law
 
 
+def test_the_agents_and_the_emulation_keep_the_rule_at_the_barrier(ros_context):
+    """The virtual agent judges the reach on its own measurements: with a pair within r* the
+    nodes in lockstep and the emulation do not lift, as the model; beyond it, they lift."""
+    from k4_formation_sim.emulation import emulate     # start-up: the emulation pulls in more
+    from k4_formation_sim.worlds import make_world
+    held = paper_params(control_law='lifted', lift_window=0.1, convergence_tolerance=0.0,
+                        max_steps=200, initial_positions=_near_saddle(), kinematics='unicycle',
+                        max_speed=0.5, max_turn_rate=2.0, safety_distance=0.45)
+    ref = centralised(held)
+    assert ref.lifted_at_step is None
+    run = run_system(ros_context, held, timeout=120)
+    assert run.summary['lifted_at_step'] is None and run.summary['steps'] == 200
+    np.testing.assert_allclose(run.trajectory[:, 2:11], ref.trajectory[:, :9], rtol=0, atol=1e-6)
+    for d, lifted in ((0.45, None), (0.4, 11)):
+        cfg = parse({**held, 'safety_distance': d})
+        summary, _ = emulate(cfg, make_world(cfg))
+        assert summary['lifted_at_step'] == lifted, d
+
+
 @pytest.mark.parametrize('value', [0.0, -1.0])
 def test_a_lift_window_that_is_not_positive_is_refused(value):
     with pytest.raises(ConfigError, match=rf'lift_window.*{value}'):
