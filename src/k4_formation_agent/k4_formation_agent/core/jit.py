@@ -31,7 +31,7 @@ import os
 
 import numpy as np
 
-from .barrier import FEASIBILITY_RTOL as _RTOL, PAIRS, PASS_LEAN
+from .barrier import FEASIBILITY_RTOL as _RTOL, PAIRS
 from .geometry import EDGES
 from .safety import escape_cap
 
@@ -39,7 +39,7 @@ __all__ = ['ENV', 'enabled', 'integrate']
 
 #: Environment variable: ``0`` turns the compiled kernel off (numpy is used).
 ENV = 'K4_JIT'
-_ESCAPE_CODE = {'none': 0, 'tangent': 1, 'slide': 2, 'orbit': 2, 'pass': 3}
+_ESCAPE_CODE = {'none': 0, 'tangent': 1, 'slide': 2, 'orbit': 2}
 
 
 def enabled() -> bool:
@@ -248,10 +248,7 @@ def _safe(ux, uy, rx, ry, bb, nrm, dist, gamma, escape, cap):
             if ex != 0.0 or ey != 0.0:
                 ux, uy, changed = ux + ex, uy + ey, True
         elif top > 0:
-            norm = math.sqrt(ux * ux + uy * uy)
-            speed = min(norm, cap)
-            if escape == 3 and ux * tny - uy * tnx < -PASS_LEAN * norm:
-                speed = -speed                  # barrier.escape_xy's 'pass': the other side
+            speed = min(math.sqrt(ux * ux + uy * uy), cap)
             ux, uy, changed = tb * tnx + speed * tny, tb * tny - speed * tnx, True
     # barrier.filter_xy (the constraints' normals are rx, ry)
     over = 0
