@@ -92,3 +92,19 @@ def test_k4_jit_0_turns_it_off(monkeypatch):
     assert not jit.enabled()
     monkeypatch.setenv(jit.ENV, '1')
     assert jit.enabled()
+
+
+def test_a_constant_changed_elsewhere_fails_the_import_instead_of_a_stale_cache():
+    """A kernel's globals live on in numba's cache; core.jit refuses constants it does not list."""
+    import subprocess
+    import sys
+    code = ('from k4_formation_agent.core import barrier\n'
+            'barrier.FEASIBILITY_RTOL = 2e-9\n'
+            'from k4_formation_agent.core import jit\n')
+    res = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                         timeout=60)
+    assert res.returncode != 0
+    assert 'update _FROZEN in core/jit.py' in res.stderr
+    ok = subprocess.run([sys.executable, '-c', 'from k4_formation_agent.core import jit'],
+                        capture_output=True, text=True, timeout=60)
+    assert ok.returncode == 0, ok.stderr

@@ -41,6 +41,15 @@ __all__ = ['ENV', 'enabled', 'integrate']
 ENV = 'K4_JIT'
 _ESCAPE_CODE = {'none': 0, 'tangent': 1, 'slide': 2, 'orbit': 2}
 
+#: The constants the kernel reads from other modules, written here as well.  numba freezes a
+#: kernel's globals into its on-disk cache and invalidates that cache only when this file
+#: changes (measured: a constant changed in barrier.py left the cached kernel on its old
+#: value, silently), so a change there must come here too; until it does, the import fails.
+_FROZEN = (1e-9, ((0, 1), (0, 2), (1, 2)), ((0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)))
+if (_RTOL, PAIRS, EDGES) != _FROZEN:
+    raise ImportError('core.jit: FEASIBILITY_RTOL, PAIRS or EDGES changed; update _FROZEN in '
+                      'core/jit.py with them (that also invalidates the compiled cache)')
+
 
 def enabled() -> bool:
     """Tell whether the compiled kernel is used (numba importable and ``K4_JIT`` not 0)."""
