@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import replace
+import math
 import os
 import time
 
@@ -567,6 +568,20 @@ def test_analyze_reports_the_limited_model_against_the_physical_bound(tmp_path):
     tuned = replace(cfg.spec, agent_gains=tuple(rl['agent_gains']))
     lam = max(linearize(tuned.with_law(law)).lambda_max for law in ('virtual', 'gradient'))
     assert cfg.sim.dt * rl['gain'] * lam == pytest.approx(1.5)
+
+
+def test_an_unlimited_turn_rate_leaves_the_hand_point_unbounded():
+    """Turning on the spot moves a hand point at any speed: T_opt counts only the 2 l."""
+    pts = np.array([[0.0, 0.0], [3.0, 1.0], [-2.0, 2.5], [1.0, -3.0]])
+    si = spec_of(max_speed=0.5, safety_distance=0.5)
+    free = spec_of(max_speed=0.5, safety_distance=0.5, kinematics='unicycle', hand_offset=0.1)
+    turn = replace(free, max_turn_rate=2.0)
+    assert math.isinf(free.point_speed) and free.filter_reach is None
+    assert turn.point_speed == pytest.approx(math.hypot(0.5, 0.2)) and turn.filter_reach > 0.5
+    assert math.isinf(spec_of().point_speed)                           # no limit at all
+    t_si = time_lower_bound_opt(si, pts)
+    assert time_lower_bound_opt(free, pts) == pytest.approx(t_si - 2 * 0.1 / 0.5, rel=1e-12)
+    assert time_lower_bound_opt(turn, pts) >= time_lower_bound_opt(free, pts)
 
 
 def test_a_speed_limited_summary_times_the_run_against_t_opt():

@@ -115,8 +115,9 @@ def time_lower_bound_opt(spec: FormationSpec, points: np.ndarray, grid: int = 72
     points ``p_i - R q_i`` (:func:`min_enclosing_circle`), so the placement is a search over
     the rotation and the reflection: ``grid`` angles, then twice a finer grid around the
     best (the angle to 2e-5 rad).  Unicycles: the hand point moves at most at
-    ``hypot(max_speed, l max_turn_rate)``, and at most ``2 l`` beyond the robot centre's
-    travel at ``max_speed``; the larger of the two bounds is T_opt.  0 without a speed limit.
+    ``hypot(max_speed, l max_turn_rate)`` (any speed with the turn rate unlimited), and at
+    most ``2 l`` beyond the robot centre's travel at ``max_speed``; the larger of the two
+    bounds is T_opt.  0 without a speed limit.
     """
     if spec.max_speed <= 0:
         return 0.0

@@ -114,8 +114,16 @@ class FormationSpec:
 
     @property
     def point_speed(self) -> float:
-        """Top speed [m/s] of a controlled point (0: unlimited); a hand turning adds l omega."""
-        if self.unicycle and self.max_turn_rate > 0:
+        """
+        Return the top speed [m/s] of a controlled point: ``inf`` when nothing bounds it.
+
+        ``max_speed`` (0: no limit, ``inf``); a unicycle's hand point adds ``l omega``:
+        ``hypot(max_speed, l max_turn_rate)``, and ``inf`` with the turn rate unlimited
+        (turning on the spot moves the hand point at any speed).
+        """
+        if self.max_speed <= 0 or (self.unicycle and self.max_turn_rate <= 0):
+            return math.inf
+        if self.unicycle:
             return math.hypot(self.max_speed, self.hand_offset * self.max_turn_rate)
         return self.max_speed
 
@@ -126,10 +134,10 @@ class FormationSpec:
 
         r* = 2v/gamma + sqrt((2v/gamma)^2 + D^2), v the controlled point's top speed: the
         filter (``limit_first``) acts only on pairs closer than that.  None without the
-        filter or without a speed limit (the law's command, unlimited, can reach a barrier
-        from any distance).
+        filter or without a bound on that speed (the command can then reach a barrier from
+        any distance).
         """
-        if not self.safe or self.max_speed <= 0:
+        if not self.safe or math.isinf(self.point_speed):
             return None
         a = 2.0 * self.point_speed / self.safety_gain
         return a + math.sqrt(a * a + self.safety_distance ** 2)
