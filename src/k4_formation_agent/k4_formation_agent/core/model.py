@@ -98,17 +98,14 @@ def _asked_rate(spec: FormationSpec, points: np.ndarray, vel: np.ndarray,
     Return how fast the law's velocities, within the robots' speed, change the shape [m/s].
 
     The deadlock watch compares the motion made with this.  Each agent's ``vel`` is scaled
-    to the fastest its controlled point can go (``max_speed``; for unicycles the hand point's
-    ``hypot(max_speed, hand_offset * max_turn_rate)``), and z's rate by the virtual agent's
+    to the fastest its controlled point can go (:attr:`.spec.FormationSpec.point_speed`;
+    unscaled where nothing bounds it), and z's rate by the virtual agent's
     factor: a speed-limited formation far from its shape asks thousands of times faster
     than it can move (measured: MuJoCo robots at 0.11 m/s "deadlocked" at step 100 in 30 of
     100 starts when the watch compared with the unlimited law).
     """
-    cap = spec.max_speed
-    if spec.unicycle:
-        cap = (math.hypot(spec.max_speed, spec.hand_offset * spec.max_turn_rate)
-               if spec.max_speed > 0 and spec.max_turn_rate > 0 else 0.0)
-    if cap <= 0:
+    cap = spec.point_speed
+    if math.isinf(cap):
         return shape_rate(points, vel, z_rate)
     s = speed_factor(vel, cap)                                         # (..., 4)
     sz = s[..., spec.virtual_index] if spec.virtual_index is not None else 1.0
