@@ -3,7 +3,8 @@
     .venv/bin/python bench/bench_speed_limit.py [--shapes 40] [--speeds 0.5 2.0]
 
 For a limit v, no run can reach the formation before
-``T_lb = max_ij | |p_i(0) - p_j(0)| - d_ij | / (2 v)`` (a distance changes at most 2v).  For
+``T_lb = max_ij | |p_i(0) - p_j(0)| - d_ij | / (2 v)`` (a distance changes at most 2v;
+unicycles: ``core.analysis.time_lower_bound``, which counts the hand point's turn).  For
 the paper example (its start) and for random shapes and starts (points in a 6 m square, no two
 closer than 1 m, start points in a 12 m square), the centralised model (the run's own
 explicit-Euler step, dt = min(0.01, 0.5 / lambda_max)) is run with the limit for both laws

@@ -584,6 +584,23 @@ def test_an_unlimited_turn_rate_leaves_the_hand_point_unbounded():
     assert time_lower_bound_opt(turn, pts) >= time_lower_bound_opt(free, pts)
 
 
+def test_both_lower_bounds_stay_below_a_turn_on_the_spot():
+    """A hand point moves faster than max_speed when its robot turns: neither bound may miss it."""
+    from k4_formation_agent.core.geometry import classical_mds, distance_errors
+    turn = spec_of(max_speed=0.1, kinematics='unicycle', hand_offset=0.1, max_turn_rate=100.0)
+    hands = classical_mds(turn.d2)
+    start = hands.copy()
+    start[0] += np.array([-0.2, 0.0])    # robot 0 faces west; facing east, it is in its place
+    feasible = math.pi / turn.max_turn_rate                   # a half turn, nobody else moves
+    assert time_lower_bound(turn, start) <= feasible
+    assert time_lower_bound_opt(turn, start) <= feasible
+    far = hands.copy()
+    far[0] += np.array([-3.0, 0.0])      # far off: the centre's travel at max_speed bounds it
+    error = float(np.max(np.abs(distance_errors(far, turn.d2))))
+    assert error > 1.0
+    assert time_lower_bound(turn, far) == pytest.approx((error - 4 * 0.1) / (2 * 0.1))
+
+
 def test_a_speed_limited_summary_times_the_run_against_t_opt():
     from k4_formation_agent.core.report import format_summary, make_summary
     cfg = load(UNICYCLE_YAML)

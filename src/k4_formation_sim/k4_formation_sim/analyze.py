@@ -395,7 +395,7 @@ def render(res: dict[str, Any], path: str) -> str:
             lines.append(f"  physical lower bounds: T_opt = {rb['time_lower_bound_opt']:.3g} s "
                          '(every robot to its place, best placement of the target), T_lb = '
                          f"{rb['lower_bound_time']:.3g} s (a distance changes at most "
-                         '2 max_speed)')
+                         "twice a controlled point's top speed)")
         for law in ('gradient', 'virtual', 'hybrid', 'lifted'):
             d = rb.get(law)
             if d is None:

@@ -36,13 +36,21 @@ def time_lower_bound(spec: FormationSpec, points: np.ndarray) -> float:
     """
     Physical lower bound [s] on the time to the formation with speed limit ``max_speed``.
 
-    ``T_lb = max_ij | |p_i - p_j| - d_ij | / (2 max_speed)`` from the controlled points
-    ``points`` ``(4, 2)`` [m]: a distance cannot change faster than twice the speed limit.
-    0 without a limit.
+    ``T_lb = max_ij | |p_i - p_j| - d_ij | / (2 v)`` from the controlled points ``points``
+    ``(4, 2)`` [m]: a distance cannot change faster than twice a controlled point's top
+    speed v (:attr:`FormationSpec.point_speed`).  Unicycles: the hand point moves at most
+    at ``hypot(max_speed, l max_turn_rate)`` (any speed with the turn rate unlimited) and at
+    most ``2 l`` beyond the robot centre's travel at ``max_speed``, so a distance changes
+    by at most ``2 (max_speed T + 2 l)``; the larger of the two bounds is T_lb.  0 without
+    a limit.
     """
     if spec.max_speed <= 0:
         return 0.0
-    return float(np.max(np.abs(distance_errors(points, spec.d2)))) / (2.0 * spec.max_speed)
+    error = float(np.max(np.abs(distance_errors(points, spec.d2))))
+    bound = error / (2.0 * spec.point_speed)
+    if spec.unicycle:
+        bound = max(bound, (error - 4.0 * spec.hand_offset) / (2.0 * spec.max_speed))
+    return float(bound)
 
 
 def min_enclosing_circle(points: np.ndarray) -> tuple[np.ndarray, float]:
