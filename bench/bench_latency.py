@@ -2,7 +2,7 @@
 The formation under the delays real loops have: real time through the five processes.
 
     python3 bench/bench_latency.py [--starts 3] [--configs paper unicycle safe mujoco]
-                                   [--delays 0 0.02 0.05 0.1] [--out DIR]
+                                   [--delays 0 0.02 0.05 0.1] [--repeats 1] [--out DIR]
 
 For each config (the paper's example at gain 1, config/paper_example_unicycle.yaml, the safe
 example, the MuJoCo example), each whole-loop delay (split evenly between the measurement
@@ -11,6 +11,13 @@ link and the robot's command side, +- 5 ms of jitter on each: +- 10 ms on the lo
 starts (the config's own, then random ones: robots in a square of half-side 1.2 x the
 formation's size (0.75 x for the paper's unlimited law, see ``BOX``), every pair of controlled points at least the safety distance (or 1.2 x
 the bodies) apart, random headings; seeded), one ``./run_formation.sh --realtime`` at 100 Hz.
+
+``--repeats N`` runs every cell N times with different fault seeds (the loss and the
+jitter draw differently; the start is the same): a real-time run's time varies from run to
+run by more than the delay costs (measured: the paper's own start with 10 % loss and no delay
+took 252-322 steps over four seeds), so a single run's ratio mixes that spread with the
+delay's cost.  With N > 1 the ratio is against the median of the delay-free compensated
+runs from the same start, and the table gives each start's median ratio with its range.
 
 Reported per run: converged / diverged / not converged, steps, the time to formation
 against the delay-free compensated run from the same start, the closest approach against
@@ -79,16 +86,17 @@ def model_steps(name: str, p0: list[float], th: list[float]) -> int:
     return res.steps
 
 
-def run(name: str, delay: float, compensation: str, p0, th, cap: int, folder: str) -> dict:
-    """One real-time run; return what the table needs."""
+def run(name: str, delay: float, compensation: str, p0, th, cap: int, folder: str,
+        seed: int = 3) -> dict:
+    """Make one real-time run, the faults drawn from ``seed``; return what the table needs."""
     params = load_yaml(os.path.join(ROOT, 'config', CONFIGS[name]))
     jitter = 0.005 if delay > 0 else 0.0
     params.update(lockstep=False, initial_positions=p0, headings=th, max_steps=cap,
                   measurement_delay=delay / 2, measurement_jitter=jitter,
                   command_delay=delay / 2, command_jitter=jitter, measurement_drop=0.1,
                   delay_compensation=compensation, command_timeout=0.5, input_timeout=1.0,
-                  seed=3)
-    tag = f'{name}_{int(round(delay * 1000))}_{compensation}_{time.monotonic_ns()}'
+                  seed=seed)
+    tag = f'{name}_{int(round(delay * 1000))}_{compensation}_{seed}_{time.monotonic_ns()}'
     cfg = os.path.join(folder, f'{tag}.yaml')
     with open(cfg, 'w') as fh:
         yaml.safe_dump({'/**': {'ros__parameters': params}}, fh)
@@ -110,12 +118,25 @@ def run(name: str, delay: float, compensation: str, p0, th, cap: int, folder: st
             'max_abs_distance_error': s['max_abs_distance_error']}
 
 
+def _ratios(runs: list[dict]) -> str:
+    """Return one start's ratio: the run's, or the median (min-max) over its repeats."""
+    got = [r['ratio'] for r in runs if r.get('ratio')]
+    if not got:
+        return '-'
+    if len(runs) == 1:
+        return f'{got[0]:.2f}'
+    missed = len(runs) - len(got)
+    return (f'{np.median(got):.2f} ({min(got):.2f}-{max(got):.2f}'
+            + (f', {missed} not converged)' if missed else ')'))
+
+
 def main() -> int:
     """Run the table."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
     parser.add_argument('--starts', type=int, default=3)
     parser.add_argument('--configs', nargs='+', default=list(CONFIGS), choices=list(CONFIGS))
     parser.add_argument('--delays', nargs='+', type=float, default=[0.0, 0.02, 0.05, 0.1])
+    parser.add_argument('--repeats', type=int, default=1)
     parser.add_argument('--out', default=tempfile.mkdtemp(prefix='k4_latency_'))
     args = parser.parse_args()
     os.makedirs(args.out, exist_ok=True)
@@ -123,17 +144,22 @@ def main() -> int:
     for name in args.configs:
         for k, (p0, th) in enumerate(starts(name, args.starts)):
             cap = 6 * model_steps(name, p0, th) + 3000
-            ref = None
+            own = []
             for delay in args.delays:
                 for comp in ('own_motion', 'off'):
-                    r = run(name, delay, comp, p0, th, cap, args.out)
-                    r.update(config=name, start=k, delay_ms=delay * 1e3, compensation=comp)
-                    if delay == 0 and comp == 'own_motion' and r['outcome'] == 'converged':
-                        ref = r['steps']
-                    r['ratio'] = (r['steps'] / ref if ref and r['outcome'] == 'converged'
-                                  else None)
-                    rows.append(r)
-                    print(json.dumps(r), file=sys.stderr, flush=True)
+                    for rep in range(args.repeats):
+                        r = run(name, delay, comp, p0, th, cap, args.out, seed=3 + rep)
+                        r.update(config=name, start=k, delay_ms=delay * 1e3, compensation=comp,
+                                 repeat=rep)
+                        own.append(r)
+                        rows.append(r)
+                        print(json.dumps(r), file=sys.stderr, flush=True)
+            base = [r['steps'] for r in own if r['delay_ms'] == 0
+                    and r['compensation'] == 'own_motion' and r['outcome'] == 'converged']
+            ref = float(np.median(base)) if base else None
+            for r in own:
+                r['ratio'] = (r['steps'] / ref if ref and r['outcome'] == 'converged'
+                              else None)
     with open(os.path.join(args.out, 'latency.json'), 'w') as fh:
         json.dump(rows, fh, indent=1)
     print('| config | loop delay | compensation | converged | diverged | T / T(0) per start '
@@ -146,7 +172,8 @@ def main() -> int:
                      and r['compensation'] == comp]
                 conv = sum(r['outcome'] == 'converged' for r in g)
                 div = sum(r['outcome'] == 'diverged' for r in g)
-                ratios = ' '.join(f"{r['ratio']:.2f}" if r.get('ratio') else '-' for r in g)
+                ratios = ' '.join(_ratios([r for r in g if r['start'] == k])
+                                  for k in sorted({r['start'] for r in g}))
                 seps = [r['min_separation'] / r['safety_distance'] for r in g
                         if r.get('min_separation') and r.get('safety_distance')]
                 sep = f'{min(seps):.3f}' if seps else '-'
