@@ -144,20 +144,20 @@ def main() -> int:
     for name in args.configs:
         for k, (p0, th) in enumerate(starts(name, args.starts)):
             cap = 6 * model_steps(name, p0, th) + 3000
-            own = []
+            this_start = []
             for delay in args.delays:
                 for comp in ('own_motion', 'off'):
                     for rep in range(args.repeats):
                         r = run(name, delay, comp, p0, th, cap, args.out, seed=3 + rep)
                         r.update(config=name, start=k, delay_ms=delay * 1e3, compensation=comp,
                                  repeat=rep)
-                        own.append(r)
+                        this_start.append(r)
                         rows.append(r)
                         print(json.dumps(r), file=sys.stderr, flush=True)
-            base = [r['steps'] for r in own if r['delay_ms'] == 0
+            base = [r['steps'] for r in this_start if r['delay_ms'] == 0
                     and r['compensation'] == 'own_motion' and r['outcome'] == 'converged']
             ref = float(np.median(base)) if base else None
-            for r in own:
+            for r in this_start:
                 r['ratio'] = (r['steps'] / ref if ref and r['outcome'] == 'converged'
                               else None)
     with open(os.path.join(args.out, 'latency.json'), 'w') as fh:

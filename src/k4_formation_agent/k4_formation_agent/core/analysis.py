@@ -32,25 +32,35 @@ __all__ = ['ALPHA_NEGLIGIBLE', 'GainRecommendation', 'KAPPA_WARN_ABSOLUTE', 'KAP
            'with_gains', 'working_virtual_agents']
 
 
+def _travel_time(spec: FormationSpec, distance: float) -> float:
+    """
+    Return the least time [s] a speed-limited robot's controlled point needs to move ``distance``.
+
+    ``distance`` [m]: a straight-line displacement of the point.
+
+    ``distance / v``, v its top speed (:attr:`FormationSpec.point_speed`).  A unicycle's hand
+    point moves at most at ``hypot(max_speed, l max_turn_rate)`` (any speed with the turn
+    rate unlimited) and at most ``2 l`` beyond the robot centre's travel at ``max_speed``;
+    the larger of the two bounds.
+    """
+    bound = distance / spec.point_speed
+    if spec.unicycle:
+        bound = max(bound, (distance - 2.0 * spec.hand_offset) / spec.max_speed)
+    return float(bound)
+
+
 def time_lower_bound(spec: FormationSpec, points: np.ndarray) -> float:
     """
     Physical lower bound [s] on the time to the formation with speed limit ``max_speed``.
 
-    ``T_lb = max_ij | |p_i - p_j| - d_ij | / (2 v)`` from the controlled points ``points``
-    ``(4, 2)`` [m]: a distance cannot change faster than twice a controlled point's top
-    speed v (:attr:`FormationSpec.point_speed`).  Unicycles: the hand point moves at most
-    at ``hypot(max_speed, l max_turn_rate)`` (any speed with the turn rate unlimited) and at
-    most ``2 l`` beyond the robot centre's travel at ``max_speed``, so a distance changes
-    by at most ``2 (max_speed T + 2 l)``; the larger of the two bounds is T_lb.  0 without
-    a limit.
+    ``T_lb`` from the controlled points ``points`` ``(4, 2)`` [m]: a distance changes by at
+    most the two points' travel, so some point must move at least ``max_ij | |p_i - p_j| -
+    d_ij | / 2`` (:func:`_travel_time`; a single integrator's ``max |e_ij| / (2 max_speed)``).
+    0 without a limit.
     """
     if spec.max_speed <= 0:
         return 0.0
-    error = float(np.max(np.abs(distance_errors(points, spec.d2))))
-    bound = error / (2.0 * spec.point_speed)
-    if spec.unicycle:
-        bound = max(bound, (error - 4.0 * spec.hand_offset) / (2.0 * spec.max_speed))
-    return float(bound)
+    return _travel_time(spec, float(np.max(np.abs(distance_errors(points, spec.d2)))) / 2.0)
 
 
 def min_enclosing_circle(points: np.ndarray) -> tuple[np.ndarray, float]:
@@ -122,10 +132,8 @@ def time_lower_bound_opt(spec: FormationSpec, points: np.ndarray, grid: int = 72
     fixed rotation the best translation is the centre of the minimum enclosing circle of the
     points ``p_i - R q_i`` (:func:`min_enclosing_circle`), so the placement is a search over
     the rotation and the reflection: ``grid`` angles, then twice a finer grid around the
-    best (the angle to 2e-5 rad).  Unicycles: the hand point moves at most at
-    ``hypot(max_speed, l max_turn_rate)`` (any speed with the turn rate unlimited), and at
-    most ``2 l`` beyond the robot centre's travel at ``max_speed``; the larger of the two
-    bounds is T_opt.  0 without a speed limit.
+    best (the angle to 2e-5 rad); the time is :func:`_travel_time` of that distance (for
+    unicycles it counts the hand point's turn).  0 without a speed limit.
     """
     if spec.max_speed <= 0:
         return 0.0
@@ -149,10 +157,7 @@ def time_lower_bound_opt(spec: FormationSpec, points: np.ndarray, grid: int = 72
             best = min(best, float(r[k]))
             theta = theta[k] + np.linspace(-width, width, 33)
             width /= 16
-    bound = best / spec.point_speed
-    if spec.unicycle:
-        bound = max(bound, (best - 2 * spec.hand_offset) / spec.max_speed)
-    return float(bound)
+    return _travel_time(spec, best)
 
 
 def predicted_steps(lin: Linearization, h: float, initial_error: float,
