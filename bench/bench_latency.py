@@ -3,6 +3,7 @@ The formation under the delays real loops have: real time through the five proce
 
     python3 bench/bench_latency.py [--starts 3] [--configs paper unicycle safe mujoco]
                                    [--delays 0 0.02 0.05 0.1] [--repeats 1] [--out DIR]
+                                   [--compensations own_motion off]
 
 For each config (the paper's example at gain 1, config/paper_example_unicycle.yaml, the safe
 example, the MuJoCo example), each whole-loop delay (split evenly between the measurement
@@ -137,6 +138,8 @@ def main() -> int:
     parser.add_argument('--configs', nargs='+', default=list(CONFIGS), choices=list(CONFIGS))
     parser.add_argument('--delays', nargs='+', type=float, default=[0.0, 0.02, 0.05, 0.1])
     parser.add_argument('--repeats', type=int, default=1)
+    parser.add_argument('--compensations', nargs='+', default=['own_motion', 'off'],
+                        choices=['own_motion', 'off'])
     parser.add_argument('--out', default=tempfile.mkdtemp(prefix='k4_latency_'))
     args = parser.parse_args()
     os.makedirs(args.out, exist_ok=True)
@@ -146,7 +149,7 @@ def main() -> int:
             cap = 6 * model_steps(name, p0, th) + 3000
             this_start = []
             for delay in args.delays:
-                for comp in ('own_motion', 'off'):
+                for comp in args.compensations:
                     for rep in range(args.repeats):
                         r = run(name, delay, comp, p0, th, cap, args.out, seed=3 + rep)
                         r.update(config=name, start=k, delay_ms=delay * 1e3, compensation=comp,
@@ -167,7 +170,7 @@ def main() -> int:
     print('|---|---|---|---|---|---|---|---|')
     for name in args.configs:
         for delay in args.delays:
-            for comp in ('own_motion', 'off'):
+            for comp in args.compensations:
                 g = [r for r in rows if r['config'] == name and r['delay_ms'] == delay * 1e3
                      and r['compensation'] == comp]
                 conv = sum(r['outcome'] == 'converged' for r in g)
