@@ -119,21 +119,6 @@ def test_the_linearised_loop_agrees_with_the_bound_and_the_model():
     assert v.steps == 5 and not v.within_bound and v.radius_off > 1 > v.radius_own
 
 
-def test_edge_weights_measure_what_the_stiff_edges_cost_under_a_long_loop():
-    """The weighted law studied for 100 ms (docs/robustness.md): unit weights change nothing."""
-    spec = parse(paper_params()).spec
-
-    def per_decade(d, weights=None):
-        return -1.0 / math.log10(delayed_loop_radius(spec, 0.01, d, True, weights))
-
-    for d in (0, 5, 10):
-        assert delayed_loop_radius(spec, 0.01, d, True, np.ones(6)) == \
-            delayed_loop_radius(spec, 0.01, d, True)
-    free = per_decade(0)                                           # 156
-    assert per_decade(10) > 1.9 * free                             # 307: the paper's law
-    assert per_decade(10, 12.8 / spec.target_d2) < 1.05 * free     # 160: the stiff edges' share
-
-
 @pytest.mark.parametrize('law', ['hybrid', 'lifted'])
 def test_a_switching_law_is_judged_at_the_target_on_the_gradient_law(law):
     """At the target a hybrid or lifted law runs the gradient law: its loop is judged."""

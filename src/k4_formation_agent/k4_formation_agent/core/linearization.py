@@ -71,17 +71,14 @@ def law_fit(spec: FormationSpec, iterations: int = 30) -> tuple[np.ndarray, floa
     return q, (float(x[8]) if virtual else 0.0), residual
 
 
-def hessian(spec: FormationSpec, p: np.ndarray, z: float = 0.0,
-            weights: np.ndarray | None = None) -> np.ndarray:
+def hessian(spec: FormationSpec, p: np.ndarray, z: float = 0.0) -> np.ndarray:
     """
     Analytic Hessian of the law's potential at ``(p, z)``.
 
     Returns an ``(8, 8)`` matrix [m^2] for the gradient law (variables p1x p1y ... p4y) and a
     ``(9, 9)`` matrix for the virtual law (the same followed by z).  The linearisation of the
     continuous-time closed loop at an equilibrium is ``-gain * G * H`` with G the diagonal of
-    :attr:`FormationSpec.metric` (identity with the default per-agent gains).  ``weights``
-    ``(6,)`` (edge order of :data:`.geometry.EDGES`): the Hessian of the weighted potential
-    1/4 sum w_ij e_ij^2 instead (a law variant studied, not shipped: docs/robustness.md).
+    :attr:`FormationSpec.metric` (identity with the default per-agent gains).
     """
     p = np.asarray(p, dtype=float).reshape(4, 2)
     v = spec.virtual_index
@@ -102,8 +99,7 @@ def hessian(spec: FormationSpec, p: np.ndarray, z: float = 0.0,
             grad[8] = 2 * z
             hess[8, 8] = 2.0
         # V = 1/4 sum e^2  ->  H = 1/2 sum (grad grad^T + e hess)
-        w = 1.0 if weights is None else float(weights[k])
-        h += 0.5 * w * (np.outer(grad, grad) + e * hess)
+        h += 0.5 * (np.outer(grad, grad) + e * hess)
     return h
 
 
@@ -242,8 +238,7 @@ def delay_bound(d: int) -> float:
 
 
 def delayed_loop_radius(spec: FormationSpec, dt: float, d: int,
-                        compensated: bool | None = None,
-                        weights: np.ndarray | None = None) -> float:
+                        compensated: bool | None = None) -> float:
     """
     Return the spectral radius of the linearised loop at the target with commands d steps late.
 
@@ -254,13 +249,12 @@ def delayed_loop_radius(spec: FormationSpec, dt: float, d: int,
     agent's, from its own prediction).  The state is x(k) with the d pending commands; the
     plane's three rigid motions (eigenvalue 1 for any d) are factored out, so the loop
     converges near the target iff the result is below 1, and -1/log10 of it is the steps
-    per tenfold error reduction.  ``compensated`` None: the spec's ``delay_compensation``;
-    ``weights``: the edge-weighted law of :func:`hessian`.
+    per tenfold error reduction.  ``compensated`` None: the spec's ``delay_compensation``.
     """
     if compensated is None:
         compensated = spec.compensating
     p, z = target_state(spec)
-    jac = -spec.gain * spec.metric[:, None] * hessian(spec, p, z, weights)     # dx/dt = J x
+    jac = -spec.gain * spec.metric[:, None] * hessian(spec, p, z)      # dx/dt = J x
     n = jac.shape[0]
     a_p = jac[:8]                                   # the planar commands' rows (8, n)
     own = np.zeros((8, 8))                          # each agent's own block of a_p
