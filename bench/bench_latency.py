@@ -6,7 +6,8 @@ The formation under the delays real loops have: real time through the five proce
                                    [--compensations own_motion off]
 
 For each config (the paper's example at gain 1, config/paper_example_unicycle.yaml, the safe
-example, the MuJoCo example), each whole-loop delay (split evenly between the measurement
+example, the MuJoCo example; ``paper_gains``: the paper's example with the per-agent gains
+``check_config`` proposes for a 100 ms loop, see ``TUNED_FOR``), each whole-loop delay (split evenly between the measurement
 link and the robot's command side, +- 5 ms of jitter on each: +- 10 ms on the loop; none at
 0), 10 % of the measurements lost, with and without ``delay_compensation``, and ``--starts``
 starts (the config's own, then random ones: robots in a square of half-side 1.2 x the
@@ -39,6 +40,7 @@ import tempfile
 import time
 
 from k4_formation_agent.core.checks import load
+from k4_formation_agent.core.latency import delay_verdict
 from k4_formation_agent.core.model import simulate
 from k4_formation_agent.core.rosyaml import load_yaml
 from k4_formation_agent.core.separation import pair_distances
@@ -48,14 +50,29 @@ import yaml
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CONFIGS = {'paper': 'paper_example.yaml', 'unicycle': 'paper_example_unicycle.yaml',
-           'safe': 'paper_example_safe.yaml', 'mujoco': 'paper_example_mujoco.yaml'}
+           'safe': 'paper_example_safe.yaml', 'mujoco': 'paper_example_mujoco.yaml',
+           'paper_gains': 'paper_example.yaml'}
+#: ``paper_gains``: the paper's example with the per-agent gains and the gain that
+#: ``check_config`` proposes for a loop of this many seconds (:func:`.latency.delay_gains`),
+#: the same settings at every delay of the table.
+TUNED_FOR = {'paper_gains': 0.1}
+
+
+def tuned(name: str) -> dict:
+    """Return the parameters a config name sets over its file (none for the shipped ones)."""
+    if name not in TUNED_FOR:
+        return {}
+    cfg = load(os.path.join(ROOT, 'config', CONFIGS[name]))
+    g = delay_verdict(cfg.spec, cfg.sim.dt, TUNED_FOR[name]).gains
+    return {'agent_gains': list(g.agent_gains), 'virtual_gain': g.virtual_gain,
+            'gain': g.gain}
 
 
 #: Half-side of the random starts' square / the formation's size.  The paper's law without a
 #: speed limit at gain 1 is stiff far from the target (its fixed Euler step blows up from 57 %
 #: of the basin study's starts at 1.5 x, delay or not: docs/analysis.md); from 0.75 x every
 #: start converges without delay, so what is measured there is the delay.
-BOX = {'paper': 0.75}
+BOX = {'paper': 0.75, 'paper_gains': 0.75}
 
 
 def starts(name: str, n: int, seed: int = 11) -> list[tuple[list[float], list[float]]]:
@@ -91,6 +108,7 @@ def run(name: str, delay: float, compensation: str, p0, th, cap: int, folder: st
         seed: int = 3) -> dict:
     """Make one real-time run, the faults drawn from ``seed``; return what the table needs."""
     params = load_yaml(os.path.join(ROOT, 'config', CONFIGS[name]))
+    params.update(tuned(name))
     jitter = 0.005 if delay > 0 else 0.0
     params.update(lockstep=False, initial_positions=p0, headings=th, max_steps=cap,
                   measurement_delay=delay / 2, measurement_jitter=jitter,

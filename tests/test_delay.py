@@ -12,7 +12,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 from k4_formation_agent.core.checks import parse
-from k4_formation_agent.core.latency import delay_verdict
+from k4_formation_agent.core.latency import delay_lines, delay_verdict
 from k4_formation_agent.core.linearization import delay_bound, delayed_loop_radius, linearize
 from k4_formation_agent.core.model import simulate
 from k4_formation_agent.core.prediction import CommandLog, compensate, predict_points
@@ -117,6 +117,33 @@ def test_the_linearised_loop_agrees_with_the_bound_and_the_model():
     assert free == pytest.approx(max(abs(1 - a), abs(1 - 0.01 * linearize(spec).lambda_min)))
     v = delay_verdict(spec, 0.01, 0.05)
     assert v.steps == 5 and not v.within_bound and v.radius_off > 1 > v.radius_own
+
+
+def _per_decade(radius):
+    return -1.0 / math.log10(radius)
+
+
+def test_per_agent_gains_for_a_long_loop_make_it_as_fast_as_without_delay():
+    """At 100 ms the paper's law is 2x slower; the proposed metric is not (and still faster)."""
+    params = paper_params()
+    spec = parse(params).spec
+    v = delay_verdict(spec, 0.01, 0.1)
+    assert _per_decade(v.radius_own) > 1.9 * _per_decade(v.radius_free)     # 307 vs 156
+    g = v.gains
+    assert g.margin == 0.6 and g.virtual_gain == 1.0 and min(g.agent_gains) == pytest.approx(0.05)
+    assert _per_decade(g.radius_delayed) <= 1.1 * _per_decade(g.radius_free)  # 68 vs 63
+    assert any('for this loop' in line and 'agent_gains: [0.05, 0.05' in line
+               for line in delay_lines(v))
+    # whole runs of the model from the paper's start: the linearisation's word holds
+    tuned = {**params, 'agent_gains': list(g.agent_gains), 'virtual_gain': g.virtual_gain,
+             'gain': g.gain}
+    paper = _model(params)
+    free = _model(tuned)
+    late = _model({**tuned, 'loop_delay_steps': 10})
+    assert paper.converged and free.converged and late.converged
+    assert late.steps <= 1.2 * free.steps                        # 206 against 175
+    assert late.steps < 0.7 * paper.steps                        # against 321
+    assert _model({**params, 'loop_delay_steps': 10}).steps > 1.5 * paper.steps   # 583
 
 
 @pytest.mark.parametrize('law', ['hybrid', 'lifted'])
@@ -272,7 +299,8 @@ def _agent_settings():
 
 def test_check_config_and_analyze_judge_the_declared_and_a_measured_delay(tmp_path):
     cfg = write_config(tmp_path, loop_delay_steps=5)
-    proc = run_script(['./ros2run.sh', 'k4_formation_agent', 'check_config', cfg], timeout=60)
+    proc = check = run_script(['./ros2run.sh', 'k4_formation_agent', 'check_config', cfg],
+                              timeout=60)
     assert proc.returncode == 0, proc.stderr
     assert 'a loop of 50 ms (loop_delay_steps 5) = 5 step(s)' in proc.stdout
     assert 'BEYOND the delay bound' in proc.stdout and 'unstable' in proc.stdout
@@ -288,6 +316,8 @@ def test_check_config_and_analyze_judge_the_declared_and_a_measured_delay(tmp_pa
     delay = json.loads(out.read_text())['delay']
     assert delay['steps'] == 5 and not delay['uncompensated_within_bound']
     assert delay['radius_off'] > 1 > delay['radius_own_motion']
+    assert delay['gains_for_the_loop']['margin'] == 0.8           # 50 ms: 49.7 / 46.9 steps
+    assert 'for this loop (own_motion; per-agent gains' in check.stdout
     proc = run_script(['./ros2run.sh', 'k4_formation_agent', 'check_config', plain,
                        '--loop-delay', '-1'], timeout=60)
     assert proc.returncode == 2 and '--loop-delay' in proc.stderr

@@ -152,6 +152,11 @@ def analyze(cfg, loop_delay: float | None = None) -> dict[str, Any]:
         'uncompensated_within_bound': verdict.within_bound,
         'radius_delay_free': verdict.radius_free, 'radius_off': verdict.radius_off,
         'radius_own_motion': verdict.radius_own, 'delay_compensation': verdict.compensation,
+        'gains_for_the_loop': None if verdict.gains is None else {
+            'agent_gains': list(verdict.gains.agent_gains),
+            'virtual_gain': verdict.gains.virtual_gain, 'gain': verdict.gains.gain,
+            'margin': verdict.gains.margin, 'radius_delay_free': verdict.gains.radius_free,
+            'radius_own_motion': verdict.gains.radius_delayed},
         'lines': delay_lines(verdict)}
     if start and (spec.max_speed > 0 or spec.unicycle):
         out['robots'] = _robots(cfg, out)
