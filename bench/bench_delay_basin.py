@@ -3,6 +3,7 @@ The basin of the delayed loop: converged fraction against loop_delay_steps, with
 compensation.
 
     python3 bench/bench_delay_basin.py [--samples 200] [--shapes 4] [--delays 0 2 5 10]
+                                       [--gains configured|proposed]
 
 The paper's example and ``--shapes`` random shapes of its size (``bench/paper_size.py``,
 the recommended virtual agent and alpha), virtual law, dt 0.01, gain 1 or, where that
@@ -17,6 +18,9 @@ not: 57 % of paper-example starts at 1.5 x with d = 0).  Each cell:
 the same fixed step).  Prints a markdown table: converged / diverged / unsettled fractions
 and the median settling time.  Unsettled: not converged within the horizon (3 settling
 times of the delay-free loop and the limit's travel, doubled ``--extensions`` times).
+``--gains proposed``: every shape runs, at every delay, the per-agent gains and the gain
+that ``check_config`` proposes for the longest of ``--delays``
+(:func:`k4_formation_agent.core.latency.delay_gains`).
 """
 
 from __future__ import annotations
@@ -26,10 +30,11 @@ from dataclasses import replace
 import sys
 import time
 
-from k4_formation_agent.core.analysis import recommend
+from k4_formation_agent.core.analysis import recommend, with_gains
 from k4_formation_agent.core.basin import CONVERGED, DIVERGED, UNSETTLED
 from k4_formation_agent.core.basin_delay import classify_delayed
 from k4_formation_agent.core.checks import parse_spec
+from k4_formation_agent.core.latency import delay_gains
 from k4_formation_agent.core.linearization import linearize
 import numpy as np
 from paper_size import PAPER_D2, random_specs
@@ -55,6 +60,7 @@ def main() -> int:
     parser.add_argument('--delays', nargs='+', type=int, default=[0, 2, 5, 10])
     parser.add_argument('--extensions', type=int, default=1,
                         help='horizon doublings while samples are unsettled (default 1)')
+    parser.add_argument('--gains', choices=['configured', 'proposed'], default='configured')
     args = parser.parse_args()
     print('| setting | shape | loop_delay_steps | compensation | converged | diverged | '
           'unsettled | median settle [s] |')
@@ -65,6 +71,10 @@ def main() -> int:
             lam = linearize(spec).lambda_max
             if 0.01 * lam > PAPER_MARGIN:          # stiffer than the paper's: its margin
                 spec = replace(spec, gain=PAPER_MARGIN / (0.01 * lam))
+            if args.gains == 'proposed':
+                g = delay_gains(spec, 0.01, max(args.delays))
+                spec = replace(with_gains(spec, list(g.agent_gains) + [g.virtual_gain]),
+                               gain=g.gain)
             rng = np.random.default_rng(7)
             half = box * spec.scale
             p0 = rng.uniform(-half, half, (args.samples, 4, 2))

@@ -134,6 +134,8 @@ def test_per_agent_gains_for_a_long_loop_make_it_as_fast_as_without_delay():
     assert _per_decade(g.radius_delayed) <= 1.1 * _per_decade(g.radius_free)  # 68 vs 63
     assert any('for this loop' in line and 'agent_gains: [0.05, 0.05' in line
                for line in delay_lines(v))
+    limited = delay_verdict(parse(paper_params(max_speed=0.5)).spec, 0.01, 0.1)
+    assert limited.gains is None and not any('for this loop' in x for x in delay_lines(limited))
     # whole runs of the model from the paper's start: the linearisation's word holds
     tuned = {**params, 'agent_gains': list(g.agent_gains), 'virtual_gain': g.virtual_gain,
              'gain': g.gain}

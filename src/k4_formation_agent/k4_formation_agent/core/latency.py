@@ -105,8 +105,12 @@ def delay_verdict(spec: FormationSpec, dt: float, delay: float,
     Judge a loop delay [s] at the target (None for no delay or one too long to analyse).
 
     At the target a hybrid or lifted law runs the gradient law (it switched for good), so
-    that is the law judged there.
+    that is the law judged there.  Gains for the loop (:func:`delay_gains`) are proposed
+    for the unlimited law only: robots with a top speed met the delay goals without them,
+    and on the paper's shape at 0.5 m/s the proposed gains left 1 start in 100 unsettled
+    that gain 1 brings home (docs/robustness.md).
     """
+    limited = spec.max_speed > 0 or spec.unicycle
     if delay <= 0:
         return None
     if spec.switching:
@@ -119,7 +123,7 @@ def delay_verdict(spec: FormationSpec, dt: float, delay: float,
                         delayed_loop_radius(spec, dt, 0),
                         delayed_loop_radius(spec, dt, d, False),
                         delayed_loop_radius(spec, dt, d, True), spec.delay_compensation,
-                        delay_gains(spec, dt, d))
+                        None if limited else delay_gains(spec, dt, d))
 
 
 def _per_decade(radius: float) -> float:
