@@ -23,9 +23,10 @@ it, and that no import, function-local or not, closes a circle):
    the docs' key table, generated from the key table.
 5. ``model``: the centralised model (one step of every agent, whole runs);
    ``linearization``: the law at its target (its fit, Hessian, spectrum, the Euler bound).
-6. ``analysis``: convergence rates, the recommended virtual agent, alpha and gains;
-   ``latency``: the loop's delay judged at the target (the bound, the compensation).
-7. ``checks``: the refusals, resolutions and warnings that need the model or the analysis.
+6. ``analysis``: convergence rates, the recommended virtual agent, alpha and gains.
+7. ``checks``: the refusals, resolutions and warnings that need the model or the analysis;
+   ``latency``: the loop's delay judged at the target (the bound, the compensation, the
+   per-agent gains for a long loop: it needs the analysis).
 8. ``basin``: basins of attraction over many samples; ``report``: run summaries.
 9. ``basin_delay``: the basin of the delayed loop (``loop_delay_steps``) at the scenario's dt.
 
@@ -40,8 +41,8 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ('keys', 'spec', 'world', 'critical', 'jit', 'prediction'),
     ('settings', 'scenario', 'command', 'batch', 'keydocs'),
     ('model', 'linearization'),
-    ('analysis', 'latency'),
-    ('checks',),
+    ('analysis',),
+    ('checks', 'latency'),
     ('basin', 'report'),
     ('basin_delay',),
 )
