@@ -30,7 +30,7 @@ from dataclasses import replace
 import sys
 import time
 
-from k4_formation_agent.core.analysis import recommend, with_gains
+from k4_formation_agent.core.analysis import recommend
 from k4_formation_agent.core.basin import CONVERGED, DIVERGED, UNSETTLED
 from k4_formation_agent.core.basin_delay import classify_delayed
 from k4_formation_agent.core.checks import parse_spec
@@ -72,9 +72,7 @@ def main() -> int:
             if 0.01 * lam > PAPER_MARGIN:          # stiffer than the paper's: its margin
                 spec = replace(spec, gain=PAPER_MARGIN / (0.01 * lam))
             if args.gains == 'proposed':
-                g = delay_gains(spec, 0.01, max(args.delays))
-                spec = replace(with_gains(spec, list(g.agent_gains) + [g.virtual_gain]),
-                               gain=g.gain)
+                spec = delay_gains(spec, 0.01, max(args.delays)).applied_to(spec)
             rng = np.random.default_rng(7)
             half = box * spec.scale
             p0 = rng.uniform(-half, half, (args.samples, 4, 2))

@@ -23,7 +23,6 @@ import os
 import sys
 
 from bench_latency import starts
-from k4_formation_agent.core.analysis import with_gains
 from k4_formation_agent.core.checks import load
 from k4_formation_agent.core.latency import delay_gains
 from k4_formation_agent.core.model import simulate
@@ -73,12 +72,11 @@ def main() -> int:
     for delay in args.delays:
         d = max(1, math.ceil(delay / sim.dt - 1e-9))
         g = delay_gains(spec, sim.dt, d)
-        tuned = replace(with_gains(spec, list(g.agent_gains) + [g.virtual_gain]), gain=g.gain)
+        tuned = g.applied_to(spec)
+        tuned_free = [steps(tuned, p, sim, 0) for p in todo]
         for label, s, free in (('paper, gain 1', spec, paper_free),
                                (f'proposed: margin {g.margin:g}, gain {g.gain:.3g}', tuned,
-                                None)):
-            if free is None:
-                free = [steps(s, p, sim, 0) for p in todo]
+                                tuned_free)):
             late = [steps(s, p, sim, d) for p in todo]
             conv = sum(isinstance(x, int) for x in late)
             div = sum(x == 'diverged' for x in late)

@@ -32,6 +32,7 @@ One core busy or not changes the real-time loop: note the machine's state with t
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import subprocess
@@ -58,14 +59,13 @@ CONFIGS = {'paper': 'paper_example.yaml', 'unicycle': 'paper_example_unicycle.ya
 TUNED_FOR = {'paper_gains': 0.1}
 
 
+@functools.cache
 def tuned(name: str) -> dict:
     """Return the parameters a config name sets over its file (none for the shipped ones)."""
     if name not in TUNED_FOR:
         return {}
     cfg = load(os.path.join(ROOT, 'config', CONFIGS[name]))
-    g = delay_verdict(cfg.spec, cfg.sim.dt, TUNED_FOR[name]).gains
-    return {'agent_gains': list(g.agent_gains), 'virtual_gain': g.virtual_gain,
-            'gain': g.gain}
+    return delay_verdict(cfg.spec, cfg.sim.dt, TUNED_FOR[name]).gains.params()
 
 
 #: Half-side of the random starts' square / the formation's size.  The paper's law without a

@@ -64,6 +64,20 @@ class DelayGains:
     radius_free: float      # their linearised loop without delay
     radius_delayed: float   # ... with the loop, own_motion compensation
 
+    def params(self) -> dict[str, float | list[float]]:
+        """Return the config keys that apply these settings (agents and simulator)."""
+        out: dict[str, float | list[float]] = {'agent_gains': list(self.agent_gains),
+                                               'gain': self.gain}
+        if self.virtual_gain is not None:
+            out['virtual_gain'] = self.virtual_gain
+        return out
+
+    def applied_to(self, spec: FormationSpec) -> FormationSpec:
+        """Return ``spec`` with these gains and this gain."""
+        return replace(spec, agent_gains=self.agent_gains, gain=self.gain,
+                       virtual_gain=(spec.virtual_gain if self.virtual_gain is None
+                                     else self.virtual_gain), input_warning=None)
+
 
 @dataclass(frozen=True)
 class DelayVerdict:
@@ -110,7 +124,6 @@ def delay_verdict(spec: FormationSpec, dt: float, delay: float,
     and on the paper's shape at 0.5 m/s the proposed gains left 1 start in 100 unsettled
     that gain 1 brings home (docs/robustness.md).
     """
-    limited = spec.max_speed > 0 or spec.unicycle
     if delay <= 0:
         return None
     if spec.switching:
@@ -123,7 +136,7 @@ def delay_verdict(spec: FormationSpec, dt: float, delay: float,
                         delayed_loop_radius(spec, dt, 0),
                         delayed_loop_radius(spec, dt, d, False),
                         delayed_loop_radius(spec, dt, d, True), spec.delay_compensation,
-                        None if limited else delay_gains(spec, dt, d))
+                        None if spec.limited else delay_gains(spec, dt, d))
 
 
 def _per_decade(radius: float) -> float:
@@ -157,7 +170,7 @@ def delay_gains(spec: FormationSpec, dt: float, d: int) -> DelayGains | None:
 
 
 def _steps(radius: float) -> str:
-    return f'{-1.0 / math.log10(radius):.4g} steps per tenfold error reduction'
+    return f'{_per_decade(radius):.4g} steps per tenfold error reduction'
 
 
 def _rate(radius: float) -> str:
