@@ -132,8 +132,14 @@ def _header(rows: list[dict], first: str) -> None:
     print('|---|' + '---|' * (first.count('|') + 8))
 
 
-def _recommended(r: dict) -> bool:
-    return r.get('agent_gains') == 'recommended'
+def _gains(r: dict) -> str:
+    """The gains column: each agent's block Jacobi metric, analyze's per-agent gains, or one."""
+    if r.get('preconditioner') == 'jacobi':
+        return 'jacobi'
+    return 'recommended' if r.get('agent_gains') == 'recommended' else 'one'
+
+
+GAINS = ('one', 'recommended', 'jacobi')
 
 
 def arrival(path: str) -> None:
@@ -142,13 +148,13 @@ def arrival(path: str) -> None:
     _header(rows, 'robots | gains | D / d_min | ')
     laws = list(dict.fromkeys(r['control_law'] for r in rows))
     for kin in dict.fromkeys(r['kinematics'] for r in rows):
-        for gains in ('one', 'recommended'):
+        for gains in GAINS:
             for law in laws:
                 for frac in (0.25, 0.75):
                     cell = [{**r, '_d': frac * r['d_min']} for r in rows
                             if r['kinematics'] == kin and r['control_law'] == law
                             and r['safety_distance'] == f'{frac:g} x d_min'
-                            and _recommended(r) == (gains != 'one')]
+                            and _gains(r) == gains]
                     if not cell:
                         continue
                     robot = ('single integrator' if kin == 'single_integrator' else kin) + \
@@ -160,10 +166,9 @@ def robots(path: str, safety_distance: float = 0.4) -> None:
     """Print docs/safety.md's realistic-robot table (config/sweeps/robots.yaml: D = 0.4 m)."""
     rows = _rows(path)
     _header(rows, 'gains | ')
-    for gains in ('one', 'recommended'):
+    for gains in GAINS:
         for law in dict.fromkeys(r['control_law'] for r in rows):
-            cell = [r for r in rows if r['control_law'] == law
-                    and _recommended(r) == (gains != 'one')]
+            cell = [r for r in rows if r['control_law'] == law and _gains(r) == gains]
             if cell:
                 print(f'| {law} | {gains} | ' + _timed_row(cell, safety_distance))
 

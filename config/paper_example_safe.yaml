@@ -6,8 +6,10 @@
 # the unicycles' first-order Euler error, noise and delay.
 # The robots' law is `lifted` (docs/safety.md, "Arrival: the robots' law"): the gradient law,
 # the fastest to the formation under a speed limit, lifted to the paper's virtual law only if
-# it stalls above 0.9 c*, and the gradient law again below that level.  From this start it
-# never stalls: 12.8 s = 1.06 T_opt, where the virtual law alone takes 15.4 s (1.27 T_opt).
+# it stalls above 0.9 c*, and the gradient law again below that level; every agent applies
+# its block Jacobi metric (preconditioner: jacobi), which keeps thin shapes as fast as this
+# one.  From this start it never stalls: 13.2 s = 1.09 T_opt (12.8 s without the metric,
+# whose gain here is 1.0), where the virtual law alone takes 13.8 s (1.14 T_opt).
 # Edge order everywhere: (1,2) (1,3) (1,4) (2,3) (2,4) (3,4).
 /**:
   ros__parameters:
@@ -15,7 +17,8 @@
     desired_squared_distances: [16, 25, 10, 17, 18, 5]   # d_ij^2 [m^2] of the hand points
     alpha: 1.0
     control_law: lifted      # gradient first, virtual only on a stall (lift_window 2 s)
-    gain: 1.0
+    gain: 4.6                # dt*gain*lambda_max = 1.5 with the metric (analyze: the robots' law)
+    preconditioner: jacobi   # each agent's block Jacobi metric: kappa 1.9 (docs/safety.md)
     virtual_agent: 4
     dt: 0.01
     lockstep: true

@@ -34,6 +34,8 @@ ROBOTS = {
                        'virtual_gain': 0.7},
     'unicycle': {'kinematics': Kinematics.UNICYCLE, 'max_speed': 0.5, 'max_turn_rate': 2.0,
                  'hand_offset': 0.1},
+    'limited, gains, jacobi': {'max_speed': 0.4, 'agent_gains': (1.0, 0.5, 2.0, 1.0),
+                               'preconditioner': 'jacobi'},
 }
 
 

@@ -4,7 +4,8 @@
 # The paper's example and 20 random shapes of its size (analyze's virtual agent and alpha), at
 # D = 0.25 and 0.75 x each shape's shortest distance, single integrators at 0.5 m/s and
 # TurtleBot-like unicycles (0.22 m/s, 2.8 rad/s, hand 0.05 m); the gain at dt x gain x
-# lambda_max = 1, and the robots' default: analyze's per-agent gains at margin 1.5.
+# lambda_max = 1; analyze's per-agent gains at margin 1.5; and the robots' default since
+# preconditioner: jacobi (each agent's block Jacobi metric, equal gains, margin 1.5).
 #   ./ros2run.sh k4_formation_sim sweep config/sweeps/arrival.yaml --out arrival.csv
 #   python3 bench/sweep_tables.py arrival arrival.csv      (the markdown table)
 base: ../paper_example.yaml
@@ -27,3 +28,6 @@ cases:
      gain: margin 1}
   - {kinematics: unicycle, max_speed: 0.22, max_turn_rate: 2.8, hand_offset: 0.05,
      agent_gains: recommended, gain: margin 1.5}
+  - {kinematics: single_integrator, max_speed: 0.5, preconditioner: jacobi, gain: margin 1.5}
+  - {kinematics: unicycle, max_speed: 0.22, max_turn_rate: 2.8, hand_offset: 0.05,
+     preconditioner: jacobi, gain: margin 1.5}

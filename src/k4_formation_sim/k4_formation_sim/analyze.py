@@ -262,7 +262,8 @@ def _robots(cfg, res: dict[str, Any]) -> dict[str, Any]:
                            'max_turn_rate': spec.max_turn_rate, 'lower_bound_time': t_lb,
                            'time_lower_bound_opt': t_opt,
                            'robots_law': {'control_law': 'lifted', 'agent_gains':
-                                          list(rl.agent_gains), 'gain': rl.gain,
+                                          list(rl.agent_gains),
+                                          'preconditioner': rl.preconditioner, 'gain': rl.gain,
                                           'margin': ROBOTS_MARGIN, 'kappa': rl.kappa,
                                           'kappa_equal_gains': rl.kappa_equal}}
     runs = {law: res[law].get('simulated') for law in ('gradient', 'virtual')}
@@ -412,9 +413,9 @@ def render(res: dict[str, Any], path: str) -> str:
                          + ratio + ')')
         rl = rb['robots_law']
         lines.append(f"  the robots' law (docs/safety.md, Arrival): control_law: lifted, "
-                     f"agent_gains: [{', '.join(f'{x:.3g}' for x in rl['agent_gains'])}], gain: "
-                     f"{rl['gain']:.3g} (dt*gain*lambda_max = {rl['margin']:g}; gradient kappa "
-                     f"{rl['kappa']:.3g}, {rl['kappa_equal_gains']:.3g} with equal gains)")
+                     f"preconditioner: {rl['preconditioner']}, gain: {rl['gain']:.3g} "
+                     f"(dt*gain*lambda_max = {rl['margin']:g}; gradient kappa "
+                     f"{rl['kappa']:.3g}, {rl['kappa_equal_gains']:.3g} without the metric)")
     if res.get('safety') is not None:
         lines += _safety_lines(res['safety'])
     if res.get('delay') is not None:

@@ -342,31 +342,33 @@ ROBOTS_MARGIN = 1.5
 
 @dataclass(frozen=True)
 class RobotsLaw:
-    """The robots' law for a shape: lifted, the gradient law's per-agent gains, a gain."""
+    """The robots' law for a shape: lifted, each agent's block Jacobi metric, a gain."""
 
-    agent_gains: tuple[float, float, float, float]
+    agent_gains: tuple[float, float, float, float]   # equal: the metric needs none
+    preconditioner: str
     gain: float             # [1/(m^2 s)] the gain at ROBOTS_MARGIN for the given dt
-    kappa: float            # the gradient law's kappa with those gains
-    kappa_equal: float      # ... with equal gains
+    kappa: float            # the gradient law's kappa with the metric
+    kappa_equal: float      # ... without it, equal gains
 
 
 def robots_law(spec: FormationSpec, dt: float, margin: float = ROBOTS_MARGIN) -> RobotsLaw:
     """
     Recommend the lifted law's settings for robots at step ``dt`` [s].
 
-    The lifted law ends in the gradient law, so the per-agent gains are the gradient law's
-    (:func:`recommend_gains`); the gain puts ``dt * gain * lambda_max`` at ``margin`` for the
-    larger lambda_max of its two phases (the virtual phase with the configured virtual
-    agent, alpha and z gain).  Measured, not proven (docs/safety.md's arrival table).
+    The lifted law with ``preconditioner: jacobi`` and equal gains (the metric brings the
+    gradient law's kappa to about 2 on every shape measured, where per-agent gains left
+    thin shapes in the thousands); the gain puts ``dt * gain * lambda_max`` at ``margin``
+    for the larger lambda_max of its two phases (the virtual phase with the configured
+    virtual agent, alpha and z gain).  Measured, not proven (docs/safety.md's arrival table).
     """
-    grad = recommend_gains(spec.with_law(ControlLaw.GRADIENT))
-    lifted = replace(spec.with_law(ControlLaw.LIFTED), agent_gains=grad.agent_gains,
-                     input_warning=None)
+    lifted = replace(spec.with_law(ControlLaw.LIFTED), agent_gains=(1.0,) * 4,
+                     preconditioner='jacobi', input_warning=None)
     lam = max(linearize(lifted.with_law(law)).lambda_max
               for law in (ControlLaw.VIRTUAL, ControlLaw.GRADIENT))
-    return RobotsLaw(grad.agent_gains, margin / (dt * lam), grad.kappa,
-                     linearize(replace(spec.with_law(ControlLaw.GRADIENT),
-                                       agent_gains=(1.0,) * 4)).kappa)
+    plain = replace(lifted, preconditioner='none')
+    return RobotsLaw((1.0,) * 4, 'jacobi', margin / (dt * lam),
+                     linearize(lifted.with_law(ControlLaw.GRADIENT)).kappa,
+                     linearize(plain.with_law(ControlLaw.GRADIENT)).kappa)
 
 
 #: A virtual-law config whose kappa exceeds the recommendation's by this factor, or exceeds

@@ -19,6 +19,7 @@ import numpy as np
 from . import jit
 from .geometry import EDGES
 from .kinematics import limit_factor
+from .laws import precondition
 from .safety import safe_rows
 from .spec import FormationSpec
 
@@ -261,6 +262,15 @@ def _robot_factor(spec: FormationSpec, ux: np.ndarray, uy: np.ndarray, th: np.nd
     return fac
 
 
+def _precondition_block(x: np.ndarray, y: np.ndarray, ux: np.ndarray, uy: np.ndarray,
+                        scale: float) -> None:
+    """Apply each agent's block Jacobi metric to ``ux, uy`` ``(4, B)`` in place (laws')."""
+    rel = np.stack([x[_NBR] - x[:, None, :], y[_NBR] - y[:, None, :]], axis=-1)  # (4,3,B,2)
+    u = precondition(np.moveaxis(rel, 1, 2), np.stack([ux, uy], axis=-1), scale)
+    ux[...] = u[..., 0]
+    uy[...] = u[..., 1]
+
+
 def _integrate_block(spec, p, z, h, steps, max_move, theta, sep):
     x = np.ascontiguousarray(p[:, :, 0].T)
     y = np.ascontiguousarray(p[:, :, 1].T)
@@ -284,6 +294,8 @@ def _integrate_block(spec, p, z, h, steps, max_move, theta, sep):
     min_d2 = None if sep is None else np.square(sep)
     for _ in range(steps):
         _velocity(x, y, z, target, v, ux, uy, uz, work)
+        if spec.jacobi:
+            _precondition_block(x, y, ux, uy, spec.scale)
         if min_d2 is not None:
             np.minimum(min_d2, np.min(work.r2, axis=0), out=min_d2)
         if spec.limit_first:        # the filter sees the limited velocities (the agents')

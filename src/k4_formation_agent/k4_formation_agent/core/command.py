@@ -2,7 +2,9 @@
 One agent's command: the law's velocity after its gain, its safety filter, its robot's limits.
 
 What an agent computes from its unit-gain law ``u`` (:func:`.laws.agent_control`) and its
-measurements, all in its own frame: the nominal velocity ``gain * agent_gain * u`` [m/s];
+measurements, all in its own frame: the nominal velocity ``gain * agent_gain * u`` [m/s]
+(with ``preconditioner: jacobi``, ``u`` first multiplied by its block Jacobi metric,
+:func:`.laws.precondition`, from the same measurements);
 with the filter and a limit on, that velocity limited (the filter then sees what the robot
 would do, and acts only where a collision is near: :attr:`.spec.FormationSpec.limit_first`);
 then, with ``safety_distance`` > 0, the safety layer (:func:`.safety.safe_commands`: the
@@ -20,6 +22,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .laws import precondition
 from .safety import safe_commands
 from .spec import FormationSpec
 
@@ -43,7 +46,10 @@ def agent_command(spec: FormationSpec, agent: int, u: np.ndarray,
     ``rel`` ``(3, 2)`` [m] are its measurements (neighbours' controlled points relative to
     its own, in its own frame), which the safety filter needs.
     """
-    vel = spec.gain * spec.agent_gains[agent] * np.asarray(u, dtype=float)
+    u = np.asarray(u, dtype=float)
+    if spec.jacobi:
+        u = precondition(rel, u, spec.scale)
+    vel = spec.gain * spec.agent_gains[agent] * u
     active = infeasible = False
     pre = 1.0
     if spec.limit_first:          # the filter sees what the robot would do: limited first

@@ -33,6 +33,7 @@ import numpy as np
 
 from .barrier import FEASIBILITY_RTOL as _RTOL, PAIRS
 from .geometry import EDGES
+from .laws import JACOBI_DAMPING
 from .safety import escape_cap
 
 __all__ = ['ENV', 'enabled', 'integrate']
@@ -108,7 +109,8 @@ def integrate(spec, p: np.ndarray, z: np.ndarray, h: float, steps: int,
            float(spec.virtual_gain), safe, float(spec.safety_distance) if safe else 0.0,
            float(spec.safety_gain) if safe else 0.0, escape, cap, float(spec.max_speed),
            bool(spec.unicycle), float(spec.max_turn_rate) if spec.unicycle else 0.0,
-           float(spec.hand_offset) if spec.unicycle else 1.0, track, bool(spec.limit_first))
+           float(spec.hand_offset) if spec.unicycle else 1.0, track, bool(spec.limit_first),
+           bool(spec.jacobi), float(spec.scale) ** 2, JACOBI_DAMPING * float(spec.scale) ** 2)
     if track:
         separation[...] = sep
     return np.stack([x, y], axis=-1), zz, t, th
@@ -292,7 +294,7 @@ def _safe(ux, uy, rx, ry, bb, nrm, dist, gamma, escape, cap):
 
 def _integrate_py(x, y, z, th, t, sep, target, virtual, h, steps, max_move, gains, gain,
                   virtual_gain, safe, dist, gamma, escape, cap, max_speed, unicycle,
-                  max_turn, hand, track, first):
+                  max_turn, hand, track, first, jacobi, s2, damp):
     """Integrate every sample in place (x, y, th ``(B, 4)``; z, t, sep ``(B,)``)."""
     b = x.shape[0]
     k_of = gain * gains                    # unit gain -> [m/s], per agent
@@ -335,6 +337,25 @@ def _integrate_py(x, y, z, th, t, sep, target, virtual, h, steps, max_move, gain
                 uy[j] += dy
             if virtual >= 0:
                 uz *= zn
+            if jacobi:                 # each agent's block Jacobi metric (laws.precondition)
+                for i in range(4):
+                    a = 0.0
+                    bxy = 0.0
+                    c = 0.0
+                    for j in range(4):
+                        if j != i:
+                            dx = x[n, j] - x[n, i]
+                            dy = y[n, j] - y[n, i]
+                            a += dx * dx
+                            bxy += dx * dy
+                            c += dy * dy
+                    a = 2.0 * a + damp
+                    bxy = 2.0 * bxy
+                    c = 2.0 * c + damp
+                    kk = s2 / (a * c - bxy * bxy)
+                    vx = kk * (c * ux[i] - bxy * uy[i])
+                    uy[i] = kk * (a * uy[i] - bxy * ux[i])
+                    ux[i] = vx
             if first:                  # limit_first: the filter sees the limited velocities
                 for i in range(4):
                     fac, _ = _factor(unicycle, th[n, i], ux[i], uy[i], k_of[i], max_speed,

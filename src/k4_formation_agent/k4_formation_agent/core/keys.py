@@ -165,6 +165,13 @@ KEYS: tuple[Key, ...] = (
                    'equilibria and stability types, other convergence rates)'),
     _k('virtual_gain', 'double', 1.0, check='positive', nodes=_FORMATION, live=(_AG,),
        scenario='virtual', description="the virtual agent's extra gain on the rate of z, > 0"),
+    _k('preconditioner', 'string', 'none', choices=('none', 'jacobi'), nodes=_FORMATION,
+       scenario='always',
+       description="'jacobi': each agent multiplies its input by the inverse of its own block "
+                   "of the potential's Hessian at the target, built from its own measurements "
+                   '(a positive definite metric: the same equilibria and stability types; '
+                   'kappa about 2 on every shape measured, docs/safety.md); '
+                   "'none': the law as it is"),
     # --- the robots ----------------------------------------------------------------------------
     _k('kinematics', 'string', 'single_integrator', choices=_KINEMATICS,
        nodes=(_SIM, _AG, _BR), scenario='always', group='robots',

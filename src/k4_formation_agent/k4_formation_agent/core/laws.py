@@ -16,6 +16,13 @@ coordinate z.  Because e_ij depends only on lengths, rotating every measurement 
 the command by R: the law needs no shared north.  The centralised form
 (:func:`centralized_velocity`) is the same law for all agents at once in the world frame,
 batch-capable over any leading shape.  Gains are not applied here; see :mod:`.model`.
+
+``preconditioner: jacobi`` (:func:`precondition`) multiplies each agent's ``u_i`` by its own
+2x2 matrix s^2 (2 sum_j r_ij r_ij^T + eps s^2 I)^-1, built from the same measurements (s the
+formation's size, a constant): the inverse of its own block of the potential's Hessian at
+the target (block Jacobi).  A positive definite, state-dependent metric on the gradient flow:
+the equilibria and their stability types are the law's, the potential still falls (in
+continuous time), and rotating the measurements rotates the matrix with them.
 """
 
 from __future__ import annotations
@@ -31,7 +38,9 @@ __all__ = [
     'agent_control',
     'centralized_velocity',
     'edge_errors',
+    'JACOBI_DAMPING',
     'potential',
+    'precondition',
 ]
 
 _I = np.array([e[0] for e in EDGES])
@@ -143,3 +152,36 @@ def agent_control(agent: int, relative: np.ndarray, z: float | None, target_d2: 
     if virtual_agent is not None and agent == virtual_agent:
         return u, -float(z) * sum_ez  # type: ignore[arg-type]
     return u, None
+
+
+#: The block Jacobi metric's damping eps, relative to the formation's size squared: it bounds
+#: the metric by 1 / eps where an agent's neighbours are (nearly) collinear with it.  Measured
+#: (docs/safety.md, "Conditioning"): at 1e-4 the gradient law's kappa at the target is 1.6-2.0
+#: on the paper's example and 20 random shapes, the thinnest included (random 9: 1.1e4 with
+#: equal gains); at 1e-3 that shape's is 3.2, at 1e-2 15.8.
+JACOBI_DAMPING = 1e-4
+
+
+def precondition(rel: np.ndarray, u: np.ndarray, scale: float) -> np.ndarray:
+    """
+    Apply each agent's block Jacobi metric to its unit-gain input, batch-capable.
+
+    :param rel: ``(..., 3, 2)`` [m; the agent's frame, or any frame shared with ``u``]: the
+        agent's neighbours relative to itself (what its law was computed from).
+    :param u: ``(..., 2)`` its unit-gain input [m^3 per unit gain; the same frame].
+    :param scale: the formation's size s [m] (:attr:`.spec.FormationSpec.scale`).
+
+    :returns: ``(..., 2)`` s^2 (G + eps s^2 I)^-1 u with G = 2 sum_j r_j r_j^T [m^2], in the
+        same frame and units as ``u`` (G is the agent's block of the Hessian at the target).
+    """
+    rel = np.asarray(rel, dtype=float)
+    u = np.asarray(u, dtype=float)
+    s2 = scale * scale
+    damp = JACOBI_DAMPING * s2
+    rx, ry = rel[..., 0], rel[..., 1]
+    a = 2.0 * np.sum(rx * rx, axis=-1) + damp
+    b = 2.0 * np.sum(rx * ry, axis=-1)
+    c = 2.0 * np.sum(ry * ry, axis=-1) + damp
+    k = s2 / (a * c - b * b)
+    ux, uy = u[..., 0], u[..., 1]
+    return np.stack([k * (c * ux - b * uy), k * (a * uy - b * ux)], axis=-1)

@@ -2,10 +2,12 @@
 The law at its target: its fit, the potential's Hessian, the linearisation, the Euler bound.
 
 Near the target the discrete closed loop is ``x(k+1) = (I - h G H) x(k)`` with
-``h = dt * gain``, G the per-agent gain multipliers and H the potential's Hessian (unit
-gain).  Explicit Euler is stable near the target only while ``dt * gain * lambda_max < 2``,
-where lambda_max is the largest eigenvalue of H at the target; lambda_max grows with the
-square of the formation's size.  :func:`euler_stability` reports the margin (and refuses
+``h = dt * gain``, G the metric (:func:`metric_matrix`: the per-agent gain multipliers, with
+``preconditioner: jacobi`` each agent's block Jacobi matrix too) and H the potential's
+Hessian (unit gain).  Explicit Euler is stable near the target only while
+``dt * gain * lambda_max < 2``, where lambda_max is the largest eigenvalue of G H at the
+target; lambda_max grows with the square of the formation's size (with the block Jacobi
+metric it is about 2 s^2, s the size).  :func:`euler_stability` reports the margin (and refuses
 past 2); :func:`law_fit` finds where a law settles when rounded distances leave its
 potential without a zero.  The refusals and warnings built on these are :mod:`.checks`'.
 """
@@ -20,11 +22,12 @@ import numpy as np
 from .critical import sublevel_curvature
 from .errors import StabilityError
 from .geometry import classical_mds, distance_errors, EDGES
-from .laws import centralized_velocity
+from .laws import centralized_velocity, JACOBI_DAMPING
 from .spec import FormationSpec
 
 __all__ = ['Linearization', 'ZERO_EIGEN_RTOL', 'delayed_loop_radius', 'delay_bound',
            'euler_stability', 'hessian', 'hybrid_dt_bound', 'law_fit', 'linearize',
+           'metric_matrix',
            'state_gradient', 'target_state']
 
 
@@ -182,6 +185,26 @@ class Linearization:
         return 2.0 / (gain * self.lambda_max)
 
 
+def metric_matrix(spec: FormationSpec, p: np.ndarray) -> np.ndarray:
+    """
+    Return the law's metric M at positions ``p`` ``(4, 2)`` [m]: ``(8, 8)`` or ``(9, 9)``.
+
+    The closed loop near an equilibrium is ``-gain M H``: M is diagonal (the per-agent gain
+    multipliers, then z's) and, with ``preconditioner: jacobi``, agent i's block is its gain
+    times s^2 (G_i + eps s^2 I)^-1 (:func:`.laws.precondition`; dimensionless).
+    """
+    m = np.diag(spec.metric)
+    if not spec.jacobi:
+        return m
+    p = np.asarray(p, dtype=float).reshape(4, 2)
+    s2 = spec.scale ** 2
+    for i in range(4):
+        r = np.delete(p, i, axis=0) - p[i]                    # (3, 2)
+        block = 2.0 * r.T @ r + JACOBI_DAMPING * s2 * np.eye(2)
+        m[2 * i:2 * i + 2, 2 * i:2 * i + 2] = spec.agent_gains[i] * s2 * np.linalg.inv(block)
+    return m
+
+
 def linearize(spec: FormationSpec) -> Linearization:
     """
     Eigenvalues of the Hessian at the target shape (for the spec's law).
@@ -191,8 +214,14 @@ def linearize(spec: FormationSpec) -> Linearization:
     iff what remains is positive.
     """
     p, z = target_state(spec)
-    g = np.sqrt(spec.metric)
-    w = np.sort(np.linalg.eigvalsh(g[:, None] * hessian(spec, p, z) * g[None, :]))
+    h = hessian(spec, p, z)
+    if spec.jacobi:
+        wm, vm = np.linalg.eigh(metric_matrix(spec, p))
+        g = (vm * np.sqrt(wm)) @ vm.T                    # M^1/2 (M symmetric positive)
+        w = np.sort(np.linalg.eigvalsh(g @ h @ g))
+    else:
+        g = np.sqrt(spec.metric)
+        w = np.sort(np.linalg.eigvalsh(g[:, None] * h * g[None, :]))
     nonzero = w[3:]
     return Linearization(float(nonzero[0]), float(nonzero[-1]), w)
 
@@ -254,7 +283,7 @@ def delayed_loop_radius(spec: FormationSpec, dt: float, d: int,
     if compensated is None:
         compensated = spec.compensating
     p, z = target_state(spec)
-    jac = -spec.gain * spec.metric[:, None] * hessian(spec, p, z)      # dx/dt = J x
+    jac = -spec.gain * metric_matrix(spec, p) @ hessian(spec, p, z)      # dx/dt = J x
     n = jac.shape[0]
     a_p = jac[:8]                                   # the planar commands' rows (8, n)
     own = np.zeros((8, 8))                          # each agent's own block of a_p

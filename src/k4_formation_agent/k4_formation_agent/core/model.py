@@ -7,7 +7,9 @@ distributed system runs in lockstep mode:
 
     p_i(k+1) = p_i(k) + dt * gain * g_i * u_i(k),     z(k+1) = z(k) + dt * gain * g_z * u_z(k),
 
-with the per-agent multipliers g_i (``agent_gains``, default 1) and g_z (``virtual_gain``).
+with the per-agent multipliers g_i (``agent_gains``, default 1) and g_z (``virtual_gain``);
+with ``preconditioner: jacobi`` u_i is first multiplied by agent i's block Jacobi metric
+(:func:`.laws.precondition`), as the agents do.
 
 Explicit Euler is stable near the target only while dt * gain * lambda_max < 2
 (:mod:`.linearization` has the linearisation and the bound).
@@ -25,7 +27,7 @@ import numpy as np
 from .critical import gradient_potential
 from .geometry import distance_errors, neighbours
 from .kinematics import speed_factor, unicycle_euler, unicycle_limited
-from .laws import centralized_velocity, ControlLaw
+from .laws import centralized_velocity, ControlLaw, precondition
 from .prediction import predict_points
 from .safety import safe_commands
 from .schedule import LawSchedule
@@ -36,7 +38,8 @@ from .world import controlled_points, rotation
 _NBR = np.array([neighbours(i) for i in range(4)])       # (4, 3): each agent's neighbours
 
 __all__ = ['SimResult', 'Step', 'Velocities', 'asked', 'delayed_step', 'euler_step',
-           'hybrid_summary', 'law_code', 'simulate', 'step', 'unicycle_step', 'velocities']
+           'hybrid_summary', 'law_code', 'law_velocity', 'simulate', 'step', 'unicycle_step',
+           'velocities']
 
 
 class Step(NamedTuple):
@@ -121,9 +124,25 @@ def asked(spec: FormationSpec, points: np.ndarray, z: np.ndarray | float
     ``(..., 6)`` which pairs the barrier holds; the filtered velocities are not computed
     (the basin study checks thousands of samples every 50 steps).
     """
-    u, u_z = centralized_velocity(points, z, spec.target_d2, spec.virtual_index)
+    u, u_z = law_velocity(spec, points, z)
     g = np.asarray(spec.agent_gains, dtype=float)[:, None]
     return _asked(spec, points, spec.gain * g * u, u_z)
+
+
+def law_velocity(spec: FormationSpec, points: np.ndarray, z: np.ndarray | float
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """
+    Return the unit-gain law ``(u, u_z)`` at ``points`` ``(..., 4, 2)`` [m; world], ``z``.
+
+    :func:`.laws.centralized_velocity`, each agent's input then multiplied by its block
+    Jacobi metric with ``preconditioner: jacobi`` (as :func:`.command.agent_command`).
+    """
+    u, u_z = centralized_velocity(points, z, spec.target_d2, spec.virtual_index)
+    if spec.jacobi:
+        points = np.asarray(points, dtype=float)
+        rel = points[..., _NBR, :] - points[..., :, None, :]         # (..., 4, 3, 2)
+        u = precondition(rel, u, spec.scale)
+    return u, u_z
 
 
 def _asked(spec: FormationSpec, points: np.ndarray, vel: np.ndarray, u_z: np.ndarray
@@ -145,7 +164,7 @@ def velocities(spec: FormationSpec, points: np.ndarray, z: np.ndarray | float,
     on (:attr:`.spec.FormationSpec.limit_first`) the filter sees the limited velocity (a
     unicycle's limits need its headings ``theta`` ``(..., 4)``), and ``pre`` is that factor.
     """
-    u, u_z = centralized_velocity(points, z, spec.target_d2, spec.virtual_index)
+    u, u_z = law_velocity(spec, points, z)
     g = np.asarray(spec.agent_gains, dtype=float)[:, None]
     vel = spec.gain * g * u                                           # world frame [m/s]
     nominal, held = _asked(spec, points, vel, u_z)

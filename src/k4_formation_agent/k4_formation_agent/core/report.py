@@ -59,6 +59,7 @@ def make_summary(spec: FormationSpec, positions: np.ndarray, virtual_z: float, s
         'gain': spec.gain,
         'agent_gains': list(spec.agent_gains),
         'virtual_gain': spec.virtual_gain,
+        'preconditioner': spec.preconditioner,
         'dt': float(dt),
         'kinematics': spec.kinematics.value,
         'max_speed': spec.max_speed,

@@ -180,7 +180,6 @@ def read_spec(raw: Mapping[str, Any]) -> FormationSpec:
     law = ControlLaw(read(raw, 'control_law'))
     virtual_agent = read(raw, 'virtual_agent') - 1
     agent_gains = tuple(float(g) for g in read(raw, 'agent_gains'))
-    virtual_gain = read(raw, 'virtual_gain')
     kinematics = Kinematics(read(raw, 'kinematics'))
     max_turn_rate = read(raw, 'max_turn_rate')
     if max_turn_rate > 0 and kinematics is not Kinematics.UNICYCLE:
@@ -189,7 +188,8 @@ def read_spec(raw: Mapping[str, Any]) -> FormationSpec:
     spec = FormationSpec(d2=d2, alpha=alpha, law=law, gain=gain, virtual_agent=virtual_agent,
                          input_warning=realizability.warning, realizability=realizability,
                          distances_key=dkey, agent_gains=agent_gains,
-                         virtual_gain=virtual_gain, kinematics=kinematics,
+                         virtual_gain=read(raw, 'virtual_gain'), kinematics=kinematics,
+                         preconditioner=read(raw, 'preconditioner'),
                          max_speed=read(raw, 'max_speed'), max_turn_rate=max_turn_rate,
                          hand_offset=read(raw, 'hand_offset'),
                          safety_distance=read(raw, 'safety_distance'),

@@ -50,6 +50,9 @@ class FormationSpec:
     #: the gradient flow: equilibria and their stability types are unchanged.
     agent_gains: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
     virtual_gain: float = 1.0
+    #: ``jacobi``: each agent also applies its block Jacobi metric (:func:`.laws.precondition`)
+    #: to its input, before its gains; ``none``: the law as it is.
+    preconditioner: str = 'none'
     #: The robots (see :mod:`.kinematics`): how a command is taken and its limits; the
     #: defaults are the paper's single integrators without limits.
     kinematics: Kinematics = Kinematics.SINGLE_INTEGRATOR
@@ -146,6 +149,11 @@ class FormationSpec:
     def compensating(self) -> bool:
         """Tell whether the agents predict their own motion over the loop's delay."""
         return self.delay_compensation == 'own_motion'
+
+    @property
+    def jacobi(self) -> bool:
+        """Tell whether each agent applies its block Jacobi metric (``preconditioner``)."""
+        return self.preconditioner == 'jacobi'
 
     @property
     def unicycle(self) -> bool:
