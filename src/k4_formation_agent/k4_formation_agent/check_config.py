@@ -46,7 +46,8 @@ def main(argv: list[str] | None = None) -> int:
             print('  d [m]: ' + ' '.join(
                 f'{lab}={d:.4g}' for lab, d in zip(EDGE_LABELS, np.sqrt(spec.d2))))
             print(f'  law={spec.law.value} gain={spec.gain:g} alpha={spec.alpha:g} '
-                  f'virtual_agent={spec.virtual_agent + 1} dt={cfg.sim.dt:g}')
+                  f'virtual_agent={spec.virtual_agent + 1} dt={cfg.sim.dt:g}'
+                  + (' preconditioner=jacobi' if spec.jacobi else ''))
             margin = cfg.sim.dt * spec.gain * lin.lambda_max
             print(f'  lambda_min={lin.lambda_min:.4g} lambda_max={lin.lambda_max:.4g} '
                   f'kappa={format_kappa(lin.kappa)} dt*gain*lambda_max={margin:.3g} '
