@@ -169,7 +169,9 @@ CASES = {
     'unicycle_off': (lambda: {**_yaml(UNICYCLE_YAML), 'loop_delay_steps': 2,
                               'delay_compensation': 'off'}),
     'safety_filter_own_motion': (lambda: {**_yaml(SAFE_YAML), 'loop_delay_steps': 5}),
-    'safety_filter_off': (lambda: {**_yaml(SAFE_YAML), 'loop_delay_steps': 2,
+    # uncompensated, d = 2 needs dt*gain*lambda_max < 2 sin(pi/10) = 0.62: below the example's
+    # 4.6 (1.49 with its block Jacobi metric; it chatters and never converges there)
+    'safety_filter_off': (lambda: {**_yaml(SAFE_YAML), 'loop_delay_steps': 2, 'gain': 1.5,
                                    'delay_compensation': 'off'}),
 }
 

@@ -2,8 +2,9 @@
 The batch integrator: many samples' explicit-Euler steps at once (numpy only).
 
 Samples are held structure-of-arrays (x and y of shape ``(4, B)``, z of shape ``(B,)``) and
-updated in place, with the same law as :func:`.laws.centralized_velocity` and the robots'
-limits of :mod:`.kinematics`; :mod:`.basin` classifies what it integrates.
+updated in place, with the same law as :func:`.laws.centralized_velocity` (and, with
+``preconditioner: jacobi``, :func:`.laws.precondition`) and the robots' limits of
+:mod:`.kinematics`; :mod:`.basin` classifies what it integrates.
 
 Step size.  Per sample the step is shortened so that no agent moves more than ``max_move``
 in one step: far from the target the curvature is larger than at the target and a fixed

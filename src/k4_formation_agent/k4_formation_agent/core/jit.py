@@ -6,7 +6,8 @@ hundred numpy calls a step whatever the batch: with the safety filter on, the tr
 (almost every command held, measured: 13,000 of 16,000) and the basin study's tail (a few
 dozen unsettled samples run every horizon extension) are bound by that overhead.  This
 module runs the same step, sample by sample, compiled by numba: the law edge by edge as
-:func:`.batch._velocity_by_edge`, the escape as :func:`.barrier.escape_xy`, the filter as
+:func:`.batch._velocity_by_edge` (with ``preconditioner: jacobi`` each agent's metric as
+:func:`.laws.precondition`), the escape as :func:`.barrier.escape_xy`, the filter as
 :func:`.barrier.filter_xy` (the single-constraint projection, the seven candidates, the
 least violating command where the set is empty), the robots' limits and the step cap as
 :func:`.batch._integrate_block`.  It is the same arithmetic in nearly the same order (the
