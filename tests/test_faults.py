@@ -151,10 +151,12 @@ def _wait_error_below(procs, tolerance, timeout=60.0):
     raise AssertionError(f'max|e| never reached {tolerance:g}:\n{log}')
 
 
-#: The restart tests' gain: a = dt*gain*lambda_max = 0.72 tolerates commands one step late (the
-#: delay bound), which a loaded machine produces while six processes start (at gain 1, a =
-#: 1.45 tolerates none: one start in 32 here diverged within 0.32 s).
-RESTART_GAIN = 0.5
+#: The restart tests' gain: a = dt*gain*lambda_max = 0.36 tolerates commands three steps late
+#: even before the agents' own-motion compensation has learnt the loop (the delay bound
+#: 2 sin(pi/14) = 0.445), which a loaded machine produces while six processes start.  At gain
+#: 1 (a = 1.45) one start in 32 here diverged within 0.32 s; at 0.5 (a = 0.72: one step) one
+#: suite run with a core kept busy diverged at step 84 with commands 8 steps late.
+RESTART_GAIN = 0.25
 
 
 def test_agent_killed_and_restarted_rejoins(tmp_path):
@@ -174,7 +176,7 @@ def test_agent_killed_and_restarted_rejoins(tmp_path):
         # the simulator's watchdog holds agent 2 still; the others keep running
         _wait_log(procs, 'simulator', 'agent 2 silent')
         # ... and reach the shape around it, which does not end the run
-        _wait_log(procs, 'simulator', 'within tolerance, but agent(s) 2 held still')
+        _wait_log(procs, 'simulator', 'within tolerance, but agent(s) 2 held still', 60.0)
         time.sleep(1.0)
         assert all(procs.procs[n].poll() is None for n in ('agent_1', 'agent_3', 'agent_4',
                                                            'simulator'))
