@@ -176,7 +176,7 @@ def test_agent_killed_and_restarted_rejoins(tmp_path):
         # the simulator's watchdog holds agent 2 still; the others keep running
         _wait_log(procs, 'simulator', 'agent 2 silent')
         # ... and reach the shape around it, which does not end the run
-        _wait_log(procs, 'simulator', 'within tolerance, but agent(s) 2 held still', 60.0)
+        _wait_log(procs, 'simulator', 'within tolerance, but agent(s) 2 held still')
         time.sleep(1.0)
         assert all(procs.procs[n].poll() is None for n in ('agent_1', 'agent_3', 'agent_4',
                                                            'simulator'))

@@ -363,11 +363,10 @@ def robots_law(spec: FormationSpec, dt: float, margin: float = ROBOTS_MARGIN) ->
     """
     lifted = replace(spec.with_law(ControlLaw.LIFTED), agent_gains=(1.0,) * 4,
                      preconditioner='jacobi', input_warning=None)
-    lam = max(linearize(lifted.with_law(law)).lambda_max
-              for law in (ControlLaw.VIRTUAL, ControlLaw.GRADIENT))
+    final = linearize(lifted.with_law(ControlLaw.GRADIENT))
+    lam = max(linearize(lifted.with_law(ControlLaw.VIRTUAL)).lambda_max, final.lambda_max)
     plain = replace(lifted, preconditioner='none')
-    return RobotsLaw((1.0,) * 4, 'jacobi', margin / (dt * lam),
-                     linearize(lifted.with_law(ControlLaw.GRADIENT)).kappa,
+    return RobotsLaw((1.0,) * 4, 'jacobi', margin / (dt * lam), final.kappa,
                      linearize(plain.with_law(ControlLaw.GRADIENT)).kappa)
 
 

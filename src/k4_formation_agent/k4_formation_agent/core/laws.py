@@ -156,9 +156,9 @@ def agent_control(agent: int, relative: np.ndarray, z: float | None, target_d2: 
 
 #: The block Jacobi metric's damping eps, relative to the formation's size squared: it bounds
 #: the metric by 1 / eps where an agent's neighbours are (nearly) collinear with it.  Measured
-#: (docs/safety.md, "Conditioning"): at 1e-4 the gradient law's kappa at the target is 1.6-2.0
-#: on the paper's example and 20 random shapes, the thinnest included (random 9: 1.1e4 with
-#: equal gains); at 1e-3 that shape's is 3.2, at 1e-2 15.8.
+#: (docs/analysis.md, "Convergence rate and tuning"): at 1e-4 the gradient law's kappa at
+#: the target is 1.6-2.0 on the paper's example and 20 random shapes, the thinnest included
+#: (random 9: 1.1e4 with equal gains); at 1e-3 that shape's is 3.2, at 1e-2 15.8.
 JACOBI_DAMPING = 1e-4
 
 

@@ -22,7 +22,7 @@ import numpy as np
 from .critical import sublevel_curvature
 from .errors import StabilityError
 from .geometry import classical_mds, distance_errors, EDGES
-from .laws import centralized_velocity, JACOBI_DAMPING
+from .laws import centralized_velocity, precondition
 from .spec import FormationSpec
 
 __all__ = ['Linearization', 'ZERO_EIGEN_RTOL', 'delayed_loop_radius', 'delay_bound',
@@ -197,11 +197,11 @@ def metric_matrix(spec: FormationSpec, p: np.ndarray) -> np.ndarray:
     if not spec.jacobi:
         return m
     p = np.asarray(p, dtype=float).reshape(4, 2)
-    s2 = spec.scale ** 2
     for i in range(4):
         r = np.delete(p, i, axis=0) - p[i]                    # (3, 2)
-        block = 2.0 * r.T @ r + JACOBI_DAMPING * s2 * np.eye(2)
-        m[2 * i:2 * i + 2, 2 * i:2 * i + 2] = spec.agent_gains[i] * s2 * np.linalg.inv(block)
+        # the metric applied to both unit vectors: its columns (it is symmetric)
+        block = precondition(r[None], np.eye(2), spec.scale)
+        m[2 * i:2 * i + 2, 2 * i:2 * i + 2] = spec.agent_gains[i] * block
     return m
 
 
