@@ -133,13 +133,18 @@ def _header(rows: list[dict], first: str) -> None:
 
 
 def _gains(r: dict) -> str:
-    """The gains column: each agent's block Jacobi metric, analyze's per-agent gains, or one."""
+    """
+    The gains column: each agent's block Jacobi metric, analyze's per-agent gains, or one.
+
+    A case with the ``pass`` escape (the robots' example's) is marked ``jacobi, pass``; the
+    rest run the default escape, ``orbit``.
+    """
     if r.get('preconditioner') == 'jacobi':
-        return 'jacobi'
+        return 'jacobi, pass' if r.get('deadlock_escape') == 'pass' else 'jacobi'
     return 'recommended' if r.get('agent_gains') == 'recommended' else 'one'
 
 
-GAINS = ('one', 'recommended', 'jacobi')
+GAINS = ('one', 'recommended', 'jacobi', 'jacobi, pass')
 
 
 def arrival(path: str) -> None:

@@ -8,8 +8,10 @@
 # the fastest to the formation under a speed limit, lifted to the paper's virtual law only if
 # it stalls above 0.9 c*, and the gradient law again below that level; every agent applies
 # its block Jacobi metric (preconditioner: jacobi), which keeps thin shapes as fast as this
-# one.  From this start it never stalls: 13.2 s = 1.09 T_opt (12.8 s without the metric,
-# whose gain here is 1.0), where the virtual law alone takes 13.8 s (1.14 T_opt).
+# one; an agent the barrier holds goes round that neighbour on the side its command leans
+# to (deadlock_escape: pass, which with the metric arrives faster than orbit).  From this
+# start it never stalls and the barrier never holds: 13.2 s = 1.09 T_opt (12.8 s without the
+# metric, whose gain here is 1.0), where the virtual law alone takes 13.8 s (1.14 T_opt).
 # Edge order everywhere: (1,2) (1,3) (1,4) (2,3) (2,4) (3,4).
 /**:
   ros__parameters:
@@ -30,7 +32,7 @@
     # --- safety (all nodes) ---
     safety_distance: 0.4     # [m] no two hand points closer than this
     safety_gain: 40.0        # [1/s] the barrier's gamma; safety_gain * dt <= 1
-    deadlock_escape: orbit   # what an agent held by the barrier does
+    deadlock_escape: pass    # held by the barrier: around that neighbour, the side it leans to
     # --- simulator only ---
     initial_positions: [0.5, -1.2, 2.3, 3.1, -1.0, 2.0, 3.5, -0.5]   # robot centres [m; world]
     headings: [0.3, -1.2, 2.5, 0.9]   # initial robot headings [rad]; they turn

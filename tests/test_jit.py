@@ -40,7 +40,7 @@ ROBOTS = {
 
 
 @pytest.mark.parametrize('robot', list(ROBOTS))
-@pytest.mark.parametrize('escape', ['off', 'none', 'tangent', 'slide', 'orbit'])
+@pytest.mark.parametrize('escape', ['off', 'none', 'tangent', 'slide', 'orbit', 'pass'])
 @pytest.mark.parametrize('law', ['virtual', 'gradient'])
 def test_the_compiled_kernel_equals_numpy(monkeypatch, law, escape, robot):
     rng = np.random.default_rng(11)

@@ -46,6 +46,22 @@ SHAPE3 = {'desired_squared_distances': [20.884009798509904, 1.4602565245793901,
                                 -1.3473103474382766, -0.6323834106071233]}
 SHAPE3_T_OPT = 5.2164         # [s]
 
+# Random shape 16 of config/sweeps/arrival.yaml (the seed-12 draw, analyze's virtual agent and
+# alpha) at 0.5 m/s and D = 0.25 d_min, the robots' law (lifted, preconditioner: jacobi, margin
+# 1.5), basin sample 19 of the single integrators' cell.  With orbit it ends in a convoy:
+# agents 1 and 4 held at D, agent 1 going round 4 to its right as fast as 4 runs away, all
+# four at the speed limit in one direction and the shape frozen (a deadlock at step 1,825).
+# With pass agent 1 goes round on its nominal's side, from step 876 on, and they arrive.
+SHAPE16 = {'desired_squared_distances': [17.726218731203904, 27.685686280874553,
+                                         0.2609396297297005, 1.1665302617397137,
+                                         17.075857934030914, 27.08476716242121],
+           'desired_distances': None, 'alpha': 1.668665113361284,
+           'initial_virtual_z': 1.668665113361284, 'virtual_agent': 2,
+           'control_law': 'lifted', 'preconditioner': 'jacobi', 'gain': 3.9090220820678234,
+           'safety_distance': 0.12770562578878927, 'max_speed': 0.5,
+           'initial_positions': [0.911312, -4.633554, -5.805459, -0.264434, 4.896595,
+                                 -5.6433, -5.234259, -3.15257]}
+
 
 def centralised(params, steps=None):
     cfg = parse(params)
@@ -150,6 +166,21 @@ def test_the_model_lifts_a_stalled_gradient_phase_resets_z_and_switches_back():
     assert spec.filter_reach == pytest.approx(a + math.sqrt(a * a + 0.45 ** 2))
 
 
+def test_a_convoy_that_orbit_holds_arrives_with_pass():
+    """The robots' escape: orbit drives a held pair off in a rigid convoy, pass lets it through."""
+    params = paper_params(convergence_tolerance=1e-3, **SHAPE16)
+    steps = 2500
+    orbit = centralised({**params, 'deadlock_escape': 'orbit'}, steps)
+    assert not orbit.converged and orbit.deadlock['pairs'] == [[1, 4]]
+    tr = orbit.trajectory
+    vel = (tr[-1, :8] - tr[-51, :8]).reshape(4, 2) / 0.5           # the last 50 steps [m/s]
+    assert np.allclose(np.linalg.norm(vel, axis=1), 0.5, atol=1e-3)     # at the limit, ...
+    assert np.ptp(vel, axis=0).max() < 1e-3                           # ... all one way
+    passed = centralised({**params, 'deadlock_escape': 'pass'}, steps)
+    assert passed.converged and passed.steps < 1600
+    assert passed.safety['min_separation'] >= SHAPE16['safety_distance'] - 1e-9
+
+
 @pytest.mark.parametrize('case', ['single_integrator', 'unicycle', 'unicycle_filter'])
 def test_lifted_lockstep_equals_the_centralised_model_lift_and_switch_included(ros_context,
                                                                                case):
@@ -176,6 +207,17 @@ def test_lifted_lockstep_equals_the_centralised_model_lift_and_switch_included(r
         assert s['time_over_t_opt'] is None     # convergence_tolerance 0: never converged
     np.testing.assert_allclose(run.trajectory[:, 2:11], ref.trajectory[:, :9], rtol=0, atol=1e-6)
     np.testing.assert_array_equal(run.trajectory[:, 21], ref.trajectory[:, 13])   # the law
+
+
+def test_pass_lockstep_equals_the_centralised_model(ros_context):
+    """The five processes run pass as the model does, through its left turns (step 876 on)."""
+    params = paper_params(convergence_tolerance=0.0, max_steps=1000, deadlock_escape='pass',
+                          **SHAPE16)
+    ref = centralised(params)
+    assert ref.safety['safety_active_steps'] > 0
+    run = run_system(ros_context, params, timeout=150)
+    assert run.summary['steps'] == 1000 and run.summary['deadlock_escape'] == 'pass'
+    np.testing.assert_allclose(run.trajectory[:, 2:11], ref.trajectory[:, :9], rtol=0, atol=1e-6)
 
 
 def test_the_agents_and_the_emulation_keep_the_rule_at_the_barrier(ros_context):

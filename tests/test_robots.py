@@ -565,6 +565,7 @@ def test_analyze_reports_the_limited_model_against_the_physical_bound(tmp_path):
     rl = rb['robots_law']                      # the robots' law for this shape and dt
     assert rl['control_law'] == 'lifted' and rl['agent_gains'] == [1.0] * 4
     assert rl['preconditioner'] == 'jacobi' and rl['kappa'] < 2.5 < rl['kappa_equal_gains']
+    assert rl['deadlock_escape'] == 'pass'
     tuned = replace(cfg.spec, preconditioner='jacobi')
     lam = max(linearize(tuned.with_law(law)).lambda_max for law in ('virtual', 'gradient'))
     assert cfg.sim.dt * rl['gain'] * lam == pytest.approx(1.5)

@@ -81,7 +81,7 @@ def test_one_by_one_equals_the_batch():
         cmd, active, infeasible = filter_command(u[n], rel[n], 0.6, 40.0)
         np.testing.assert_allclose(cmd, res.command[n], rtol=1e-9, atol=1e-12)
         assert (active, infeasible) == (bool(res.active[n]), bool(res.infeasible[n]))
-    for esc in ('tangent', 'slide', 'orbit'):     # the plain-Python path equals the batch's
+    for esc in ('tangent', 'slide', 'orbit', 'pass'):     # the plain-Python path equals the batch's
         batch = escape_nominal(u, rel, 0.6, 40.0, esc)
         one = np.array([escape_nominal(u[n], rel[n], 0.6, 40.0, esc) for n in range(len(u))])
         np.testing.assert_allclose(one, batch, rtol=1e-12, atol=1e-12)
@@ -114,7 +114,7 @@ def test_the_filter_is_rotation_invariant():
         rot = np.array([[c, -s], [s, c]])
         turned = filter_commands(u @ rot.T, rel @ rot.T, 0.6, 40.0)
         np.testing.assert_allclose(turned.command, res.command @ rot.T, atol=1e-9)
-        for esc in ('tangent', 'slide', 'orbit'):
+        for esc in ('tangent', 'slide', 'orbit', 'pass'):
             a = safe_commands(u, rel, 0.6, 40.0, esc).command
             b = safe_commands(u @ rot.T, rel @ rot.T, 0.6, 40.0, esc).command
             np.testing.assert_allclose(b, a @ rot.T, atol=1e-9)
@@ -194,10 +194,29 @@ def test_the_escape_terms_change_nothing_when_no_constraint_binds():
     b = barrier_bounds(rel, 0.6, 40.0)
     free = np.all(np.einsum('njd,nd->nj', rel, u) <= b, axis=1)
     assert free.sum() > 100
-    for esc in ('tangent', 'slide', 'orbit'):
+    for esc in ('tangent', 'slide', 'orbit', 'pass'):
         out = escape_nominal(u, rel, 0.6, 40.0, esc)
         np.testing.assert_array_equal(out[free], u[free])
         assert not np.allclose(out[~free], u[~free])
+
+
+def test_pass_goes_around_on_the_side_its_nominal_leans_to_and_orbit_always_right():
+    """A nominal crossing the neighbour's line to the left: pass follows it, orbit turns right."""
+    d, gamma = 0.6, 40.0
+    rel = np.array([[0.7, 0.0], [-5.0, 3.0], [-5.0, -3.0]])      # one neighbour close ahead
+    allowed = 0.25 * gamma * (0.7 ** 2 - d ** 2) / 0.7
+    for lean in (0.5, -0.5, 0.0):                                  # left, right, head-on
+        u = np.array([4.0, 4.0 * lean])
+        speed = float(np.hypot(*u))
+        out = escape_nominal(u, rel, d, gamma, 'pass')
+        side = 1.0 if lean > 0 else -1.0                           # +y is the left here
+        assert out == pytest.approx([allowed, side * speed], rel=1e-12)
+        assert escape_nominal(u, rel, d, gamma, 'orbit')[1] == pytest.approx(-speed)
+        batch = escape_nominal(u[None], rel[None], d, gamma, 'pass')[0]
+        np.testing.assert_allclose(batch, out, rtol=1e-12)
+        mirrored = escape_nominal(u * [1, -1], rel * [1, -1], d, gamma, 'pass')
+        if lean != 0.0:                             # a mirror image leans the other way
+            np.testing.assert_allclose(mirrored, out * [1, -1], rtol=1e-12)
 
 
 def test_orbit_goes_around_at_up_to_gamma_d_and_slide_at_a_quarter_of_it():
@@ -206,7 +225,7 @@ def test_orbit_goes_around_at_up_to_gamma_d_and_slide_at_a_quarter_of_it():
     rel = np.array([[0.7, 0.0], [-5.0, 3.0], [-5.0, -3.0]])      # one neighbour close ahead
     for speed in (2.0, 10.0, 40.0):
         u = np.array([speed, 0.0])                                 # straight into it
-        for esc, cap in (('slide', gamma * d / 4), ('orbit', gamma * d)):
+        for esc, cap in (('slide', gamma * d / 4), ('orbit', gamma * d), ('pass', gamma * d)):
             out = escape_nominal(u, rel, d, gamma, esc)
             assert out[1] == pytest.approx(-min(speed, cap), rel=1e-12)   # to its right
             allowed = 0.25 * gamma * (0.7 ** 2 - d ** 2) / 0.7

@@ -6,7 +6,8 @@
 # shape), no two hand points closer than D.  A run not at the formation after 20 T_opt is
 # unsettled.  The old laws against the lifted one, with equal gains, with analyze's
 # per-agent gains and with each agent's block Jacobi metric (preconditioner: jacobi, the
-# example's own setting), all at dt x gain x lambda_max = 1.5 (the robots' margin).
+# example's own setting), all at dt x gain x lambda_max = 1.5 (the robots' margin); the
+# escape orbit, and with the metric also pass (the example's own escape).
 #   ./ros2run.sh k4_formation_sim sweep config/sweeps/robots.yaml --out robots.csv
 #   python3 bench/sweep_tables.py robots robots.csv      (the markdown table)
 #   python3 bench/bench_robots_lockstep.py               (a handful of them in lockstep)
@@ -23,6 +24,7 @@ t_opt_limit: 20
 axes:
   control_law: [virtual, hybrid, gradient, lifted]
 cases:
-  - {preconditioner: none, gain: margin 1.5}
-  - {preconditioner: none, agent_gains: recommended, gain: margin 1.5}
-  - {preconditioner: jacobi, gain: margin 1.5}
+  - {preconditioner: none, gain: margin 1.5, deadlock_escape: orbit}
+  - {preconditioner: none, agent_gains: recommended, gain: margin 1.5, deadlock_escape: orbit}
+  - {preconditioner: jacobi, gain: margin 1.5, deadlock_escape: orbit}
+  - {preconditioner: jacobi, gain: margin 1.5, deadlock_escape: pass}

@@ -258,14 +258,12 @@ def _robots(cfg, res: dict[str, Any]) -> dict[str, Any]:
     t_lb = time_lower_bound(spec, points)
     t_opt = time_lower_bound_opt(spec, points)
     rl = robots_law(spec, sim.dt)
+    law = {'control_law': 'lifted', 'agent_gains': list(rl.agent_gains), 'gain': rl.gain,
+           'preconditioner': rl.preconditioner, 'deadlock_escape': rl.deadlock_escape,
+           'kappa': rl.kappa, 'kappa_equal_gains': rl.kappa_equal, 'margin': ROBOTS_MARGIN}
     out: dict[str, Any] = {'kinematics': spec.kinematics.value, 'max_speed': spec.max_speed,
                            'max_turn_rate': spec.max_turn_rate, 'lower_bound_time': t_lb,
-                           'time_lower_bound_opt': t_opt,
-                           'robots_law': {'control_law': 'lifted', 'agent_gains':
-                                          list(rl.agent_gains),
-                                          'preconditioner': rl.preconditioner, 'gain': rl.gain,
-                                          'margin': ROBOTS_MARGIN, 'kappa': rl.kappa,
-                                          'kappa_equal_gains': rl.kappa_equal}}
+                           'time_lower_bound_opt': t_opt, 'robots_law': law}
     runs = {law: res[law].get('simulated') for law in ('gradient', 'virtual')}
     if spec.hybrid:                 # _hybrid ran this very law from this start already
         runs['hybrid'] = res['hybrid'].get('simulated')
@@ -413,9 +411,10 @@ def render(res: dict[str, Any], path: str) -> str:
                          + ratio + ')')
         rl = rb['robots_law']
         lines.append(f"  the robots' law (docs/safety.md, Arrival): control_law: lifted, "
-                     f"preconditioner: {rl['preconditioner']}, gain: {rl['gain']:.3g} "
-                     f"(dt*gain*lambda_max = {rl['margin']:g}; gradient kappa "
-                     f"{rl['kappa']:.3g}, {rl['kappa_equal_gains']:.3g} without the metric)")
+                     f"preconditioner: {rl['preconditioner']}, gain: {rl['gain']:.3g}, deadlock_"
+                     f"escape: {rl['deadlock_escape']} (dt*gain*lambda_max = {rl['margin']:g}; "
+                     f"gradient kappa {rl['kappa']:.3g}, {rl['kappa_equal_gains']:.3g} without "
+                     'the metric)')
     if res.get('safety') is not None:
         lines += _safety_lines(res['safety'])
     if res.get('delay') is not None:

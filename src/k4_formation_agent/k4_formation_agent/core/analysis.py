@@ -28,7 +28,8 @@ __all__ = ['ALPHA_NEGLIGIBLE', 'GainRecommendation', 'KAPPA_WARN_ABSOLUTE', 'KAP
            'Recommendation', 'conditioning_warnings', 'format_kappa', 'kappa_of',
            'predicted_steps', 'recommend', 'recommend_gains',
            'min_enclosing_circle', 'steps_per_decade',
-           'ROBOTS_MARGIN', 'RobotsLaw', 'robots_law', 'time_lower_bound', 'time_lower_bound_opt',
+           'ROBOTS_ESCAPE', 'ROBOTS_MARGIN', 'RobotsLaw', 'robots_law', 'time_lower_bound',
+           'time_lower_bound_opt',
            'with_gains', 'working_virtual_agents']
 
 
@@ -338,17 +339,21 @@ def recommend_gains(spec: FormationSpec, sweeps: int = 6) -> GainRecommendation:
 #: The stability margin ``dt * gain * lambda_max`` of :func:`robots_law` (below Euler's 2,
 #: with room for the lifted phase and a delayed loop; docs/safety.md, "Arrival").
 ROBOTS_MARGIN = 1.5
+#: The robots' law's ``deadlock_escape``: around a held neighbour on the side the nominal
+#: leans to (with the metric it beat ``orbit`` on time in both of docs/safety.md's tables).
+ROBOTS_ESCAPE = 'pass'
 
 
 @dataclass(frozen=True)
 class RobotsLaw:
-    """The robots' law for a shape: lifted, each agent's block Jacobi metric, a gain."""
+    """The robots' law for a shape: lifted, each agent's block Jacobi metric, a gain, 'pass'."""
 
     agent_gains: tuple[float, float, float, float]   # equal: the metric needs none
     preconditioner: str
     gain: float             # [1/(m^2 s)] the gain at ROBOTS_MARGIN for the given dt
     kappa: float            # the gradient law's kappa with the metric
     kappa_equal: float      # ... without it, equal gains
+    deadlock_escape: str = ROBOTS_ESCAPE
 
 
 def robots_law(spec: FormationSpec, dt: float, margin: float = ROBOTS_MARGIN) -> RobotsLaw:
@@ -359,7 +364,8 @@ def robots_law(spec: FormationSpec, dt: float, margin: float = ROBOTS_MARGIN) ->
     gradient law's kappa to about 2 on every shape measured, where per-agent gains left
     thin shapes in the thousands); the gain puts ``dt * gain * lambda_max`` at ``margin``
     for the larger lambda_max of its two phases (the virtual phase with the configured
-    virtual agent, alpha and z gain).  Measured, not proven (docs/safety.md's arrival table).
+    virtual agent, alpha and z gain); the escape ``pass``.  Measured, not proven
+    (docs/safety.md's arrival table).
     """
     lifted = replace(spec.with_law(ControlLaw.LIFTED), agent_gains=(1.0,) * 4,
                      preconditioner='jacobi', input_warning=None)

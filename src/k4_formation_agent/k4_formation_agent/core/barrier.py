@@ -14,13 +14,17 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = ['escape_xy', 'FEASIBILITY_RTOL', 'filter_xy', 'holders', 'least_violation', 'PAIRS',
-           'solve', 'solve_single']
+           'PASS_LEAN', 'solve', 'solve_single']
 
 #: Relative tolerance of the feasibility test (the constraints are assembled from products of
 #: lengths and speeds, exact to a few ulps).
 FEASIBILITY_RTOL = 1e-9
 #: The pairs of a command's three constraints (the vertices of their polygon).
 PAIRS = ((0, 1), (0, 2), (1, 2))
+#: ``pass``: the nominal leans to the left when its sideways part, to the left, exceeds this
+#: fraction of its speed (the sine of its angle to the neighbour); otherwise the agent goes
+#: right, like ``orbit``.
+PASS_LEAN = 0.0
 
 
 def solve(ux: np.ndarray, uy: np.ndarray, ax: np.ndarray, ay: np.ndarray,
@@ -217,11 +221,16 @@ def escape_xy(ux: np.ndarray, uy: np.ndarray, rx: np.ndarray, ry: np.ndarray,
         # the term is the excess turned to the right (the normal turned by -90 deg)
         np.minimum(excess, cap, out=excess)
         return ux + np.sum(excess * ny, axis=0), uy - np.sum(excess * nx, axis=0)
-    # 'slide', 'orbit': held by a neighbour, go around it (right) at the nominal speed, capped
+    # 'slide', 'orbit': held by a neighbour, go around it (right) at the nominal speed, capped;
+    # 'pass': around it on the side the nominal leans to (right when it does not lean)
     j = np.argmax(excess, axis=0)
     col = np.arange(ux.shape[0])
     held = excess[j, col] > 0
     njx, njy, bj = nx[j, col], ny[j, col], bound[j, col]
-    speed = np.minimum(np.hypot(ux, uy), cap)
+    norm = np.hypot(ux, uy)
+    speed = np.minimum(norm, cap)
+    if escape == 'pass':
+        lean = ux * njy - uy * njx                  # u . t, t = (ny, -nx): the right
+        speed = np.where(lean < -PASS_LEAN * norm, -speed, speed)
     return (np.where(held, bj * njx + speed * njy, ux),
             np.where(held, bj * njy - speed * njx, uy))

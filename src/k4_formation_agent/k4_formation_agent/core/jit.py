@@ -32,7 +32,7 @@ import os
 
 import numpy as np
 
-from .barrier import FEASIBILITY_RTOL as _RTOL, PAIRS
+from .barrier import FEASIBILITY_RTOL as _RTOL, PAIRS, PASS_LEAN
 from .geometry import EDGES
 from .laws import JACOBI_DAMPING
 from .safety import escape_cap
@@ -41,16 +41,18 @@ __all__ = ['ENV', 'enabled', 'integrate']
 
 #: Environment variable: ``0`` turns the compiled kernel off (numpy is used).
 ENV = 'K4_JIT'
-_ESCAPE_CODE = {'none': 0, 'tangent': 1, 'slide': 2, 'orbit': 2}
+_ESCAPE_CODE = {'none': 0, 'tangent': 1, 'slide': 2, 'orbit': 2, 'pass': 3}
 
 #: The constants the kernel reads from other modules, written here as well.  numba freezes a
 #: kernel's globals into its on-disk cache and invalidates that cache only when this file
 #: changes (measured: a constant changed in barrier.py left the cached kernel on its old
 #: value, silently), so a change there must come here too; until it does, the import fails.
-_FROZEN = (1e-9, ((0, 1), (0, 2), (1, 2)), ((0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)))
-if (_RTOL, PAIRS, EDGES) != _FROZEN:
-    raise ImportError('core.jit: FEASIBILITY_RTOL, PAIRS or EDGES changed; update _FROZEN in '
-                      'core/jit.py with them (that also invalidates the compiled cache)')
+_FROZEN = (1e-9, ((0, 1), (0, 2), (1, 2)), ((0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)),
+           0.0)
+if (_RTOL, PAIRS, EDGES, PASS_LEAN) != _FROZEN:
+    raise ImportError('core.jit: FEASIBILITY_RTOL, PAIRS, EDGES or PASS_LEAN changed; update '
+                      '_FROZEN in core/jit.py with them (that also invalidates the compiled '
+                      'cache)')
 
 
 def enabled() -> bool:
@@ -260,7 +262,10 @@ def _safe(ux, uy, rx, ry, bb, nrm, dist, gamma, escape, cap):
             if ex != 0.0 or ey != 0.0:
                 ux, uy, changed = ux + ex, uy + ey, True
         elif top > 0:
-            speed = min(math.sqrt(ux * ux + uy * uy), cap)
+            norm = math.sqrt(ux * ux + uy * uy)
+            speed = min(norm, cap)
+            if escape == 3 and ux * tny - uy * tnx < -PASS_LEAN * norm:
+                speed = -speed                  # barrier.escape_xy's 'pass': the other side
             ux, uy, changed = tb * tnx + speed * tny, tb * tny - speed * tnx, True
     # barrier.filter_xy (the constraints' normals are rx, ry)
     over = 0

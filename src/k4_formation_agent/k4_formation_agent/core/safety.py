@@ -46,19 +46,21 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .barrier import escape_xy, FEASIBILITY_RTOL, filter_xy, least_violation, PAIRS
+from .barrier import escape_xy, FEASIBILITY_RTOL, filter_xy, least_violation, PAIRS, PASS_LEAN
 
 __all__ = ['ESCAPES', 'ESCAPE_CAP', 'ESCAPE_TEXT', 'SafetyResult', 'barrier_bounds',
            'escape_cap', 'escape_nominal', 'filter_command', 'filter_commands', 'least_violation',
            'safe_commands', 'safe_rows']
 
 #: The deadlock escapes (``deadlock_escape``), and their one-line description.
-ESCAPES: tuple[str, ...] = ('none', 'tangent', 'slide', 'orbit')
+ESCAPES: tuple[str, ...] = ('none', 'tangent', 'slide', 'orbit', 'pass')
 ESCAPE_TEXT = ("'orbit' (an agent the barrier holds goes around that neighbour, to its right, "
-               "at up to gamma D; the best measured), 'slide' (the same at up to gamma D / 4), "
+               "at up to gamma D; the best measured without the metric), 'pass' (the same, "
+               'on the side its nominal leans to; with preconditioner: jacobi the best '
+               "measured, the robots' example), 'slide' (as 'orbit' at up to gamma D / 4), "
                "'tangent' (a sideways term added), 'none' (the filter alone)")
 #: The escapes' sideways speed cap, in units of the barrier's speed scale gamma D / 4.
-ESCAPE_CAP = {'tangent': 1.0, 'slide': 1.0, 'orbit': 4.0}
+ESCAPE_CAP = {'tangent': 1.0, 'slide': 1.0, 'orbit': 4.0, 'pass': 4.0}
 
 
 def escape_cap(escape: str, safety_distance: float, safety_gain: float) -> float:
@@ -191,10 +193,13 @@ def escape_nominal(u: np.ndarray, rel: np.ndarray, safety_distance: float, safet
     the rest of its nominal and goes around that neighbour, to its right, at its nominal
     speed (at most ``gamma D / 4``, the barrier's own speed scale), approaching at exactly
     the allowed rate.  ``'orbit'``: the same, at up to ``gamma D`` (:data:`ESCAPE_CAP`).
+    ``'pass'``: ``'orbit'`` on the side the nominal leans to: left when its sideways part
+    points left by more than :data:`.barrier.PASS_LEAN` of its speed, else right (a nominal
+    that crosses the neighbour's line is followed, not fought: fighting it chattered).
     ``'tangent'`` keeps the nominal and adds, for each such neighbour, the excess speed (at
-    most ``gamma D / 4``) turned to the right.  All three turn every agent
-    the same way (frame invariant: the frames are rotations of each other) and change no
-    command the barrier does not hold.
+    most ``gamma D / 4``) turned to the right.  Each is frame invariant (the frames are
+    rotations of each other, and a rotation keeps the side a command leans to) and changes
+    no command the barrier does not hold.
     """
     if escape == 'none' or safety_distance <= 0:
         return u
@@ -231,7 +236,10 @@ def _escape_one(u: np.ndarray, rel: np.ndarray, safety_distance: float, safety_g
             ux, uy = ux + slide * ny, uy - slide * nx
         return np.array([ux, uy])
     _, nx, ny, bound = max(terms, key=lambda t: t[0])
-    speed = min(math.hypot(float(u[0]), float(u[1])), cap)
+    norm = math.hypot(ux, uy)
+    speed = min(norm, cap)
+    if escape == 'pass' and ux * ny - uy * nx < -PASS_LEAN * norm:
+        speed = -speed                    # the nominal leans left: around the other side
     return np.array([bound * nx + speed * ny, bound * ny - speed * nx])
 
 
