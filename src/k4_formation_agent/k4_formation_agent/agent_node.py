@@ -25,6 +25,8 @@ Robots (:mod:`.core.kinematics`): one factor scales the law's velocity to ``max_
 ``unicycle`` measures hand points and commands ``(linear.x, angular.z) = (v, omega)``.  In
 real time an agent whose measurements (or z) are older than ``input_timeout`` commands zero
 once and holds still; one that stops (SIGINT, SIGTERM, destroyed) publishes one zero first.
+In real time with the safety filter on, the virtual agent halts a formation its deadlock
+watch sees held (:mod:`.halting`): where no simulator stops the run, nothing else would.
 """
 
 from __future__ import annotations
@@ -50,6 +52,7 @@ from .core.laws import agent_control
 from .core.scenario import scenario_of
 from .core.settings import AgentSettings, read_agent
 from .graphwatch import ForeignWatch
+from .halting import DeadlockHalt
 from .joining import Announcer
 from .ownmotion import OwnMotion
 from .params import declare, declare_node_parameters, live_parameters, refuse_unknown_overrides
@@ -107,6 +110,9 @@ class AgentNode(StopsWithZero, Node):
                                    settings.lockstep, self.spec.lifted,
                                    int(round(self.spec.lift_window / settings.dt)))
         self._gradient_d2 = np.array(self.spec.d2, dtype=float)
+        # real time, the filter on: the virtual agent halts a held formation (.halting)
+        self.halt = (DeadlockHalt(self.spec, self.index, self._dt_ns, self.get_logger().error)
+                     if self._is_virtual and self.spec.safe and not settings.lockstep else None)
         self._own_edges = [edge_index(self.index, j) for j in neighbours(self.index)]
         self._reject = RejectLog(self.get_logger())   # malformed messages: logged, counted
         self.safety_infeasible = 0             # commands whose safety filter was infeasible
@@ -190,6 +196,8 @@ class AgentNode(StopsWithZero, Node):
             return
         self.spec = self.settings.spec
         self._apply_gains()
+        if self.halt is not None:
+            self.halt.spec = self.spec
         self.get_logger().info(f'{live} set (from the next command)')
 
     def _now_ns(self) -> int:
@@ -222,6 +230,8 @@ class AgentNode(StopsWithZero, Node):
         self.own.reset()
         if self._is_virtual:
             self.vz.reset()
+            if self.halt is not None:
+                self.halt.reset()
             self._publish_z(self.vz.z, 0, self.spec.lifted)   # z(0) of the new run, latched
         self.announcer.announce()
 
@@ -252,6 +262,8 @@ class AgentNode(StopsWithZero, Node):
                 self.z_inbox.forget_after(stamp)     # z samples of the old run's future
             self.switch.reset()
             self.own.reset()
+            if self.halt is not None:
+                self.halt.reset()
         if self.measurements_seen == 0:
             self.get_logger().info(f'first measurements (t = {stamp * 1e-9:.3f} s): commanding')
         self.measurements_seen += 1
@@ -331,6 +343,11 @@ class AgentNode(StopsWithZero, Node):
 
     def _step_virtual(self, stamp: int, rel: np.ndarray) -> None:
         z, how = self.vz.at(stamp, self._kz)
+        if self.halt is not None and self.halt.deadlock is None:
+            if self.halt.halted(stamp, rel, z, self._gradient_at(stamp)):
+                self._send(np.zeros(2), stamp)            # once: then silent, no z either
+        if self.halt is not None and self.halt.deadlock is not None:
+            return
         if how == 'initial':                              # first step, or simulator restarted
             self.get_logger().info(f'virtual z initialised to {z:g} at t = {stamp * 1e-9:.3f} s')
         elif how == 'again':                              # the same step again (resend):

@@ -23,7 +23,8 @@ it, and that no import, function-local or not, closes a circle):
    the docs' key table, generated from the key table.
 5. ``model``: the centralised model (one step of every agent, whole runs);
    ``linearization``: the law at its target (its fit, Hessian, spectrum, the Euler bound).
-6. ``analysis``: convergence rates, the recommended virtual agent, alpha and gains.
+6. ``analysis``: convergence rates, the recommended virtual agent, alpha and gains;
+   ``watch``: the deadlock watch on one agent's measurements (it needs the model).
 7. ``checks``: the refusals, resolutions and warnings that need the model or the analysis;
    ``latency``: the loop's delay judged at the target (the bound, the compensation, the
    per-agent gains for a long loop: it needs the analysis).
@@ -41,7 +42,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ('keys', 'spec', 'world', 'critical', 'jit', 'prediction'),
     ('settings', 'scenario', 'command', 'batch', 'keydocs'),
     ('model', 'linearization'),
-    ('analysis',),
+    ('analysis', 'watch'),
     ('checks', 'latency'),
     ('basin', 'report'),
     ('basin_delay',),

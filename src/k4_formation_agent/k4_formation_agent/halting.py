@@ -1,0 +1,75 @@
+"""
+The virtual agent halts a formation the safety filter holds (real time, the filter on).
+
+The simulator stops a run its deadlock watch declares; on real robots nothing else would,
+and a held formation can drive on as a convoy (:mod:`.core.watch`).  The virtual agent runs
+the same watch on its own measurements; once it declares, the agent logs one line, commands
+zero and stops answering and publishing z until a new run: every other agent's z watchdog
+(``input_timeout``) then commands zero and holds its robot still.  Lockstep runs always have
+a simulator, which stops them at the same step, so there the watch is off.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+from .core.separation import DEADLOCK_STEPS
+from .core.spec import FormationSpec
+from .core.watch import MeasuredWatch, own_points
+
+__all__ = ['DeadlockHalt']
+
+
+class DeadlockHalt:
+    """
+    The virtual agent's deadlock watch and halt.
+
+    :param spec: the formation as the agent runs it (updated on live changes: :attr:`spec`).
+    :param index: the virtual agent (0-based); ``dt_ns``: the step [ns].
+    :param log: called once with the line to log when the watch declares.
+    """
+
+    def __init__(self, spec: FormationSpec, index: int, dt_ns: int,
+                 log: Callable[[str], None]) -> None:
+        self.watch = MeasuredWatch(spec)
+        self.index, self.dt_ns, self.log = index, dt_ns, log
+
+    @property
+    def spec(self) -> FormationSpec:
+        """Return the formation the watch judges by."""
+        return self.watch.spec
+
+    @spec.setter
+    def spec(self, spec: FormationSpec) -> None:
+        self.watch.spec = spec
+
+    @property
+    def deadlock(self) -> dict | None:
+        """Return ``{step, pairs}`` once declared (this run), else None."""
+        return self.watch.deadlock
+
+    def reset(self) -> None:
+        """Watch again (a new run)."""
+        self.watch.reset()
+
+    def halted(self, stamp: int, rel: np.ndarray, z: float, gradient: bool) -> bool:
+        """
+        Take step ``stamp``'s measurements; return True while halted.
+
+        ``stamp`` [ns]; ``rel`` ``(3, 2)`` [m, own frame]; z and the law at that step.  The
+        call that declares logs the line (and returns True).
+        """
+        if self.watch.deadlock is not None:
+            return True
+        found = self.watch.update(round(stamp / self.dt_ns), own_points(self.index, rel), z,
+                                  gradient, self.dt_ns * 1e-9)
+        if found is None:
+            return False
+        pairs = ', '.join(f'{i}-{j}' for i, j in found['pairs'])
+        self.log(f"DEADLOCK at step {found['step']}: the safety filter holds pair(s) {pairs} "
+                 f'and the shape has not changed for {DEADLOCK_STEPS} steps (the robots may '
+                 'still be moving, all one way): halting the formation (zero command, no '
+                 'more z; every agent holds still within input_timeout) until a new run')
+        return True

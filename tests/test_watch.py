@@ -1,0 +1,110 @@
+"""The deadlock watch on one agent's measurements, and the virtual agent's halt (real time)."""
+
+import functools
+
+import numpy as np
+import pytest
+from k4_formation_agent.core.checks import parse
+from k4_formation_agent.core.watch import MeasuredWatch, own_points
+from k4_testing import paper_params
+from test_lifted import centralised, SHAPE16
+
+DT_NS = 10_000_000
+
+
+def _rotation(a):
+    return np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+
+
+def _measured(trajectory, index, turns):
+    """Agent ``index``'s measurements of every recorded step, its frame turned by ``turns``."""
+    for k, row in enumerate(trajectory):
+        p = row[:8].reshape(4, 2)
+        yield k, (np.delete(p, index, axis=0) - p[index]) @ _rotation(turns[k]).T, row
+
+
+@functools.lru_cache(maxsize=1)
+def _convoy():
+    """SHAPE16 with orbit: the model's deadlock (a convoy) at step 1,825, pair 1-4."""
+    params = paper_params(convergence_tolerance=1e-3, deadlock_escape='orbit', **SHAPE16)
+    res = centralised(params, 2500)
+    assert res.deadlock == {'step': 1825, 'pairs': [[1, 4]]}
+    return params, res
+
+
+@pytest.fixture
+def convoy():
+    return _convoy()
+
+
+@pytest.mark.parametrize('index', [0, 1, 3])
+def test_the_watch_on_one_agents_measurements_equals_the_models(convoy, index):
+    """Any agent's own measurements, its frame turning at random, declare the model's deadlock."""
+    params, res = convoy
+    watch = MeasuredWatch(parse(params).spec)
+    turns = np.random.default_rng(index).uniform(-np.pi, np.pi, len(res.trajectory))
+    found = None
+    for k, rel, row in _measured(res.trajectory, index, turns):
+        found = watch.update(k, own_points(index, rel), row[8], row[13] == 1.0, 0.01)
+        if found is not None:
+            break
+    assert found == res.deadlock and k == 1825
+    watch.reset()
+    assert watch.deadlock is None
+
+
+def test_the_watch_never_declares_a_formation_that_arrives():
+    params = paper_params(convergence_tolerance=1e-3, deadlock_escape='pass', **SHAPE16)
+    res = centralised(params, 2500)
+    assert res.converged and res.safety['safety_active_steps'] > 100
+    watch = MeasuredWatch(parse(params).spec)
+    turns = np.zeros(len(res.trajectory))
+    for k, rel, row in _measured(res.trajectory, 1, turns):
+        assert watch.update(k, own_points(1, rel), row[8], row[13] == 1.0, 0.01) is None
+
+
+def _agent(ros_context, params, agent_id):
+    from k4_formation_agent.agent_node import AGENT_KEYS, AgentNode
+    from k4_formation_msgs_py import topics
+    from rclpy.parameter import Parameter
+    keys = {k: v for k, v in params.items() if k in AGENT_KEYS}
+    return AgentNode(context=ros_context, namespace=topics.agent_namespace(agent_id),
+                     parameter_overrides=[Parameter(k, value=v) for k, v in
+                                          {**keys, 'agent_id': agent_id}.items()])
+
+
+def test_the_virtual_agent_halts_a_convoy_and_falls_silent(ros_context):
+    """Real time, the filter on: at the declared step one zero command, then no command, no z."""
+    from k4_formation_msgs_py import conversions as conv
+    params, res = _convoy()
+    agent = _agent(ros_context, {**params, 'lockstep': False}, 2)     # the virtual agent
+    try:
+        sent, zs = [], []
+        send, publish_z = agent._send, agent._publish_z
+        agent._send = lambda cmd, stamp: (sent.append((stamp, np.array(cmd))), send(cmd, stamp))
+        agent._publish_z = lambda z, stamp, gradient=False: (zs.append(stamp),
+                                                             publish_z(z, stamp, gradient))
+        turns = np.full(len(res.trajectory), 0.7)
+        rows = list(_measured(res.trajectory, 1, turns))
+        for k, rel, _ in rows + [(1826 + j, rows[-1][1], None) for j in range(20)]:
+            agent._on_measurement(conv.measurements_to_cdr(2, rel, k * DT_NS))
+        assert agent.halt.deadlock == {'step': 1825, 'pairs': [[1, 4]]}
+        stamps = [s for s, _ in sent]
+        assert stamps == list(range(0, 1826 * DT_NS, DT_NS))       # one command per step ...
+        assert np.linalg.norm(sent[-2][1]) > 0.1 and not np.any(sent[-1][1])   # ... the last 0
+        assert max(zs) <= 1825 * DT_NS                              # no z after the halt
+    finally:
+        agent.destroy_node()
+
+
+@pytest.mark.parametrize('agent_id, extra', [(2, {'lockstep': True}),
+                                             (2, {'lockstep': False, 'safety_distance': 0.0}),
+                                             (1, {'lockstep': False})])
+def test_only_the_virtual_agent_watches_and_only_in_real_time_with_the_filter(ros_context,
+                                                                             agent_id, extra):
+    params, _ = _convoy()
+    agent = _agent(ros_context, {**params, **extra}, agent_id)
+    try:
+        assert agent.halt is None
+    finally:
+        agent.destroy_node()
