@@ -3,12 +3,12 @@ A handful of the realistic-robot table's runs through the five processes, agains
 
     python3 bench/bench_robots_lockstep.py [--starts 3] [--shapes config,random 1]
 
-config/sweeps/robots.yaml's cells of the lifted law with the recommended per-agent gains
-(the robots' default): the first ``--starts`` samples of each named shape, exactly the
-starts the sweep's table ran (``sample_starts``: the same seed, shape and index).  Each goes
-through ``run_formation.sh --lockstep`` (the simulator and four agent processes, DDS between
-them) and through the centralised model (``core.model.simulate``) with the same step limit
-(20 T_opt).  Printed per run: T_opt, the steps of both, T / T_opt, the largest difference
+config/sweeps/robots.yaml's cells of the robots' law (lifted, ``preconditioner: jacobi``,
+``deadlock_escape: pass``: the robots' example's): the first ``--starts`` samples of each
+named shape, exactly the starts the sweep's table ran (``sample_starts``: the same seed,
+shape and index).  Each goes through ``run_formation.sh --lockstep`` (the simulator and four
+agent processes, DDS between them) and through the centralised model
+(``core.model.simulate``) with the same step limit (20 T_opt).  Printed per run: T_opt, the steps of both, T / T_opt, the largest difference
 of the recorded trajectories (positions and z) and the closest approach / D.  Needs the
 workspace built (``./ros2run.sh`` does it).
 """
@@ -36,13 +36,14 @@ SWEEP = os.path.join(ROOT, 'config', 'sweeps', 'robots.yaml')
 
 
 def _cell(sweep, shape: str):
-    """The sweep's cell of ``shape`` with the lifted law and the recommended gains."""
+    """The sweep's cell of ``shape`` with the robots' law: lifted, the metric, ``pass``."""
     for cell in sweep.cells:
         values = dict(cell.values)
         if (cell.shape == shape and values.get('control_law') == 'lifted'
-                and values.get('agent_gains') == 'recommended'):
+                and values.get('preconditioner') == 'jacobi'
+                and values.get('deadlock_escape') == 'pass'):
             return cell
-    raise SystemExit(f'bench_robots_lockstep: no lifted, recommended cell of shape {shape!r}')
+    raise SystemExit(f"bench_robots_lockstep: no cell of shape {shape!r} with the robots' law")
 
 
 def _lockstep(params: dict, folder: str, name: str, timeout: float) -> tuple[dict, np.ndarray]:
