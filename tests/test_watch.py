@@ -73,11 +73,16 @@ def _agent(ros_context, params, agent_id):
                                           {**keys, 'agent_id': agent_id}.items()])
 
 
-def test_the_virtual_agent_halts_a_convoy_and_falls_silent(ros_context):
-    """Real time, the filter on: at the declared step one zero command, then no command, no z."""
+@pytest.mark.parametrize('law, agent_id', [('lifted', 2), ('gradient', 1)])
+def test_the_agent_halts_a_convoy_and_falls_silent(ros_context, law, agent_id):
+    """Real time, the filter on: at the declared step one zero command, then no command, no z.
+
+    The lifted law's virtual agent (2) halts the formation; under the gradient law, which has
+    no z, each agent (here 1) halts itself.  The lifted run never lifts: the same trajectory.
+    """
     from k4_formation_msgs_py import conversions as conv
     params, res = _convoy()
-    agent = _agent(ros_context, {**params, 'lockstep': False}, 2)     # the virtual agent
+    agent = _agent(ros_context, {**params, 'lockstep': False, 'control_law': law}, agent_id)
     try:
         sent, zs = [], []
         send, publish_z = agent._send, agent._publish_z
@@ -85,26 +90,28 @@ def test_the_virtual_agent_halts_a_convoy_and_falls_silent(ros_context):
         agent._publish_z = lambda z, stamp, gradient=False: (zs.append(stamp),
                                                              publish_z(z, stamp, gradient))
         turns = np.full(len(res.trajectory), 0.7)
-        rows = list(_measured(res.trajectory, 1, turns))
+        rows = list(_measured(res.trajectory, agent_id - 1, turns))
         for k, rel, _ in rows + [(1826 + j, rows[-1][1], None) for j in range(20)]:
-            agent._on_measurement(conv.measurements_to_cdr(2, rel, k * DT_NS))
+            agent._on_measurement(conv.measurements_to_cdr(agent_id, rel, k * DT_NS))
         assert agent.halt.deadlock == {'step': 1825, 'pairs': [[1, 4]]}
         stamps = [s for s, _ in sent]
         assert stamps == list(range(0, 1826 * DT_NS, DT_NS))       # one command per step ...
         assert np.linalg.norm(sent[-2][1]) > 0.1 and not np.any(sent[-1][1])   # ... the last 0
-        assert max(zs) <= 1825 * DT_NS                              # no z after the halt
+        assert (max(zs) <= 1825 * DT_NS) if law == 'lifted' else not zs   # no z after it
     finally:
         agent.destroy_node()
 
 
-@pytest.mark.parametrize('agent_id, extra', [(2, {'lockstep': True}),
-                                             (2, {'lockstep': False, 'safety_distance': 0.0}),
-                                             (1, {'lockstep': False})])
-def test_only_the_virtual_agent_watches_and_only_in_real_time_with_the_filter(ros_context,
-                                                                             agent_id, extra):
+@pytest.mark.parametrize('agent_id, extra, watches', [
+    (2, {'lockstep': True}, False), (2, {'lockstep': False, 'safety_distance': 0.0}, False),
+    (1, {'lockstep': False}, False), (2, {'lockstep': False}, True),
+    (1, {'lockstep': False, 'control_law': 'gradient'}, True),
+    (1, {'lockstep': True, 'control_law': 'gradient'}, False)])
+def test_who_watches_the_virtual_agent_or_without_z_each_only_in_real_time_with_the_filter(
+        ros_context, agent_id, extra, watches):
     params, _ = _convoy()
     agent = _agent(ros_context, {**params, **extra}, agent_id)
     try:
-        assert agent.halt is None
+        assert (agent.halt is not None) == watches
     finally:
         agent.destroy_node()

@@ -110,9 +110,10 @@ class AgentNode(StopsWithZero, Node):
                                    settings.lockstep, self.spec.lifted,
                                    int(round(self.spec.lift_window / settings.dt)))
         self._gradient_d2 = np.array(self.spec.d2, dtype=float)
-        # real time, the filter on: the virtual agent halts a held formation (.halting)
+        # real time, the filter on: the virtual agent (without z: each) halts a held formation
+        watches = self._is_virtual or self._virtual is None
         self.halt = (DeadlockHalt(self.spec, self.index, self._dt_ns, self.get_logger().error)
-                     if self._is_virtual and self.spec.safe and not settings.lockstep else None)
+                     if watches and self.spec.safe and not settings.lockstep else None)
         self._own_edges = [edge_index(self.index, j) for j in neighbours(self.index)]
         self._reject = RejectLog(self.get_logger())   # malformed messages: logged, counted
         self.safety_infeasible = 0             # commands whose safety filter was infeasible
@@ -228,10 +229,10 @@ class AgentNode(StopsWithZero, Node):
         self._last_stamp = None
         self.switch.reset()
         self.own.reset()
+        if self.halt is not None:
+            self.halt.reset()
         if self._is_virtual:
             self.vz.reset()
-            if self.halt is not None:
-                self.halt.reset()
             self._publish_z(self.vz.z, 0, self.spec.lifted)   # z(0) of the new run, latched
         self.announcer.announce()
 
@@ -336,18 +337,19 @@ class AgentNode(StopsWithZero, Node):
         target, virtual = self._target_d2, self._virtual
         if gradient:              # a gradient phase of a switching law: no z
             target, virtual, z = self._gradient_d2, None, None
+        self._pending = None
+        if self.halt is not None and self.halt.halted(stamp, rel, 0.0, True,
+                                                      lambda: self._send(np.zeros(2), stamp)):
+            return                                  # a law without z: each agent halts itself
         seen = self.own.seen(stamp, rel)          # against its own point over the loop
         u, _ = agent_control(self.index, seen, z, target, virtual)
-        self._pending = None
         self._send(self.robot_command(u, seen).command, stamp)
 
     def _step_virtual(self, stamp: int, rel: np.ndarray) -> None:
         z, how = self.vz.at(stamp, self._kz)
-        if self.halt is not None and self.halt.deadlock is None:
-            if self.halt.halted(stamp, rel, z, self._gradient_at(stamp)):
-                self._send(np.zeros(2), stamp)            # once: then silent, no z either
-        if self.halt is not None and self.halt.deadlock is not None:
-            return
+        if self.halt is not None and self.halt.halted(stamp, rel, z, self._gradient_at(stamp),
+                                                      lambda: self._send(np.zeros(2), stamp)):
+            return                                  # one zero command, then silent, no z
         if how == 'initial':                              # first step, or simulator restarted
             self.get_logger().info(f'virtual z initialised to {z:g} at t = {stamp * 1e-9:.3f} s')
         elif how == 'again':                              # the same step again (resend):

@@ -5,8 +5,10 @@ The simulator stops a run its deadlock watch declares; on real robots nothing el
 and a held formation can drive on as a convoy (:mod:`.core.watch`).  The virtual agent runs
 the same watch on its own measurements; once it declares, the agent logs one line, commands
 zero and stops answering and publishing z until a new run: every other agent's z watchdog
-(``input_timeout``) then commands zero and holds its robot still.  Lockstep runs always have
-a simulator, which stops them at the same step, so there the watch is off.
+(``input_timeout``) then commands zero and holds its robot still.  A law without z (the
+gradient law) has no virtual agent: there every agent runs the watch and halts itself (they
+see the same shape, so they declare together).  Lockstep runs always have a simulator, which
+stops them at the same step, so there the watch is off.
 """
 
 from __future__ import annotations
@@ -27,7 +29,8 @@ class DeadlockHalt:
     The virtual agent's deadlock watch and halt.
 
     :param spec: the formation as the agent runs it (updated on live changes: :attr:`spec`).
-    :param index: the virtual agent (0-based); ``dt_ns``: the step [ns].
+    :param index: the agent (0-based): the virtual agent, or any agent of a law without z
+        (``gradient``), each of which halts itself; ``dt_ns``: the step [ns].
     :param log: called once with the line to log when the watch declares.
     """
 
@@ -35,6 +38,7 @@ class DeadlockHalt:
                  log: Callable[[str], None]) -> None:
         self.watch = MeasuredWatch(spec)
         self.index, self.dt_ns, self.log = index, dt_ns, log
+        self.virtual = spec.virtual_index is not None
 
     @property
     def spec(self) -> FormationSpec:
@@ -54,12 +58,14 @@ class DeadlockHalt:
         """Watch again (a new run)."""
         self.watch.reset()
 
-    def halted(self, stamp: int, rel: np.ndarray, z: float, gradient: bool) -> bool:
+    def halted(self, stamp: int, rel: np.ndarray, z: float, gradient: bool,
+               stop: Callable[[], None]) -> bool:
         """
         Take step ``stamp``'s measurements; return True while halted.
 
         ``stamp`` [ns]; ``rel`` ``(3, 2)`` [m, own frame]; z and the law at that step.  The
-        call that declares logs the line (and returns True).
+        call that declares logs the line, calls ``stop`` (the agent's one zero command) and
+        returns True.
         """
         if self.watch.deadlock is not None:
             return True
@@ -67,9 +73,12 @@ class DeadlockHalt:
                                   gradient, self.dt_ns * 1e-9)
         if found is None:
             return False
+        stop()
         pairs = ', '.join(f'{i}-{j}' for i, j in found['pairs'])
+        how = ('no more z; every agent holds still within input_timeout' if self.virtual
+               else 'every agent of a law without z halts itself')
         self.log(f"DEADLOCK at step {found['step']}: the safety filter holds pair(s) {pairs} "
                  f'and the shape has not changed for {DEADLOCK_STEPS} steps (the robots may '
-                 'still be moving, all one way): halting the formation (zero command, no '
-                 'more z; every agent holds still within input_timeout) until a new run')
+                 f'still be moving, all one way): halting (zero command, {how}) until a new '
+                 'run')
         return True
