@@ -2,6 +2,7 @@
 What the robots' law's failed arrival starts are: convoys or stops.
 
     python3 bench/bench_convoy.py [--escape orbit|pass] [--shapes "random 16,random 18"]
+                                  [--then orbit,none]
 
 config/sweeps/arrival.yaml's cells of the lifted law with ``preconditioner: jacobi`` and the
 given escape (single integrators and unicycles, D = 0.25 and 0.75 d_min): every sample of
@@ -13,12 +14,14 @@ one rigid translation, and each agent's descent rate ``-grad_i V . v_i`` of the 
 potential (the agent whose escape changed its command is the one going uphill).  A *convoy*:
 every point within 2 % of the robots' top speed (``max_speed``; a unicycle's hand point going
 straight) and the velocities within 1 % of it of one translation; *turning*: within 1 % of one
-rigid motion (a translation and a turn), not all at the top speed.
+rigid motion (a translation and a turn), not all at the top speed.  ``--then``: each
+deadlocked start goes on from its deadlock with those escapes in turn (not a shipped rule).
 """
 
 from __future__ import annotations
 
 import argparse
+from dataclasses import replace
 import json
 import os
 from types import SimpleNamespace
@@ -46,7 +49,7 @@ def _cells(sweep, escape: str, shapes: set[str] | None):
             yield cell
 
 
-def _follow(task, index: int) -> str:
+def _follow(task, index: int, then: list[str]) -> str:
     """Run sample ``index`` of ``task``'s cell in the model; describe how it ends."""
     cfg = _config(task.params_json)
     spec, sim = cfg.spec, cfg.sim
@@ -70,9 +73,34 @@ def _follow(task, index: int) -> str:
     kind = ('CONVOY' if convoy else 'stop' if speed.max() < 1e-3 * top
             else 'TURNING' if turning < 0.01 else 'moving')
     held = res.deadlock['pairs'] if res.deadlock else '-'
-    return (f'{kind}: held {held}, speed / top {np.round(speed / top, 3).tolist()}, off one '
+    line = (f'{kind}: held {held}, speed / top {np.round(speed / top, 3).tolist()}, off one '
             f'translation {rigid:.1e} of top, off one rigid motion {turning:.1e}, '
             f'descent {np.round(descent, 3).tolist()}')
+    if then and res.deadlock:
+        line += '; ' + _escalate(spec, res, then, steps, task.tolerance, sim, start)
+    return line
+
+
+def _escalate(spec, res, then: list[str], steps: int, tolerance: float, sim, start) -> str:
+    """
+    Go on from a declared deadlock with each escape of ``then`` in turn (a measured lead).
+
+    Each stage restarts the model from the robots' state at the deadlock (z from its start
+    again, the law's schedule afresh: these runs never lifted) with the next escape, until
+    one converges, the escapes run out or the 20 T_opt run out.
+    """
+    total, path = res.steps, [spec.deadlock_escape]
+    for escape in then:
+        res = simulate(replace(spec, deadlock_escape=escape), res.robot_positions,
+                       sim.initial_virtual_z, sim.dt, steps - total, tolerance,
+                       headings=res.headings)
+        total += res.steps
+        path.append(escape)
+        if not res.deadlock:
+            break
+    t_opt = time_lower_bound_opt(spec, start)
+    end = f'converged, {total * sim.dt / t_opt:.2f} T_opt' if res.converged else 'not converged'
+    return f"then {' -> '.join(path)}: {end}"
 
 
 def _rigid_residual(p: np.ndarray, vel: np.ndarray) -> float:
@@ -90,7 +118,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
     parser.add_argument('--escape', default='pass', choices=('orbit', 'pass'))
     parser.add_argument('--shapes', help='comma-separated shape names (default: all)')
+    parser.add_argument('--then', help='after a deadlock go on with these escapes in turn, '
+                        'e.g. orbit,none (a measured lead: docs/safety.md)')
     args = parser.parse_args()
+    then = args.then.split(',') if args.then else []
     sweep = load_sweep(SWEEP)
     shapes = set(args.shapes.split(',')) if args.shapes else None
     cells = list(_cells(sweep, args.escape, shapes))
@@ -103,7 +134,7 @@ def main() -> None:
                 failed += 1
                 kin = json.loads(task.params_json)['kinematics']
                 print(f'{key[0]}, {kin}, '
-                      f'D {key[2]}, sample {index}: {_follow(task, index)}', flush=True)
+                      f'D {key[2]}, sample {index}: {_follow(task, index, then)}', flush=True)
     print(f'{failed} of {len(cells) * sweep.samples} samples not converged '
           f'({len(cells)} cells, escape {args.escape})')
 
