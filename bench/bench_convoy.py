@@ -55,7 +55,8 @@ def _follow(task, index: int, then: list[str]) -> str:
     spec, sim = cfg.spec, cfg.sim
     robots, theta = sample_starts(cfg, task.box, task.seed, task.shape_index, [index])
     start = controlled_points(robots[0], theta[0], spec.kinematics, spec.hand_offset)
-    steps = int(task.t_opt_limit * time_lower_bound_opt(spec, start) / sim.dt)
+    t_opt = time_lower_bound_opt(spec, start)
+    steps = int(task.t_opt_limit * t_opt / sim.dt)
     res = simulate(spec, robots[0], sim.initial_virtual_z, sim.dt, steps, task.tolerance,
                    record=True, headings=theta[0])
     if res.converged:
@@ -77,11 +78,12 @@ def _follow(task, index: int, then: list[str]) -> str:
             f'translation {rigid:.1e} of top, off one rigid motion {turning:.1e}, '
             f'descent {np.round(descent, 3).tolist()}')
     if then and res.deadlock:
-        line += '; ' + _escalate(spec, res, then, steps, task.tolerance, sim, start)
+        line += '; ' + _escalate(spec, res, then, steps, task.tolerance, sim, t_opt)
     return line
 
 
-def _escalate(spec, res, then: list[str], steps: int, tolerance: float, sim, start) -> str:
+def _escalate(spec, res, then: list[str], steps: int, tolerance: float, sim,
+              t_opt: float) -> str:
     """
     Go on from a declared deadlock with each escape of ``then`` in turn (a measured lead).
 
@@ -98,7 +100,6 @@ def _escalate(spec, res, then: list[str], steps: int, tolerance: float, sim, sta
         path.append(escape)
         if not res.deadlock:
             break
-    t_opt = time_lower_bound_opt(spec, start)
     end = f'converged, {total * sim.dt / t_opt:.2f} T_opt' if res.converged else 'not converged'
     return f"then {' -> '.join(path)}: {end}"
 

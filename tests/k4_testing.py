@@ -42,8 +42,6 @@ def make_system(context, params: dict[str, Any], sim_extra: dict[str, Any] | Non
 
     The formation lives in ``namespace``; ``agent_extra`` overrides go to every agent.
     """
-    from k4_formation_agent.agent_node import AGENT_KEYS, AgentNode
-    from k4_formation_msgs_py import topics
     from k4_formation_sim.sim_node import SimulatorNode
     from rclpy.parameter import Parameter
 
@@ -52,12 +50,21 @@ def make_system(context, params: dict[str, Any], sim_extra: dict[str, Any] | Non
 
     sim = SimulatorNode(context=context, namespace=namespace, keep_trajectory=True,
                         parameter_overrides=overrides({**params, **(sim_extra or {})}))
-    agent_keys = {k: v for k, v in params.items() if k in AGENT_KEYS or k == 'use_sim_time'}
-    agents = [AgentNode(context=context, namespace=topics.agent_namespace(i, namespace),
-                        parameter_overrides=overrides({**agent_keys, **(agent_extra or {}),
-                                                       'agent_id': i}))
-              for i in range(1, 5)]
+    agents = [make_agent(context, params, i, namespace, agent_extra) for i in range(1, 5)]
     return sim, agents
+
+
+def make_agent(context, params: dict[str, Any], agent_id: int, namespace: str = '/',
+               extra: dict[str, Any] | None = None):
+    """Create agent ``agent_id`` in ``context``: the agent keys of ``params``, all of ``extra``."""
+    from k4_formation_agent.agent_node import AGENT_KEYS, AgentNode
+    from k4_formation_msgs_py import topics
+    from rclpy.parameter import Parameter
+    keys = {k: v for k, v in params.items() if k in AGENT_KEYS or k == 'use_sim_time'}
+    return AgentNode(context=context, namespace=topics.agent_namespace(agent_id, namespace),
+                     parameter_overrides=[Parameter(k, value=v) for k, v in
+                                          {**keys, **(extra or {}),
+                                           'agent_id': agent_id}.items()])
 
 
 @contextlib.contextmanager

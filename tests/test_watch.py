@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from k4_formation_agent.core.checks import parse
 from k4_formation_agent.core.watch import MeasuredWatch, own_points
-from k4_testing import paper_params
+from k4_testing import make_agent, paper_params
 from test_lifted import centralised, SHAPE16
 
 DT_NS = 10_000_000
@@ -63,16 +63,6 @@ def test_the_watch_never_declares_a_formation_that_arrives():
         assert watch.update(k, own_points(1, rel), row[8], row[13] == 1.0, 0.01) is None
 
 
-def _agent(ros_context, params, agent_id):
-    from k4_formation_agent.agent_node import AGENT_KEYS, AgentNode
-    from k4_formation_msgs_py import topics
-    from rclpy.parameter import Parameter
-    keys = {k: v for k, v in params.items() if k in AGENT_KEYS}
-    return AgentNode(context=ros_context, namespace=topics.agent_namespace(agent_id),
-                     parameter_overrides=[Parameter(k, value=v) for k, v in
-                                          {**keys, 'agent_id': agent_id}.items()])
-
-
 @pytest.mark.parametrize('law, agent_id', [('lifted', 2), ('gradient', 1)])
 def test_the_agent_halts_a_convoy_and_falls_silent(ros_context, law, agent_id):
     """Real time, the filter on: at the declared step one zero command, then no command, no z.
@@ -82,7 +72,7 @@ def test_the_agent_halts_a_convoy_and_falls_silent(ros_context, law, agent_id):
     """
     from k4_formation_msgs_py import conversions as conv
     params, res = _convoy()
-    agent = _agent(ros_context, {**params, 'lockstep': False, 'control_law': law}, agent_id)
+    agent = make_agent(ros_context, {**params, 'lockstep': False, 'control_law': law}, agent_id)
     try:
         sent, zs = [], []
         send, publish_z = agent._send, agent._publish_z
@@ -110,7 +100,7 @@ def test_the_agent_halts_a_convoy_and_falls_silent(ros_context, law, agent_id):
 def test_who_watches_the_virtual_agent_or_without_z_each_only_in_real_time_with_the_filter(
         ros_context, agent_id, extra, watches):
     params, _ = _convoy()
-    agent = _agent(ros_context, {**params, **extra}, agent_id)
+    agent = make_agent(ros_context, {**params, **extra}, agent_id)
     try:
         assert (agent.halt is not None) == watches
     finally:
