@@ -1,4 +1,4 @@
-"""The deadlock watch on one agent's measurements, and the virtual agent's halt (real time)."""
+"""The deadlock watch on one agent's measurements, and every agent's halt (real time)."""
 
 import functools
 
@@ -92,12 +92,39 @@ def test_the_agent_halts_a_convoy_and_falls_silent(ros_context, law, agent_id):
         agent.destroy_node()
 
 
+def test_an_agent_that_holds_z_halts_itself_without_the_z_watchdog(ros_context):
+    """Agent 1 of the lifted law, input_timeout 0: its own watch stops it, not the virtual agent.
+
+    Fed z (as the virtual agent publishes it) and its measurements up to the declared step,
+    then measurements alone (the virtual agent has halted: no more z, and no watchdog to see
+    it), it sends one zero command at the model's step and nothing after.
+    """
+    from k4_formation_msgs_py import conversions as conv
+    params, res = _convoy()
+    agent = make_agent(ros_context, {**params, 'lockstep': False, 'input_timeout': 0.0}, 1)
+    try:
+        sent = []
+        send = agent._send
+        agent._send = lambda cmd, stamp: (sent.append((stamp, np.array(cmd))), send(cmd, stamp))
+        rows = list(_measured(res.trajectory, 0, np.full(len(res.trajectory), -1.1)))
+        for k, rel, row in rows:
+            agent._on_z(conv.virtual_z_to_cdr(2, row[8], k * DT_NS, row[13] == 1.0))
+            agent._on_measurement(conv.measurements_to_cdr(1, rel, k * DT_NS))
+        for j in range(20):
+            agent._on_measurement(conv.measurements_to_cdr(1, rows[-1][1], (1826 + j) * DT_NS))
+        assert agent.halt.deadlock == {'step': 1825, 'pairs': [[1, 4]]}
+        assert [s for s, _ in sent] == list(range(0, 1826 * DT_NS, DT_NS))
+        assert np.linalg.norm(sent[-2][1]) > 0.1 and not np.any(sent[-1][1])
+    finally:
+        agent.destroy_node()
+
+
 @pytest.mark.parametrize('agent_id, extra, watches', [
     (2, {'lockstep': True}, False), (2, {'lockstep': False, 'safety_distance': 0.0}, False),
-    (1, {'lockstep': False}, False), (2, {'lockstep': False}, True),
+    (1, {'lockstep': False}, True), (2, {'lockstep': False}, True),
     (1, {'lockstep': False, 'control_law': 'gradient'}, True),
     (1, {'lockstep': True, 'control_law': 'gradient'}, False)])
-def test_who_watches_the_virtual_agent_or_without_z_each_only_in_real_time_with_the_filter(
+def test_every_agent_watches_only_in_real_time_with_the_filter(
         ros_context, agent_id, extra, watches):
     params, _ = _convoy()
     agent = make_agent(ros_context, {**params, **extra}, agent_id)

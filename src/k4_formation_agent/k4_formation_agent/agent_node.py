@@ -25,8 +25,8 @@ Robots (:mod:`.core.kinematics`): one factor scales the law's velocity to ``max_
 ``unicycle`` measures hand points and commands ``(linear.x, angular.z) = (v, omega)``.  In
 real time an agent whose measurements (or z) are older than ``input_timeout`` commands zero
 once and holds still; one that stops (SIGINT, SIGTERM, destroyed) publishes one zero first.
-In real time with the safety filter on, the virtual agent halts a formation its deadlock
-watch sees held (:mod:`.halting`): where no simulator stops the run, nothing else would.
+In real time with the safety filter on, every agent halts itself once its deadlock watch
+sees the formation held (:mod:`.halting`): where no simulator stops the run, nothing else would.
 """
 
 from __future__ import annotations
@@ -110,10 +110,9 @@ class AgentNode(StopsWithZero, Node):
                                    settings.lockstep, self.spec.lifted,
                                    int(round(self.spec.lift_window / settings.dt)))
         self._gradient_d2 = np.array(self.spec.d2, dtype=float)
-        # real time, the filter on: the virtual agent (without z: each) halts a held formation
-        watches = self._is_virtual or self._virtual is None
+        # real time, the filter on: every agent halts itself in a held formation
         self.halt = (DeadlockHalt(self.spec, self.index, self._dt_ns, self.get_logger().error)
-                     if watches and self.spec.safe and not settings.lockstep else None)
+                     if self.spec.safe and not settings.lockstep else None)
         self._own_edges = [edge_index(self.index, j) for j in neighbours(self.index)]
         self._reject = RejectLog(self.get_logger())   # malformed messages: logged, counted
         self.safety_infeasible = 0             # commands whose safety filter was infeasible
@@ -334,13 +333,13 @@ class AgentNode(StopsWithZero, Node):
             if self._stale_zero:
                 self.get_logger().info('virtual z is fresh again: resuming')
                 self._stale_zero = False
+        self._pending = None
+        if self.halt is not None and self.halt.halted(stamp, rel, z or 0.0, z is None or gradient,
+                                                      lambda: self._send(np.zeros(2), stamp)):
+            return                                  # each agent halts itself, z or not
         target, virtual = self._target_d2, self._virtual
         if gradient:              # a gradient phase of a switching law: no z
             target, virtual, z = self._gradient_d2, None, None
-        self._pending = None
-        if self.halt is not None and self.halt.halted(stamp, rel, 0.0, True,
-                                                      lambda: self._send(np.zeros(2), stamp)):
-            return                                  # a law without z: each agent halts itself
         seen = self.own.seen(stamp, rel)          # against its own point over the loop
         u, _ = agent_control(self.index, seen, z, target, virtual)
         self._send(self.robot_command(u, seen).command, stamp)

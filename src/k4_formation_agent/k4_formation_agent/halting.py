@@ -1,14 +1,15 @@
 """
-The virtual agent halts a formation the safety filter holds (real time, the filter on).
+Every agent halts itself in a formation the safety filter holds (real time, the filter on).
 
 The simulator stops a run its deadlock watch declares; on real robots nothing else would,
-and a held formation can drive on as a convoy (:mod:`.core.watch`).  The virtual agent runs
-the same watch on its own measurements; once it declares, the agent logs one line, commands
-zero and stops answering and publishing z until a new run: every other agent's z watchdog
-(``input_timeout``) then commands zero and holds its robot still.  A law without z (the
-gradient law) has no virtual agent: there every agent runs the watch and halts itself (they
-see the same shape, so they declare together).  Lockstep runs always have a simulator, which
-stops them at the same step, so there the watch is off.
+and a held formation can drive on as a convoy (:mod:`.core.watch`).  Every agent runs the
+same watch on its own measurements (each sees the whole shape; z and the law in force come
+with z, which the others hold as received); once it declares, the agent logs one line,
+commands zero and stops answering until a new run.  The virtual agent also stops publishing
+z, so an agent that has not declared yet holds still through its z watchdog
+(``input_timeout``); with ``input_timeout: 0`` its own watch still stops it (it sees the
+same shape, and z no longer changes).  Lockstep runs always have a simulator, which stops
+them at the same step, so there the watch is off.
 """
 
 from __future__ import annotations
@@ -26,11 +27,10 @@ __all__ = ['DeadlockHalt']
 
 class DeadlockHalt:
     """
-    The virtual agent's deadlock watch and halt.
+    One agent's deadlock watch and halt.
 
     :param spec: the formation as the agent runs it (updated on live changes: :attr:`spec`).
-    :param index: the agent (0-based): the virtual agent, or any agent of a law without z
-        (``gradient``), each of which halts itself; ``dt_ns``: the step [ns].
+    :param index: the agent (0-based), which halts itself; ``dt_ns``: the step [ns].
     :param log: called once with the line to log when the watch declares.
     """
 
@@ -38,7 +38,7 @@ class DeadlockHalt:
                  log: Callable[[str], None]) -> None:
         self.watch = MeasuredWatch(spec)
         self.index, self.dt_ns, self.log = index, dt_ns, log
-        self.virtual = spec.virtual_index is not None
+        self.virtual = spec.virtual_index == index
 
     @property
     def spec(self) -> FormationSpec:
@@ -75,8 +75,8 @@ class DeadlockHalt:
             return False
         stop()
         pairs = ', '.join(f'{i}-{j}' for i, j in found['pairs'])
-        how = ('no more z; every agent holds still within input_timeout' if self.virtual
-               else 'every agent of a law without z halts itself')
+        how = ('no more z: the others hold still within input_timeout' if self.virtual
+               else 'every agent halts itself')
         self.log(f"DEADLOCK at step {found['step']}: the safety filter holds pair(s) {pairs} "
                  f'and the shape has not changed for {DEADLOCK_STEPS} steps (the robots may '
                  f'still be moving, all one way): halting (zero command, {how}) until a new '
