@@ -267,11 +267,21 @@ def test_simulator_restarted_alone_mid_run_starts_its_own_run(ros_context):
     params = paper_params(max_steps=6000)
     # another start, so the old run's z would show if it were used
     second = {**params, 'initial_positions': [1.0, -1.0, 2.0, 3.0, -1.5, 2.5, 3.0, -1.0]}
+    from k4_formation_agent.runtime import make_executor
+
     sim, agents = make_system(ros_context, params)
+    # the first simulator on an executor of its own, as its agent is in the test below: the
+    # EventsExecutor still calls a removed node's timers (measured: the graph watch of the
+    # destroyed simulator raised InvalidHandle in one suite run of the agents' executor)
+    own = make_executor(ros_context)
+    own.add_node(sim)
     with spinning(ros_context, agents) as executor:
-        executor.add_node(sim)
-        assert spin_until(executor, lambda: sim.step >= 150, 30.0), sim.step
-        executor.remove_node(sim)
+        deadline = time.monotonic() + 30.0
+        while sim.step < 150 and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.001)
+            own.spin_once(timeout_sec=0.001)
+        assert sim.step >= 150, sim.step
+        own.shutdown()
         first_run = sim.run_id
         sim.destroy_node()                           # killed mid-run; the agents keep running
         sim2 = SimulatorNode(context=ros_context, keep_trajectory=True, parameter_overrides=[
