@@ -257,6 +257,20 @@ def _model(params):
                     cfg.sim.dt, cfg.sim.max_steps, cfg.sim.convergence_tolerance, record=True)
 
 
+def _spin_to_step(sim, step, executor, own):
+    """Spin both executors until the simulator reaches ``step`` (30 s), then shut ``own`` down.
+
+    ``own`` runs the node that is about to die: rclpy 7.1.6's EventsExecutor still calls the
+    callbacks of a node removed from it, so the "process" that dies takes its executor along.
+    """
+    deadline = time.monotonic() + 30.0
+    while sim.step < step and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.001)
+        own.spin_once(timeout_sec=0.001)
+    assert sim.step >= step, sim.step
+    own.shutdown()
+
+
 def test_simulator_restarted_alone_mid_run_starts_its_own_run(ros_context):
     """The agents keep running; the new simulator's run starts at its own step 0, with its own
     z, and equals its centralised model in lockstep (the old run's latched z is ignored)."""
@@ -270,18 +284,12 @@ def test_simulator_restarted_alone_mid_run_starts_its_own_run(ros_context):
     from k4_formation_agent.runtime import make_executor
 
     sim, agents = make_system(ros_context, params)
-    # the first simulator on an executor of its own, as its agent is in the test below: the
-    # EventsExecutor still calls a removed node's timers (measured: the graph watch of the
-    # destroyed simulator raised InvalidHandle in one suite run of the agents' executor)
+    # the first simulator on an executor of its own (its graph watch, called after removal,
+    # raised InvalidHandle on a destroyed node in one suite run under load)
     own = make_executor(ros_context)
     own.add_node(sim)
     with spinning(ros_context, agents) as executor:
-        deadline = time.monotonic() + 30.0
-        while sim.step < 150 and time.monotonic() < deadline:
-            executor.spin_once(timeout_sec=0.001)
-            own.spin_once(timeout_sec=0.001)
-        assert sim.step >= 150, sim.step
-        own.shutdown()
+        _spin_to_step(sim, 150, executor, own)
         first_run = sim.run_id
         sim.destroy_node()                           # killed mid-run; the agents keep running
         sim2 = SimulatorNode(context=ros_context, keep_trajectory=True, parameter_overrides=[
@@ -312,17 +320,11 @@ def test_agent_restarted_mid_run_rejoins_and_the_run_equals_the_model(ros_contex
 
     params = paper_params(max_steps=6000)
     sim, agents = make_system(ros_context, params)
-    # agent 2 on an executor of its own: the EventsExecutor still calls callbacks of a node
-    # removed from it (rclpy 7.1.6), so the "process" that dies takes its executor along
+    # agent 2 on an executor of its own (_spin_to_step)
     own = make_executor(ros_context)
     own.add_node(agents[1])
     with spinning(ros_context, [sim, agents[0], agents[2], agents[3]]) as executor:
-        deadline = time.monotonic() + 30.0
-        while sim.step < 150 and time.monotonic() < deadline:
-            executor.spin_once(timeout_sec=0.001)
-            own.spin_once(timeout_sec=0.001)
-        assert sim.step >= 150, sim.step
-        own.shutdown()
+        _spin_to_step(sim, 150, executor, own)
         agents[1].destroy_node()                     # its last words: one zero command
         agent_params = {k: v for k, v in params.items() if k in AGENT_KEYS}
         again = AgentNode(context=ros_context, namespace=topics.agent_namespace(2),
