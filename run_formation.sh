@@ -23,6 +23,34 @@
 # asked for, a probe runs first and ends the script in one line if this RMW cannot do it.
 # Exit status: 0 converged, 1 not converged, 2 bad configuration or arguments (or nodes started
 # with different scenarios).
+# Signals, first of all.  bash 5.2 loses a trapped SIGINT that arrives while it waits for a
+# command substitution (measured: 1 in 3 such signals; SIGTERM is never lost), and this script
+# is full of them.  So this shell only starts the script again as its child, in a process group
+# of its own, and waits for it: SIGINT and SIGTERM are handed on to the child as SIGTERM, and
+# the child gets SIGTERM too if this shell is killed (setpriv's parent-death signal).  A child
+# that a signal ends before it could act on it (still starting, or mid-parse: bash then fails
+# on the trap itself) leaves its group's set-up steps, which are ended here.
+if [ -z "${K4_RUN_FORMATION_CHILD:-}" ]; then
+  k4_signalled=""
+  trap 'k4_signalled=1; if [ -n "$!" ]; then kill -TERM "$!" 2>/dev/null; else
+          echo "run_formation.sh: interrupted before the run began: nothing started" >&2
+          exit 1; fi' INT TERM
+  if command -v setpriv > /dev/null 2>&1; then
+    K4_RUN_FORMATION_CHILD=1 setpriv --pdeathsig TERM -- setsid bash "$0" "$@" &
+  else
+    K4_RUN_FORMATION_CHILD=1 setsid bash "$0" "$@" &
+  fi
+  while kill -0 "$!" 2>/dev/null; do wait "$!" || true; done
+  k4_rc=0; wait "$!" || k4_rc=$?
+  if [ -n "$k4_signalled" ]; then
+    kill -TERM -- "-$!" 2>/dev/null   # what is left in its group (set-up steps)
+    if [ "$k4_rc" != 0 ] && [ "$k4_rc" != 1 ]; then
+      echo "run_formation.sh: interrupted before the run began: nothing started" >&2
+      k4_rc=1
+    fi
+  fi
+  exit "$k4_rc"
+fi
 trap 'echo "run_formation.sh: interrupted before the run began: nothing started" >&2; exit 1' \
   INT TERM
 # That trap first, before any command substitution: bash waiting for a foreground child when

@@ -2,6 +2,7 @@
 
 import json
 import os
+import random
 import signal
 import subprocess
 import time
@@ -161,6 +162,28 @@ def test_a_signal_at_any_moment_ends_the_run_within_5_s(tmp_path, moment, signam
     elif moment in ('set-up', 'config check'):
         assert 'interrupted before the run began' in text and not summary.exists()
         assert not (logs / 'simulator.log').exists()      # no node was started
+
+
+def test_a_sigint_at_random_moments_of_the_start_is_never_lost(tmp_path):
+    """bash 5.2 loses a trapped SIGINT that comes as it reaps a command substitution (measured:
+    1 in 3 there; the script once went on running after an early SIGINT in about 120) and can
+    fail on its trap mid-parse (exit 2): the script hands SIGINT on to a child shell as SIGTERM.
+
+    From 0.05 s on, as the set-up case above: before bash has run the script's first lines a
+    SIGINT ends it like any process (killed by the signal)."""
+    rng = random.Random(7)
+    cfg = write_cfg(tmp_path, convergence_tolerance=0.0, max_steps=10_000_000)
+    for attempt in range(25):
+        tag = uuid.uuid4().hex
+        proc = start(['--config', cfg, '--realtime', '--no-trajectory', '--summary',
+                      str(tmp_path / 'summary.json'), '--log-dir', str(tmp_path / f'logs{attempt}')],
+                     tag)
+        delay = rng.uniform(0.05, 0.4)
+        time.sleep(delay)
+        proc.send_signal(signal.SIGINT)
+        rc, _, err = finish(proc, timeout=10)
+        assert rc == 1, f'SIGINT after {delay:.3f} s: status {rc}\n{err[-2000:]}'
+        assert wait_for(lambda: not tagged_processes(tag), 5.0), (delay, tagged_processes(tag))
 
 
 def test_sigkill_of_the_script_stops_every_node_and_frees_the_domain(tmp_path):
