@@ -24,38 +24,36 @@
 # Exit status: 0 converged, 1 not converged, 2 bad configuration or arguments (or nodes started
 # with different scenarios).
 # Signals, first of all.  bash 5.2 loses a trapped SIGINT that arrives while it waits for a
-# command substitution (measured: 1 in 3 such signals; SIGTERM is never lost), and this script
+# command substitution (measured: 1 in 3 such signals; SIGTERM: none in 100), and this script
 # is full of them.  So this shell only starts the script again as its child, in a process group
 # of its own, and waits for it: SIGINT and SIGTERM are handed on to the child as SIGTERM, and
 # the child gets SIGTERM too if this shell is killed (setpriv's parent-death signal).  A child
 # that a signal ends before it could act on it (still starting, or mid-parse: bash then fails
 # on the trap itself) leaves its group's set-up steps, which are ended here.
+nothing_started="run_formation.sh: interrupted before the run began: nothing started"
 if [ -z "${K4_RUN_FORMATION_CHILD:-}" ]; then
   k4_signalled=""
-  trap 'k4_signalled=1; if [ -n "$!" ]; then kill -TERM "$!" 2>/dev/null; else
-          echo "run_formation.sh: interrupted before the run began: nothing started" >&2
-          exit 1; fi' INT TERM
-  if command -v setpriv > /dev/null 2>&1; then
-    K4_RUN_FORMATION_CHILD=1 setpriv --pdeathsig TERM -- setsid bash "$0" "$@" &
-  else
-    K4_RUN_FORMATION_CHILD=1 setsid bash "$0" "$@" &
-  fi
+  trap 'k4_signalled=1
+        if [ -n "$!" ]; then kill -TERM "$!" 2>/dev/null; else echo "$nothing_started" >&2; exit 1; fi' \
+    INT TERM
+  pdeath=()
+  command -v setpriv > /dev/null 2>&1 && pdeath=(setpriv --pdeathsig TERM --)
+  K4_RUN_FORMATION_CHILD=1 "${pdeath[@]}" setsid bash "$0" "$@" &
   while kill -0 "$!" 2>/dev/null; do wait "$!" || true; done
   k4_rc=0; wait "$!" || k4_rc=$?
   if [ -n "$k4_signalled" ]; then
     kill -TERM -- "-$!" 2>/dev/null   # what is left in its group (set-up steps)
     if [ "$k4_rc" != 0 ] && [ "$k4_rc" != 1 ]; then
-      echo "run_formation.sh: interrupted before the run began: nothing started" >&2
+      echo "$nothing_started" >&2
       k4_rc=1
     fi
   fi
   exit "$k4_rc"
 fi
-trap 'echo "run_formation.sh: interrupted before the run began: nothing started" >&2; exit 1' \
-  INT TERM
-# That trap first, before any command substitution: bash waiting for a foreground child when
-# a SIGINT arrives without a trap assumes the child handled it and goes on (measured: a SIGINT
-# 0.05 s after the start, on a loaded machine, was swallowed and the run went on).
+trap 'echo "$nothing_started" >&2; exit 1' INT TERM
+# That trap first, before any command substitution (here the signal comes as SIGTERM from the
+# parent above; SIGINT is ignored in a background child, and a script run by hand with
+# K4_RUN_FORMATION_CHILD set still has this trap).
 set -euo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
 cd "$here"
@@ -82,7 +80,7 @@ on_signal() {
   interrupted=1
   if [ "$nodes_started" = 0 ]; then
     [ -n "$bg_pid" ] && kill_tree "$bg_pid" TERM
-    echo "run_formation.sh: interrupted before the run began: nothing started" >&2
+    echo "$nothing_started" >&2
     exit 1
   fi
 }

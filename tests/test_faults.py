@@ -274,15 +274,13 @@ def _spin_to_step(sim, step, executor, own):
 def test_simulator_restarted_alone_mid_run_starts_its_own_run(ros_context):
     """The agents keep running; the new simulator's run starts at its own step 0, with its own
     z, and equals its centralised model in lockstep (the old run's latched z is ignored)."""
-    from k4_formation_agent.runtime import spin_until
+    from k4_formation_agent.runtime import make_executor, spin_until
     from k4_formation_sim.sim_node import SimulatorNode
     from rclpy.parameter import Parameter
 
     params = paper_params(max_steps=6000)
     # another start, so the old run's z would show if it were used
     second = {**params, 'initial_positions': [1.0, -1.0, 2.0, 3.0, -1.5, 2.5, 3.0, -1.0]}
-    from k4_formation_agent.runtime import make_executor
-
     sim, agents = make_system(ros_context, params)
     # the first simulator on an executor of its own (its graph watch, called after removal,
     # raised InvalidHandle on a destroyed node in one suite run under load)
