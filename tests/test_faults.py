@@ -159,11 +159,15 @@ def _wait_error_below(procs, tolerance, timeout=60.0):
 RESTART_GAIN = 0.25
 
 
-def test_agent_killed_and_restarted_rejoins(tmp_path):
+@pytest.mark.parametrize('policy', ['warn', 'hold'])
+def test_agent_killed_and_restarted_rejoins(tmp_path, policy):
     # The three others reach the shape around the frozen agent 2 while it is down; the run
     # must not end there (it did, measured: the restarted agent then found no run to join).
+    # hold: the killed process's endpoints stay on the graph (its DDS lease: 20 s), beside
+    # the new ones under the same name; the GID tells they are a dead process's, and the
+    # restarted agent is the formation's own (graphwatch: "A restarted node").
     cfg = write_config(tmp_path, lockstep=False, max_steps=100000, convergence_tolerance=1e-5,
-                       gain=RESTART_GAIN)
+                       gain=RESTART_GAIN, foreign_publishers=policy)
     procs = Processes(tmp_path)
     summary = str(tmp_path / 'summary.json')
     try:
@@ -186,6 +190,7 @@ def test_agent_killed_and_restarted_rejoins(tmp_path):
         assert _wait_exit(procs, 'simulator') == 0
         s = json.loads(open(summary).read())
         assert s['converged'] and s['max_abs_distance_error'] <= 1e-5
+        assert s['foreign_publishers'] == []
         assert _wait_log(procs, 'simulator', 'CONVERGED after') >= back
         print(f'agent 2 restart: first measurements {rejoin:.2f} s after the process started; '
               f'commands up to {s["max_command_lag_steps"]} steps late')

@@ -7,12 +7,13 @@ while it is there.
 """
 
 import json
+import os
 import signal
 import time
 
 import numpy as np
 import pytest
-from k4_testing import make_system, paper_params, Processes, write_config
+from k4_testing import make_system, paper_params, Processes, run_system, write_config
 
 
 class Spoofer:
@@ -139,3 +140,270 @@ def test_foreign_publishers_key_takes_warn_or_hold(tmp_path, policy):
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert r.returncode == 2 and len(lines) == 1, r.stderr
     assert f"foreign_publishers: expected 'warn' or 'hold', got '{policy}'" in lines[0]
+
+
+# --- fail closed: an intruder that is there before the run ---------------------------------
+
+#: The intruder's command: distinctive, so that an integrated one would show.
+TELEOP_V = (0.123456789, -0.0987654321)
+
+
+class Teleop:
+    """
+    An intruder on agent 2's ``cmd_vel``: answers every ``/agent_2/measurements`` with a
+    well-formed command of the same stamp, and sends step 0's answer unasked at 50 Hz.
+
+    ``stolen``: it runs as ``agent`` in ``/agent_2`` (the agent's own name), else as
+    ``teleop`` in ``/``.  Its own executor, as :class:`Spoofer`.
+    """
+
+    def __init__(self, context, stolen: bool, unicycle: bool = False) -> None:
+        from geometry_msgs.msg import PoseArray, TwistStamped
+        from k4_formation_agent.runtime import make_executor
+        from k4_formation_msgs_py import conversions as conv
+        from k4_formation_msgs_py import qos, topics
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.node import Node
+
+        # a participant of its own, as an intruder's process has (two nodes of one name in
+        # one participant share its node-name record: destroying one unnames both)
+        self.context = context = Context()
+        rclpy.init(context=context, domain_id=int(os.environ['ROS_DOMAIN_ID']))
+        self.node = (Node('agent', namespace='/agent_2', context=context) if stolen
+                     else Node('teleop', context=context))
+        pub = self.node.create_publisher(TwistStamped, topics.cmd_vel_topic(2),
+                                         qos.control_qos())
+        v = np.array(TELEOP_V)
+        self.sent = 0
+
+        def send(stamp: int) -> None:
+            pub.publish(conv.command_to_msg(2, v, stamp, unicycle))
+            self.sent += 1
+
+        def answer(msg) -> None:
+            send(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
+
+        self.node.create_subscription(PoseArray, topics.measurements_topic(2), answer,
+                                      qos.reader(qos.control_qos()))
+        self.node.create_timer(0.02, lambda: send(0))
+        self.executor = make_executor(context)
+        self.executor.add_node(self.node)
+
+    def close(self) -> None:
+        import rclpy
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+
+def _teleop_name(stolen: bool) -> str:
+    return ('2 publishers as /agent_2/agent on /agent_2/cmd_vel' if stolen
+            else '/teleop on /agent_2/cmd_vel')
+
+
+def _record_integrations(sim) -> list:
+    """Wrap the run's integration: every velocity array integrated, in order."""
+    seen = []
+    integrate = sim.run.integrate
+
+    def recording(v):
+        seen.append(np.array(v, dtype=float))
+        return integrate(v)
+
+    sim.run.integrate = recording
+    return seen
+
+
+def _spin_with(ex, teleop, until, timeout: float) -> bool:
+    deadline = time.monotonic() + timeout
+    while not until() and time.monotonic() < deadline:
+        ex.spin_once(timeout_sec=0.005)
+        if teleop is not None:
+            teleop.executor.spin_once(timeout_sec=0.001)
+    return until()
+
+
+def _run_with_teleop_first(ros_context, params: dict, stolen: bool, hold_s: float = 1.5):
+    """
+    Start the intruder, then the formation under ``hold``; check that step 0 waits and that
+    nothing moves while the intruder is there, then let it go and run to the end.
+    """
+    from k4_testing import spinning
+    teleop = Teleop(ros_context, stolen)
+    teleop.executor.spin_once(timeout_sec=0.2)
+    sim, agents = make_system(ros_context, params, {'foreign_publishers': 'hold'},
+                              agent_extra={'foreign_publishers': 'hold'})
+    integrated = _record_integrations(sim)
+    with spinning(ros_context, [sim, *agents]) as ex:
+        try:
+            # the formation is up (its agents announced this run), but step 0 waits
+            assert _spin_with(ex, teleop, lambda: sim.start_gate.missing() == [], 20.0), \
+                sim.start_gate.missing()
+            p0 = sim.world.p.copy()
+            _spin_with(ex, teleop, lambda: False, hold_s)
+            assert teleop.sent > 20
+            assert not sim._started and sim.step == 0 and integrated == []
+            assert any('only the formation\'s own publishers' in m
+                       for m in sim.missing_agents()), sim.missing_agents()
+            np.testing.assert_array_equal(sim.world.p, p0)
+            assert _teleop_name(stolen) in sim.foreign.seen
+        finally:
+            teleop.close()
+        assert _spin_with(ex, None, sim.finished, 60.0), sim.step
+    assert all(not np.any(np.isclose(v, TELEOP_V[0], rtol=0, atol=1e-12)) for v in integrated)
+    return sim
+
+
+@pytest.mark.parametrize('stolen', [False, True], ids=['teleop', 'stolen_name'])
+def test_hold_lockstep_an_intruder_there_first_integrates_nothing(ros_context, stolen):
+    """Lockstep: step 0 waits; the run after it leaves equals the intruder-free run."""
+    params = paper_params()
+    clean = run_system(ros_context, params, sim_extra={'foreign_publishers': 'hold'},
+                       agent_extra={'foreign_publishers': 'hold'})
+    sim = _run_with_teleop_first(ros_context, params, stolen)
+    s = sim.summary
+    assert s['converged'] and s['steps'] == clean.summary['steps']
+    np.testing.assert_allclose(sim.trajectory.array(), clean.trajectory, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(s['positions'], clean.summary['positions'], rtol=0, atol=1e-9)
+    assert abs(s['virtual_z'] - clean.summary['virtual_z']) <= 1e-9
+    assert s['foreign_publishers'] == [_teleop_name(stolen)]
+    assert s['conflicting_answers'] == 0
+
+
+@pytest.mark.parametrize('stolen', [False, True], ids=['teleop', 'stolen_name'])
+def test_hold_realtime_no_robot_moves_while_an_intruder_is_there(ros_context, stolen):
+    """Real time: nothing moves while it is there; no command of it is ever integrated."""
+    sim = _run_with_teleop_first(ros_context, paper_params(lockstep=False), stolen)
+    s = sim.summary
+    assert s['converged'] and s['foreign_publishers'] == [_teleop_name(stolen)]
+
+
+@pytest.mark.parametrize('stolen', [False, True], ids=['teleop', 'stolen_name'])
+def test_warn_names_an_intruder_that_is_there_first_before_step_0(ros_context, stolen):
+    from k4_testing import spinning
+    teleop = Teleop(ros_context, stolen)
+    teleop.executor.spin_once(timeout_sec=0.2)
+    sim, agents = make_system(ros_context, paper_params(max_steps=50))
+    named_at_step_0 = []
+    publish_step = sim._publish_step
+
+    def first_step():
+        if not named_at_step_0:
+            named_at_step_0.append(list(sim.foreign.seen))
+        publish_step()
+
+    sim._publish_step = first_step
+    with spinning(ros_context, [sim, *agents]) as ex:
+        try:
+            assert _spin_with(ex, teleop, sim.finished, 60.0), sim.step
+        finally:
+            teleop.close()
+    assert named_at_step_0 == [[_teleop_name(stolen)]]
+    # warn does not protect: its answers race the agent's, and two different answers for one
+    # step are named as well
+    assert sim.summary['foreign_publishers'][0] == _teleop_name(stolen)
+    assert set(sim.summary['foreign_publishers'][1:]) <= {
+        'a second sender on /agent_2/cmd_vel (two different answers for a step)'}
+
+
+def test_hold_realtime_an_intruder_mid_run_gets_no_command_integrated(ros_context):
+    """Its first command holds the formation at once: not one of them reaches the world."""
+    from k4_testing import spinning
+    params = paper_params(lockstep=False, max_steps=10 ** 6, convergence_tolerance=0.0)
+    sim, agents = make_system(ros_context, params, {'foreign_publishers': 'hold'},
+                              agent_extra={'foreign_publishers': 'hold'})
+    integrated = _record_integrations(sim)
+    with spinning(ros_context, [sim, *agents]) as ex:
+        assert _spin_with(ex, None, lambda: sim.step >= 50, 30.0), sim.step
+        teleop = Teleop(ros_context, stolen=False)
+        try:
+            assert _spin_with(ex, teleop, lambda: sim.holding, 10.0)
+            step, p = sim.step, sim.world.p.copy()
+            _spin_with(ex, teleop, lambda: False, 1.0)
+            assert sim.holding and teleop.sent > 20
+            np.testing.assert_array_equal(sim.world.p, p)   # the step count goes on, no motion
+            assert sim.step > step
+        finally:
+            teleop.close()
+        assert _spin_with(ex, None, lambda: not sim.holding, 10.0)
+        assert _spin_with(ex, None, lambda: sim.world.p is not None and not np.array_equal(
+            sim.world.p, p), 10.0)
+        sim.request_stop('test')
+    assert all(not np.any(np.isclose(v, TELEOP_V[0], rtol=0, atol=1e-12)) for v in integrated)
+    assert sim.summary['foreign_publishers'] == ['/teleop on /agent_2/cmd_vel']
+
+
+def test_hold_realtime_an_agent_with_a_foreign_input_commands_zero_and_holds(ros_context):
+    """The agents fail closed too: a spoofer on agent 1's measurements -> one zero, silence."""
+    from k4_testing import spinning
+    params = paper_params(lockstep=False, max_steps=10 ** 6, convergence_tolerance=0.0)
+    sim, agents = make_system(ros_context, params, {'foreign_publishers': 'hold'},
+                              agent_extra={'foreign_publishers': 'hold'})
+    agent = agents[0]
+    sent = []
+    send = agent._send
+
+    def recording(cmd, stamp):
+        sent.append(np.array(cmd, dtype=float))
+        send(cmd, stamp)
+
+    agent._send = recording
+    with spinning(ros_context, [sim, *agents]) as ex:
+        assert _spin_with(ex, None, lambda: sim.step >= 50, 30.0), sim.step
+        spoofer = Spoofer(ros_context, lambda: sim.step * 10_000_000)
+        try:
+            assert _spin_with(ex, spoofer, lambda: agent.inputs.stale, 10.0)
+            n = len(sent)
+            _spin_with(ex, spoofer, lambda: False, 1.0)
+            assert np.array_equal(sent[n - 1], np.zeros(2))        # the zero
+            assert all(not np.any(c) for c in sent[n:]), sent[n:]  # then no motion
+            n = len(sent)
+        finally:
+            spoofer.close()
+        assert _spin_with(ex, None, lambda: not agent.inputs.stale, 10.0)
+        assert _spin_with(ex, None, lambda: len(sent) > n, 10.0)    # commanding again
+        sim.request_stop('test')
+    assert sim.summary['foreign_publishers'] == ['/spoofer on /agent_1/measurements']
+
+
+@pytest.mark.parametrize('policy', ['warn', 'hold'])
+def test_lockstep_a_second_different_answer_is_counted_named_and_held(ros_context, policy):
+    """
+    A forged answer for step 10 comes before agent 2's own: two different answers for one
+    step are evidence of a second sender.  ``hold`` drops the step's answers, holds, and asks
+    again: the run equals the clean one.  ``warn`` keeps the first (the forged one).
+    """
+    from k4_formation_msgs_py import conversions as conv
+    from k4_testing import spinning
+    params = paper_params(foreign_publishers=policy)
+    extra = {'foreign_publishers': policy}
+    clean = run_system(ros_context, params, agent_extra=extra)
+    sim, agents = make_system(ros_context, params, agent_extra=extra)
+    publish_step = sim._publish_step
+
+    def with_a_forged_answer():
+        publish_step()
+        if sim.step == 10 and sim.conflicting_answers == 0:
+            sim._on_command(2, conv.command_to_cdr(2, np.array([0.3, -0.2]), 10 * sim._dt_ns,
+                                                   False))
+
+    sim._publish_step = with_a_forged_answer
+    held_at = []
+    with spinning(ros_context, [sim, *agents]) as ex:
+        deadline = time.monotonic() + 60
+        while not sim.finished() and time.monotonic() < deadline:
+            ex.spin_once(timeout_sec=0.01)
+            if sim.holding and not held_at:
+                held_at.append(sim.step)
+        assert sim.finished()
+    s = sim.summary
+    assert s['conflicting_answers'] == 1 and s['converged']
+    assert s['foreign_publishers'] == [
+        'a second sender on /agent_2/cmd_vel (two different answers for a step)']
+    if policy == 'hold':
+        assert held_at == [10]
+        np.testing.assert_allclose(sim.trajectory.array(), clean.trajectory, rtol=0, atol=1e-9)
+    else:
+        assert held_at == [] and not np.allclose(sim.trajectory.array()[11],
+                                                 clean.trajectory[11], rtol=0, atol=1e-9)

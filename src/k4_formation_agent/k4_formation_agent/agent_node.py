@@ -27,12 +27,16 @@ real time an agent whose measurements (or z) are older than ``input_timeout`` co
 once and holds still; one that stops (SIGINT, SIGTERM, destroyed) publishes one zero first.
 In real time with the safety filter on, every agent halts itself once its deadlock watch
 sees the formation held (:mod:`.halting`): where no simulator stops the run, nothing else would.
+Under ``foreign_publishers: hold`` its inputs are guarded (:class:`.graphwatch.InputGuard`).
+
+Why one module is longer than the others: it is the one place where every input of an agent
+(measurements, z, shares, runs, loop reports, the graph) meets the control path; the logic
+lives in the modules it calls, what stays here is the wiring of each input to them.
 """
 
 from __future__ import annotations
 
 import sys
-import time
 from typing import Any
 
 from geometry_msgs.msg import PointStamped, PoseArray, TwistStamped
@@ -47,11 +51,11 @@ from .core.checks import apply_live, check_agent
 from .core.command import agent_command, AgentCommand
 from .core.errors import ConfigError
 from .core.geometry import edge_index, neighbours
-from .core.keys import AGENT, live_keys, node_keys
+from .core.keys import AGENT, live_keys, node_keys, read
 from .core.laws import agent_control
 from .core.scenario import scenario_of
 from .core.settings import AgentSettings, read_agent
-from .graphwatch import ForeignWatch
+from .graphwatch import InputGuard
 from .halting import DeadlockHalt
 from .joining import Announcer
 from .ownmotion import OwnMotion
@@ -86,7 +90,8 @@ class AgentNode(StopsWithZero, Node):
                 f'not end in agent_{agent_id}; start it with --ros-args -r '
                 f'__ns:={topics.agent_namespace(agent_id)} (or /NS/agent_{agent_id}) '
                 f'-p agent_id:={agent_id}')
-        settings = check_agent(read_agent(declare_node_parameters(self, AGENT)))
+        values = declare_node_parameters(self, AGENT)
+        settings = check_agent(read_agent(values))
         self.agent_id = agent_id
         self.index = agent_id - 1
         self.settings = settings
@@ -123,9 +128,11 @@ class AgentNode(StopsWithZero, Node):
         self._last_command_stamp = 0           # stamp of the latest command sent [ns]
         # delay_compensation: its commands, the loop's delay, the measurements the law sees
         self.own = OwnMotion(settings, self._dt_ns, RejectLog(self.get_logger(), 'loop report', 5))
-        # intruders: publishers of its inputs that are not the formation's own (logged once)
-        self.foreign = ForeignWatch(self, formation, self.get_logger().warning,
-                                    self.get_logger().info)
+        # intruders: publishers of its inputs that are not the formation's own (logged once);
+        # hold: an input with a foreign, duplicate or unvetted publisher is a stale input
+        self.inputs = InputGuard(self, formation, read(values, 'foreign_publishers') == 'hold',
+                                 self._foreign_stop, settings.lockstep, self._steady)
+        self.foreign = self.inputs.watch
         # the scenario, the run joined and what it still waits for (step 0 waits for it)
         self.announcer = Announcer(self, scenario_of(self.spec, settings.dt, settings.lockstep,
                                                      settings.initial_virtual_z),
@@ -135,10 +142,11 @@ class AgentNode(StopsWithZero, Node):
                                               qos_overriding_options=qos.overridable())
         # raw: the control loop reads and writes serialized messages (see conversions)
         self._meas_sub = self.create_subscription(
-            PoseArray, topics.MEASUREMENTS, self._on_measurement, qos.reader(cq), raw=True,
-            qos_overriding_options=qos.overridable())
+            PoseArray, topics.MEASUREMENTS, self.inputs.guard(topics.MEASUREMENTS,
+                                                              self._on_measurement),
+            qos.reader(cq), raw=True, qos_overriding_options=qos.overridable())
         self._behind = RejectLog(self.get_logger(), 'older measurements (fell behind)', 5.0)
-        self.foreign.add(topics.MEASUREMENTS, topics.MEASUREMENTS)
+        self.foreign.add(topics.MEASUREMENTS, topics.MEASUREMENTS, sub=self._meas_sub)
         if not settings.lockstep:           # the world's loop report (none from a bridge)
             self.own.listen(self, self.foreign)
             # watchdog on the measurements (a steady timer: it must run when inputs stop)
@@ -151,25 +159,26 @@ class AgentNode(StopsWithZero, Node):
                                                     qos_overriding_options=qos.overridable())
                 self._publish_z(self.vz.z, 0, self.spec.lifted)   # z(0), latched
             else:
-                self.announcer.need(self.create_subscription(
-                    PointStamped, z_topic, self._on_z, qos.reader(qos.virtual_z_qos()),
-                    raw=True, qos_overriding_options=qos.overridable()),
-                    1, 'the virtual z publisher')
-                self.foreign.add(z_topic, topics.VIRTUAL_Z, self._virtual + 1)
+                z_sub = self.create_subscription(
+                    PointStamped, z_topic, self.inputs.guard(z_topic, self._on_z),
+                    qos.reader(qos.virtual_z_qos()), raw=True,
+                    qos_overriding_options=qos.overridable())
+                self.announcer.need(z_sub, 1, 'the virtual z publisher')
+                self.foreign.add(z_topic, topics.VIRTUAL_Z, self._virtual + 1, sub=z_sub)
         share_topic = topics.resolve(formation, topics.EDGE_POTENTIAL)
         self._share_pub = None
         if self._hybrid and self._is_virtual:
-            self.announcer.need(self.create_subscription(
-                PointStamped, share_topic, self._on_share, qos.reader(qos.control_qos()),
-                raw=True), 3, 'the 3 edge potential publishers')
-            self.foreign.add(share_topic, topics.EDGE_POTENTIAL)
+            self.foreign.add(share_topic, topics.EDGE_POTENTIAL, sub=self.announcer.need(
+                self.create_subscription(PointStamped, share_topic,
+                                         self.inputs.guard(share_topic, self._on_share),
+                                         qos.reader(qos.control_qos()), raw=True),
+                3, 'the 3 edge potential publishers'))
         elif self._hybrid:
             self._share_pub = self.create_publisher(PointStamped, share_topic, cq)
         self.announcer.announce()
         run_topic = topics.resolve(formation, topics.RUN)
         self.create_subscription(String, run_topic, self._on_run, qos.latched_qos())
         self.foreign.add(run_topic, topics.RUN, control=False)
-        self.create_timer(0.5, lambda: self.foreign.poll(time.monotonic()), clock=self._steady)
         live_parameters(self, self._validate_live, self._apply_live)
         refuse_unknown_overrides(self)
         role = ' (virtual agent)' if self._is_virtual else ''
@@ -241,6 +250,12 @@ class AgentNode(StopsWithZero, Node):
     def rejected(self) -> int:
         """Messages ignored so far (malformed, wrong frame, ...)."""
         return self._reject.count
+
+    def _foreign_stop(self) -> None:
+        """``hold``: the inputs went stale (:class:`.graphwatch.InputGuard`): stop a robot."""
+        self._pending = None
+        if not self.settings.lockstep and not self._stopped and self.measurements_seen:
+            self._publish_zero()
 
     def _on_measurement(self, data: bytes) -> None:
         # real time: answer only the newest of what is queued (the others are steps long gone)

@@ -2,37 +2,92 @@
 Foreign publishers: endpoints on a node's input topics that are not the formation's own (rclpy).
 
 rclpy 7.1.6 gives no publisher identity per message and the PyPI Fast DDS has no DDS
-Security, so a message cannot be traced to its sender.  The ROS graph can: every node knows
-which nodes of its formation publish each topic it reads (:func:`...topics.own_publishers`),
-and :class:`ForeignWatch` compares that with the publishers the graph shows.  Any other
-publisher is logged once (node name and namespace, topic) and kept in :attr:`seen` (the
-simulator's summary: ``foreign_publishers``).
+Security, so a message cannot be traced to its sender.  Two things can be seen:
 
-What it cannot do: tell a spoofer that takes an expected node's name (a second
-``/simulator``), or one that publishes through DDS under no ROS node (it shows as an unnamed
-participant after :data:`UNNAMED_GRACE` seconds; a legitimate node's name usually follows its
-endpoints within a second of discovery, so unnamed endpoints are not reported before that).
+* **the graph**: every node knows which node of its formation publishes each topic it reads
+  (:func:`...topics.own_publishers`) and that each of those has **one** endpoint on it.
+  :class:`ForeignWatch` lists the publishers the graph shows and names everything else once
+  (kept in :attr:`ForeignWatch.seen`, the simulator's summary ``foreign_publishers``): a node
+  that is not the formation's (``/teleop on /agent_2/cmd_vel``), a second endpoint under a
+  formation node's name (``2 publishers as /agent_2/agent on /agent_2/cmd_vel``), an endpoint
+  the graph has no node name for (``an unnamed DDS participant (gid) on ...``).
+* **the matched count** of the node's own subscriptions: a writer is matched before any of
+  its messages can arrive, and often before the graph knows its node name.  With
+  ``strict`` (``foreign_publishers: hold``), :meth:`ForeignWatch.admits` compares that count
+  (about 2.5 us) with the endpoints the last listing vetted, on every message.
 
-Cost: :meth:`ForeignWatch.poll` counts each topic's publishers (about 35 us a topic, measured)
-and lists them (about 230 us a topic) only when a count changed, a listing is pending, or
-every :data:`FULL_PERIOD` seconds.
+Fail closed (``strict``): an endpoint with no node name yet counts at once (without
+``strict`` it is named only after :data:`UNNAMED_GRACE`, when a legitimate node's name has
+had time to follow), and so does a matched writer the listing has not vetted.
+
+**A restarted node.**  A process killed with SIGKILL leaves its endpoints on the graph until
+its DDS participant's lease ends (20 s with Fast DDS's defaults), so a restarted agent shows
+as a second endpoint under its own name.  The endpoint GIDs tell the two apart where they
+can: a Fast DDS GID holds the vendor (``01 0f``), the host id and the low 16 bits of the
+process id.  An endpoint on this host whose process id no running process has is dead: it
+can send nothing, and it is ignored, if it is one this watch had vetted before, or it is
+under this node's own name (a predecessor of this node, on a topic this node does not read).
+A new endpoint that claims a dead process is not ignored (a forged GID).  Elsewhere (another
+host, another RMW) a duplicate holds until the graph drops the old endpoint.
+
+Cost: :meth:`ForeignWatch.poll` counts each topic's publishers (about 14-35 us a topic) and
+lists them (about 230 us a topic) only when a count changed, a listing is pending, or every
+:data:`FULL_PERIOD` seconds.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+import os
+import time
 from typing import Callable
 
 from k4_formation_msgs_py import topics
 from rclpy.node import Node
 
-__all__ = ['FULL_PERIOD', 'ForeignWatch', 'UNNAMED_GRACE']
+__all__ = ['FULL_PERIOD', 'ForeignWatch', 'InputGuard', 'UNNAMED_GRACE', 'pid16_alive']
 
-#: Seconds an endpoint may stay without a node name before it is reported.
+#: Seconds an endpoint may stay without a node name before it is named (not ``strict``).
 UNNAMED_GRACE = 2.0
 #: Seconds between full listings even when no count changed (a swap of publishers).
 FULL_PERIOD = 2.0
 #: What rmw reports for an endpoint whose participant has not told its node names yet.
 _UNKNOWN = ('_NODE_NAME_UNKNOWN_', '_NODE_NAMESPACE_UNKNOWN_', '')
+#: Fast DDS's vendor id, the first two bytes of its GIDs.
+_FASTDDS = b'\x01\x0f'
+
+
+def pid16_alive(pid16: int) -> bool:
+    """
+    Tell whether a running (not zombie) process on this host has ``pid & 0xffff == pid16``.
+
+    Conservative: True when it cannot tell (no ``/proc``).
+    """
+    try:
+        entries = os.listdir('/proc')
+    except OSError:
+        return True
+    for entry in entries:
+        if not entry.isdigit() or int(entry) & 0xFFFF != pid16:
+            continue
+        try:
+            with open(f'/proc/{entry}/stat', 'rb') as f:
+                stat = f.read()
+        except OSError:
+            continue                      # it ended as we looked
+        if stat[stat.rfind(b')') + 2:][:1] != b'Z':
+            return True
+    return False
+
+
+@dataclass
+class _Topic:
+    expected: frozenset[str]          # the formation's nodes that publish it
+    control: bool                     # a topic of the control loop (hold acts on those)
+    limit: int                        # how many endpoints the formation has on it
+    sub: object = None                # this node's subscription on it (the matched count)
+    known: set[bytes] = field(default_factory=set)   # endpoints vetted as own
+    allowed: int = 0                  # endpoints the last listing vetted (live own + dead)
 
 
 class ForeignWatch:
@@ -41,100 +96,287 @@ class ForeignWatch:
 
     :param node: the node whose graph view is used (and whose remappings name the topics).
     :param formation: the formation namespace (the expected nodes live in it).
-    :param warn: ``warn(text)``: a foreign publisher appeared (once per node and topic).
+    :param warn: ``warn(text)``: a foreign publisher appeared (once per name and topic).
     :param info: ``info(text)``: it left.
+    :param strict: fail closed (``foreign_publishers: hold``): an unnamed endpoint, or a
+        matched writer no listing vetted, counts as foreign at once.
     """
 
     def __init__(self, node: Node, formation: str, warn: Callable[[str], None],
-                 info: Callable[[str], None]) -> None:
+                 info: Callable[[str], None], strict: bool = False) -> None:
         self._node = node
         self._formation = formation
         self._warn = warn
         self._info = info
-        self._topics: dict[str, tuple[frozenset[str], bool]] = {}
+        self.strict = strict
+        self._me = topics.node_name(node.get_namespace(), node.get_name())
+        self._topics: dict[str, _Topic] = {}
         self._counts: dict[str, int] = {}
         self._last_full = -1e9
         self._unnamed: dict[tuple[str, bytes], float] = {}   # (topic, gid) -> first seen [s]
-        #: Foreign publishers on the graph now: ``'NODE on TOPIC'`` -> whether on a control topic.
+        self._host: bytes | None | bool = False        # False: not found yet; None: not Fast DDS
+        #: Control topics with an endpoint not vetted yet (strict): unnamed, or matched only.
+        self.unvetted: set[str] = set()
+        #: Foreign publishers on the graph now: ``'NAME on TOPIC'`` -> whether on a control topic.
         self.present: dict[str, bool] = {}
-        #: Every foreign publisher seen, in order: ``'NODE on TOPIC'``.
+        #: Every foreign publisher seen, in order: ``'NAME on TOPIC'``.
         self.seen: list[str] = []
 
     def add(self, topic: str, name: str, agent_id: int | None = None,
-            control: bool = True) -> None:
+            control: bool = True, sub: object = None) -> None:
         """
         Watch ``topic`` (as the node names it: relative, absolute, remapped alike).
 
         ``name`` and ``agent_id`` say whose it is (:func:`...topics.own_publishers`);
-        ``control``: a topic of the control loop (``hold`` acts on those).
+        ``control``: a topic of the control loop (``hold`` acts on those); ``sub``: this
+        node's subscription on it (:meth:`admits` reads its matched count).
         """
-        self._topics[self._node.resolve_topic_name(topic)] = (
-            topics.own_publishers(self._formation, name, agent_id), control)
+        expected = topics.own_publishers(self._formation, name, agent_id)
+        limit = len(expected) if name == topics.EDGE_POTENTIAL else 1
+        self._topics[self._node.resolve_topic_name(topic)] = _Topic(expected, control, limit,
+                                                                    sub)
 
-    def add_formation(self, virtual_agent: int | None, hybrid: bool,
-                      poses: bool) -> None:
-        """Watch every topic of the formation (the simulator's view of the whole run)."""
+    def add_formation(self, virtual_agent: int | None, hybrid: bool, poses: bool,
+                      subs: dict[str, object] | None = None) -> None:
+        """
+        Watch every topic of the formation (the simulator's view of the whole run).
+
+        ``subs``: the simulator's subscriptions by topic (as it names them).
+        """
+        subs = subs or {}
         for i in range(1, 5):
             self.add(topics.agent_topic(i, topics.MEASUREMENTS), topics.MEASUREMENTS)
-            self.add(topics.agent_topic(i, topics.CMD_VEL), topics.CMD_VEL, i)
+            cmd = topics.agent_topic(i, topics.CMD_VEL)
+            self.add(cmd, topics.CMD_VEL, i, sub=subs.get(cmd))
             self.add(topics.agent_topic(i, topics.SCENARIO), topics.SCENARIO, i, False)
             if poses:
                 self.add(topics.robot_topic(i, topics.POSE), topics.POSE)
         if virtual_agent is not None:
-            self.add(topics.VIRTUAL_Z, topics.VIRTUAL_Z, virtual_agent)
+            self.add(topics.VIRTUAL_Z, topics.VIRTUAL_Z, virtual_agent,
+                     sub=subs.get(topics.VIRTUAL_Z))
         if hybrid:
             self.add(topics.EDGE_POTENTIAL, topics.EDGE_POTENTIAL)
         self.add(topics.RUN, topics.RUN, control=False)
         if poses:
             self.add(topics.BRIDGE_SCENARIO, topics.BRIDGE_SCENARIO, control=False)
 
+    def resolve(self, topic: str) -> str:
+        """Return ``topic`` as this watch keys it (fully qualified, remapped)."""
+        return self._node.resolve_topic_name(topic)
+
     @property
     def on_control(self) -> bool:
-        """Tell whether a foreign publisher is on a control topic now."""
-        return any(self.present.values())
+        """Tell whether a foreign publisher (strict: or an unvetted one) is on a control topic."""
+        return any(self.present.values()) or bool(self.strict and self.unvetted)
 
-    def poll(self, now: float) -> bool:
-        """
-        Look at the graph (``now``: steady clock [s]); return whether :attr:`present` changed.
+    @property
+    def naming(self) -> int:
+        """Return how many endpoints still wait for their node name (within the grace)."""
+        return len(self._unnamed)
 
-        Safe to call often: it lists publishers only when something may have changed.
+    def admits(self, topic: str) -> bool:
         """
+        Tell whether a message that just came on ``topic`` (a key of this watch) may be used.
+
+        False when a foreign publisher is on a control topic, or when the subscription has
+        more matched writers than the last listing vetted (one that came since: it is
+        marked unvetted until a listing names it).  Call it only with ``strict``.
+        """
+        if self.on_control:
+            return False
+        t = self._topics[topic]
+        if t.sub is not None and t.sub.get_publisher_count() > t.allowed:
+            self.unvetted.add(topic)
+            return False
+        return True
+
+    def foreign_on_control(self) -> list[str]:
+        """Name what is on the control topics and not vetted (for a log line)."""
+        names = [name for name, control in self.present.items() if control]
+        names += [f'an endpoint not vetted yet on {t}' for t in sorted(self.unvetted)
+                  if not any(n.endswith(f' on {t}') for n in names)]
+        return names
+
+    def poll(self, now: float, full: bool = False) -> bool:
+        """
+        Look at the graph (``now``: steady clock [s]); tell whether anything foreign changed.
+
+        Returns whether :attr:`on_control` or :attr:`present` changed.  Safe to call often:
+        it lists publishers only when something may have changed (``full``: list now).
+        """
+        before = (self.on_control, dict(self.present))
         node = self._node
-        changed_topics = []
+        changed = False
         for topic in self._topics:
             n = node.count_publishers(topic)
             if n != self._counts.get(topic):
                 self._counts[topic] = n
-                changed_topics.append(topic)
-        if not changed_topics and not self._unnamed and now - self._last_full < FULL_PERIOD:
-            return False
+                changed = True
+        over = {topic for topic, t in self._topics.items()
+                if t.sub is not None and t.sub.get_publisher_count() > t.allowed}
+        if (full or changed or self._unnamed or over or self.unvetted
+                or now - self._last_full >= FULL_PERIOD):
+            self._list(now)
+        return (self.on_control, self.present) != before
+
+    def _list(self, now: float) -> None:
         self._last_full = now
         present: dict[str, bool] = {}
         unnamed: dict[tuple[str, bytes], float] = {}
-        for topic, (expected, control) in self._topics.items():
-            for info in node.get_publishers_info_by_topic(topic):
+        unvetted: set[str] = set()
+        alive: dict[int, bool] = {}
+        for topic, t in self._topics.items():
+            own: dict[str, list[bytes]] = {}
+            dead = 0
+
+            def mark(name: str) -> None:
+                present[f'{name} on {topic}'] = t.control or present.get(
+                    f'{name} on {topic}', False)
+
+            for info in self._node.get_publishers_info_by_topic(topic):
+                gid = bytes(info.endpoint_gid)
                 if info.node_name in _UNKNOWN or info.node_namespace in _UNKNOWN:
-                    gid = bytes(info.endpoint_gid)
                     first = self._unnamed.get((topic, gid), now)
                     unnamed[(topic, gid)] = first
-                    if now - first < UNNAMED_GRACE:
-                        continue
-                    who = f'an unnamed DDS participant ({gid[:6].hex()})'
+                    if t.control:
+                        unvetted.add(topic)
+                    if now - first >= UNNAMED_GRACE:
+                        mark(f'an unnamed DDS participant ({gid[:6].hex()})')
+                    continue
+                who = topics.node_name(info.node_namespace, info.node_name)
+                if who not in t.expected:
+                    mark(who)
+                elif (gid in t.known or who == self._me) and self._dead(gid, alive):
+                    dead += 1              # a killed process's endpoint: it sends nothing
                 else:
-                    who = topics.node_name(info.node_namespace, info.node_name)
-                    if who in expected:
-                        continue
-                present[f'{who} on {topic}'] = control or present.get(f'{who} on {topic}', False)
+                    own.setdefault(who, []).append(gid)
+            live = sum(len(g) for g in own.values())
+            for who, gids in own.items():
+                if len(gids) > 1:
+                    mark(f'{len(gids)} publishers as {who}')
+                elif live <= t.limit:
+                    t.known.add(gids[0])
+            if live > t.limit and all(len(g) == 1 for g in own.values()):
+                mark(f"{live} publishers of the formation's {t.limit}")
+            t.allowed = dead + min(live, t.limit)
+        for topic, t in self._topics.items():
+            if t.sub is not None and t.sub.get_publisher_count() > t.allowed and t.control:
+                unvetted.add(topic)
         self._unnamed = unnamed
-        if present == self.present:
-            return False
+        self.unvetted = unvetted if self.strict else set()
         for name in present.keys() - self.present.keys():
             if name not in self.seen:
                 self.seen.append(name)
                 topic = name.rsplit(' on ', 1)[1]
-                self._warn(f'foreign publisher: {name} (expected only '
-                           f'{", ".join(sorted(self._topics[topic][0]))})')
+                self._warn(f'foreign publisher: {name} (expected only one endpoint of '
+                           f'{", ".join(sorted(self._topics[topic].expected))})')
         for name in self.present.keys() - present.keys():
             self._info(f'foreign publisher gone: {name}')
         self.present = present
-        return True
+
+    def name(self, text: str) -> None:
+        """Name ``text`` (``'WHAT on TOPIC'``) in :attr:`seen` once: evidence not on the graph."""
+        if text not in self.seen:
+            self.seen.append(text)
+            self._warn(f'foreign publisher: {text}')
+
+    def _dead(self, gid: bytes, alive: dict[int, bool]) -> bool:
+        """Tell whether the endpoint ``gid`` is of a process on this host that has ended."""
+        host = self._local_host()
+        if host is None or gid[:2] != _FASTDDS or gid[2:4] != host:
+            return False                 # another host or RMW: it cannot be told
+        pid16 = int.from_bytes(gid[4:6], 'little')
+        if pid16 not in alive:
+            alive[pid16] = pid16_alive(pid16)
+        return not alive[pid16]
+
+    def _local_host(self) -> bytes | None:
+        """Return this host's id in Fast DDS GIDs, or None when the layout is not that."""
+        if self._host is False:        # looked up once found (not cached while unknown)
+            for info in self._node.get_publishers_info_by_topic('/rosout'):
+                gid = bytes(info.endpoint_gid)
+                if topics.node_name(info.node_namespace, info.node_name) == self._me:
+                    fast = (gid[:2] == _FASTDDS
+                            and int.from_bytes(gid[4:6], 'little') == os.getpid() & 0xFFFF)
+                    self._host = gid[2:4] if fast else None
+                    break
+        return self._host or None
+
+
+class InputGuard:
+    """
+    An agent's inputs under ``hold``: stale while one carries a publisher not the formation's.
+
+    It owns the agent's :class:`ForeignWatch` (:attr:`watch`) and polls it on a steady timer
+    (every 0.1 s under ``hold``, 0.5 s under ``warn``).
+
+    :param node: the agent node; ``formation``: its formation namespace.
+    :param strict: ``foreign_publishers: hold``.
+    :param stop: called once as the inputs go stale (the agent forgets the step it was
+        answering and, in real time, stops a robot it has commanded: one zero command).
+    :param lockstep: the simulator's step waits (the log says "holding still").
+    :param clock: the node's steady clock (the poll timer runs on it).
+    """
+
+    def __init__(self, node: Node, formation: str, strict: bool, stop: Callable[[], None],
+                 lockstep: bool, clock) -> None:
+        self._logger = logger = node.get_logger()
+        #: The agent's watch over its input topics.
+        self.watch = self._watch = ForeignWatch(node, formation, logger.warning, logger.info,
+                                                strict)
+        node.create_timer(0.1 if strict else 0.5, lambda: self.poll(time.monotonic()),
+                          clock=clock)
+        self._stop = stop
+        self._lockstep = lockstep
+        #: The inputs carry a foreign, duplicate or unvetted publisher: nothing is used.
+        self.stale = False
+
+    def admitted(self, topic: str) -> bool:
+        """
+        Tell whether a message that just came on input ``topic`` may be used.
+
+        Always under ``warn``.  Under ``hold`` only while every input topic carries only the
+        formation's own, vetted endpoints; a writer matched since the last listing is vetted
+        at once (one listing), anything else makes the inputs stale.
+        """
+        watch = self._watch
+        if not watch.strict or watch.admits(topic):
+            return True
+        if not self.stale:
+            watch.poll(time.monotonic())         # a newcomer: vet it now
+            if watch.admits(topic):
+                return True
+        self._go_stale()
+        return False
+
+    def guard(self, topic: str, callback: Callable[[bytes], None]) -> Callable[[bytes], None]:
+        """Return ``callback`` for input ``topic``, called only for messages :meth:`admitted`."""
+        key = self._watch.resolve(topic)
+
+        def guarded(data: bytes) -> None:
+            if self.admitted(key):
+                callback(data)
+
+        return guarded if self._watch.strict else callback
+
+    def poll(self, now: float) -> None:
+        """Poll the graph (``now``: steady clock [s]); under ``hold`` go stale or resume."""
+        self._watch.poll(now)
+        if not self._watch.strict:
+            return
+        if self._watch.on_control:
+            self._go_stale()
+        elif self.stale:
+            self.stale = False
+            self._logger.info("foreign_publishers: my inputs carry only the formation's own "
+                              'publishers again: resuming')
+
+    def _go_stale(self) -> None:
+        if self.stale:
+            return
+        self.stale = True
+        self._logger.warning(
+            "foreign_publishers: hold: an input carries a publisher that is not the formation's"
+            ' own (' + '; '.join(self._watch.foreign_on_control()) + '): '
+            + ('holding still' if self._lockstep else 'commanding zero velocity'))
+        self._stop()

@@ -79,9 +79,10 @@ class OwnMotion:
             except conv.MessageError as err:
                 node._reject(err)
 
-        node.create_subscription(PointStamped, topics.LOOP, on_loop,
-                                 qos.reader(qos.control_qos()), raw=True)
-        foreign.add(topics.LOOP, topics.LOOP)
+        sub = node.create_subscription(PointStamped, topics.LOOP,
+                                       node.inputs.guard(topics.LOOP, on_loop),
+                                       qos.reader(qos.control_qos()), raw=True)
+        foreign.add(topics.LOOP, topics.LOOP, sub=sub)
 
     def reset(self) -> None:
         """Forget commands and reports (a new run, or the simulator went back in time)."""

@@ -60,16 +60,22 @@ class LockstepGate:
         self._cmds: dict[int, np.ndarray] = {}
         self._z: dict[int, ZSample] = {}
 
-    def command(self, agent_id: int, stamp: int, v: np.ndarray, step: int) -> None:
+    def command(self, agent_id: int, stamp: int, v: np.ndarray, step: int) -> bool:
         """
         Keep agent ``agent_id``'s command if it answers ``step`` (else it is stale).
 
         The first answer counts: an agent answers a re-sent step again with the same command,
         and the zero command a stopping agent sends (stamped as its last answer) must not
-        replace the answer the step is integrated with.
+        replace the answer the step is integrated with.  Return True for a second answer
+        that differs from the first and is not that zero: evidence of a second sender.
         """
-        if stamp == step * self._dt_ns and agent_id not in self._cmds:
+        if stamp != step * self._dt_ns:
+            return False
+        first = self._cmds.get(agent_id)
+        if first is None:
             self._cmds[agent_id] = v
+            return False
+        return not np.array_equal(first, v) and bool(np.any(v != 0.0))
 
     def z(self, stamp: int, sample: ZSample, step: int) -> None:
         """Keep a z message for a step after ``step`` (older ones are of steps done)."""
@@ -198,6 +204,12 @@ class HeldCommands:
                 self._log('warning', f'agent {i} has not sent a command 1 s into the run '
                                      '(it is held still)')
         return v
+
+    def forget(self) -> None:
+        """Drop every held command (a hold began: they may rest on an intruder's messages)."""
+        for i in self._held:
+            self._never_warned[i - 1] = True    # it has commanded: no 'not yet' warning
+        self._held.clear()
 
     def commanded(self, agent_id: int) -> bool:
         """Tell whether agent ``agent_id`` has sent a command yet."""

@@ -30,6 +30,11 @@ Run as ``ros2 run k4_formation_sim simulator --ros-args --params-file config/pap
   or SIGINT/SIGTERM, then publishes the summary on ``/formation/summary`` (latched), writes it
   to ``summary_file`` (JSON) and the trajectory to ``trajectory_file`` (CSV), and exits with
   status 0 if converged, 1 if not, 2 on a bad configuration.
+
+Why one module is longer than the others: the node is where every subscription of the run
+(commands, z, scenarios, the graph and its ``hold``) meets the stepping; the run's state and
+rules live in :mod:`.run`, :mod:`.startup` and :mod:`...graphwatch`, what stays here is the
+wiring between them.
 """
 
 from __future__ import annotations
@@ -150,15 +155,22 @@ class SimulatorNode(Node):
              self.out.clock_pub),
             self._publish_poses, self.wait_for_recorder,
             lambda note: self._finish(False, note, code=2), self._reject)
-        # intruders: publishers that are not the formation's own (foreign_publishers)
-        self.foreign = ForeignWatch(self, self.get_namespace(), self.get_logger().warning,
-                                    self.get_logger().info)
-        self.foreign.add_formation(None if self._virtual is None else self._virtual + 1,
-                                   cfg.spec.switching, self._publish_poses)
+        # intruders: publishers that are not the formation's own (foreign_publishers); hold
+        # fails closed: an endpoint not vetted yet holds, every command and z is checked
         self._hold_policy = read(values, 'foreign_publishers') == 'hold'
+        self.foreign = ForeignWatch(self, self.get_namespace(), self.get_logger().warning,
+                                    self.get_logger().info, strict=self._hold_policy)
+        subs = {topics.agent_topic(i + 1, topics.CMD_VEL): s for i, s in enumerate(self._cmd_subs)}
+        if self._z_sub is not None:
+            subs[topics.VIRTUAL_Z] = self._z_sub
+        self.foreign.add_formation(None if self._virtual is None else self._virtual + 1,
+                                   cfg.spec.switching, self._publish_poses, subs)
+        self._cmd_topics = [self.foreign.resolve(t) for t in subs if t != topics.VIRTUAL_Z]
+        self._z_topic = self.foreign.resolve(topics.VIRTUAL_Z)
         self.holding = False            # hold: a foreign publisher is on a control topic now
         self.foreign_hold_s = 0.0
         self._t_hold = 0.0
+        self.conflicting_answers = 0     # lockstep: a second, different answer for a step
         self.create_timer(0.1, self._watch_graph, clock=self._steady)
         self._run_pub = self.create_publisher(String, topics.RUN, qos.latched_qos())
         self._run_pub.publish(conv.run_to_msg(self.run_id))
@@ -206,8 +218,23 @@ class SimulatorNode(Node):
     # --- start-up --------------------------------------------------------------------------
 
     def missing_agents(self) -> list[str]:
-        """List what the simulator still waits for before step 0 (graph, scenarios)."""
-        return self.start_gate.missing()
+        """
+        List what the simulator still waits for before step 0 (graph, scenarios, intruders).
+
+        Once the formation is up, the graph is listed: under ``hold`` step 0 waits until the
+        control topics carry only the formation's own endpoints; under ``warn`` until every
+        endpoint is named (or its grace is over), so that an intruder is named before step 0.
+        """
+        missing = self.start_gate.missing()
+        if missing:
+            return missing
+        self.foreign.poll(time.monotonic(), full=True)
+        if self._hold_policy and self.foreign.on_control:
+            return ["only the formation's own publishers on the control topics (now also: "
+                    + '; '.join(self.foreign.foreign_on_control()) + ')']
+        if self.foreign.naming:
+            return [f'the graph to name {self.foreign.naming} endpoint(s)']
+        return []
 
     def _wait_for_agents(self) -> None:
         if self.summary is not None:
@@ -234,20 +261,38 @@ class SimulatorNode(Node):
     def _watch_graph(self) -> None:
         """Look for foreign publishers; with ``hold``, hold the agents while one is there."""
         now = time.monotonic()
-        if (not self.foreign.poll(now) or not self._hold_policy or self.summary is not None
-                or self.foreign.on_control == self.holding):
+        self.foreign.poll(now, full=self.holding)
+        if not self._hold_policy or self.summary is not None or not self._started:
             return
-        self.holding = self.foreign.on_control
+        if self.foreign.on_control and not self.holding:
+            self._hold(now, '; '.join(self.foreign.foreign_on_control()))
+        elif self.holding and not self.foreign.on_control:
+            self.foreign_hold_s += now - self._t_hold
+            self.holding = False
+            self.get_logger().info('foreign publishers gone: resuming')
+            if self.sim.lockstep:
+                self._publish_step()            # the held step again, answered afresh
+
+    def _hold(self, now: float, why: str) -> None:
+        """``hold``: hold every agent still from now (it ends at a clean listing)."""
         if self.holding:
-            self._t_hold = now
-            self._gate.forget_commands()        # answers that may rest on its messages
-            self.get_logger().warning('foreign_publishers: hold: every agent held still '
-                                      'while a foreign publisher is on a control topic')
             return
-        self.foreign_hold_s += now - self._t_hold
-        self.get_logger().info('foreign publishers gone: resuming')
-        if self._started and self.sim.lockstep:
-            self._publish_step()                # the held step again, answered afresh
+        self.holding = True
+        self._t_hold = now
+        self._gate.forget_commands()            # answers that may rest on its messages
+        self._held.forget()
+        self.get_logger().warning('foreign_publishers: hold: every agent held still while a '
+                                  f'foreign publisher is on a control topic ({why})')
+
+    def _admits(self, topic: str) -> bool:
+        """``hold``: tell whether a message on ``topic`` may be used (else hold now)."""
+        if not self._hold_policy or self.holding:
+            return not self.holding
+        if self.foreign.admits(topic):
+            return True
+        if self._started and self.summary is None:
+            self._hold(time.monotonic(), '; '.join(self.foreign.foreign_on_control()))
+        return False
 
     # --- subscriptions ---------------------------------------------------------------------
 
@@ -265,10 +310,13 @@ class SimulatorNode(Node):
         except conv.MessageError as err:
             self._reject(err)
             return
-        if not self._started or self.summary is not None or self.holding:
+        if not self._started or self.summary is not None or not self._admits(
+                self._cmd_topics[agent_id - 1]):
             return
         if self.sim.lockstep:
-            self._gate.command(agent_id, stamp, v, self.step)
+            if self._gate.command(agent_id, stamp, v, self.step):
+                self._second_answer(agent_id)
+                return
             self._try_advance()
         elif self._cmd_delay is not None:
             self._cmd_delay.hold(agent_id, stamp, v, time.monotonic())   # the robot's side
@@ -289,11 +337,22 @@ class SimulatorNode(Node):
             self._reject(conv.MessageError('virtual z: a law switch, but this formation runs '
                                            f'the {self.spec.law.value} law'))
             return
+        if self._hold_policy and not self._admits(self._z_topic):
+            return
         if self.sim.lockstep:
             self._gate.z(stamp, (z, gradient), self.step)
             self._try_advance()
         else:
             self._z_latest = (z, gradient)
+
+    def _second_answer(self, agent_id: int) -> None:
+        """Lockstep: a second, different answer for this step from agent ``agent_id``."""
+        self.conflicting_answers += 1
+        topic = self._cmd_topics[agent_id - 1]
+        self.foreign.name(f'a second sender on {topic} (two different answers for a step)')
+        if self._hold_policy:
+            self._hold(time.monotonic(), f'two different answers for step {self.step} on '
+                                         f'{topic}')
 
     # --- stepping --------------------------------------------------------------------------
 
@@ -415,6 +474,7 @@ class SimulatorNode(Node):
             converged, wall, note=note, run_id=self.run_id,
             other_run_messages=self.other_run_messages, rejected_messages=self.rejected,
             foreign_publishers=list(self.foreign.seen),
+            conflicting_answers=self.conflicting_answers,
             foreign_hold_s=self.foreign_hold_s + (time.monotonic() - self._t_hold
                                                   if self.holding else 0.0),
             dropped_measurements=self.out.faults.dropped, resends=self.resends, **extra)

@@ -328,10 +328,12 @@ KEYS: tuple[Key, ...] = (
     _k('wait_for_recorder', 'bool', False, group='runtime',
        description='simulator: before step 0 wait until the recorder reports ready'),
     _k('foreign_publishers', 'string', 'warn', choices=('warn', 'hold'), group='runtime',
-       description='simulator: a publisher on a formation topic that is not one of the '
-                   'formation nodes is logged and named in the summary (warn); hold also '
-                   'holds every agent still while one is on a control topic (anyone on the '
-                   'domain can then stop the formation)'),
+       nodes=_FORMATION,
+       description='a publisher on a formation topic that is not one of the formation nodes, '
+                   'or a second endpoint under one of their names, is logged and named in the '
+                   'summary (warn); hold fails closed: step 0 waits for, and every agent is '
+                   "held still while, a control topic carries anything but the formation's "
+                   'own endpoints (anyone on the domain can then stop the formation)'),
     _k('video_file', 'string', '', group='runtime',
        description='simulator, world mujoco: render a top-down video of the run (.mp4, or a '
                    'folder of PNG frames); needs offscreen GL (EGL)'),
