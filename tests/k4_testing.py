@@ -342,3 +342,109 @@ def two_hosts(prefix: str, subnet: str):
     finally:
         for name in ns:
             ip('netns', 'del', name, check=False)
+
+
+# --- intruders (tests/test_intruders.py, bench/bench_intruders.py) ---------------------------
+
+class Spoofer:
+    """A test node publishing well-formed measurements to agent 1 at 50 Hz, own executor."""
+
+    def __init__(self, context, stamp) -> None:
+        from geometry_msgs.msg import PoseArray
+        from k4_formation_agent.runtime import make_executor
+        from k4_formation_msgs_py import conversions as conv
+        from k4_formation_msgs_py import qos, topics
+        from rclpy.node import Node
+
+        self.node = Node('spoofer', context=context)
+        pub = self.node.create_publisher(PoseArray, topics.measurements_topic(1),
+                                         qos.control_qos())
+        rel = np.array([[3.0, 0.5], [1.0, 1.0], [-2.0, 2.0]])   # plausible, and wrong
+        self.sent = 0
+
+        self.first_delivered: float | None = None   # [s, monotonic] its first matched message
+
+        def send():
+            pub.publish(conv.measurements_to_msg(1, rel, stamp()))
+            self.sent += 1
+            if self.first_delivered is None and pub.get_subscription_count() > 0:
+                self.first_delivered = time.monotonic()
+
+        self.node.create_timer(0.02, send)
+        # its own executor: the EventsExecutor still calls a removed node's callbacks
+        self.executor = make_executor(context)
+        self.executor.add_node(self.node)
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+
+
+#: The intruder's command: distinctive, so that an integrated one would show.
+TELEOP_V = (0.123456789, -0.0987654321)
+
+
+class Teleop:
+    """
+    An intruder on agent 2's ``cmd_vel``: answers every ``/agent_2/measurements`` with a
+    well-formed command of the same stamp, and sends step 0's answer unasked at 50 Hz.
+
+    ``stolen``: it runs as ``agent`` in ``/agent_2`` (the agent's own name), else as
+    ``teleop`` in ``/``.  Its own executor, as :class:`Spoofer`.
+    """
+
+    def __init__(self, context, stolen: bool, unicycle: bool = False) -> None:
+        from geometry_msgs.msg import PoseArray, TwistStamped
+        from k4_formation_agent.runtime import make_executor
+        from k4_formation_msgs_py import conversions as conv
+        from k4_formation_msgs_py import qos, topics
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.node import Node
+
+        # a participant of its own, as an intruder's process has (two nodes of one name in
+        # one participant share its node-name record: destroying one unnames both)
+        self.context = context = Context()
+        rclpy.init(context=context, domain_id=int(os.environ['ROS_DOMAIN_ID']))
+        self.node = (Node('agent', namespace='/agent_2', context=context) if stolen
+                     else Node('teleop', context=context))
+        pub = self.node.create_publisher(TwistStamped, topics.cmd_vel_topic(2),
+                                         qos.control_qos())
+        v = np.array(TELEOP_V)
+        self.sent = 0
+
+        self.first_delivered: float | None = None   # [s, monotonic] its first matched message
+
+        def send(stamp: int) -> None:
+            pub.publish(conv.command_to_msg(2, v, stamp, unicycle))
+            self.sent += 1
+            if self.first_delivered is None and pub.get_subscription_count() > 0:
+                self.first_delivered = time.monotonic()
+
+        def answer(msg) -> None:
+            send(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
+
+        self.node.create_subscription(PoseArray, topics.measurements_topic(2), answer,
+                                      qos.reader(qos.control_qos()))
+        self.node.create_timer(0.02, lambda: send(0))
+        self.executor = make_executor(context)
+        self.executor.add_node(self.node)
+
+    def close(self) -> None:
+        import rclpy
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+
+def record_integrations(sim) -> list:
+    """Wrap the run's integration: every velocity array integrated, in order."""
+    seen = []
+    integrate = sim.run.integrate
+
+    def recording(v):
+        seen.append(np.array(v, dtype=float))
+        return integrate(v)
+
+    sim.run.integrate = recording
+    return seen

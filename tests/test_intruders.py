@@ -7,43 +7,13 @@ while it is there.
 """
 
 import json
-import os
 import signal
 import time
 
 import numpy as np
 import pytest
-from k4_testing import make_system, paper_params, Processes, run_system, write_config
-
-
-class Spoofer:
-    """A test node publishing well-formed measurements to agent 1 at 50 Hz, own executor."""
-
-    def __init__(self, context, stamp) -> None:
-        from geometry_msgs.msg import PoseArray
-        from k4_formation_agent.runtime import make_executor
-        from k4_formation_msgs_py import conversions as conv
-        from k4_formation_msgs_py import qos, topics
-        from rclpy.node import Node
-
-        self.node = Node('spoofer', context=context)
-        pub = self.node.create_publisher(PoseArray, topics.measurements_topic(1),
-                                         qos.control_qos())
-        rel = np.array([[3.0, 0.5], [1.0, 1.0], [-2.0, 2.0]])   # plausible, and wrong
-        self.sent = 0
-
-        def send():
-            pub.publish(conv.measurements_to_msg(1, rel, stamp()))
-            self.sent += 1
-
-        self.node.create_timer(0.02, send)
-        # its own executor: the EventsExecutor still calls a removed node's callbacks
-        self.executor = make_executor(context)
-        self.executor.add_node(self.node)
-
-    def close(self) -> None:
-        self.executor.shutdown()
-        self.node.destroy_node()
+from k4_testing import (make_system, paper_params, Processes, record_integrations, run_system,
+                        Spoofer, Teleop, TELEOP_V, write_config)
 
 
 def test_foreign_publishers_are_not_reported_in_a_clean_run(ros_context):
@@ -56,7 +26,7 @@ def test_foreign_publishers_are_not_reported_in_a_clean_run(ros_context):
         for _ in range(20):                # the agents' watch polls every 0.5 s
             ex.spin_once(timeout_sec=0.05)
     assert sim.summary['converged'] and sim.summary['foreign_publishers'] == []
-    assert all(a.foreign.seen == [] for a in agents)
+    assert all(a.inputs.watch.seen == [] for a in agents)
 
 
 def test_a_spoofer_on_an_agents_measurements_is_named_in_logs_and_summary(ros_context,
@@ -100,8 +70,10 @@ def test_a_spoofer_on_an_agents_measurements_is_named_in_logs_and_summary(ros_co
 def test_hold_keeps_the_formation_still_while_a_spoofer_publishes(ros_context):
     from k4_formation_agent.runtime import spin_until
     from k4_testing import spinning
-    params = paper_params(max_steps=20000)
-    sim, agents = make_system(ros_context, params, {'foreign_publishers': 'hold'})
+    # every node reads the same params file: the agents hold too (with warn, agent 1 answers
+    # the spoofed measurements, and its second answer for a step is named as well)
+    params = paper_params(max_steps=20000, foreign_publishers='hold')
+    sim, agents = make_system(ros_context, params, agent_extra={'foreign_publishers': 'hold'})
     with spinning(ros_context, [sim, *agents]) as ex:
         assert spin_until(ex, lambda: sim.step >= 100, 30.0), sim.step
         spoofer = Spoofer(ros_context, lambda: sim.step * 10_000_000)   # the current step
@@ -144,75 +116,9 @@ def test_foreign_publishers_key_takes_warn_or_hold(tmp_path, policy):
 
 # --- fail closed: an intruder that is there before the run ---------------------------------
 
-#: The intruder's command: distinctive, so that an integrated one would show.
-TELEOP_V = (0.123456789, -0.0987654321)
-
-
-class Teleop:
-    """
-    An intruder on agent 2's ``cmd_vel``: answers every ``/agent_2/measurements`` with a
-    well-formed command of the same stamp, and sends step 0's answer unasked at 50 Hz.
-
-    ``stolen``: it runs as ``agent`` in ``/agent_2`` (the agent's own name), else as
-    ``teleop`` in ``/``.  Its own executor, as :class:`Spoofer`.
-    """
-
-    def __init__(self, context, stolen: bool, unicycle: bool = False) -> None:
-        from geometry_msgs.msg import PoseArray, TwistStamped
-        from k4_formation_agent.runtime import make_executor
-        from k4_formation_msgs_py import conversions as conv
-        from k4_formation_msgs_py import qos, topics
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.node import Node
-
-        # a participant of its own, as an intruder's process has (two nodes of one name in
-        # one participant share its node-name record: destroying one unnames both)
-        self.context = context = Context()
-        rclpy.init(context=context, domain_id=int(os.environ['ROS_DOMAIN_ID']))
-        self.node = (Node('agent', namespace='/agent_2', context=context) if stolen
-                     else Node('teleop', context=context))
-        pub = self.node.create_publisher(TwistStamped, topics.cmd_vel_topic(2),
-                                         qos.control_qos())
-        v = np.array(TELEOP_V)
-        self.sent = 0
-
-        def send(stamp: int) -> None:
-            pub.publish(conv.command_to_msg(2, v, stamp, unicycle))
-            self.sent += 1
-
-        def answer(msg) -> None:
-            send(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
-
-        self.node.create_subscription(PoseArray, topics.measurements_topic(2), answer,
-                                      qos.reader(qos.control_qos()))
-        self.node.create_timer(0.02, lambda: send(0))
-        self.executor = make_executor(context)
-        self.executor.add_node(self.node)
-
-    def close(self) -> None:
-        import rclpy
-        self.executor.shutdown()
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
-
-
 def _teleop_name(stolen: bool) -> str:
     return ('2 publishers as /agent_2/agent on /agent_2/cmd_vel' if stolen
             else '/teleop on /agent_2/cmd_vel')
-
-
-def _record_integrations(sim) -> list:
-    """Wrap the run's integration: every velocity array integrated, in order."""
-    seen = []
-    integrate = sim.run.integrate
-
-    def recording(v):
-        seen.append(np.array(v, dtype=float))
-        return integrate(v)
-
-    sim.run.integrate = recording
-    return seen
 
 
 def _spin_with(ex, teleop, until, timeout: float) -> bool:
@@ -234,7 +140,7 @@ def _run_with_teleop_first(ros_context, params: dict, stolen: bool, hold_s: floa
     teleop.executor.spin_once(timeout_sec=0.2)
     sim, agents = make_system(ros_context, params, {'foreign_publishers': 'hold'},
                               agent_extra={'foreign_publishers': 'hold'})
-    integrated = _record_integrations(sim)
+    integrated = record_integrations(sim)
     with spinning(ros_context, [sim, *agents]) as ex:
         try:
             # the formation is up (its agents announced this run), but step 0 waits
@@ -313,7 +219,7 @@ def test_hold_realtime_an_intruder_mid_run_gets_no_command_integrated(ros_contex
     params = paper_params(lockstep=False, max_steps=10 ** 6, convergence_tolerance=0.0)
     sim, agents = make_system(ros_context, params, {'foreign_publishers': 'hold'},
                               agent_extra={'foreign_publishers': 'hold'})
-    integrated = _record_integrations(sim)
+    integrated = record_integrations(sim)
     with spinning(ros_context, [sim, *agents]) as ex:
         assert _spin_with(ex, None, lambda: sim.step >= 50, 30.0), sim.step
         teleop = Teleop(ros_context, stolen=False)
@@ -384,7 +290,7 @@ def test_lockstep_a_second_different_answer_is_counted_named_and_held(ros_contex
 
     def with_a_forged_answer():
         publish_step()
-        if sim.step == 10 and sim.conflicting_answers == 0:
+        if sim.step == 10 and sim.intruders.conflicting_answers == 0:
             sim._on_command(2, conv.command_to_cdr(2, np.array([0.3, -0.2]), 10 * sim._dt_ns,
                                                    False))
 

@@ -27,11 +27,7 @@ real time an agent whose measurements (or z) are older than ``input_timeout`` co
 once and holds still; one that stops (SIGINT, SIGTERM, destroyed) publishes one zero first.
 In real time with the safety filter on, every agent halts itself once its deadlock watch
 sees the formation held (:mod:`.halting`): where no simulator stops the run, nothing else would.
-Under ``foreign_publishers: hold`` its inputs are guarded (:class:`.graphwatch.InputGuard`).
-
-Why one module is longer than the others: it is the one place where every input of an agent
-(measurements, z, shares, runs, loop reports, the graph) meets the control path; the logic
-lives in the modules it calls, what stays here is the wiring of each input to them.
+``foreign_publishers: hold`` guards its inputs (:class:`.graphwatch.InputGuard`).
 """
 
 from __future__ import annotations
@@ -128,11 +124,9 @@ class AgentNode(StopsWithZero, Node):
         self._last_command_stamp = 0           # stamp of the latest command sent [ns]
         # delay_compensation: its commands, the loop's delay, the measurements the law sees
         self.own = OwnMotion(settings, self._dt_ns, RejectLog(self.get_logger(), 'loop report', 5))
-        # intruders: publishers of its inputs that are not the formation's own (logged once);
-        # hold: an input with a foreign, duplicate or unvetted publisher is a stale input
+        # intruders on its inputs: logged once; hold: such an input is stale (graphwatch)
         self.inputs = InputGuard(self, formation, read(values, 'foreign_publishers') == 'hold',
                                  self._foreign_stop, settings.lockstep, self._steady)
-        self.foreign = self.inputs.watch
         # the scenario, the run joined and what it still waits for (step 0 waits for it)
         self.announcer = Announcer(self, scenario_of(self.spec, settings.dt, settings.lockstep,
                                                      settings.initial_virtual_z),
@@ -140,15 +134,12 @@ class AgentNode(StopsWithZero, Node):
         cq = qos.control_qos()
         self._cmd_pub = self.create_publisher(TwistStamped, topics.CMD_VEL, cq,
                                               qos_overriding_options=qos.overridable())
-        # raw: the control loop reads and writes serialized messages (see conversions)
-        self._meas_sub = self.create_subscription(
-            PoseArray, topics.MEASUREMENTS, self.inputs.guard(topics.MEASUREMENTS,
-                                                              self._on_measurement),
-            qos.reader(cq), raw=True, qos_overriding_options=qos.overridable())
+        self._meas_sub = self.inputs.subscribe(     # serialized, as the commands (conversions)
+            PoseArray, topics.MEASUREMENTS, self._on_measurement, qos.reader(cq),
+            topics.MEASUREMENTS, qos_overriding_options=qos.overridable())
         self._behind = RejectLog(self.get_logger(), 'older measurements (fell behind)', 5.0)
-        self.foreign.add(topics.MEASUREMENTS, topics.MEASUREMENTS, sub=self._meas_sub)
         if not settings.lockstep:           # the world's loop report (none from a bridge)
-            self.own.listen(self, self.foreign)
+            self.own.listen(self, self.inputs)
             # watchdog on the measurements (a steady timer: it must run when inputs stop)
             self.create_timer(0.05, self._watch_measurements, clock=self._steady)
         self._z_pub = None
@@ -159,26 +150,22 @@ class AgentNode(StopsWithZero, Node):
                                                     qos_overriding_options=qos.overridable())
                 self._publish_z(self.vz.z, 0, self.spec.lifted)   # z(0), latched
             else:
-                z_sub = self.create_subscription(
-                    PointStamped, z_topic, self.inputs.guard(z_topic, self._on_z),
-                    qos.reader(qos.virtual_z_qos()), raw=True,
-                    qos_overriding_options=qos.overridable())
-                self.announcer.need(z_sub, 1, 'the virtual z publisher')
-                self.foreign.add(z_topic, topics.VIRTUAL_Z, self._virtual + 1, sub=z_sub)
+                self.announcer.need(self.inputs.subscribe(
+                    PointStamped, z_topic, self._on_z, qos.reader(qos.virtual_z_qos()),
+                    topics.VIRTUAL_Z, self._virtual + 1, qos_overriding_options=qos.overridable()),
+                    1, 'the virtual z publisher')
         share_topic = topics.resolve(formation, topics.EDGE_POTENTIAL)
         self._share_pub = None
         if self._hybrid and self._is_virtual:
-            self.foreign.add(share_topic, topics.EDGE_POTENTIAL, sub=self.announcer.need(
-                self.create_subscription(PointStamped, share_topic,
-                                         self.inputs.guard(share_topic, self._on_share),
-                                         qos.reader(qos.control_qos()), raw=True),
-                3, 'the 3 edge potential publishers'))
+            self.announcer.need(self.inputs.subscribe(
+                PointStamped, share_topic, self._on_share, qos.reader(qos.control_qos()),
+                topics.EDGE_POTENTIAL), 3, 'the 3 edge potential publishers')
         elif self._hybrid:
             self._share_pub = self.create_publisher(PointStamped, share_topic, cq)
         self.announcer.announce()
         run_topic = topics.resolve(formation, topics.RUN)
         self.create_subscription(String, run_topic, self._on_run, qos.latched_qos())
-        self.foreign.add(run_topic, topics.RUN, control=False)
+        self.inputs.watch.add(run_topic, topics.RUN, control=False)
         live_parameters(self, self._validate_live, self._apply_live)
         refuse_unknown_overrides(self)
         role = ' (virtual agent)' if self._is_virtual else ''
@@ -252,10 +239,9 @@ class AgentNode(StopsWithZero, Node):
         return self._reject.count
 
     def _foreign_stop(self) -> None:
-        """``hold``: the inputs went stale (:class:`.graphwatch.InputGuard`): stop a robot."""
-        self._pending = None
+        self._pending = None        # hold: the inputs went stale (graphwatch.InputGuard)
         if not self.settings.lockstep and not self._stopped and self.measurements_seen:
-            self._publish_zero()
+            self._publish_zero()    # a robot it has commanded: stop it
 
     def _on_measurement(self, data: bytes) -> None:
         # real time: answer only the newest of what is queued (the others are steps long gone)

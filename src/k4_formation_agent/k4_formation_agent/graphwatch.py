@@ -320,6 +320,7 @@ class InputGuard:
 
     def __init__(self, node: Node, formation: str, strict: bool, stop: Callable[[], None],
                  lockstep: bool, clock) -> None:
+        self._node = node
         self._logger = logger = node.get_logger()
         #: The agent's watch over its input topics.
         self.watch = self._watch = ForeignWatch(node, formation, logger.warning, logger.info,
@@ -348,6 +349,19 @@ class InputGuard:
                 return True
         self._go_stale()
         return False
+
+    def subscribe(self, msg_type: type, topic: str, callback: Callable[[bytes], None],
+                  qos_profile, name: str, agent_id: int | None = None, **kwargs):
+        """
+        Subscribe the agent to input ``topic`` (serialized), guarded, and watch its publishers.
+
+        ``name`` and ``agent_id``: whose topic it is (:meth:`ForeignWatch.add`); ``kwargs`` go
+        to ``create_subscription``.  Returns the subscription.
+        """
+        sub = self._node.create_subscription(msg_type, topic, self.guard(topic, callback),
+                                             qos_profile, raw=True, **kwargs)
+        self.watch.add(topic, name, agent_id, sub=sub)
+        return sub
 
     def guard(self, topic: str, callback: Callable[[bytes], None]) -> Callable[[bytes], None]:
         """Return ``callback`` for input ``topic``, called only for messages :meth:`admitted`."""

@@ -66,12 +66,12 @@ class OwnMotion:
         self.reported = 0                    # loop reports received
         self.last_delay_ns = 0               # the delay used for the latest measurement
 
-    def listen(self, node, foreign) -> None:
+    def listen(self, node, inputs) -> None:
         """
         Real time: subscribe ``node`` to the world's loop report (``agent_<i>/loop``).
 
-        ``foreign`` (:class:`.graphwatch.ForeignWatch`) watches its publishers; a malformed
-        report goes to the node's reject log (``node._reject``).
+        ``inputs`` (:class:`.graphwatch.InputGuard`) guards it and watches its publishers; a
+        malformed report goes to the node's reject log (``node._reject``).
         """
         def on_loop(data: bytes) -> None:
             try:
@@ -79,10 +79,8 @@ class OwnMotion:
             except conv.MessageError as err:
                 node._reject(err)
 
-        sub = node.create_subscription(PointStamped, topics.LOOP,
-                                       node.inputs.guard(topics.LOOP, on_loop),
-                                       qos.reader(qos.control_qos()), raw=True)
-        foreign.add(topics.LOOP, topics.LOOP, sub=sub)
+        inputs.subscribe(PointStamped, topics.LOOP, on_loop, qos.reader(qos.control_qos()),
+                         topics.LOOP)
 
     def reset(self) -> None:
         """Forget commands and reports (a new run, or the simulator went back in time)."""

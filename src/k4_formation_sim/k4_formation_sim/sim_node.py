@@ -20,10 +20,7 @@ Run as ``ros2 run k4_formation_sim simulator --ros-args --params-file config/pap
   (``geometry_msgs/PoseStamped``, world frame) instead of the measurements, for
   ``pose_bridge`` to turn into measurements as it would from motion capture.
 * ``wait_for_recorder: true``: step 0 also waits for the recorder's ready message.
-* Intruders: it watches the publishers of every formation topic (:mod:`...graphwatch`); one
-  that is not the formation's own is logged once and named in the summary
-  (``foreign_publishers``); with ``foreign_publishers: hold`` every agent is held still
-  (no measurements, zero velocity; lockstep: the step waits) while one is on a control topic.
+* Intruders (``foreign_publishers``: named; ``hold``: the formation held still): :mod:`.intruders`.
 * When a step is integrated (lockstep, real time) and when the run stops is
   :mod:`.run`'s: it owns the run's state, the node its ROS side.
 * Stops at convergence (``convergence_tolerance``), ``max_steps``, divergence, ``wall_timeout``
@@ -31,10 +28,6 @@ Run as ``ros2 run k4_formation_sim simulator --ros-args --params-file config/pap
   to ``summary_file`` (JSON) and the trajectory to ``trajectory_file`` (CSV), and exits with
   status 0 if converged, 1 if not, 2 on a bad configuration.
 
-Why one module is longer than the others: the node is where every subscription of the run
-(commands, z, scenarios, the graph and its ``hold``) meets the stepping; the run's state and
-rules live in :mod:`.run`, :mod:`.startup` and :mod:`...graphwatch`, what stays here is the
-wiring between them.
 """
 
 from __future__ import annotations
@@ -51,7 +44,6 @@ from k4_formation_agent.core.keys import read, SIMULATOR
 from k4_formation_agent.core.report import format_summary, write_json
 from k4_formation_agent.core.scenario import scenario_of
 from k4_formation_agent.core.settings import live_value, read_scenario
-from k4_formation_agent.graphwatch import ForeignWatch
 from k4_formation_agent.params import (declare_node_parameters, live_parameters,
                                        refuse_unknown_overrides)
 from k4_formation_agent.runtime import RejectLog, run_node
@@ -62,6 +54,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from std_msgs.msg import String
 
+from .intruders import IntruderHold
 from .loop import CommandDelay, loop_reports, LoopStats, TickSchedule
 from .outputs import StepOutputs
 from .recording import Trajectory
@@ -155,23 +148,15 @@ class SimulatorNode(Node):
              self.out.clock_pub),
             self._publish_poses, self.wait_for_recorder,
             lambda note: self._finish(False, note, code=2), self._reject)
-        # intruders: publishers that are not the formation's own (foreign_publishers); hold
-        # fails closed: an endpoint not vetted yet holds, every command and z is checked
-        self._hold_policy = read(values, 'foreign_publishers') == 'hold'
-        self.foreign = ForeignWatch(self, self.get_namespace(), self.get_logger().warning,
-                                    self.get_logger().info, strict=self._hold_policy)
-        subs = {topics.agent_topic(i + 1, topics.CMD_VEL): s for i, s in enumerate(self._cmd_subs)}
-        if self._z_sub is not None:
-            subs[topics.VIRTUAL_Z] = self._z_sub
-        self.foreign.add_formation(None if self._virtual is None else self._virtual + 1,
-                                   cfg.spec.switching, self._publish_poses, subs)
-        self._cmd_topics = [self.foreign.resolve(t) for t in subs if t != topics.VIRTUAL_Z]
-        self._z_topic = self.foreign.resolve(topics.VIRTUAL_Z)
-        self.holding = False            # hold: a foreign publisher is on a control topic now
-        self.foreign_hold_s = 0.0
-        self._t_hold = 0.0
-        self.conflicting_answers = 0     # lockstep: a second, different answer for a step
-        self.create_timer(0.1, self._watch_graph, clock=self._steady)
+        # intruders: publishers that are not the formation's own (foreign_publishers)
+        self.intruders = IntruderHold(
+            self, read(values, 'foreign_publishers') == 'hold',
+            None if self._virtual is None else self._virtual + 1, cfg.spec.switching,
+            self._publish_poses, self._cmd_subs, self._z_sub, self._drop_collected,
+            lambda: self.sim.lockstep and self._publish_step())   # lockstep: the held step
+        self.foreign = self.intruders.watch
+        self.create_timer(0.1, lambda: self.intruders.poll(time.monotonic(), self._running()),
+                          clock=self._steady)
         self._run_pub = self.create_publisher(String, topics.RUN, qos.latched_qos())
         self._run_pub.publish(conv.run_to_msg(self.run_id))
         self._wait_timer = self.create_timer(0.02, self._wait_for_agents, clock=self._steady)
@@ -225,16 +210,15 @@ class SimulatorNode(Node):
         control topics carry only the formation's own endpoints; under ``warn`` until every
         endpoint is named (or its grace is over), so that an intruder is named before step 0.
         """
-        missing = self.start_gate.missing()
-        if missing:
-            return missing
-        self.foreign.poll(time.monotonic(), full=True)
-        if self._hold_policy and self.foreign.on_control:
-            return ["only the formation's own publishers on the control topics (now also: "
-                    + '; '.join(self.foreign.foreign_on_control()) + ')']
-        if self.foreign.naming:
-            return [f'the graph to name {self.foreign.naming} endpoint(s)']
-        return []
+        return self.start_gate.missing() or self.intruders.before_step_0(time.monotonic())
+
+    @property
+    def holding(self) -> bool:
+        """Tell whether ``foreign_publishers: hold`` holds the formation still now."""
+        return self.intruders.holding
+
+    def _running(self) -> bool:
+        return self._started and self.summary is None
 
     def _wait_for_agents(self) -> None:
         if self.summary is not None:
@@ -258,41 +242,10 @@ class SimulatorNode(Node):
         self._publish_step()
         self._next_tick = now
 
-    def _watch_graph(self) -> None:
-        """Look for foreign publishers; with ``hold``, hold the agents while one is there."""
-        now = time.monotonic()
-        self.foreign.poll(now, full=self.holding)
-        if not self._hold_policy or self.summary is not None or not self._started:
-            return
-        if self.foreign.on_control and not self.holding:
-            self._hold(now, '; '.join(self.foreign.foreign_on_control()))
-        elif self.holding and not self.foreign.on_control:
-            self.foreign_hold_s += now - self._t_hold
-            self.holding = False
-            self.get_logger().info('foreign publishers gone: resuming')
-            if self.sim.lockstep:
-                self._publish_step()            # the held step again, answered afresh
-
-    def _hold(self, now: float, why: str) -> None:
-        """``hold``: hold every agent still from now (it ends at a clean listing)."""
-        if self.holding:
-            return
-        self.holding = True
-        self._t_hold = now
-        self._gate.forget_commands()            # answers that may rest on its messages
+    def _drop_collected(self) -> None:
+        """Drop the answers and commands that may rest on an intruder's (a hold began)."""
+        self._gate.forget_commands()
         self._held.forget()
-        self.get_logger().warning('foreign_publishers: hold: every agent held still while a '
-                                  f'foreign publisher is on a control topic ({why})')
-
-    def _admits(self, topic: str) -> bool:
-        """``hold``: tell whether a message on ``topic`` may be used (else hold now)."""
-        if not self._hold_policy or self.holding:
-            return not self.holding
-        if self.foreign.admits(topic):
-            return True
-        if self._started and self.summary is None:
-            self._hold(time.monotonic(), '; '.join(self.foreign.foreign_on_control()))
-        return False
 
     # --- subscriptions ---------------------------------------------------------------------
 
@@ -310,12 +263,11 @@ class SimulatorNode(Node):
         except conv.MessageError as err:
             self._reject(err)
             return
-        if not self._started or self.summary is not None or not self._admits(
-                self._cmd_topics[agent_id - 1]):
+        if not self._running() or not self.intruders.admits_command(agent_id, True):
             return
         if self.sim.lockstep:
             if self._gate.command(agent_id, stamp, v, self.step):
-                self._second_answer(agent_id)
+                self.intruders.second_answer(agent_id, self.step)
                 return
             self._try_advance()
         elif self._cmd_delay is not None:
@@ -337,22 +289,13 @@ class SimulatorNode(Node):
             self._reject(conv.MessageError('virtual z: a law switch, but this formation runs '
                                            f'the {self.spec.law.value} law'))
             return
-        if self._hold_policy and not self._admits(self._z_topic):
+        if not self.intruders.admits_z(self._running()):
             return
         if self.sim.lockstep:
             self._gate.z(stamp, (z, gradient), self.step)
             self._try_advance()
         else:
             self._z_latest = (z, gradient)
-
-    def _second_answer(self, agent_id: int) -> None:
-        """Lockstep: a second, different answer for this step from agent ``agent_id``."""
-        self.conflicting_answers += 1
-        topic = self._cmd_topics[agent_id - 1]
-        self.foreign.name(f'a second sender on {topic} (two different answers for a step)')
-        if self._hold_policy:
-            self._hold(time.monotonic(), f'two different answers for step {self.step} on '
-                                         f'{topic}')
 
     # --- stepping --------------------------------------------------------------------------
 
@@ -474,9 +417,8 @@ class SimulatorNode(Node):
             converged, wall, note=note, run_id=self.run_id,
             other_run_messages=self.other_run_messages, rejected_messages=self.rejected,
             foreign_publishers=list(self.foreign.seen),
-            conflicting_answers=self.conflicting_answers,
-            foreign_hold_s=self.foreign_hold_s + (time.monotonic() - self._t_hold
-                                                  if self.holding else 0.0),
+            conflicting_answers=self.intruders.conflicting_answers,
+            foreign_hold_s=self.intruders.held_s(time.monotonic()),
             dropped_measurements=self.out.faults.dropped, resends=self.resends, **extra)
         self._exit_code = code if code is not None else (0 if converged else 1)
         if self._started:
