@@ -6,8 +6,9 @@ In one process, on a private domain (the tests' helpers: ``tests/k4_testing.py``
 
 * **Before the run** (``--prestart`` runs, lockstep, the paper's example): an intruder on
   agent 2's ``cmd_vel`` is started first, alternately as ``/teleop`` and under agent 2's own
-  name; the formation comes up, and step 0 must wait while it is there (1 s); then it goes
-  and the run ends.  Counted: steps integrated while it was there, commands of it integrated
+  name, and the formation's nodes are created; once the simulator has discovered it (its
+  writer matched) they spin: step 0 must wait while it is there (1 s); then it goes and the
+  run ends.  Counted: steps integrated while it was there, commands of it integrated
   (its velocity is distinctive), and the largest difference of the whole trajectory from the
   intruder-free run (0 means bit for bit).
 * **Mid-run** (``--midrun`` intrusions, real time, one endless run): an intruder appears,
@@ -56,9 +57,9 @@ def prestart(context, runs: int) -> dict:
     for k in range(runs):
         stolen = bool(k % 2)
         teleop = Teleop(context, stolen)
-        teleop.executor.spin_once(timeout_sec=0.2)
         sim, agents = make_system(context, params, HOLD, agent_extra=HOLD)
         integrated = record_integrations(sim)
+        assert teleop.matched(sim._cmd_subs[1]), 'the simulator never matched it'  # there first
         with spinning(context, [sim, *agents]) as ex:
             try:
                 up = _spin(ex, teleop, lambda: sim.start_gate.missing() == [], 20.0)

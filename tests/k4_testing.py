@@ -357,8 +357,8 @@ class Spoofer:
         from rclpy.node import Node
 
         self.node = Node('spoofer', context=context)
-        pub = self.node.create_publisher(PoseArray, topics.measurements_topic(1),
-                                         qos.control_qos())
+        self.pub = pub = self.node.create_publisher(PoseArray, topics.measurements_topic(1),
+                                                    qos.control_qos())
         rel = np.array([[3.0, 0.5], [1.0, 1.0], [-2.0, 2.0]])   # plausible, and wrong
         self.sent = 0
 
@@ -387,13 +387,14 @@ TELEOP_V = (0.123456789, -0.0987654321)
 class Teleop:
     """
     An intruder on agent 2's ``cmd_vel``: answers every ``/agent_2/measurements`` with a
-    well-formed command of the same stamp, and sends step 0's answer unasked at 50 Hz.
+    well-formed command of the same stamp, and sends an answer unasked at 50 Hz (stamped
+    ``stamp()`` [ns], step 0's by default).
 
     ``stolen``: it runs as ``agent`` in ``/agent_2`` (the agent's own name), else as
     ``teleop`` in ``/``.  Its own executor, as :class:`Spoofer`.
     """
 
-    def __init__(self, context, stolen: bool, unicycle: bool = False) -> None:
+    def __init__(self, context, stolen: bool, unicycle: bool = False, stamp=None) -> None:
         from geometry_msgs.msg import PoseArray, TwistStamped
         from k4_formation_agent.runtime import make_executor
         from k4_formation_msgs_py import conversions as conv
@@ -408,8 +409,8 @@ class Teleop:
         rclpy.init(context=context, domain_id=int(os.environ['ROS_DOMAIN_ID']))
         self.node = (Node('agent', namespace='/agent_2', context=context) if stolen
                      else Node('teleop', context=context))
-        pub = self.node.create_publisher(TwistStamped, topics.cmd_vel_topic(2),
-                                         qos.control_qos())
+        self.pub = pub = self.node.create_publisher(TwistStamped, topics.cmd_vel_topic(2),
+                                                    qos.control_qos())
         v = np.array(TELEOP_V)
         self.sent = 0
 
@@ -426,9 +427,23 @@ class Teleop:
 
         self.node.create_subscription(PoseArray, topics.measurements_topic(2), answer,
                                       qos.reader(qos.control_qos()))
-        self.node.create_timer(0.02, lambda: send(0))
+        self.node.create_timer(0.02, lambda: send(stamp() if stamp is not None else 0))
         self.executor = make_executor(context)
         self.executor.add_node(self.node)
+
+    def matched(self, reader=None, timeout: float = 20.0) -> bool:
+        """
+        Spin it until it is there: its writer matched a reader, or ``reader`` (the simulator's
+        subscription: matching is not symmetric in time) has matched it beside agent 2.
+        """
+        def there() -> bool:
+            return (self.pub.get_subscription_count() >= 1 if reader is None
+                    else reader.get_publisher_count() >= 2)
+
+        deadline = time.monotonic() + timeout
+        while not there() and time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.01)
+        return there()
 
     def close(self) -> None:
         import rclpy

@@ -137,10 +137,11 @@ def _run_with_teleop_first(ros_context, params: dict, stolen: bool, hold_s: floa
     """
     from k4_testing import spinning
     teleop = Teleop(ros_context, stolen)
-    teleop.executor.spin_once(timeout_sec=0.2)
     sim, agents = make_system(ros_context, params, {'foreign_publishers': 'hold'},
                               agent_extra={'foreign_publishers': 'hold'})
     integrated = record_integrations(sim)
+    # there before the run: discovered by the simulator (matched) before it spins at all
+    assert teleop.matched(sim._cmd_subs[1])
     with spinning(ros_context, [sim, *agents]) as ex:
         try:
             # the formation is up (its agents announced this run), but step 0 waits
@@ -189,8 +190,8 @@ def test_hold_realtime_no_robot_moves_while_an_intruder_is_there(ros_context, st
 def test_warn_names_an_intruder_that_is_there_first_before_step_0(ros_context, stolen):
     from k4_testing import spinning
     teleop = Teleop(ros_context, stolen)
-    teleop.executor.spin_once(timeout_sec=0.2)
     sim, agents = make_system(ros_context, paper_params(max_steps=50))
+    assert teleop.matched(sim._cmd_subs[1])     # there before the run
     named_at_step_0 = []
     publish_step = sim._publish_step
 
@@ -238,6 +239,35 @@ def test_hold_realtime_an_intruder_mid_run_gets_no_command_integrated(ros_contex
         sim.request_stop('test')
     assert all(not np.any(np.isclose(v, TELEOP_V[0], rtol=0, atol=1e-12)) for v in integrated)
     assert sim.summary['foreign_publishers'] == ['/teleop on /agent_2/cmd_vel']
+
+
+def test_hold_realtime_an_intruder_gone_before_its_messages_are_read_gets_none_used(
+        ros_context):
+    """A hit-and-run intruder (``ros2 topic pub --once``): matched, published, gone, all while
+    the simulator was busy; its queued commands (stamped ahead) are dropped, never used."""
+    from k4_testing import spinning
+    params = paper_params(lockstep=False, max_steps=10 ** 6, convergence_tolerance=0.0)
+    sim, agents = make_system(ros_context, params, {'foreign_publishers': 'hold'},
+                              agent_extra={'foreign_publishers': 'hold'})
+    integrated = record_integrations(sim)
+    with spinning(ros_context, [sim, *agents]) as ex:
+        assert _spin_with(ex, None, lambda: sim.step >= 50, 30.0), sim.step
+        teleop = Teleop(ros_context, stolen=False, stamp=lambda: (sim.step + 5) * 10_000_000)
+        try:
+            assert teleop.matched(sim._cmd_subs[1])
+            _spin_with(teleop.executor, None, lambda: teleop.sent >= 3, 2.0)   # formation idle
+            assert teleop.sent >= 3
+        finally:
+            teleop.close()                    # gone before the simulator read a message
+        step = sim.step
+        assert _spin_with(ex, None, lambda: sim.step >= step + 50, 30.0), sim.step
+        sim.request_stop('test')
+    assert all(not np.any(np.isclose(v, TELEOP_V[0], rtol=0, atol=1e-12)) for v in integrated)
+    named = sim.summary['foreign_publishers']      # as the graph happened to show it
+    assert any(n == '/teleop on /agent_2/cmd_vel' or n.endswith(' on /agent_2/cmd_vel, gone '
+                                                                   'before it was named')
+               or n == '1 writer(s) gone before they were listed on /agent_2/cmd_vel'
+               for n in named), named
 
 
 def test_hold_realtime_an_agent_with_a_foreign_input_commands_zero_and_holds(ros_context):

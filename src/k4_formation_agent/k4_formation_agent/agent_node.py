@@ -27,7 +27,7 @@ real time an agent whose measurements (or z) are older than ``input_timeout`` co
 once and holds still; one that stops (SIGINT, SIGTERM, destroyed) publishes one zero first.
 In real time with the safety filter on, every agent halts itself once its deadlock watch
 sees the formation held (:mod:`.halting`): where no simulator stops the run, nothing else would.
-``foreign_publishers: hold`` guards its inputs (:class:`.graphwatch.InputGuard`).
+``foreign_publishers: hold`` guards its inputs (:class:`.inputguard.InputGuard`).
 """
 
 from __future__ import annotations
@@ -51,8 +51,8 @@ from .core.keys import AGENT, live_keys, node_keys, read
 from .core.laws import agent_control
 from .core.scenario import scenario_of
 from .core.settings import AgentSettings, read_agent
-from .graphwatch import InputGuard
 from .halting import DeadlockHalt
+from .inputguard import InputGuard
 from .joining import Announcer
 from .ownmotion import OwnMotion
 from .params import declare, declare_node_parameters, live_parameters, refuse_unknown_overrides
@@ -239,7 +239,7 @@ class AgentNode(StopsWithZero, Node):
         return self._reject.count
 
     def _foreign_stop(self) -> None:
-        self._pending = None        # hold: the inputs went stale (graphwatch.InputGuard)
+        self._pending = None        # hold: the inputs went stale (inputguard)
         if not self.settings.lockstep and not self._stopped and self.measurements_seen:
             self._publish_zero()    # a robot it has commanded: stop it
 

@@ -11,14 +11,17 @@ Security, so a message cannot be traced to its sender.  Two things can be seen:
   that is not the formation's (``/teleop on /agent_2/cmd_vel``), a second endpoint under a
   formation node's name (``2 publishers as /agent_2/agent on /agent_2/cmd_vel``), an endpoint
   the graph has no node name for (``an unnamed DDS participant (gid) on ...``).
-* **the matched count** of the node's own subscriptions: a writer is matched before any of
-  its messages can arrive, and often before the graph knows its node name.  With
-  ``strict`` (``foreign_publishers: hold``), :meth:`ForeignWatch.admits` compares that count
-  (about 2.5 us) with the endpoints the last listing vetted, on every message.
+* **the matched status** of the node's own subscriptions: a writer is matched before any of
+  its messages can arrive, and often before the graph knows its node name; the status's
+  ``total_count`` (every writer ever matched) still counts one that has already left while
+  its messages wait in the queue (a ``ros2 topic pub --once``).  With ``strict``
+  (``foreign_publishers: hold``), :meth:`ForeignWatch.admits` reads it on every message
+  (about 2.5 us).
 
 Fail closed (``strict``): an endpoint with no node name yet counts at once (without
 ``strict`` it is named only after :data:`UNNAMED_GRACE`, when a legitimate node's name has
-had time to follow), and so does a matched writer the listing has not vetted.
+had time to follow), and so does every writer matched since the last vetting, until a later
+listing is clean; the owner then drops what was queued meanwhile (:meth:`ForeignWatch.drain`).
 
 **A restarted node.**  A process killed with SIGKILL leaves its endpoints on the graph until
 its DDS participant's lease ends (20 s with Fast DDS's defaults), so a restarted agent shows
@@ -39,13 +42,16 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 import os
-import time
 from typing import Callable
 
 from k4_formation_msgs_py import topics
+from rclpy.event_handler import QoSSubscriptionEventType
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 
-__all__ = ['FULL_PERIOD', 'ForeignWatch', 'InputGuard', 'UNNAMED_GRACE', 'pid16_alive']
+from .runtime import take_queued
+
+__all__ = ['FULL_PERIOD', 'ForeignWatch', 'UNNAMED_GRACE', 'pid16_alive']
 
 #: Seconds an endpoint may stay without a node name before it is named (not ``strict``).
 UNNAMED_GRACE = 2.0
@@ -80,14 +86,47 @@ def pid16_alive(pid16: int) -> bool:
     return False
 
 
+def _matched_status(sub):
+    """
+    Return an event handle on ``sub``'s matched status, or None where rmw has none.
+
+    rclpy offers the status only as an executor callback, which the EventsExecutor runs after
+    the messages that came with it (measured); the same handle, read at once, is current.
+    """
+    try:
+        with sub.handle:
+            return _rclpy.EventHandle(sub.handle,
+                                      QoSSubscriptionEventType.RCL_SUBSCRIPTION_MATCHED)
+    except Exception:   # noqa: B902 - an RMW without the event: fall back on the count
+        return None
+
+
 @dataclass
 class _Topic:
     expected: frozenset[str]          # the formation's nodes that publish it
     control: bool                     # a topic of the control loop (hold acts on those)
     limit: int                        # how many endpoints the formation has on it
-    sub: object = None                # this node's subscription on it (the matched count)
+    sub: object = None                # this node's subscription on it (the matched status)
+    status: object = None             # its matched-status event handle (strict), or None
     known: set[bytes] = field(default_factory=set)   # endpoints vetted as own
     allowed: int = 0                  # endpoints the last listing vetted (live own + dead)
+    total_vetted: int = 0             # writers ever matched, as of the last clean listing
+    listed: set[bytes] = field(default_factory=set)   # every endpoint ever listed on it
+    named: set[bytes] = field(default_factory=set)    # ... and those listed with a node name
+    listed_vetted: int = 0            # len(listed) at the last clean listing
+
+    def total(self) -> int:
+        """Return the writers ever matched (or, without the status, matched now)."""
+        if self.status is None:
+            return self.sub.get_publisher_count()
+        with self.status:
+            return self.status.take_event().total_count
+
+    def newcomer(self) -> bool:
+        """Tell whether a writer matched since the last clean listing (or one too many)."""
+        if self.status is None:
+            return self.sub.get_publisher_count() > self.allowed
+        return self.total() > self.total_vetted
 
 
 class ForeignWatch:
@@ -133,8 +172,9 @@ class ForeignWatch:
         """
         expected = topics.own_publishers(self._formation, name, agent_id)
         limit = len(expected) if name == topics.EDGE_POTENTIAL else 1
+        status = _matched_status(sub) if sub is not None and self.strict else None
         self._topics[self._node.resolve_topic_name(topic)] = _Topic(expected, control, limit,
-                                                                    sub)
+                                                                    sub, status)
 
     def add_formation(self, virtual_agent: int | None, hybrid: bool, poses: bool,
                       subs: dict[str, object] | None = None) -> None:
@@ -178,17 +218,23 @@ class ForeignWatch:
         """
         Tell whether a message that just came on ``topic`` (a key of this watch) may be used.
 
-        False when a foreign publisher is on a control topic, or when the subscription has
-        more matched writers than the last listing vetted (one that came since: it is
-        marked unvetted until a listing names it).  Call it only with ``strict``.
+        False when a foreign publisher is on a control topic, or when a writer matched the
+        subscription since the last clean listing (it is unvetted until a later listing is
+        clean).  Call it only with ``strict``.
         """
         if self.on_control:
             return False
         t = self._topics[topic]
-        if t.sub is not None and t.sub.get_publisher_count() > t.allowed:
+        if t.sub is not None and t.newcomer():
             self.unvetted.add(topic)
             return False
         return True
+
+    def drain(self) -> None:
+        """Drop every message queued on the watched subscriptions (a hold ended)."""
+        for t in self._topics.values():
+            if t.sub is not None:
+                take_queued(t.sub)
 
     def foreign_on_control(self) -> list[str]:
         """Name what is on the control topics and not vetted (for a log line)."""
@@ -212,8 +258,7 @@ class ForeignWatch:
             if n != self._counts.get(topic):
                 self._counts[topic] = n
                 changed = True
-        over = {topic for topic, t in self._topics.items()
-                if t.sub is not None and t.sub.get_publisher_count() > t.allowed}
+        over = any(t.sub is not None and t.newcomer() for t in self._topics.values())
         if (full or changed or self._unnamed or over or self.unvetted
                 or now - self._last_full >= FULL_PERIOD):
             self._list(now)
@@ -225,6 +270,7 @@ class ForeignWatch:
         unnamed: dict[tuple[str, bytes], float] = {}
         unvetted: set[str] = set()
         alive: dict[int, bool] = {}
+        gone: list[str] = []
         for topic, t in self._topics.items():
             own: dict[str, list[bytes]] = {}
             dead = 0
@@ -235,6 +281,7 @@ class ForeignWatch:
 
             for info in self._node.get_publishers_info_by_topic(topic):
                 gid = bytes(info.endpoint_gid)
+                t.listed.add(gid)
                 if info.node_name in _UNKNOWN or info.node_namespace in _UNKNOWN:
                     first = self._unnamed.get((topic, gid), now)
                     unnamed[(topic, gid)] = first
@@ -244,6 +291,7 @@ class ForeignWatch:
                         mark(f'an unnamed DDS participant ({gid[:6].hex()})')
                     continue
                 who = topics.node_name(info.node_namespace, info.node_name)
+                t.named.add(gid)
                 if who not in t.expected:
                     mark(who)
                 elif (gid in t.known or who == self._me) and self._dead(gid, alive):
@@ -259,9 +307,12 @@ class ForeignWatch:
             if live > t.limit and all(len(g) == 1 for g in own.values()):
                 mark(f"{live} publishers of the formation's {t.limit}")
             t.allowed = dead + min(live, t.limit)
-        for topic, t in self._topics.items():
-            if t.sub is not None and t.sub.get_publisher_count() > t.allowed and t.control:
-                unvetted.add(topic)
+            if t.sub is not None and self.strict:
+                self._vet(topic, t, unvetted, present, gone)
+        if self.strict:                  # unnamed ones that held the formation, gone unnamed
+            gone += [f'an unnamed DDS participant ({gid[:6].hex()}) on {topic}, gone before it '
+                     'was named' for topic, gid in self._unnamed.keys() - unnamed.keys()
+                     if gid not in self._topics[topic].named and self._topics[topic].control]
         self._unnamed = unnamed
         self.unvetted = unvetted if self.strict else set()
         for name in present.keys() - self.present.keys():
@@ -273,6 +324,33 @@ class ForeignWatch:
         for name in self.present.keys() - present.keys():
             self._info(f'foreign publisher gone: {name}')
         self.present = present
+        for name in gone:
+            self.name(name)
+
+    @staticmethod
+    def _vet(topic: str, t: _Topic, unvetted: set[str], present: dict[str, bool],
+             gone: list[str]) -> None:
+        """
+        Vet the writers matched on ``t.sub`` since the last clean listing (``strict``).
+
+        Clean (every matched writer listed, named and own): they are vetted, and what they
+        may have queued is dropped (one that already left, a ``--once`` publisher, leaves
+        its messages behind); writers counted but never listed are named as gone.  Not
+        clean: the topic stays unvetted.
+        """
+        total = t.total()
+        if total <= t.total_vetted:
+            return
+        if (t.sub.get_publisher_count() > t.allowed or topic in unvetted
+                or any(name.endswith(f' on {topic}') for name in present)):
+            if t.control:
+                unvetted.add(topic)
+            return
+        unlisted = total - t.total_vetted - (len(t.listed) - t.listed_vetted)
+        t.total_vetted, t.listed_vetted = total, len(t.listed)
+        take_queued(t.sub)
+        if unlisted > 0 and t.status is not None:
+            gone.append(f'{unlisted} writer(s) gone before they were listed on {topic}')
 
     def name(self, text: str) -> None:
         """Name ``text`` (``'WHAT on TOPIC'``) in :attr:`seen` once: evidence not on the graph."""
@@ -301,96 +379,3 @@ class ForeignWatch:
                     self._host = gid[2:4] if fast else None
                     break
         return self._host or None
-
-
-class InputGuard:
-    """
-    An agent's inputs under ``hold``: stale while one carries a publisher not the formation's.
-
-    It owns the agent's :class:`ForeignWatch` (:attr:`watch`) and polls it on a steady timer
-    (every 0.1 s under ``hold``, 0.5 s under ``warn``).
-
-    :param node: the agent node; ``formation``: its formation namespace.
-    :param strict: ``foreign_publishers: hold``.
-    :param stop: called once as the inputs go stale (the agent forgets the step it was
-        answering and, in real time, stops a robot it has commanded: one zero command).
-    :param lockstep: the simulator's step waits (the log says "holding still").
-    :param clock: the node's steady clock (the poll timer runs on it).
-    """
-
-    def __init__(self, node: Node, formation: str, strict: bool, stop: Callable[[], None],
-                 lockstep: bool, clock) -> None:
-        self._node = node
-        self._logger = logger = node.get_logger()
-        #: The agent's watch over its input topics.
-        self.watch = self._watch = ForeignWatch(node, formation, logger.warning, logger.info,
-                                                strict)
-        node.create_timer(0.1 if strict else 0.5, lambda: self.poll(time.monotonic()),
-                          clock=clock)
-        self._stop = stop
-        self._lockstep = lockstep
-        #: The inputs carry a foreign, duplicate or unvetted publisher: nothing is used.
-        self.stale = False
-
-    def admitted(self, topic: str) -> bool:
-        """
-        Tell whether a message that just came on input ``topic`` may be used.
-
-        Always under ``warn``.  Under ``hold`` only while every input topic carries only the
-        formation's own, vetted endpoints; a writer matched since the last listing is vetted
-        at once (one listing), anything else makes the inputs stale.
-        """
-        watch = self._watch
-        if not watch.strict or watch.admits(topic):
-            return True
-        if not self.stale:
-            watch.poll(time.monotonic())         # a newcomer: vet it now
-            if watch.admits(topic):
-                return True
-        self._go_stale()
-        return False
-
-    def subscribe(self, msg_type: type, topic: str, callback: Callable[[bytes], None],
-                  qos_profile, name: str, agent_id: int | None = None, **kwargs):
-        """
-        Subscribe the agent to input ``topic`` (serialized), guarded, and watch its publishers.
-
-        ``name`` and ``agent_id``: whose topic it is (:meth:`ForeignWatch.add`); ``kwargs`` go
-        to ``create_subscription``.  Returns the subscription.
-        """
-        sub = self._node.create_subscription(msg_type, topic, self.guard(topic, callback),
-                                             qos_profile, raw=True, **kwargs)
-        self.watch.add(topic, name, agent_id, sub=sub)
-        return sub
-
-    def guard(self, topic: str, callback: Callable[[bytes], None]) -> Callable[[bytes], None]:
-        """Return ``callback`` for input ``topic``, called only for messages :meth:`admitted`."""
-        key = self._watch.resolve(topic)
-
-        def guarded(data: bytes) -> None:
-            if self.admitted(key):
-                callback(data)
-
-        return guarded if self._watch.strict else callback
-
-    def poll(self, now: float) -> None:
-        """Poll the graph (``now``: steady clock [s]); under ``hold`` go stale or resume."""
-        self._watch.poll(now)
-        if not self._watch.strict:
-            return
-        if self._watch.on_control:
-            self._go_stale()
-        elif self.stale:
-            self.stale = False
-            self._logger.info("foreign_publishers: my inputs carry only the formation's own "
-                              'publishers again: resuming')
-
-    def _go_stale(self) -> None:
-        if self.stale:
-            return
-        self.stale = True
-        self._logger.warning(
-            "foreign_publishers: hold: an input carries a publisher that is not the formation's"
-            ' own (' + '; '.join(self._watch.foreign_on_control()) + '): '
-            + ('holding still' if self._lockstep else 'commanding zero velocity'))
-        self._stop()

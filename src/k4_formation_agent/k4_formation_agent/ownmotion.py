@@ -70,7 +70,7 @@ class OwnMotion:
         """
         Real time: subscribe ``node`` to the world's loop report (``agent_<i>/loop``).
 
-        ``inputs`` (:class:`.graphwatch.InputGuard`) guards it and watches its publishers; a
+        ``inputs`` (:class:`.inputguard.InputGuard`) guards it and watches its publishers; a
         malformed report goes to the node's reject log (``node._reject``).
         """
         def on_loop(data: bytes) -> None:

@@ -6,8 +6,9 @@ The simulator's side of ``foreign_publishers`` (rclpy): the watch, the hold, its
   is named or its grace is over.
 * ``hold`` fails closed.  Step 0 and every resume wait until the control topics carry only
   the formation's own endpoints; an endpoint with no node name yet counts.  Every command and
-  z that comes is checked against the matched count the last listing vetted, so an intruder's
-  first message that reaches the simulator holds the formation and is never integrated.
+  z that comes is checked against the writers the last clean listing vetted (the matched
+  status's total), so an intruder's first message that reaches the simulator holds the
+  formation and is never integrated, even when it has left already.
   While held: no measurements, zero velocities (real time), the lockstep step waits with the
   answers collected so far dropped.
 * Lockstep: a second, different answer for a step from one agent (not the zero a stopping
@@ -87,6 +88,7 @@ class IntruderHold:
         elif self.holding and not watch.on_control:
             self._held_s += now - self.t_hold
             self.holding = False
+            watch.drain()                       # what came while held: never used
             self._log.info('foreign publishers gone: resuming')
             self._on_resume()
 
@@ -109,10 +111,13 @@ class IntruderHold:
     def _admits(self, topic: str, running: bool) -> bool:
         if not self.policy_hold or self.holding:
             return not self.holding
-        if self.watch.admits(topic):
+        watch = self.watch
+        if watch.admits(topic):
             return True
-        if running:
-            self._hold(time.monotonic(), '; '.join(self.watch.foreign_on_control()))
+        now = time.monotonic()
+        watch.poll(now, full=True)      # a newcomer: vet it now; this message may be its,
+        if running and watch.on_control:    # so it is dropped either way
+            self._hold(now, '; '.join(watch.foreign_on_control()))
         return False
 
     def _hold(self, now: float, why: str) -> None:
