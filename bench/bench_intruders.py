@@ -49,25 +49,27 @@ def _foreign_commands(integrated: list, signature: float) -> int:
 
 def prestart(context, runs: int) -> dict:
     """Runs with an intruder there first; each compared with the intruder-free run."""
-    from k4_testing import (make_system, paper_params, record_integrations, run_system,
-                            spinning, Teleop, TELEOP_V)
+    from k4_testing import (make_system, own_context, paper_params, record_integrations,
+                            run_system, spinning, Teleop, TELEOP_V)
     params = paper_params()
-    clean = run_system(context, params, sim_extra=HOLD, agent_extra=HOLD).trajectory
+    with own_context() as own:
+        clean = run_system(own, params, sim_extra=HOLD, agent_extra=HOLD).trajectory
     rows = []
     for k in range(runs):
         stolen = bool(k % 2)
         teleop = Teleop(context, stolen)
-        sim, agents = make_system(context, params, HOLD, agent_extra=HOLD)
-        integrated = record_integrations(sim)
-        assert teleop.matched(sim._cmd_subs[1]), 'the simulator never matched it'  # there first
-        with spinning(context, [sim, *agents]) as ex:
-            try:
-                up = _spin(ex, teleop, lambda: sim.start_gate.missing() == [], 20.0)
-                _spin(ex, teleop, lambda: False, 1.0)
-                steps_while_there = sim.step + (1 if sim._started else 0)
-            finally:
-                teleop.close()
-            done = _spin(ex, None, sim.finished, 60.0)
+        with own_context() as own:        # each run a participant of its own, as a process
+            sim, agents = make_system(own, params, HOLD, agent_extra=HOLD)
+            integrated = record_integrations(sim)
+            assert teleop.matched(sim._cmd_subs[1]), 'the simulator never matched it'
+            with spinning(own, [sim, *agents]) as ex:
+                try:
+                    up = _spin(ex, teleop, lambda: sim.start_gate.missing() == [], 20.0)
+                    _spin(ex, teleop, lambda: False, 1.0)
+                    steps_while_there = sim.step + (1 if sim._started else 0)
+                finally:
+                    teleop.close()
+                done = _spin(ex, None, sim.finished, 60.0)
         traj = sim.trajectory.array()
         diff = (float(np.max(np.abs(traj - clean))) if traj.shape == clean.shape
                 else float('inf'))

@@ -346,6 +346,26 @@ def two_hosts(prefix: str, subnet: str):
 
 # --- intruders (tests/test_intruders.py, bench/bench_intruders.py) ---------------------------
 
+@contextlib.contextmanager
+def own_context():
+    """
+    A Context (one DDS participant) of its own on the session's domain, shut down afterwards.
+
+    For a second formation in one test, or an intruder: in one participant, nodes destroyed
+    and created again under the same names can leave the graph without their node names
+    (seen: a formation made again beside a stolen-name intruder listed its own simulator as
+    unnamed), which one process per node never does.
+    """
+    import rclpy
+    from rclpy.context import Context
+    context = Context()
+    rclpy.init(context=context, domain_id=int(os.environ['ROS_DOMAIN_ID']))
+    try:
+        yield context
+    finally:
+        rclpy.try_shutdown(context=context)
+
+
 class Spoofer:
     """A test node publishing well-formed measurements to agent 1 at 50 Hz, own executor."""
 

@@ -12,8 +12,8 @@ import time
 
 import numpy as np
 import pytest
-from k4_testing import (make_system, paper_params, Processes, record_integrations, run_system,
-                        Spoofer, Teleop, TELEOP_V, write_config)
+from k4_testing import (make_system, own_context, paper_params, Processes, record_integrations,
+                        run_system, Spoofer, Teleop, TELEOP_V, write_config)
 
 
 def test_foreign_publishers_are_not_reported_in_a_clean_run(ros_context):
@@ -73,6 +73,8 @@ def test_hold_keeps_the_formation_still_while_a_spoofer_publishes(ros_context):
     # every node reads the same params file: the agents hold too (with warn, agent 1 answers
     # the spoofed measurements, and its second answer for a step is named as well)
     params = paper_params(max_steps=20000, foreign_publishers='hold')
+    with own_context() as context:              # the clean run: a participant of its own
+        clean = run_system(context, params)
     sim, agents = make_system(ros_context, params, agent_extra={'foreign_publishers': 'hold'})
     with spinning(ros_context, [sim, *agents]) as ex:
         assert spin_until(ex, lambda: sim.step >= 100, 30.0), sim.step
@@ -101,6 +103,8 @@ def test_hold_keeps_the_formation_still_while_a_spoofer_publishes(ros_context):
     assert s['converged'] and s['steps'] > step
     assert s['foreign_publishers'] == ['/spoofer on /agent_1/measurements']
     assert s['foreign_hold_s'] >= 2.0
+    # held, drained and asked again, the lockstep run is the clean one
+    np.testing.assert_allclose(sim.trajectory.array(), clean.trajectory, rtol=0, atol=1e-9)
 
 
 @pytest.mark.parametrize('policy', ['ignore', 'HOLD'])
@@ -166,8 +170,9 @@ def _run_with_teleop_first(ros_context, params: dict, stolen: bool, hold_s: floa
 def test_hold_lockstep_an_intruder_there_first_integrates_nothing(ros_context, stolen):
     """Lockstep: step 0 waits; the run after it leaves equals the intruder-free run."""
     params = paper_params()
-    clean = run_system(ros_context, params, sim_extra={'foreign_publishers': 'hold'},
-                       agent_extra={'foreign_publishers': 'hold'})
+    with own_context() as context:              # the clean run: a participant of its own
+        clean = run_system(context, params, sim_extra={'foreign_publishers': 'hold'},
+                           agent_extra={'foreign_publishers': 'hold'})
     sim = _run_with_teleop_first(ros_context, params, stolen)
     s = sim.summary
     assert s['converged'] and s['steps'] == clean.summary['steps']
@@ -314,7 +319,8 @@ def test_lockstep_a_second_different_answer_is_counted_named_and_held(ros_contex
     from k4_testing import spinning
     params = paper_params(foreign_publishers=policy)
     extra = {'foreign_publishers': policy}
-    clean = run_system(ros_context, params, agent_extra=extra)
+    with own_context() as context:              # the clean run: a participant of its own
+        clean = run_system(context, params, agent_extra=extra)
     sim, agents = make_system(ros_context, params, agent_extra=extra)
     publish_step = sim._publish_step
 
