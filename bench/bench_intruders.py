@@ -24,33 +24,21 @@ import argparse
 import json
 import os
 import sys
-import time
 
 import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.join(ROOT, 'tests'))
 
-HOLD = {'foreign_publishers': 'hold'}
-
-
-def _spin(ex, intruder, until, timeout: float) -> bool:
-    deadline = time.monotonic() + timeout
-    while not until() and time.monotonic() < deadline:
-        ex.spin_once(timeout_sec=0.005)
-        if intruder is not None:
-            intruder.executor.spin_once(timeout_sec=0.001)
-    return until()
-
-
 def _foreign_commands(integrated: list, signature: float) -> int:
+    """Count the integrated velocity arrays that hold the intruder's ``signature``."""
     return sum(bool(np.any(np.isclose(v, signature, rtol=0, atol=1e-12))) for v in integrated)
 
 
 def prestart(context, runs: int) -> dict:
     """Runs with an intruder there first; each compared with the intruder-free run."""
-    from k4_testing import (make_system, own_context, paper_params, record_integrations,
-                            run_system, spinning, Teleop, TELEOP_V)
+    from k4_testing import (HOLD, make_system, own_context, paper_params, record_integrations,
+                            run_system, spin_with, spinning, Teleop, TELEOP_V)
     params = paper_params()
     with own_context() as own:
         clean = run_system(own, params, sim_extra=HOLD, agent_extra=HOLD).trajectory
@@ -64,12 +52,12 @@ def prestart(context, runs: int) -> dict:
             assert teleop.matched(sim._cmd_subs[1]), 'the simulator never matched it'
             with spinning(own, [sim, *agents]) as ex:
                 try:
-                    up = _spin(ex, teleop, lambda: sim.start_gate.missing() == [], 20.0)
-                    _spin(ex, teleop, lambda: False, 1.0)
+                    up = spin_with(ex, teleop, lambda: sim.start_gate.missing() == [], 20.0)
+                    spin_with(ex, teleop, lambda: False, 1.0)
                     steps_while_there = sim.step + (1 if sim._started else 0)
                 finally:
                     teleop.close()
-                done = _spin(ex, None, sim.finished, 60.0)
+                done = spin_with(ex, None, sim.finished, 60.0)
         traj = sim.trajectory.array()
         diff = (float(np.max(np.abs(traj - clean))) if traj.shape == clean.shape
                 else float('inf'))
@@ -89,31 +77,31 @@ def prestart(context, runs: int) -> dict:
 
 def midrun(context, intrusions: int) -> dict:
     """One endless real-time run; intruders come and go; the window to each hold."""
-    from k4_testing import (make_system, paper_params, record_integrations, spinning, Spoofer,
+    from k4_testing import (hold_system, record_integrations, spin_with, spinning, Spoofer,
                             Teleop, TELEOP_V)
-    params = paper_params(lockstep=False, max_steps=10 ** 8, convergence_tolerance=0.0)
-    sim, agents = make_system(context, params, HOLD, agent_extra=HOLD)
+    sim, agents = hold_system(context, lockstep=False, max_steps=10 ** 8,
+                              convergence_tolerance=0.0)
     integrated = record_integrations(sim)
     kinds = ('teleop', 'stolen_name', 'measurements')
     windows: dict[str, list[float]] = {k: [] for k in kinds}
     missed = 0
     with spinning(context, [sim, *agents]) as ex:
-        assert _spin(ex, None, lambda: sim.step >= 50, 30.0), sim.step
+        assert spin_with(ex, None, lambda: sim.step >= 50, 30.0), sim.step
         for k in range(intrusions):
             kind = kinds[k % 3]
             intruder = (Spoofer(context, lambda: sim.step * 10_000_000) if kind == 'measurements'
                         else Teleop(context, kind == 'stolen_name'))
             try:
-                held = _spin(ex, intruder, lambda: sim.holding, 10.0)
-                _spin(ex, intruder, lambda: intruder.first_delivered is not None, 2.0)
+                held = spin_with(ex, intruder, lambda: sim.holding, 10.0)
+                spin_with(ex, intruder, lambda: intruder.first_delivered is not None, 2.0)
                 if held and intruder.first_delivered is not None:
                     windows[kind].append(max(0.0, sim.intruders.t_hold - intruder.first_delivered))
                 else:
                     missed += 1
             finally:
                 intruder.close()
-            _spin(ex, None, lambda: not sim.holding, 10.0)
-            _spin(ex, None, lambda: False, 0.3)          # it runs again before the next one
+            spin_with(ex, None, lambda: not sim.holding, 10.0)
+            spin_with(ex, None, lambda: False, 0.3)          # it runs again before the next one
         sim.request_stop('bench')
     every = [w for ws in windows.values() for w in ws]
 

@@ -483,3 +483,27 @@ def record_integrations(sim) -> list:
 
     sim.run.integrate = recording
     return seen
+
+
+#: ``foreign_publishers: hold`` for the simulator and the agents alike (one params file).
+HOLD = {'foreign_publishers': 'hold'}
+
+
+def hold_system(context, **params: Any):
+    """The paper's formation under ``hold`` in ``context`` (``params``: overrides)."""
+    return make_system(context, paper_params(**params), HOLD, agent_extra=HOLD)
+
+
+def none_of(integrated: list, value: float = TELEOP_V[0]) -> bool:
+    """Tell whether no integrated velocity array holds the intruder's ``value``."""
+    return all(not np.any(np.isclose(v, value, rtol=0, atol=1e-12)) for v in integrated)
+
+
+def spin_with(executor, intruder, until, timeout: float) -> bool:
+    """Spin ``executor`` and the ``intruder``'s own (None: none) until ``until()``, bounded."""
+    deadline = time.monotonic() + timeout
+    while not until() and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.005)
+        if intruder is not None:
+            intruder.executor.spin_once(timeout_sec=0.001)
+    return until()

@@ -12,8 +12,9 @@ import time
 
 import numpy as np
 import pytest
-from k4_testing import (make_system, own_context, paper_params, Processes, record_integrations,
-                        run_system, Spoofer, Teleop, TELEOP_V, write_config)
+from k4_testing import (HOLD, hold_system, make_system, none_of, own_context, paper_params,
+                        Processes, record_integrations, run_system, spin_with, Spoofer, Teleop,
+                        write_config)
 
 
 def test_foreign_publishers_are_not_reported_in_a_clean_run(ros_context):
@@ -75,7 +76,7 @@ def test_hold_keeps_the_formation_still_while_a_spoofer_publishes(ros_context):
     params = paper_params(max_steps=20000, foreign_publishers='hold')
     with own_context() as context:              # the clean run: a participant of its own
         clean = run_system(context, params)
-    sim, agents = make_system(ros_context, params, agent_extra={'foreign_publishers': 'hold'})
+    sim, agents = make_system(ros_context, params, agent_extra=HOLD)
     with spinning(ros_context, [sim, *agents]) as ex:
         assert spin_until(ex, lambda: sim.step >= 100, 30.0), sim.step
         spoofer = Spoofer(ros_context, lambda: sim.step * 10_000_000)   # the current step
@@ -120,18 +121,12 @@ def test_foreign_publishers_key_takes_warn_or_hold(tmp_path, policy):
 
 # --- fail closed: an intruder that is there before the run ---------------------------------
 
+#: A real-time run that never ends by itself (the tests stop it).
+ENDLESS = {'lockstep': False, 'max_steps': 10 ** 6, 'convergence_tolerance': 0.0}
+
 def _teleop_name(stolen: bool) -> str:
     return ('2 publishers as /agent_2/agent on /agent_2/cmd_vel' if stolen
             else '/teleop on /agent_2/cmd_vel')
-
-
-def _spin_with(ex, teleop, until, timeout: float) -> bool:
-    deadline = time.monotonic() + timeout
-    while not until() and time.monotonic() < deadline:
-        ex.spin_once(timeout_sec=0.005)
-        if teleop is not None:
-            teleop.executor.spin_once(timeout_sec=0.001)
-    return until()
 
 
 def _run_with_teleop_first(ros_context, params: dict, stolen: bool, hold_s: float = 1.5):
@@ -141,18 +136,17 @@ def _run_with_teleop_first(ros_context, params: dict, stolen: bool, hold_s: floa
     """
     from k4_testing import spinning
     teleop = Teleop(ros_context, stolen)
-    sim, agents = make_system(ros_context, params, {'foreign_publishers': 'hold'},
-                              agent_extra={'foreign_publishers': 'hold'})
+    sim, agents = make_system(ros_context, params, HOLD, agent_extra=HOLD)
     integrated = record_integrations(sim)
     # there before the run: discovered by the simulator (matched) before it spins at all
     assert teleop.matched(sim._cmd_subs[1])
     with spinning(ros_context, [sim, *agents]) as ex:
         try:
             # the formation is up (its agents announced this run), but step 0 waits
-            assert _spin_with(ex, teleop, lambda: sim.start_gate.missing() == [], 20.0), \
+            assert spin_with(ex, teleop, lambda: sim.start_gate.missing() == [], 20.0), \
                 sim.start_gate.missing()
             p0 = sim.world.p.copy()
-            _spin_with(ex, teleop, lambda: False, hold_s)
+            spin_with(ex, teleop, lambda: False, hold_s)
             assert teleop.sent > 20
             assert not sim._started and sim.step == 0 and integrated == []
             assert any('only the formation\'s own publishers' in m
@@ -161,8 +155,8 @@ def _run_with_teleop_first(ros_context, params: dict, stolen: bool, hold_s: floa
             assert _teleop_name(stolen) in sim.foreign.seen
         finally:
             teleop.close()
-        assert _spin_with(ex, None, sim.finished, 60.0), sim.step
-    assert all(not np.any(np.isclose(v, TELEOP_V[0], rtol=0, atol=1e-12)) for v in integrated)
+        assert spin_with(ex, None, sim.finished, 60.0), sim.step
+    assert none_of(integrated)
     return sim
 
 
@@ -171,8 +165,8 @@ def test_hold_lockstep_an_intruder_there_first_integrates_nothing(ros_context, s
     """Lockstep: step 0 waits; the run after it leaves equals the intruder-free run."""
     params = paper_params()
     with own_context() as context:              # the clean run: a participant of its own
-        clean = run_system(context, params, sim_extra={'foreign_publishers': 'hold'},
-                           agent_extra={'foreign_publishers': 'hold'})
+        clean = run_system(context, params, sim_extra=HOLD,
+                           agent_extra=HOLD)
     sim = _run_with_teleop_first(ros_context, params, stolen)
     s = sim.summary
     assert s['converged'] and s['steps'] == clean.summary['steps']
@@ -208,7 +202,7 @@ def test_warn_names_an_intruder_that_is_there_first_before_step_0(ros_context, s
     sim._publish_step = first_step
     with spinning(ros_context, [sim, *agents]) as ex:
         try:
-            assert _spin_with(ex, teleop, sim.finished, 60.0), sim.step
+            assert spin_with(ex, teleop, sim.finished, 60.0), sim.step
         finally:
             teleop.close()
     assert named_at_step_0 == [[_teleop_name(stolen)]]
@@ -222,27 +216,25 @@ def test_warn_names_an_intruder_that_is_there_first_before_step_0(ros_context, s
 def test_hold_realtime_an_intruder_mid_run_gets_no_command_integrated(ros_context):
     """Its first command holds the formation at once: not one of them reaches the world."""
     from k4_testing import spinning
-    params = paper_params(lockstep=False, max_steps=10 ** 6, convergence_tolerance=0.0)
-    sim, agents = make_system(ros_context, params, {'foreign_publishers': 'hold'},
-                              agent_extra={'foreign_publishers': 'hold'})
+    sim, agents = hold_system(ros_context, **ENDLESS)
     integrated = record_integrations(sim)
     with spinning(ros_context, [sim, *agents]) as ex:
-        assert _spin_with(ex, None, lambda: sim.step >= 50, 30.0), sim.step
+        assert spin_with(ex, None, lambda: sim.step >= 50, 30.0), sim.step
         teleop = Teleop(ros_context, stolen=False)
         try:
-            assert _spin_with(ex, teleop, lambda: sim.holding, 10.0)
+            assert spin_with(ex, teleop, lambda: sim.holding, 10.0)
             step, p = sim.step, sim.world.p.copy()
-            _spin_with(ex, teleop, lambda: False, 1.0)
+            spin_with(ex, teleop, lambda: False, 1.0)
             assert sim.holding and teleop.sent > 20
             np.testing.assert_array_equal(sim.world.p, p)   # the step count goes on, no motion
             assert sim.step > step
         finally:
             teleop.close()
-        assert _spin_with(ex, None, lambda: not sim.holding, 10.0)
-        assert _spin_with(ex, None, lambda: sim.world.p is not None and not np.array_equal(
+        assert spin_with(ex, None, lambda: not sim.holding, 10.0)
+        assert spin_with(ex, None, lambda: sim.world.p is not None and not np.array_equal(
             sim.world.p, p), 10.0)
         sim.request_stop('test')
-    assert all(not np.any(np.isclose(v, TELEOP_V[0], rtol=0, atol=1e-12)) for v in integrated)
+    assert none_of(integrated)
     assert sim.summary['foreign_publishers'] == ['/teleop on /agent_2/cmd_vel']
 
 
@@ -251,23 +243,21 @@ def test_hold_realtime_an_intruder_gone_before_its_messages_are_read_gets_none_u
     """A hit-and-run intruder (``ros2 topic pub --once``): matched, published, gone, all while
     the simulator was busy; its queued commands (stamped ahead) are dropped, never used."""
     from k4_testing import spinning
-    params = paper_params(lockstep=False, max_steps=10 ** 6, convergence_tolerance=0.0)
-    sim, agents = make_system(ros_context, params, {'foreign_publishers': 'hold'},
-                              agent_extra={'foreign_publishers': 'hold'})
+    sim, agents = hold_system(ros_context, **ENDLESS)
     integrated = record_integrations(sim)
     with spinning(ros_context, [sim, *agents]) as ex:
-        assert _spin_with(ex, None, lambda: sim.step >= 50, 30.0), sim.step
+        assert spin_with(ex, None, lambda: sim.step >= 50, 30.0), sim.step
         teleop = Teleop(ros_context, stolen=False, stamp=lambda: (sim.step + 5) * 10_000_000)
         try:
             assert teleop.matched(sim._cmd_subs[1])
-            _spin_with(teleop.executor, None, lambda: teleop.sent >= 3, 2.0)   # formation idle
+            spin_with(teleop.executor, None, lambda: teleop.sent >= 3, 2.0)   # formation idle
             assert teleop.sent >= 3
         finally:
             teleop.close()                    # gone before the simulator read a message
         step = sim.step
-        assert _spin_with(ex, None, lambda: sim.step >= step + 50, 30.0), sim.step
+        assert spin_with(ex, None, lambda: sim.step >= step + 50, 30.0), sim.step
         sim.request_stop('test')
-    assert all(not np.any(np.isclose(v, TELEOP_V[0], rtol=0, atol=1e-12)) for v in integrated)
+    assert none_of(integrated)
     named = sim.summary['foreign_publishers']      # as the graph happened to show it
     assert any(n == '/teleop on /agent_2/cmd_vel' or n.endswith(' on /agent_2/cmd_vel, gone '
                                                                    'before it was named')
@@ -278,9 +268,7 @@ def test_hold_realtime_an_intruder_gone_before_its_messages_are_read_gets_none_u
 def test_hold_realtime_an_agent_with_a_foreign_input_commands_zero_and_holds(ros_context):
     """The agents fail closed too: a spoofer on agent 1's measurements -> one zero, silence."""
     from k4_testing import spinning
-    params = paper_params(lockstep=False, max_steps=10 ** 6, convergence_tolerance=0.0)
-    sim, agents = make_system(ros_context, params, {'foreign_publishers': 'hold'},
-                              agent_extra={'foreign_publishers': 'hold'})
+    sim, agents = hold_system(ros_context, **ENDLESS)
     agent = agents[0]
     sent = []
     send = agent._send
@@ -291,19 +279,19 @@ def test_hold_realtime_an_agent_with_a_foreign_input_commands_zero_and_holds(ros
 
     agent._send = recording
     with spinning(ros_context, [sim, *agents]) as ex:
-        assert _spin_with(ex, None, lambda: sim.step >= 50, 30.0), sim.step
+        assert spin_with(ex, None, lambda: sim.step >= 50, 30.0), sim.step
         spoofer = Spoofer(ros_context, lambda: sim.step * 10_000_000)
         try:
-            assert _spin_with(ex, spoofer, lambda: agent.inputs.stale, 10.0)
+            assert spin_with(ex, spoofer, lambda: agent.inputs.stale, 10.0)
             n = len(sent)
-            _spin_with(ex, spoofer, lambda: False, 1.0)
+            spin_with(ex, spoofer, lambda: False, 1.0)
             assert np.array_equal(sent[n - 1], np.zeros(2))        # the zero
             assert all(not np.any(c) for c in sent[n:]), sent[n:]  # then no motion
             n = len(sent)
         finally:
             spoofer.close()
-        assert _spin_with(ex, None, lambda: not agent.inputs.stale, 10.0)
-        assert _spin_with(ex, None, lambda: len(sent) > n, 10.0)    # commanding again
+        assert spin_with(ex, None, lambda: not agent.inputs.stale, 10.0)
+        assert spin_with(ex, None, lambda: len(sent) > n, 10.0)    # commanding again
         sim.request_stop('test')
     assert sim.summary['foreign_publishers'] == ['/spoofer on /agent_1/measurements']
 
