@@ -27,7 +27,6 @@ Run as ``ros2 run k4_formation_sim simulator --ros-args --params-file config/pap
   or SIGINT/SIGTERM, then publishes the summary on ``/formation/summary`` (latched), writes it
   to ``summary_file`` (JSON) and the trajectory to ``trajectory_file`` (CSV), and exits with
   status 0 if converged, 1 if not, 2 on a bad configuration.
-
 """
 
 from __future__ import annotations
