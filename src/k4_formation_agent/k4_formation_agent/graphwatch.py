@@ -114,6 +114,7 @@ class _Topic:
     listed: set[bytes] = field(default_factory=set)   # every endpoint ever listed on it
     named: set[bytes] = field(default_factory=set)    # ... and those listed with a node name
     listed_vetted: int = 0            # len(listed) at the last clean listing
+    listed_now: int = 0               # endpoints the last listing showed on it
 
     def total(self) -> int:
         """Return the writers ever matched (or, without the status, matched now)."""
@@ -214,6 +215,11 @@ class ForeignWatch:
         """Return how many endpoints still wait for their node name (within the grace)."""
         return len(self._unnamed)
 
+    def unlisted(self) -> list[str]:
+        """List the topics whose subscription matched more writers than the listing shows."""
+        return [topic for topic, t in self._topics.items()
+                if t.sub is not None and t.sub.get_publisher_count() > t.listed_now]
+
     def admits(self, topic: str) -> bool:
         """
         Tell whether a message that just came on ``topic`` (a key of this watch) may be used.
@@ -279,7 +285,9 @@ class ForeignWatch:
                 present[f'{name} on {topic}'] = t.control or present.get(
                     f'{name} on {topic}', False)
 
-            for info in self._node.get_publishers_info_by_topic(topic):
+            infos = self._node.get_publishers_info_by_topic(topic)
+            t.listed_now = len(infos)
+            for info in infos:
                 gid = bytes(info.endpoint_gid)
                 t.listed.add(gid)
                 if info.node_name in _UNKNOWN or info.node_namespace in _UNKNOWN:

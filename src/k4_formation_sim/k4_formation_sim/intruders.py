@@ -21,7 +21,7 @@ from __future__ import annotations
 import time
 from typing import Callable
 
-from k4_formation_agent.graphwatch import ForeignWatch
+from k4_formation_agent.graphwatch import ForeignWatch, UNNAMED_GRACE
 from k4_formation_msgs_py import topics
 from rclpy.node import Node
 
@@ -61,6 +61,7 @@ class IntruderHold:
         self.t_hold = 0.0                 # [s, monotonic] when the hold began
         self._held_s = 0.0
         self.conflicting_answers = 0      # lockstep: a second, different answer for a step
+        self._t_unlisted: float | None = None    # since when a matched writer is not listed
 
     def held_s(self, now: float) -> float:
         """Return how long the formation was held so far [s] (the summary's ``foreign_hold_s``)."""
@@ -75,6 +76,14 @@ class IntruderHold:
                     + '; '.join(watch.foreign_on_control()) + ')']
         if watch.naming:
             return [f'the graph to name {watch.naming} endpoint(s)']
+        unlisted = watch.unlisted()      # matched, not on the graph yet: named soon (bounded)
+        if not unlisted:
+            self._t_unlisted = None
+            return []
+        if self._t_unlisted is None:
+            self._t_unlisted = now
+        if now - self._t_unlisted < UNNAMED_GRACE:
+            return ['the graph to list the writers matched on ' + ', '.join(unlisted)]
         return []
 
     def poll(self, now: float, running: bool) -> None:
