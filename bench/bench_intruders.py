@@ -14,8 +14,9 @@ In one process, on a private domain (the tests' helpers: ``tests/k4_testing.py``
 * **Mid-run** (``--midrun`` intrusions, real time, one endless run): an intruder appears,
   in turn a ``/teleop`` on agent 2's ``cmd_vel``, one under agent 2's name, and a
   ``/spoofer`` on agent 1's measurements; the window is from its first message that can reach
-  the formation (the first it publishes once matched) to the simulator's hold; then it goes
-  and the run resumes.  Prints p50 / p99 / max per kind and over all.
+  the formation (the first it publishes once its writer and the reader it targets have
+  matched each other: the simulator's, agent 1's) to the simulator's hold; then it goes and
+  the run resumes.  Prints p50 / p99 / max per kind and over all.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ import argparse
 import json
 import os
 import sys
+import time
 
 import numpy as np
 
@@ -91,11 +93,23 @@ def midrun(context, intrusions: int) -> dict:
             kind = kinds[k % 3]
             intruder = (Spoofer(context, lambda: sim.step * 10_000_000) if kind == 'measurements'
                         else Teleop(context, kind == 'stolen_name'))
+            # the reader its messages reach: matching is not symmetric in time (under load the
+            # reader matched the writer seconds after the writer matched it; until then the
+            # reader drops what the writer sends)
+            reader = agents[0]._meas_sub if kind == 'measurements' else sim._cmd_subs[1]
+            t_reader: list[float] = []
+
+            def held_or_reached() -> bool:
+                if not t_reader and reader.get_publisher_count() >= 2:
+                    t_reader.append(time.monotonic())
+                return sim.holding
+
             try:
-                held = spin_with(ex, intruder, lambda: sim.holding, 10.0)
+                held = spin_with(ex, intruder, held_or_reached, 10.0)
                 spin_with(ex, intruder, lambda: intruder.first_delivered is not None, 2.0)
                 if held and intruder.first_delivered is not None:
-                    windows[kind].append(max(0.0, sim.intruders.t_hold - intruder.first_delivered))
+                    first = max([intruder.first_delivered, *t_reader])
+                    windows[kind].append(max(0.0, sim.intruders.t_hold - first))
                 else:
                     missed += 1
             finally:
