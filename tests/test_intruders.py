@@ -108,12 +108,15 @@ def test_hold_keeps_the_formation_still_while_a_spoofer_publishes(ros_context):
     np.testing.assert_allclose(sim.trajectory.array(), clean.trajectory, rtol=0, atol=1e-9)
 
 
+@pytest.mark.parametrize('node', ['simulator', 'agent'])
 @pytest.mark.parametrize('policy', ['ignore', 'HOLD'])
-def test_foreign_publishers_key_takes_warn_or_hold(tmp_path, policy):
+def test_foreign_publishers_key_takes_warn_or_hold(tmp_path, policy, node):
     from k4_testing import executable, run_script
     cfg = write_config(tmp_path, foreign_publishers=policy)
-    r = run_script([executable('k4_formation_sim', 'simulator'), '--ros-args', '--params-file',
-                    cfg], timeout=60)
+    exe = (['k4_formation_sim', 'simulator'] if node == 'simulator'
+           else ['k4_formation_agent', 'agent'])
+    extra = [] if node == 'simulator' else ['-r', '__ns:=/agent_1', '-p', 'agent_id:=1']
+    r = run_script([executable(*exe), '--ros-args', *extra, '--params-file', cfg], timeout=60)
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert r.returncode == 2 and len(lines) == 1, r.stderr
     assert f"foreign_publishers: expected 'warn' or 'hold', got '{policy}'" in lines[0]
