@@ -302,10 +302,15 @@ class ForeignWatch:
                 t.named.add(gid)
                 if who not in t.expected:
                     mark(who)
-                elif (gid in t.known or who == self._me) and self._dead(gid, alive):
-                    dead += 1              # a killed process's endpoint: it sends nothing
                 else:
                     own.setdefault(who, []).append(gid)
+            if sum(len(g) for g in own.values()) > t.limit:   # more than its own: any dead?
+                for who, gids in own.items():
+                    ended = [g for g in gids if (g in t.known or who == self._me)
+                             and self._dead(g, alive)]   # a killed process's: sends nothing
+                    dead += len(ended)
+                    own[who] = [g for g in gids if g not in ended]
+                own = {who: gids for who, gids in own.items() if gids}
             live = sum(len(g) for g in own.values())
             for who, gids in own.items():
                 if len(gids) > 1:
