@@ -9,5 +9,13 @@ k4_setup
 # Fast DDS shared-memory files that killed processes leave are removed per domain by the
 # project's own cleaner (k4_formation_msgs_py.isolation.clean_shm: each test's domain lease
 # cleans its domain); the wheels' `fastdds shm clean` removes none of them (measured).
-k4_log "running the tests: python3 -m pytest $*"
-exec python3 -m pytest "$@"
+# In parallel (pytest-xdist): one worker per core, K4_TEST_WORKERS=N to choose, 0 for none.
+# Every worker claims its own DDS domain (tests/conftest.py). Arguments that choose
+# themselves (-n, --dist, -p no:xdist) or need one process (--pdb, -s) run as given.
+workers=(-n "${K4_TEST_WORKERS:-$(nproc)}" --dist worksteal)
+for a in "$@"; do
+  case "$a" in -n*|--numprocesses*|--dist*|no:xdist|--pdb|-s) workers=() ;; esac
+done
+[ "${K4_TEST_WORKERS:-}" = 0 ] && workers=()
+k4_log "running the tests: python3 -m pytest ${workers[*]} $*"
+exec python3 -m pytest "${workers[@]}" "$@"

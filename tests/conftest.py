@@ -7,6 +7,7 @@ import signal
 
 import pytest
 from k4_formation_msgs_py.isolation import LOCALHOST_ENV, claim_domain_id
+from k4_testing import close_context
 
 # Started as a background job of a non-interactive shell, this process inherits SIGINT
 # ignored, and so would every child it starts: the tests that stop a node with SIGINT would
@@ -52,4 +53,4 @@ def ros_context(domain_id):
     try:
         yield ctx
     finally:
-        rclpy.try_shutdown(context=ctx)
+        close_context(ctx)

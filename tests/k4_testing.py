@@ -363,7 +363,20 @@ def own_context():
     try:
         yield context
     finally:
-        rclpy.try_shutdown(context=context)
+        close_context(context)
+
+
+def close_context(context) -> None:
+    """
+    Shut ``context`` down and destroy it: its DDS participant leaves the graph now.
+
+    A context only shut down keeps its participant until the garbage collector gets to it
+    (measured: seven threads and every endpoint left per context), so later tests on the
+    session's domain would see its nodes' endpoints, under their names, beside their own.
+    """
+    import rclpy
+    rclpy.try_shutdown(context=context)
+    context.destroy()
 
 
 class Spoofer:
@@ -466,10 +479,9 @@ class Teleop:
         return there()
 
     def close(self) -> None:
-        import rclpy
         self.executor.shutdown()
         self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
+        close_context(self.context)
 
 
 def record_integrations(sim) -> list:

@@ -55,6 +55,7 @@ def test_predicted_steps_match_simulation_within_a_factor_of_two(law):
         assert 0.5 <= pred / sim.steps <= 2.0, (dt, pred, sim.steps)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('d2', [PAPER_D2, THIN], ids=['paper', 'thin'])
 def test_recommended_settings_settle_in_fewer_steps_at_the_same_margin(d2):
     paper = FormationSpec(d2)                       # alpha 1, agent 4

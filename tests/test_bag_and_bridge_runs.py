@@ -25,6 +25,7 @@ def _stamp(msg) -> int:
     return msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
 
 
+@pytest.mark.slow
 def test_lockstep_bag_holds_every_message_of_the_run(tmp_path):
     from k4_formation_sim.recording import read_csv
     bag, summary = tmp_path / 'run_bag', tmp_path / 's.json'
@@ -78,6 +79,7 @@ def test_bag_folder_that_exists_is_refused(tmp_path):
     assert proc.stderr.strip().splitlines()[-1].startswith('run_formation.sh: error: --bag:')
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('kinematics', ['single_integrator', 'unicycle'])
 def test_pose_bridge_real_time_run_converges(tmp_path, kinematics):
     """

@@ -26,6 +26,7 @@ def run(cfg, tmp_path, timeout=90):
     return proc.returncode, json.loads(summary.read_text())
 
 
+@pytest.mark.slow
 def test_twenty_percent_measurement_loss_is_survived(tmp_path):
     cfg = write_config(tmp_path, lockstep=False, measurement_drop=0.2, seed=3)
     rc, s = run(cfg, tmp_path)
@@ -34,6 +35,7 @@ def test_twenty_percent_measurement_loss_is_survived(tmp_path):
     assert 0.15 < s['dropped_measurements'] / sent < 0.25
 
 
+@pytest.mark.slow
 def test_jittered_20ms_delay_is_survived_at_reduced_gain(tmp_path):
     # uncompensated (the paper's law as measured): dt 0.01 at 100 Hz, gain 0.25:
     # dt*gain*lambda_max = 0.36 < 2 sin(pi/14) = 0.445, the bound for a command applied up
@@ -47,6 +49,7 @@ def test_jittered_20ms_delay_is_survived_at_reduced_gain(tmp_path):
 
 @pytest.mark.parametrize('delay,compensation,converges', [
     (0.005, 'off', True), (0.03, 'off', False), (0.03, 'own_motion', True)])
+@pytest.mark.slow
 def test_delay_bound_at_full_gain(tmp_path, delay, compensation, converges):
     """Gain 1, dt 0.01: uncompensated, dt*gain*lambda_max = 1.45 only tolerates commands
     applied at the next tick (< 2); a delay that pushes them one tick later needs < 1: it
@@ -82,6 +85,7 @@ def noisy_run(tmp_path, sigma, steps=3000):
     return shape_err, drift
 
 
+@pytest.mark.slow
 def test_measurement_noise_gives_bounded_shape_error_and_drift(tmp_path):
     scale = parse(paper_params()).spec.scale
     clean_err, clean_drift = noisy_run(tmp_path, 0.0)
@@ -159,6 +163,7 @@ def _wait_error_below(procs, tolerance, timeout=60.0):
 RESTART_GAIN = 0.25
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('policy', ['warn', 'hold'])
 def test_agent_killed_and_restarted_rejoins(tmp_path, policy):
     # The three others reach the shape around the frozen agent 2 while it is down; the run
@@ -198,6 +203,7 @@ def test_agent_killed_and_restarted_rejoins(tmp_path, policy):
         procs.stop_all()
 
 
+@pytest.mark.slow
 def test_virtual_agent_restart_reinitialises_z_and_others_hold_still(tmp_path):
     # No convergence stop: agents 1-3 hold still by commanding zero (stale z), which the
     # simulator cannot tell from a command, so a run with a tolerance could end around one
@@ -227,6 +233,7 @@ def test_virtual_agent_restart_reinitialises_z_and_others_hold_still(tmp_path):
         procs.stop_all()
 
 
+@pytest.mark.slow
 def test_simulator_restart_agents_idle_then_resume(ros_context, tmp_path):
     cfg = write_config(tmp_path, lockstep=False, max_steps=100000)
     endless = write_config(tmp_path, 'endless.yaml', lockstep=False, max_steps=100000,

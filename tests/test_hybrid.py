@@ -189,6 +189,7 @@ def test_the_agents_shares_sum_to_twice_the_potential():
     assert 0.5 * total == pytest.approx(float(gradient_potential(p, PAPER_D2)))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('mode', ['--lockstep', '--realtime'])
 def test_run_formation_runs_the_hybrid_config(tmp_path, mode):
     import os

@@ -75,6 +75,7 @@ def test_kappa_at_the_target_is_about_two_even_on_a_thin_shape():
         assert linearize(plain).kappa > (1e4 if d2 else 4.0)
 
 
+@pytest.mark.slow
 def test_the_potential_still_falls_and_the_thin_shape_converges_hundreds_of_times_faster():
     """Same equilibria, still a descent: from one start the thin shape at the Euler margin 1.5
     of each law's own lambda_max converges in far fewer steps, the potential never rising."""

@@ -126,6 +126,7 @@ def test_a_stall_the_barrier_makes_is_not_lifted_and_the_robots_arrive():
     assert res.safety['min_separation'] >= SHAPE3['safety_distance'] - 1e-9
 
 
+@pytest.mark.slow
 def test_a_start_where_the_virtual_law_lets_z_collapse_arrives_with_the_lifted_law():
     out = {}
     for law in ('virtual', 'lifted'):

@@ -253,6 +253,7 @@ PLATEAU_D2 = [3.820345, 41.010527, 3.464139, 21.42629, 0.086568, 21.192131]
 PLATEAU_P0 = [-5.77, -1.49, 5.38, -4.45, 4.32, 1.78, -2.41, 3.25]
 
 
+@pytest.mark.slow
 def test_analyze_flags_a_prediction_the_simulation_contradicts():
     cfg = parse(_formation_only(PLATEAU_D2, alpha=1.0, dt=0.00215, max_steps=100000,
                                 initial_positions=PLATEAU_P0, convergence_tolerance=1e-3))

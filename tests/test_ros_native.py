@@ -12,6 +12,7 @@ import yaml
 from k4_formation_agent.core.checks import parse
 from k4_formation_agent.core.laws import agent_control
 from k4_formation_agent.core.model import simulate
+from k4_formation_agent.graphwatch import pid16_alive
 from k4_testing import (Processes, ROOT, executable, make_system, paper_params, run_script,
                         run_system, spinning, write_config)
 
@@ -75,6 +76,7 @@ def test_real_time_with_and_without_sim_time_converges(ros_context, use_sim_time
     assert run.summary['mode'] == 'realtime' and run.summary['rejected_messages'] == 0
 
 
+@pytest.mark.slow
 def test_script_honours_use_sim_time_from_the_yaml(tmp_path):
     cfg = write_config(tmp_path, use_sim_time=True)
     r = run_script(['./run_formation.sh', '--config', cfg, '--realtime', '--timeout', '60',
@@ -88,6 +90,7 @@ def test_script_honours_use_sim_time_from_the_yaml(tmp_path):
 SQUARE_D2 = [9.0, 18.0, 9.0, 9.0, 18.0, 9.0]
 
 
+@pytest.mark.slow
 def test_two_namespaced_formations_share_one_domain(tmp_path, domain_id):
     """Two shapes at once on the same --domain-id under /f1 and /f2: each its own result."""
     cfgs = {'f1': write_config(tmp_path, 'f1.yaml'),
@@ -354,7 +357,10 @@ def test_control_topics_take_qos_overrides_by_parameter(ros_context):
         deadline = time.monotonic() + 10
         while sim.missing_agents() and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.05)
-        infos = sim.get_subscriptions_info_by_topic('/agent_1/measurements')
+        # (an earlier test's SIGKILLed nodes on this domain stay listed until their lease
+        # ends: the live ones are what the override set)
+        infos = [i for i in sim.get_subscriptions_info_by_topic('/agent_1/measurements')
+                 if pid16_alive(int.from_bytes(bytes(i.endpoint_gid)[4:6], 'little'))]
         assert len(infos) == 1
         assert infos[0].qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
         # (depth is not on the graph: DDS does not announce history) the agent's own endpoint
@@ -365,6 +371,7 @@ def test_control_topics_take_qos_overrides_by_parameter(ros_context):
         assert agents[0].describe_parameter(pre + 'depth').read_only
 
 
+@pytest.mark.slow
 def test_colcon_test_runs_the_lint_tests(tmp_path):
     r = run_script(['colcon', 'test', '--base-paths', 'src', '--packages-select',
                     'k4_formation_msgs_py', '--test-result-base', str(tmp_path / 'results'),

@@ -79,6 +79,7 @@ def test_default_run_converges_writes_summary_and_leaves_no_process(tmp_path):
     assert wait_for(lambda: not tagged_processes(tag), 5.0), tagged_processes(tag)
 
 
+@pytest.mark.slow
 def test_two_concurrent_runs_do_not_interfere(tmp_path):
     """Both lockstep runs must equal their own centralised model: any cross-talk would mix
     commands of equal stamps between the runs."""

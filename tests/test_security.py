@@ -81,6 +81,7 @@ def test_the_enclave_is_the_one_given_an_enforced_missing_one_is_refused(tmp_pat
     assert line.startswith('agent: error: ') and "enclaves/k4/nobody' does not exist" in line
 
 
+@pytest.mark.slow
 def test_run_formation_with_security_ends_in_one_line_and_starts_no_node(tmp_path, keystore):
     logs = tmp_path / 'logs'
     r = run_script(['./run_formation.sh', '--enclaves', '/k4', '--log-dir', str(logs)],

@@ -7,7 +7,7 @@ import signal
 import time
 
 from k4_testing import Processes, write_config
-from k4_formation_msgs_py.isolation import clean_shm, domain_shm_files
+from k4_formation_msgs_py.isolation import cleaners_held, clean_shm, domain_shm_files, port_in_use
 
 
 def _wait_log(procs, name, text, timeout=60.0):
@@ -30,17 +30,22 @@ def test_sigkilled_nodes_leave_segments_that_clean_shm_removes(tmp_path, domain_
             procs.agent(i, cfg)
         procs.simulator(cfg, str(tmp_path / 's.json'))
         _wait_log(procs, 'simulator', 'all agents up')
-        for p in procs.procs.values():
-            p.send_signal(signal.SIGKILL)
-        for p in procs.procs.values():
-            p.wait(timeout=10)
-        left = set(domain_shm_files(domain_id)) - before
-        assert left, 'SIGKILLed participants left nothing: this test would not see a leak'
-        shared = set(domain_shm_files(None)) - shared_before     # the ports from 7000 up
-        assert shared, 'SIGKILLed participants left no shared port: the test would miss it'
-        procs.shm_clean()                  # the domain's and the shared ports' unused files
-        assert set(domain_shm_files(domain_id)) <= before
-        assert not shared & set(domain_shm_files(None))
+        with cleaners_held():              # tests in parallel: no other cleaning meanwhile
+            for p in procs.procs.values():
+                p.send_signal(signal.SIGKILL)
+            for p in procs.procs.values():
+                p.wait(timeout=10)
+            left = set(domain_shm_files(domain_id)) - before
+            assert left, 'SIGKILLed participants left nothing: this test would not see a leak'
+            shared = set(domain_shm_files(None)) - shared_before     # the ports from 7000 up
+            assert shared, 'SIGKILLed participants left no shared port: the test would miss it'
+            procs.shm_clean()              # the domain's and the shared ports' unused files
+        # (what stays is in use: the test process's own participants may open ports too)
+        assert all(port_in_use(n) for n in set(domain_shm_files(domain_id)) - before)
+        # A shared port the killed nodes freed may be taken again at once by another test's
+        # live participant: what stays must be in use, then.
+        kept = shared & set(domain_shm_files(None))
+        assert all(port_in_use(n) for n in kept), kept
     finally:
         procs.stop_all()
 

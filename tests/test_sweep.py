@@ -47,6 +47,7 @@ def _sweep(args, timeout=240):
     return run_script(['./ros2run.sh', 'k4_formation_sim', 'sweep', *args], timeout=timeout)
 
 
+@pytest.mark.slow
 def test_the_same_table_serially_and_on_local_workers(tmp_path):
     sweep = _sweep_file(tmp_path)
     one = _sweep([sweep, '--out', str(tmp_path / 'serial.csv'), '--workers', '1'])
@@ -64,6 +65,7 @@ def test_the_same_table_serially_and_on_local_workers(tmp_path):
     assert not os.path.exists(tmp_path / 'serial.csv.journal.jsonl')   # complete: removed
 
 
+@pytest.mark.slow
 def test_a_killed_sweep_resumes_without_recomputing(tmp_path, monkeypatch):
     """SIGKILLed after some tasks: the rerun computes only what the table and journal lack
     (a task at most is lost per worker), and the table is the uninterrupted one."""
@@ -102,6 +104,7 @@ def test_a_killed_sweep_resumes_without_recomputing(tmp_path, monkeypatch):
     assert _rows(out) == _rows(tmp_path / 'fresh.csv')
 
 
+@pytest.mark.slow
 def test_a_worker_killed_mid_sweep_has_its_task_rerun(tmp_path):
     """A LocalCluster of two workers; one is SIGKILLed once results come in: Dask reruns its
     task elsewhere (the nanny restarts the worker) and the table is the serial one."""
@@ -136,6 +139,7 @@ def _free_port():
         return s.getsockname()[1]
 
 
+@pytest.mark.slow
 def test_a_scheduler_and_two_workers_started_by_hand_give_the_same_table(tmp_path):
     port = _free_port()
     address = f'tcp://127.0.0.1:{port}'
@@ -269,6 +273,7 @@ def test_bad_sweep_files_are_one_line_and_exit_2(tmp_path, change, fragment):
     assert not out.exists()                             # nothing ran
 
 
+@pytest.mark.slow
 def test_an_unreachable_scheduler_is_one_line_within_a_bounded_wait(tmp_path):
     sweep = _sweep_file(tmp_path)
     t0 = time.monotonic()

@@ -42,6 +42,7 @@ def test_converges_on_the_paper_example_and_stops(ros_context):
     assert s['virtual_z'] > 0
 
 
+@pytest.mark.slow
 def test_world_trajectory_does_not_depend_on_the_agents_headings(ros_context):
     a = run_system(ros_context, paper_params(headings=[0.0, 0.0, 0.0, 0.0], **LONG), 120)
     b = run_system(ros_context, paper_params(headings=[0.3, -1.2, 2.5, 0.9], **LONG), 120)

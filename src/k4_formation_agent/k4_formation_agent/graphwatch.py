@@ -161,6 +161,16 @@ class ForeignWatch:
         self.present: dict[str, bool] = {}
         #: Every foreign publisher seen, in order: ``'NAME on TOPIC'``.
         self.seen: list[str] = []
+        # A status handle holds its subscription, and so the node and its DDS participant,
+        # past destroy_node (until the garbage collector runs): give them up at shutdown.
+        node.context.on_shutdown(self.close)
+
+    def close(self) -> None:
+        """Destroy the matched-status handles (the node's subscriptions can then go)."""
+        for t in self._topics.values():
+            if t.status is not None:
+                t.status.destroy_when_not_in_use()
+                t.status = None
 
     def add(self, topic: str, name: str, agent_id: int | None = None,
             control: bool = True, sub: object = None) -> None:

@@ -25,15 +25,17 @@ k4_formation_msgs_py.isolation clean-shm D`` does the same from a script.
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import os
 import re
 import sys
 import tempfile
-from typing import IO
+import time
+from typing import IO, Iterator
 
-__all__ = ['DomainLease', 'claim_domain_id', 'clean_shm', 'domain_shm_files', 'LOCALHOST_ENV',
-           'SHARED_PORTS']
+__all__ = ['DomainLease', 'claim_domain_id', 'cleaners_held', 'clean_shm', 'domain_shm_files',
+           'LOCALHOST_ENV', 'port_in_use', 'SHARED_PORTS']
 
 #: Where Fast DDS keeps its shared-memory segments, and their names.
 SHM_DIR = '/dev/shm'
@@ -59,14 +61,56 @@ class DomainLease:
             self._handle.close()
 
 
+def _lock_folder() -> str:
+    folder = os.path.join(os.environ.get('TMPDIR', tempfile.gettempdir()), 'k4_formation_domains')
+    os.makedirs(folder, exist_ok=True)
+    return folder
+
+
+@contextlib.contextmanager
+def cleaners_held(timeout: float = 30.0) -> Iterator[None]:
+    """
+    Hold every :func:`clean_shm` on this host off while the block runs (at most ``timeout`` s).
+
+    The shared ports are every domain's: runs in parallel clean them too.  One that looks at
+    what a cleaning removed (a test) holds the others off meanwhile.  Within one process it
+    nests (a cleaning inside the block runs at once).
+    """
+    if _held[0]:
+        _held[0] += 1
+        try:
+            yield
+        finally:
+            _held[0] -= 1
+        return
+    handle = open(os.path.join(_lock_folder(), 'shm-clean.lock'), 'w')
+    deadline = time.monotonic() + timeout
+    try:
+        while True:
+            try:
+                fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except OSError:
+                if time.monotonic() > deadline:
+                    break                   # a stuck holder never stops a cleaning for good
+                time.sleep(0.01)
+        _held[0] = 1
+        yield
+    finally:
+        _held[0] = 0
+        handle.close()                      # (closing releases the lock)
+
+
+_held = [0]     # this process's depth of cleaners_held
+
+
 def claim_domain_id(exclude: tuple[int, ...] = ()) -> DomainLease:
     """
     Claim a free domain id in 1..100 (raises RuntimeError if all are taken).
 
     The claimed domain's unused Fast DDS shared-memory files are removed first.
     """
-    folder = os.path.join(os.environ.get('TMPDIR', tempfile.gettempdir()), 'k4_formation_domains')
-    os.makedirs(folder, exist_ok=True)
+    folder = _lock_folder()
     start = os.getpid() % 100
     for off in range(100):
         domain = (start + off) % 100 + 1
@@ -152,8 +196,20 @@ def clean_shm(domain_id: int, folder: str = SHM_DIR) -> list[str]:
     process maps the segment and none holds the lock; participant segments
     (``fastrtps_<hex>``, no domain of their own) go by the same rule.
     """
-    mapped = _mapped_paths() if folder == SHM_DIR else set()
+    if folder != SHM_DIR:
+        return _clean(domain_id, folder, set())
+    with cleaners_held():
+        return _clean(domain_id, folder, _mapped_paths())
 
+
+def port_in_use(name: str, folder: str = SHM_DIR) -> bool:
+    """Tell whether a live process uses the port of the shared-memory file ``name``."""
+    base = f'fastrtps_port{_SHM_FILE.match(name).group(1)}'
+    return (folder == SHM_DIR and os.path.join(SHM_DIR, base) in _mapped_paths()
+            or _locked(os.path.join(folder, f'{base}_el')))
+
+
+def _clean(domain_id: int, folder: str, mapped: set[str]) -> list[str]:
     def in_use(base: str) -> bool:
         return (os.path.join(SHM_DIR, base) in mapped
                 or _locked(os.path.join(folder, f'{base}_el')))
