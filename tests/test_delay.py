@@ -367,3 +367,25 @@ def test_the_delayed_basin_converges_compensated_and_not_uncompensated():
                             max_extensions=0)
     assert np.all(free.outcome == CONVERGED)      # d = 0 here is the undelayed fixed-step law
     assert np.nanmedian(own.settling_time) <= 1.2 * np.nanmedian(free.settling_time)
+
+
+def test_loop_reports_go_every_few_steps_and_every_step_before_the_first_command():
+    """Real time samples the loop (REPORT_EVERY): an agent never integrated hears every step."""
+    from k4_formation_sim.loop import loop_reports, LoopStats, REPORT_EVERY
+    from k4_formation_sim.run import HeldCommands
+    assert REPORT_EVERY > 1
+    held = HeldCommands(1.0, lambda level, text: None, DT_NS)
+    stats = LoopStats()
+    heard = {i: [] for i in range(4)}
+    for step in range(1, 4 * REPORT_EVERY + 1):
+        for i in range(1, 4):                       # agent 4 never commands
+            held.command(i, (step - 1) * DT_NS, np.ones(2), now_ns=step * DT_NS, step=step)
+        held.velocities(step * DT_NS, 1.0, step)
+        for i, delay, none_yet in loop_reports(held, step, DT_NS, stats, 0.0, REPORT_EVERY):
+            heard[i].append((step, delay // DT_NS, none_yet))
+    for i in range(3):
+        assert heard[i] == [(s, 1, False) for s in range(REPORT_EVERY, 4 * REPORT_EVERY + 1,
+                                                          REPORT_EVERY)]
+    assert heard[3] == [(s, s + 1, True) for s in range(1, 4 * REPORT_EVERY + 1)]
+    # the statistics still count every command's first integration
+    assert stats.summary('own_motion')['agent_1']['loop_delay_ms']['count'] == 4 * REPORT_EVERY

@@ -234,7 +234,7 @@ def test_timeout_stops_the_run_with_status_1(tmp_path):
     summary = tmp_path / 'summary.json'
     cfg = write_cfg(tmp_path, convergence_tolerance=0.0, max_steps=10_000_000)
     t0 = time.monotonic()
-    rc, out, err = finish(start(['--config', cfg, '--summary', str(summary), '--timeout', '3'],
+    rc, out, err = finish(start(['--config', cfg, '--summary', str(summary), '--timeout', '8'],
                                 tag), timeout=60)
     assert rc == 1 and time.monotonic() - t0 < 30
     s = json.loads(summary.read_text())

@@ -30,7 +30,14 @@ from collections import deque
 
 import numpy as np
 
-__all__ = ['CommandDelay', 'LoopStats', 'TickSchedule', 'loop_reports']
+__all__ = ['CommandDelay', 'LoopStats', 'REPORT_EVERY', 'TickSchedule', 'loop_reports']
+
+#: Real time: an agent hears its loop every this many steps (and every step until one of
+#: its commands is integrated).  It averages its last reports
+#: (:data:`k4_formation_agent.ownmotion.REPORTS_AVERAGED`): a sample of the loop does as
+#: well as all of it, and each report is one message more per agent and step for both
+#: ends (measured: at 400 Hz half the simulator's messages were reports).
+REPORT_EVERY = 4
 
 
 class CommandDelay:
@@ -117,7 +124,7 @@ class LoopStats:
 
 
 def loop_reports(held, step: int, dt_ns: int, stats: LoopStats,
-                 now: float) -> list[tuple[int, int]]:
+                 now: float, every: int = 1) -> list[tuple[int, int]]:
     """
     Record each command integrated for the first time; return the loop reports to publish.
 
@@ -127,13 +134,16 @@ def loop_reports(held, step: int, dt_ns: int, stats: LoopStats,
     was L steps late, so state k + 1 lacks its commands answering k + 1 - L and later (one
     held over a lost successor does not lengthen the loop).  One that has never commanded
     hears that state k + 1 lacks all of them: k + 1 steps.  One held still for staleness
-    hears nothing.  Returns ``(agent index, delay [ns], none of its commands integrated yet)``.
+    hears nothing.  Returns ``(agent index, delay [ns], none of its commands integrated yet)``;
+    with ``every`` > 1 an agent with a command integrated hears it only at steps that are
+    multiples of ``every`` (the statistics still count every first integration).
     """
     for agent_id, lag, arrival in held.first_used:
         stats.first_use(agent_id, now - arrival, lag * dt_ns * 1e-9)
+    sampled = step % every == 0
     return [(i, (lag if lag is not None else step + 1) * dt_ns, lag is None)
             for i, lag in enumerate(held.applied)
-            if lag is not None or not held.commanded(i + 1)]
+            if (lag is not None and sampled) or not held.commanded(i + 1)]
 
 
 class TickSchedule:

@@ -54,7 +54,7 @@ from rclpy.node import Node
 from std_msgs.msg import String
 
 from .intruders import IntruderHold
-from .loop import CommandDelay, loop_reports, LoopStats, TickSchedule
+from .loop import CommandDelay, loop_reports, LoopStats, REPORT_EVERY, TickSchedule
 from .outputs import StepOutputs
 from .recording import Trajectory
 from .run import HeldCommands, LockstepGate, Run, StopRules
@@ -339,7 +339,7 @@ class SimulatorNode(Node):
                 self._held.command(agent_id, stamp, cmd, now_ns, self.step, arrival)
         v = self._held.velocities(now_ns, now - self._t_start, self.step)
         self._loop_reports = loop_reports(self._held, self.step, self._dt_ns, self.loop_stats,
-                                          now)
+                                          now, REPORT_EVERY)
         if self.holding:
             v = np.zeros_like(v)
         if self._virtual is not None and self._z_latest is not None:
