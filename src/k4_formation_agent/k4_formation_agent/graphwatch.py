@@ -42,6 +42,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 import os
+import time
 from typing import Callable
 
 from k4_formation_msgs_py import topics
@@ -245,6 +246,18 @@ class ForeignWatch:
             self.unvetted.add(topic)
             return False
         return True
+
+    def admits_now(self, topic: str) -> bool:
+        """
+        :meth:`admits`, and a message it refuses lists the graph at once (``strict``).
+
+        A newcomer is vetted, or found foreign (:attr:`on_control`), by that listing; the
+        message is dropped either way: it may be the newcomer's.
+        """
+        if self.admits(topic):
+            return True
+        self.poll(time.monotonic(), full=True)
+        return False
 
     def drain(self) -> None:
         """Drop every message queued on the watched subscriptions (a hold ended)."""

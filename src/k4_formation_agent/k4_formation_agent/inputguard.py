@@ -41,8 +41,7 @@ class InputGuard:
         self._node = node
         self._logger = logger = node.get_logger()
         #: The agent's watch over its input topics.
-        self.watch = self._watch = ForeignWatch(node, formation, logger.warning, logger.info,
-                                                strict)
+        self.watch = ForeignWatch(node, formation, logger.warning, logger.info, strict)
         node.create_timer(0.1 if strict else 0.5, lambda: self.poll(time.monotonic()),
                           clock=clock)
         self._stop = stop
@@ -58,14 +57,15 @@ class InputGuard:
         formation's own, vetted endpoints; a writer matched since the last listing is vetted
         at once (one listing), anything else makes the inputs stale.
         """
-        watch = self._watch
-        if not watch.strict or watch.admits(topic):
+        watch = self.watch
+        if not watch.strict:
             return True
-        if not self.stale:
-            watch.poll(time.monotonic(), full=True)   # a newcomer: vet it now; this message
-            if not watch.on_control:                  # may be its: dropped either way
-                return False
-        self._go_stale()
+        if self.stale:
+            return watch.admits(topic)            # (no listing per message while stale)
+        if watch.admits_now(topic):
+            return True
+        if watch.on_control:
+            self._go_stale()
         return False
 
     def subscribe(self, msg_type: type, topic: str, callback: Callable[[bytes], None],
@@ -83,24 +83,24 @@ class InputGuard:
 
     def guard(self, topic: str, callback: Callable[[bytes], None]) -> Callable[[bytes], None]:
         """Return ``callback`` for input ``topic``, called only for messages :meth:`admitted`."""
-        key = self._watch.resolve(topic)
+        key = self.watch.resolve(topic)
 
         def guarded(data: bytes) -> None:
             if self.admitted(key):
                 callback(data)
 
-        return guarded if self._watch.strict else callback
+        return guarded if self.watch.strict else callback
 
     def poll(self, now: float) -> None:
         """Poll the graph (``now``: steady clock [s]); under ``hold`` go stale or resume."""
-        self._watch.poll(now)
-        if not self._watch.strict:
+        self.watch.poll(now)
+        if not self.watch.strict:
             return
-        if self._watch.on_control:
+        if self.watch.on_control:
             self._go_stale()
         elif self.stale:
             self.stale = False
-            self._watch.drain()                  # what came while stale: never used
+            self.watch.drain()                  # what came while stale: never used
             self._logger.info("foreign_publishers: my inputs carry only the formation's own "
                               'publishers again: resuming')
 
@@ -110,6 +110,6 @@ class InputGuard:
         self.stale = True
         self._logger.warning(
             "foreign_publishers: hold: an input carries a publisher that is not the formation's"
-            ' own (' + '; '.join(self._watch.foreign_on_control()) + '): '
+            ' own (' + '; '.join(self.watch.foreign_on_control()) + '): '
             + ('holding still' if self._lockstep else 'commanding zero velocity'))
         self._stop()

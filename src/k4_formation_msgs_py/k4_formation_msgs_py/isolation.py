@@ -204,15 +204,17 @@ def clean_shm(domain_id: int, folder: str = SHM_DIR) -> list[str]:
 
 def port_in_use(name: str, folder: str = SHM_DIR) -> bool:
     """Tell whether a live process uses the port of the shared-memory file ``name``."""
-    base = f'fastrtps_port{_SHM_FILE.match(name).group(1)}'
-    return (folder == SHM_DIR and os.path.join(SHM_DIR, base) in _mapped_paths()
+    return _in_use(f'fastrtps_port{_SHM_FILE.match(name).group(1)}', folder,
+                   _mapped_paths() if folder == SHM_DIR else set())
+
+
+def _in_use(base: str, folder: str, mapped: set[str]) -> bool:
+    """Tell whether the group ``base`` is used: its segment mapped or its lock held."""
+    return (os.path.join(SHM_DIR, base) in mapped
             or _locked(os.path.join(folder, f'{base}_el')))
 
 
 def _clean(domain_id: int, folder: str, mapped: set[str]) -> list[str]:
-    def in_use(base: str) -> bool:
-        return (os.path.join(SHM_DIR, base) in mapped
-                or _locked(os.path.join(folder, f'{base}_el')))
 
     names = domain_shm_files(domain_id, folder) + domain_shm_files(None, folder)
     try:
@@ -226,7 +228,7 @@ def _clean(domain_id: int, folder: str, mapped: set[str]) -> list[str]:
         groups.setdefault(f'fastrtps_{_SEGMENT_FILE.match(n).group(1)}', []).append(n)
     removed = []
     for base, files in sorted(groups.items()):
-        if in_use(base):
+        if _in_use(base, folder, mapped):
             continue
         for n in files:
             try:

@@ -121,12 +121,10 @@ class IntruderHold:
         if not self.policy_hold or self.holding:
             return not self.holding
         watch = self.watch
-        if watch.admits(topic):
+        if watch.admits_now(topic):
             return True
-        now = time.monotonic()
-        watch.poll(now, full=True)      # a newcomer: vet it now; this message may be its,
-        if running and watch.on_control:    # so it is dropped either way
-            self._hold(now, '; '.join(watch.foreign_on_control()))
+        if running and watch.on_control:
+            self._hold(time.monotonic(), '; '.join(watch.foreign_on_control()))
         return False
 
     def _hold(self, now: float, why: str) -> None:

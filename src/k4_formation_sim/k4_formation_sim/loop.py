@@ -124,7 +124,7 @@ class LoopStats:
 
 
 def loop_reports(held, step: int, dt_ns: int, stats: LoopStats,
-                 now: float, every: int = 1) -> list[tuple[int, int]]:
+                 now: float, every: int = 1) -> list[tuple[int, int, bool]]:
     """
     Record each command integrated for the first time; return the loop reports to publish.
 
