@@ -14,6 +14,11 @@ k4_setup
 # K4_TEST_WORKERS=N to choose, 0 for none.
 # Every worker claims its own DDS domain (tests/conftest.py). Arguments that choose
 # themselves (-n, --dist, -p no:xdist) or need one process (--pdb, -s) run as given.
+case "${K4_TEST_WORKERS:-}" in
+  ''|*[!0-9]*) [ -z "${K4_TEST_WORKERS:-}" ] || {
+      k4_log "error: K4_TEST_WORKERS=$K4_TEST_WORKERS: a number of workers (0: one process)"
+      exit 2; } ;;
+esac
 workers=(-n "${K4_TEST_WORKERS:-$(( $(nproc) + 1 ))}" --dist worksteal)
 for a in "$@"; do
   case "$a" in -n*|--numprocesses*|--dist*|no:xdist|--pdb|-s) workers=() ;; esac

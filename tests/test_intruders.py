@@ -340,3 +340,45 @@ def test_lockstep_a_second_different_answer_is_counted_named_and_held(ros_contex
     else:
         assert held_at == [] and not np.allclose(sim.trajectory.array()[11],
                                                  clean.trajectory[11], rtol=0, atol=1e-9)
+
+
+def test_the_hold_watch_lets_its_nodes_go_when_the_context_shuts_down(ros_context):
+    """Its matched-status handles hold the subscriptions: at shutdown they are given up, so
+    a destroyed node leaves the graph then, not when the garbage collector runs."""
+    import gc
+    import os
+
+    from k4_formation_agent.graphwatch import ForeignWatch
+    from k4_formation_msgs_py import qos, topics
+    from k4_testing import close_context
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.node import Node
+    from std_msgs.msg import String
+
+    def listed(timeout, there):
+        deadline = time.monotonic() + timeout
+        while (bool(observer.get_subscriptions_info_by_topic(topic)) != there
+               and time.monotonic() < deadline):
+            time.sleep(0.02)
+        return bool(observer.get_subscriptions_info_by_topic(topic))
+
+    topic = topics.agent_topic(1, topics.CMD_VEL)
+    observer = Node('observer', context=ros_context)
+    context = Context()
+    rclpy.init(context=context, domain_id=int(os.environ['ROS_DOMAIN_ID']))
+    gc.disable()                           # only an explicit release may free them here
+    try:
+        node = Node('watched', context=context)
+        sub = node.create_subscription(String, topic, lambda m: None,
+                                       qos.reader(qos.control_qos()))
+        watch = ForeignWatch(node, '/', lambda t: None, lambda t: None, strict=True)
+        watch.add(topic, topics.CMD_VEL, 1, sub=sub)
+        assert listed(10, True)
+        node.destroy_node()
+        assert listed(1, False), 'the status handle no longer holds its subscription'
+        close_context(context)
+        assert not listed(10, False)
+    finally:
+        gc.enable()
+        observer.destroy_node()

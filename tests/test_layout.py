@@ -204,3 +204,21 @@ def test_every_key_the_readme_names_in_its_tables_is_in_the_key_table():
     keys = named - {'agent', 'check_config', 'pose_bridge', 'simulator', 'centralized',
                     'analyze', 'basin_study', 'plot_run', 'recorder'}
     assert keys and keys <= NAMES, keys - NAMES
+
+
+def test_the_suite_starts_with_its_slow_tests_and_spawns_its_children():
+    """conftest.py: the tests marked slow come first; multiprocessing never forks."""
+    import multiprocessing
+    import subprocess
+    import sys
+    assert multiprocessing.get_start_method() == 'spawn'
+    r = subprocess.run([sys.executable, '-m', 'pytest', '--co', '-q', '-p', 'no:xdist',
+                        '-p', 'no:cacheprovider', '-m', 'slow'], cwd=ROOT, capture_output=True,
+                       text=True, timeout=120)
+    slow = [ln for ln in r.stdout.splitlines() if '::' in ln]
+    r = subprocess.run([sys.executable, '-m', 'pytest', '--co', '-q', '-p', 'no:xdist',
+                        '-p', 'no:cacheprovider'], cwd=ROOT, capture_output=True, text=True,
+                       timeout=120)
+    every = [ln for ln in r.stdout.splitlines() if '::' in ln]
+    assert len(slow) > 20 and len(every) > 500, r.stdout[-2000:]
+    assert every[:len(slow)] == slow

@@ -299,3 +299,13 @@ def _cmdline_has(pid, text):
             return text.encode() in fh.read()
     except OSError:
         return False
+
+
+def test_run_tests_refuses_a_bad_worker_count_in_one_line():
+    from k4_testing import run_script
+    for bad in ('abc', '-1', '2.5'):
+        r = run_script(['./run_tests.sh', '--co', '-q'], env={'K4_TEST_WORKERS': bad})
+        assert r.returncode == 2 and 'Traceback' not in r.stderr, r.stderr[-2000:]
+        errors = [ln for ln in r.stderr.splitlines() if 'error' in ln]
+        assert errors == [f'[k4] error: K4_TEST_WORKERS={bad}: a number of workers '
+                          '(0: one process)'], r.stderr[-2000:]

@@ -112,3 +112,27 @@ def test_a_live_participants_segments_are_never_removed(ros_context, domain_id):
 def _mapped_by_me(name: str) -> bool:
     with open('/proc/self/maps') as fh:
         return any(line.rstrip().endswith('/dev/shm/' + name) for line in fh)
+
+
+def test_a_held_cleaner_lock_holds_other_cleanings_off_and_nests(tmp_path, domain_id):
+    """While another process holds the cleaners off, a cleaning waits; inside, one runs."""
+    import subprocess
+    import sys
+    code = ('import sys, time\n'
+            'from k4_formation_msgs_py.isolation import cleaners_held\n'
+            'with cleaners_held():\n'
+            '    print("held", flush=True)\n'
+            '    time.sleep(1.5)\n')
+    holder = subprocess.Popen([sys.executable, '-c', code], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == 'held'
+        t0 = time.monotonic()
+        clean_shm(domain_id)
+        waited = time.monotonic() - t0
+        assert waited > 0.8, waited               # it waited for the other holder
+    finally:
+        holder.wait(timeout=10)
+    with cleaners_held():                          # this process's own: nested, no wait
+        t0 = time.monotonic()
+        clean_shm(domain_id)
+        assert time.monotonic() - t0 < 0.8
