@@ -9,9 +9,9 @@ k4_setup
 # Fast DDS shared-memory files that killed processes leave are removed per domain by the
 # project's own cleaner (k4_formation_msgs_py.isolation.clean_shm: each test's domain lease
 # cleans its domain); the wheels' `fastdds shm clean` removes none of them (measured).
-# In parallel (pytest-xdist): one worker per core and one more (the real-time tests wait
-# more than they compute: the CPU was 82 % busy with 2 workers on 2 cores, 96 % with 3);
-# K4_TEST_WORKERS=N to choose, 0 for none.
+# In parallel (pytest-xdist): one worker per core; K4_TEST_WORKERS=N to choose, 0 for none.
+# (One more worker is faster, 96 % CPU busy against 82 %, but with a core kept busy it
+# starved a 50 ms real-time loop test out of converging: measured once in four runs.)
 # Every worker claims its own DDS domain (tests/conftest.py). Arguments that choose
 # themselves (-n, --dist, -p no:xdist) or need one process (--pdb, -s) run as given.
 case "${K4_TEST_WORKERS:-}" in
@@ -19,7 +19,7 @@ case "${K4_TEST_WORKERS:-}" in
       k4_log "error: K4_TEST_WORKERS=$K4_TEST_WORKERS: a number of workers (0: one process)"
       exit 2; } ;;
 esac
-workers=(-n "${K4_TEST_WORKERS:-$(( $(nproc) + 1 ))}" --dist worksteal)
+workers=(-n "${K4_TEST_WORKERS:-$(nproc)}" --dist worksteal)
 for a in "$@"; do
   case "$a" in -n*|--numprocesses*|--dist*|no:xdist|--pdb|-s) workers=() ;; esac
 done
