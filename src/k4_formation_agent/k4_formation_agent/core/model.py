@@ -75,6 +75,7 @@ class Velocities(NamedTuple):
     active: np.ndarray          # (...) bool: the safety filter changed some agent's command
     infeasible: np.ndarray      # (...) bool: some agent's safety constraints had no solution
     nominal_rate: np.ndarray    # (...) [m/s]: how fast the law's velocities change the shape
+    #                             (0 without the filter: the deadlock watch is off)
     held: np.ndarray            # (..., 6) bool: the pairs the barrier holds (edge order)
     pre: np.ndarray             # (..., 4) the limits' factor applied before the filter (1 but
     #                             with limit_first); the virtual agent's slows z too
@@ -167,7 +168,9 @@ def velocities(spec: FormationSpec, points: np.ndarray, z: np.ndarray | float,
     u, u_z = law_velocity(spec, points, z)
     g = np.asarray(spec.agent_gains, dtype=float)[:, None]
     vel = spec.gain * g * u                                           # world frame [m/s]
-    nominal, held = _asked(spec, points, vel, u_z)
+    batch = np.shape(vel)[:-2]              # no filter, no deadlock to judge: 0, none held
+    nominal, held = (_asked(spec, points, vel, u_z) if spec.safe
+                     else (np.zeros(batch), np.zeros(batch + (6,), dtype=bool)))
     pre = np.ones(np.shape(vel)[:-1])
     if spec.limit_first:
         pre = limit_factors(spec, vel, theta)
@@ -370,12 +373,10 @@ def simulate(spec: FormationSpec, p0: np.ndarray, z0: float, dt: float, max_step
         return np.concatenate([p.ravel(), [z], theta, [law_code(law_at(k))]])
 
     limit = 1e6 * spec.scale
-    steps = 0
-    converged = False
-    diverged = False
-    traj = []
+    steps, converged, diverged, traj = 0, False, False, []
     record_safety = SafetyRecord(spec.safety_distance, tolerance)
-    record_safety.observe(0, p, robots)
+    record_safety.observe(0, p, robots if unicycle else None)   # SI: robots are the points
+    watching = spec.safety_distance > 0          # the deadlock watch (off: nothing to judge)
     queue: deque = deque()           # the delayed loop's commands not yet integrated
     # lifted: no lift with a pair this close (the barrier's); nothing to check otherwise
     reach = spec.filter_reach if spec.lifted else None
@@ -410,11 +411,11 @@ def simulate(spec: FormationSpec, p0: np.ndarray, z0: float, dt: float, max_step
                 or max(np.max(np.abs(p)), abs(z)) > limit):
             diverged = True
             break
-        record_safety.observe(steps, p, robots)
+        record_safety.observe(steps, p, robots if unicycle else None)
         record_safety.filtered(bool(out.active), bool(out.infeasible))
-        if record_safety.watch.update(steps, moved_shape(before, p, z - z_before, dt),
-                                      float(out.nominal_rate), float(np.max(np.abs(err))),
-                                      out.held):
+        if watching and record_safety.watch.update(
+                steps, moved_shape(before, p, z - z_before, dt), float(out.nominal_rate),
+                float(np.max(np.abs(err))), out.held):
             break
     if record and (converged or diverged or record_safety.watch.deadlock):
         traj.append(row(steps))
