@@ -15,7 +15,7 @@ from k4_formation_agent.core.geometry import shape_error
 from k4_formation_agent.core.linearization import linearize
 from k4_formation_agent.core.model import simulate
 from k4_testing import (PAPER_REALIZATION, Monitor, Processes, make_system, paper_params,
-                        run_script, spinning, write_config)
+                        run_script, run_system, spinning, write_config)
 
 
 def run(cfg, tmp_path, timeout=90):
@@ -26,6 +26,7 @@ def run(cfg, tmp_path, timeout=90):
     return proc.returncode, json.loads(summary.read_text())
 
 
+@pytest.mark.realtime
 @pytest.mark.slow
 def test_twenty_percent_measurement_loss_is_survived(tmp_path):
     cfg = write_config(tmp_path, lockstep=False, measurement_drop=0.2, seed=3)
@@ -35,6 +36,7 @@ def test_twenty_percent_measurement_loss_is_survived(tmp_path):
     assert 0.15 < s['dropped_measurements'] / sent < 0.25
 
 
+@pytest.mark.realtime
 @pytest.mark.slow
 def test_jittered_20ms_delay_is_survived_at_reduced_gain(tmp_path):
     # uncompensated (the paper's law as measured): dt 0.01 at 100 Hz, gain 0.25:
@@ -47,6 +49,7 @@ def test_jittered_20ms_delay_is_survived_at_reduced_gain(tmp_path):
     assert rc == 0 and s['converged']
 
 
+@pytest.mark.realtime
 @pytest.mark.parametrize('delay,compensation,converges', [
     (0.005, 'off', True), (0.03, 'off', False), (0.03, 'own_motion', True)])
 @pytest.mark.slow
@@ -69,16 +72,14 @@ def test_delay_bound_at_full_gain(tmp_path, delay, compensation, converges):
         assert rc == 1 and (s['max_abs_distance_error'] > 0.1 or 'diverged' in s['note'])
 
 
-def noisy_run(tmp_path, sigma, steps=3000):
-    cfg = write_config(tmp_path, f'noise_{sigma}.yaml', measurement_noise=sigma,
-                       convergence_tolerance=0.0, max_steps=steps, seed=7)
-    summary = tmp_path / f'noise_{sigma}.json'
-    traj = tmp_path / f'noise_{sigma}.csv'
-    proc = run_script(['./run_formation.sh', '--config', cfg, '--summary', str(summary),
-                       '--trajectory', str(traj)], timeout=120)
-    assert proc.returncode == 1, proc.stderr[-2000:]          # tolerance 0: runs to the end
-    rows = np.loadtxt(traj, delimiter=',', skiprows=1)
-    tail = rows[steps // 2:]
+def noisy_run(context, sigma, steps=3000):
+    """A lockstep run of the five nodes in one process (the simulator adds the noise, seeded):
+    the tail's mean shape error [m] and the centroid's drift [m/s]."""
+    params = paper_params(measurement_noise=sigma, convergence_tolerance=0.0, max_steps=steps,
+                          seed=7)
+    out = run_system(context, params, timeout=120.0)
+    assert not out.summary['converged'] and out.summary['steps'] == steps   # tolerance 0
+    tail = out.trajectory[steps // 2:]
     shape_err = float(np.mean(np.max(np.abs(tail[:, 11:17]), axis=1)))
     centroid = tail[:, 2:10].reshape(-1, 4, 2).mean(axis=1)
     drift = float(np.linalg.norm(centroid[-1] - centroid[0]) / (tail[-1, 1] - tail[0, 1]))
@@ -86,10 +87,10 @@ def noisy_run(tmp_path, sigma, steps=3000):
 
 
 @pytest.mark.slow
-def test_measurement_noise_gives_bounded_shape_error_and_drift(tmp_path):
+def test_measurement_noise_gives_bounded_shape_error_and_drift(ros_context):
     scale = parse(paper_params()).spec.scale
-    clean_err, clean_drift = noisy_run(tmp_path, 0.0)
-    results = {s: noisy_run(tmp_path, s) for s in (0.001, 0.01)}
+    clean_err, clean_drift = noisy_run(ros_context, 0.0)
+    results = {s: noisy_run(ros_context, s) for s in (0.001, 0.01)}
     assert clean_err < 1e-9 and clean_drift < 1e-12        # no noise: exact, no drift at all
     for sigma, (err, drift) in results.items():
         assert 0 < err < 10 * sigma * scale                  # bounded by the noise level
@@ -163,6 +164,7 @@ def _wait_error_below(procs, tolerance, timeout=60.0):
 RESTART_GAIN = 0.25
 
 
+@pytest.mark.realtime
 @pytest.mark.slow
 @pytest.mark.parametrize('policy', ['warn', 'hold'])
 def test_agent_killed_and_restarted_rejoins(tmp_path, policy):
@@ -203,6 +205,7 @@ def test_agent_killed_and_restarted_rejoins(tmp_path, policy):
         procs.stop_all()
 
 
+@pytest.mark.realtime
 @pytest.mark.slow
 def test_virtual_agent_restart_reinitialises_z_and_others_hold_still(tmp_path):
     # No convergence stop: agents 1-3 hold still by commanding zero (stale z), which the
@@ -233,6 +236,7 @@ def test_virtual_agent_restart_reinitialises_z_and_others_hold_still(tmp_path):
         procs.stop_all()
 
 
+@pytest.mark.realtime
 @pytest.mark.slow
 def test_simulator_restart_agents_idle_then_resume(ros_context, tmp_path):
     cfg = write_config(tmp_path, lockstep=False, max_steps=100000)

@@ -232,7 +232,9 @@ def test_sigkill_of_the_script_stops_every_node_and_frees_the_domain(tmp_path):
 def test_timeout_stops_the_run_with_status_1(tmp_path):
     tag = uuid.uuid4().hex
     summary = tmp_path / 'summary.json'
-    cfg = write_cfg(tmp_path, convergence_tolerance=0.0, max_steps=10_000_000)
+    # real time at 20 Hz: the nodes idle between ticks (lockstep would spin every core for 8 s)
+    cfg = write_cfg(tmp_path, convergence_tolerance=0.0, max_steps=10_000_000, lockstep=False,
+                    rate_hz=20.0)
     t0 = time.monotonic()
     rc, out, err = finish(start(['--config', cfg, '--summary', str(summary), '--timeout', '8'],
                                 tag), timeout=60)
