@@ -9,9 +9,9 @@ k4_setup
 # Fast DDS shared-memory files that killed processes leave are removed per domain by the
 # project's own cleaner (k4_formation_msgs_py.isolation.clean_shm: each test's domain lease
 # cleans its domain); the wheels' `fastdds shm clean` removes none of them (measured).
-# In parallel (pytest-xdist): one worker per core; K4_TEST_WORKERS=N to choose, 0 for none.
-# (One more worker is faster, 96 % CPU busy against 82 %, but with a core kept busy it
-# starved a 50 ms real-time loop test out of converging: measured once in four runs.)
+# In parallel (pytest-xdist): one worker per core and one more; K4_TEST_WORKERS=N to choose,
+# 0 for none.  The tests marked `realtime` (they judge real-time loops) run in one xdist
+# group, one at a time, beside the others (conftest.py): the extra worker fills their waits.
 # Every worker claims its own DDS domain (tests/conftest.py). Arguments that choose
 # themselves (-n, --dist, -p no:xdist) or need one process (--pdb, -s) run as given.
 case "${K4_TEST_WORKERS:-}" in
@@ -19,7 +19,7 @@ case "${K4_TEST_WORKERS:-}" in
       k4_log "error: K4_TEST_WORKERS=$K4_TEST_WORKERS: a number of workers (0: one process)"
       exit 2; } ;;
 esac
-workers=(-n "${K4_TEST_WORKERS:-$(nproc)}" --dist worksteal)
+workers=(-n "${K4_TEST_WORKERS:-$(($(nproc) + 1))}" --dist loadgroup)
 for a in "$@"; do
   case "$a" in -n*|--numprocesses*|--dist*|no:xdist|--pdb|-s) workers=() ;; esac
 done

@@ -79,6 +79,7 @@ def test_bag_folder_that_exists_is_refused(tmp_path):
     assert proc.stderr.strip().splitlines()[-1].startswith('run_formation.sh: error: --bag:')
 
 
+@pytest.mark.realtime
 @pytest.mark.slow
 @pytest.mark.parametrize('kinematics', ['single_integrator', 'unicycle'])
 def test_pose_bridge_real_time_run_converges(tmp_path, kinematics):

@@ -220,6 +220,7 @@ def _realtime(tmp_path, name, **kw):
     return proc.returncode, json.loads(summary.read_text())
 
 
+@pytest.mark.realtime
 @pytest.mark.slow
 def test_a_delayed_real_time_run_converges_compensated_where_off_diverges(tmp_path):
     """50 ms of loop (25 ms each way, +- 5 ms each), 10 % of the measurements lost, gain 1:

@@ -190,7 +190,8 @@ def test_the_agents_shares_sum_to_twice_the_potential():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize('mode', ['--lockstep', '--realtime'])
+@pytest.mark.parametrize('mode', ['--lockstep',
+                                  pytest.param('--realtime', marks=pytest.mark.realtime)])
 def test_run_formation_runs_the_hybrid_config(tmp_path, mode):
     import os
     from k4_testing import ROOT, run_script
@@ -228,6 +229,7 @@ def test_rounded_distances_under_the_hybrid_law_are_judged_against_the_gradient_
     assert fit_tolerance(cfg.spec, 1.0)[1] is None          # a large tolerance stays as it is
 
 
+@pytest.mark.realtime
 def test_real_time_switch_is_never_decided_on_stale_shares(ros_context):
     """The virtual agent uses the others' latest shares only if at most 2 steps old."""
     from k4_formation_agent.agent_node import AGENT_KEYS, AgentNode

@@ -1,6 +1,7 @@
 """The layout: layers of the core, no import circle, one key table behind every key."""
 
 import ast
+import json
 import os
 import re
 
@@ -206,19 +207,32 @@ def test_every_key_the_readme_names_in_its_tables_is_in_the_key_table():
     assert keys and keys <= NAMES, keys - NAMES
 
 
-def test_the_suite_starts_with_its_slow_tests_and_spawns_its_children():
-    """conftest.py: the tests marked slow come first; multiprocessing never forks."""
+def test_the_suite_runs_realtime_tests_in_one_lane_first_then_slow_ones_and_spawns(tmp_path):
+    """conftest.py: the tests marked realtime come first, in one xdist group, then those marked
+    slow; multiprocessing never forks."""
     import multiprocessing
     import subprocess
     import sys
     assert multiprocessing.get_start_method() == 'spawn'
+    (tmp_path / 'k4_order.py').write_text(
+        'import json, os\n'
+        'def pytest_collection_finish(session):\n'
+        '    rows = [[i.nodeid, i.get_closest_marker("realtime") is not None,\n'
+        '             i.get_closest_marker("slow") is not None,\n'
+        '             [m.args for m in i.iter_markers("xdist_group")]] for i in session.items]\n'
+        '    open(os.environ["K4_ORDER_OUT"], "w").write(json.dumps(rows))\n')
+    out = tmp_path / 'order.json'
+    env = {**os.environ, 'PYTHONPATH': f'{tmp_path}:{os.environ.get("PYTHONPATH", "")}',
+           'K4_ORDER_OUT': str(out)}
     r = subprocess.run([sys.executable, '-m', 'pytest', '--co', '-q', '-p', 'no:xdist',
-                        '-p', 'no:cacheprovider', '-m', 'slow'], cwd=ROOT, capture_output=True,
-                       text=True, timeout=120)
-    slow = [ln for ln in r.stdout.splitlines() if '::' in ln]
-    r = subprocess.run([sys.executable, '-m', 'pytest', '--co', '-q', '-p', 'no:xdist',
-                        '-p', 'no:cacheprovider'], cwd=ROOT, capture_output=True, text=True,
-                       timeout=120)
-    every = [ln for ln in r.stdout.splitlines() if '::' in ln]
-    assert len(slow) > 20 and len(every) > 500, r.stdout[-2000:]
-    assert every[:len(slow)] == slow
+                        '-p', 'no:cacheprovider', '-p', 'k4_order'], cwd=ROOT, env=env,
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and out.exists(), r.stdout[-2000:] + r.stderr[-2000:]
+    rows = json.loads(out.read_text())
+    realtime = [row for row in rows if row[1]]
+    slow = [row for row in rows if row[2] and not row[1]]
+    assert len(realtime) > 15 and len(slow) > 10 and len(rows) > 500
+    assert rows[:len(realtime)] == realtime                      # realtime first ...
+    assert rows[len(realtime):len(realtime) + len(slow)] == slow    # ... then slow
+    assert all(row[3] == [['realtime']] for row in realtime)      # one lane
+    assert not any(row[3] for row in rows[len(realtime):])

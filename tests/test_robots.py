@@ -298,6 +298,7 @@ def test_agent_publishes_zero_when_its_node_is_destroyed(ros_context):
         probe.close()
 
 
+@pytest.mark.realtime
 def test_real_time_agent_holds_still_when_measurements_stop(ros_context):
     """input_timeout guards the measurements too: one zero command, then silence."""
     params = {**paper_params(control_law='gradient', lockstep=False, input_timeout=0.3),

@@ -68,6 +68,7 @@ def test_lockstep_with_and_without_sim_time_equals_the_model(ros_context, use_si
                 assert now > 10**18    # the system clock (2026)
 
 
+@pytest.mark.realtime
 @pytest.mark.parametrize('use_sim_time', [True, False])
 def test_real_time_with_and_without_sim_time_converges(ros_context, use_sim_time):
     params = paper_params(use_sim_time=use_sim_time, lockstep=False, max_steps=3000)
@@ -76,6 +77,7 @@ def test_real_time_with_and_without_sim_time_converges(ros_context, use_sim_time
     assert run.summary['mode'] == 'realtime' and run.summary['rejected_messages'] == 0
 
 
+@pytest.mark.realtime
 @pytest.mark.slow
 def test_script_honours_use_sim_time_from_the_yaml(tmp_path):
     cfg = write_config(tmp_path, use_sim_time=True)
