@@ -373,6 +373,34 @@ def test_z_inbox_uses_only_the_joined_run():
     assert box.at(16) is None and box.at(15) == (15.0, False)
 
 
+def test_z_inbox_keeps_the_newest_stamps_as_a_full_scan_would():
+    """The inbox drops its oldest stamp when full (kept in a heap, not found by a scan):
+    random stamps, repeats, two runs, joins and a simulator going back all keep the same
+    samples as the plain rule "drop the smallest stamp" (ties: the smaller run id)."""
+    from k4_formation_agent.zinbox import ZInbox
+    rng = np.random.default_rng(5)
+    box, ref = ZInbox(size=16), {}
+    box.join(1, 0)
+    for k in range(3000):
+        r = rng.random()
+        if r < 0.01:
+            run = int(rng.integers(1, 3))
+            box.join(run, 0)
+            ref = {key: v for key, v in ref.items() if key[0] == run}
+            continue
+        if r < 0.02:
+            stamp = int(rng.integers(0, k + 1))
+            box.forget_after(stamp)
+            ref = {key: v for key, v in ref.items() if key[0] != box.run or key[1] <= stamp}
+            continue
+        run, stamp = int(rng.integers(1, 3)), int(k - rng.integers(0, 40))
+        box.put(run, stamp, (float(k), False), 0)
+        ref[(run, stamp)] = (float(k), False)
+        while len(ref) > 16:
+            del ref[min(ref, key=lambda key: (key[1], key[0]))]
+        assert box._samples == ref
+
+
 def test_hostile_measurements_never_reach_a_command(ros_context):
     from geometry_msgs.msg import PoseArray
     from k4_formation_agent.runtime import spin_until

@@ -199,7 +199,6 @@ class AgentNode(StopsWithZero, Node):
     def _now_ns(self) -> int:
         """Node-clock time [ns]: simulated time with use_sim_time, else the system clock."""
         return self.get_clock().now().nanoseconds
-
     # --- runs ------------------------------------------------------------------------------
 
     @property
@@ -268,7 +267,7 @@ class AgentNode(StopsWithZero, Node):
         if self.measurements_seen == 0:
             self.get_logger().info(f'first measurements (t = {stamp * 1e-9:.3f} s): commanding')
         self.measurements_seen += 1
-        self._meas_arrival = self._now_ns()
+        self._meas_arrival = 0 if self.settings.lockstep else self._now_ns()  # watchdog
         if self._meas_stale:
             self._meas_stale = False
             self.get_logger().info('measurements are fresh again: resuming')
@@ -302,7 +301,8 @@ class AgentNode(StopsWithZero, Node):
             self._reject(conv.MessageError('virtual z: a law switch, but this formation runs '
                                            f'the {self.spec.law.value} law'))
             return
-        if self.z_inbox.put(run, stamp, (z, gradient), self._now_ns()):
+        arrival = 0 if self.settings.lockstep else self._now_ns()   # the watchdog's (real time)
+        if self.z_inbox.put(run, stamp, (z, gradient), arrival):
             self._try_command()
 
     # --- control ---------------------------------------------------------------------------

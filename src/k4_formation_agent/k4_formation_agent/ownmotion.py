@@ -89,7 +89,14 @@ class OwnMotion:
         self._none_yet = None
 
     def sent(self, stamp_ns: int, command: np.ndarray) -> None:
-        """Record a command sent for ``stamp_ns`` (as the world integrates it)."""
+        """
+        Record a command sent for ``stamp_ns`` (as the world integrates it).
+
+        Lockstep without a loop delay predicts over nothing: no log to keep.
+        """
+        s = self.settings
+        if s.lockstep and not s.spec.loop_delay_steps:
+            return
         self.commands.add(stamp_ns, command)
 
     def report(self, stamp_ns: int, delay_ns: int, none_yet: bool = False) -> None:

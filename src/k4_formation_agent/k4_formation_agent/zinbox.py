@@ -13,6 +13,8 @@ dropped when the agent joins a run they are not of.
 
 from __future__ import annotations
 
+import heapq
+
 __all__ = ['VirtualZ', 'ZInbox', 'ZSample']
 
 #: ``(z [m], gradient flag)``: the virtual coordinate and whether the hybrid law has switched.
@@ -33,12 +35,17 @@ class ZInbox:
         self.arrival_ns = 0           # node-clock time [ns] the newest sample of the run came
         self.other_runs = 0           # samples received of a run other than the joined one
         self._samples: dict[tuple[int, int], ZSample] = {}
+        self._order: list[tuple[int, int]] = []    # heap of (stamp, run) of the samples kept
 
     def put(self, run: int, stamp: int, sample: ZSample, arrival_ns: int) -> bool:
         """Keep a sample; return whether it belongs to the joined run."""
-        self._samples[(run, stamp)] = sample
-        if len(self._samples) > self.size:
-            del self._samples[min(self._samples, key=lambda k: k[1])]
+        key = (run, stamp)
+        if key not in self._samples:
+            heapq.heappush(self._order, (stamp, run))
+        self._samples[key] = sample
+        while len(self._samples) > self.size:         # the oldest stamp goes
+            oldest, of_run = heapq.heappop(self._order)
+            self._samples.pop((of_run, oldest), None)
         if run != self.run:
             self.other_runs += 1
             return False
@@ -49,7 +56,7 @@ class ZInbox:
     def join(self, run: int, arrival_ns: int) -> None:
         """Use run ``run`` from now on: forget other runs' samples, keep what came of it."""
         self.run = run
-        self._samples = {k: s for k, s in self._samples.items() if k[0] == run}
+        self._keep({k: s for k, s in self._samples.items() if k[0] == run})
         newest = max((k[1] for k in self._samples), default=None)
         self.latest = None if newest is None else self._samples[(run, newest)]
         self.arrival_ns = arrival_ns
@@ -60,8 +67,13 @@ class ZInbox:
 
     def forget_after(self, stamp: int) -> None:
         """Drop the joined run's samples later than ``stamp`` (its simulator went back)."""
-        self._samples = {k: s for k, s in self._samples.items()
-                         if k[0] != self.run or k[1] <= stamp}
+        self._keep({k: s for k, s in self._samples.items()
+                    if k[0] != self.run or k[1] <= stamp})
+
+    def _keep(self, samples: dict[tuple[int, int], ZSample]) -> None:
+        self._samples = samples
+        self._order = [(k[1], k[0]) for k in samples]
+        heapq.heapify(self._order)
 
 
 class VirtualZ:
