@@ -79,7 +79,7 @@ BAD = {
     'agent_gains_negative': ({**BASE, 'agent_gains': [1.0, -1.0, 1.0, 1.0]}, 'agent_gains',
                              '-1.0'),
     'virtual_gain_zero': ({**BASE, 'virtual_gain': 0.0}, 'virtual_gain', '> 0'),
-    # delay (issue 26)
+    # delay
     'measurement_delay_negative': ({**BASE, 'lockstep': False, 'measurement_delay': -0.01},
                                    'measurement_delay', '-0.01'),
     'command_delay_negative': ({**BASE, 'lockstep': False, 'command_delay': -0.01},

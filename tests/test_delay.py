@@ -1,4 +1,4 @@
-"""Latency (issue 26): each agent compensates its own motion over the loop's delay.
+"""Latency: each agent compensates its own motion over the loop's delay.
 
 The prediction itself, the delayed centralised model, the delayed lockstep run equal to it,
 real time with measurement and command delays, the loop the summary reports, the analysis

@@ -31,7 +31,7 @@ def _saddle_start():
 
 def test_paper_example_critical_value_matches_the_measurement():
     search = find_critical_points(PAPER_D2)
-    assert search.critical_value == pytest.approx(81.6, abs=0.05)     # issue 12's figure
+    assert search.critical_value == pytest.approx(81.6, abs=0.05)     # the documented figure
     assert search.starts >= 400 and len(search.points) >= 5
     correct = [c for c in search.points if c.correct]
     assert len(correct) == 1 and correct[0].value < 1e-20 and correct[0].inertia == (0, 3, 5)

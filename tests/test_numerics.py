@@ -1,6 +1,6 @@
 """Honest numerics at the edges: scale, conditioning, rounding, and what the tools claim.
 
-Each test reproduces a case of issue 10 (a formation 1e-6 the paper's size, a virtual base
+Each test reproduces a numerical edge case (a formation 1e-6 the paper's size, a virtual base
 collinear to rounding, alpha 1e-9 and 1e9, rounded distances, a horizon beyond any budget,
 files without initial_positions) and asserts what the tools now say.
 """
@@ -25,7 +25,7 @@ from k4_formation_sim.analyze import analyze, main as analyze_main, render
 from k4_formation_sim.basin_study import main as basin_main
 from k4_testing import PAPER_D2, PAPER_YAML, paper_params
 
-#: The issue's shape: agents 1 2 3 collinear to 1e-3 over 4 m, agent 4 off the line.
+#: A near-collinear shape: agents 1 2 3 collinear to 1e-3 over 4 m, agent 4 off the line.
 COLLINEAR_BASE = np.array([[0, 0], [4, 0], [2, 0.001], [1, 3]], dtype=float)
 
 

@@ -1,4 +1,4 @@
-"""Robots: speed limits, unicycles through hand points, zero on stop (issue: sim to robots)."""
+"""Robots: speed limits, unicycles through hand points, zero on stop."""
 
 from __future__ import annotations
 

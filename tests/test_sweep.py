@@ -1,4 +1,4 @@
-"""Sweeps at scale (issue 27): one sweep file, on one core, on local workers, on a cluster.
+"""Sweeps at scale: one sweep file, on one core, on local workers, on a cluster.
 
 Small sweeps (seconds each): the same table serially, on a LocalCluster and through
 ``sweep_scheduler`` / ``sweep_worker``; resumed after a kill without recomputing; a worker

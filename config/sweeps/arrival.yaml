@@ -1,4 +1,4 @@
-# docs/safety.md's arrival table (issue 28): robots with a top speed and the safety filter, the
+# docs/safety.md's arrival table: robots with a top speed and the safety filter, the
 # old laws against the lifted law, as the robots step (fixed_step: dt x gain per step, no move
 # cap) and timed against T_opt; a sample not at the formation after 20 T_opt is unsettled.
 # The paper's example and 20 random shapes of its size (analyze's virtual agent and alpha), at

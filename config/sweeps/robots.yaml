@@ -1,4 +1,4 @@
-# docs/safety.md's realistic-robot table (issue 28): TurtleBot-like unicycles (0.22 m/s,
+# docs/safety.md's realistic-robot table: TurtleBot-like unicycles (0.22 m/s,
 # 2.8 rad/s, hand 0.05 m: the robots' example, config/paper_example_safe.yaml) with the
 # safety filter at D = 0.4 m, in whole runs of the centralised model (the robot centres
 # integrated, the commands limited, the filter and its escape in the loop), from lab starts:

@@ -8,8 +8,8 @@ Every ``*_from_msg`` function raises :class:`MessageError` (a ``ValueError`` wit
 reason) on malformed input: wrong sizes, non-finite numbers, unexpected frame ids.  Nodes log
 that line and ignore the message; they never crash on a bad message.
 
-Why one module (about 600 lines; issue 29 asked to split it or say why).  The seam the issue
-names, the message objects against the serialized fast path, is not a seam of this code:
+Why one module (about 600 lines).  The obvious seam, the message objects against the
+serialized fast path, is not a seam of this code:
 each message of the contract is one set of rules (its fields, its frame id, its stamp, what
 is refused and with which line), and both encodings apply those same rules through the same
 helpers (``_finite``, ``_expect_frame``, ``_twist`` / ``_untwist``, ``_planar_pose``); the
