@@ -107,9 +107,104 @@ def test_every_readme_command_resolves_in_a_fresh_shell():
 
 
 def test_the_readme_reads_in_five_minutes():
-    """Issue 29: at most 12,000 characters; the detail lives in docs/ (the map links it)."""
+    """At most 12,000 characters; the detail lives in docs/ (the map links it)."""
     text = open(os.path.join(ROOT, 'README.md'), encoding='utf-8').read()
     assert len(text) <= 12_000, len(text)
     for doc in sorted(os.listdir(os.path.join(ROOT, 'docs'))):
         if doc.endswith('.md'):
             assert f'](docs/{doc})' in text, f'docs/{doc} is not in the documentation map'
+
+
+DOCS = os.path.join(ROOT, 'docs')
+
+
+def _pages():
+    """Every markdown page of docs/, its subfolders included, and README.md."""
+    out = [os.path.join(ROOT, 'README.md')]
+    for folder, _, files in os.walk(DOCS):
+        out += [os.path.join(folder, f) for f in sorted(files) if f.endswith('.md')]
+    return out
+
+
+def _slugs(path):
+    """The anchors GitHub gives a page's headings (a repeated heading gets -1, -2, ...)."""
+    seen, out = {}, set()
+    in_code = False
+    for line in open(path, encoding='utf-8'):
+        if line.startswith('```'):
+            in_code = not in_code
+        if in_code or not re.match(r'#{1,6} ', line):
+            continue
+        slug = re.sub(r'[^\w\- ]', '', line.lstrip('#').strip().lower()).replace(' ', '-')
+        n = seen.get(slug, 0)
+        seen[slug] = n + 1
+        out.add(slug if n == 0 else f'{slug}-{n}')
+    return out
+
+
+def test_doc_pages_stay_within_their_sizes():
+    """A reference page (docs/*.md) or an evidence page at most 25,000 characters; the
+    reference pages together at most 150,000."""
+    sizes = {p: len(open(p, encoding='utf-8').read()) for p in _pages()[1:]}
+    big = {os.path.relpath(p, ROOT): n for p, n in sizes.items() if n > 25_000}
+    assert not big, big
+    reference = sum(n for p, n in sizes.items() if os.path.dirname(p) == DOCS)
+    assert reference <= 150_000, reference
+
+
+def test_every_reference_page_opens_with_the_questions_it_answers():
+    """After its title each docs/*.md page (and each evidence index) opens with a 3-5 line
+    quote: the questions it answers."""
+    pages = [p for p in _pages()[1:] if os.path.dirname(p) == DOCS
+             or os.path.basename(p) == 'README.md']
+    assert len(pages) >= 12
+    for p in pages:
+        lines = open(p, encoding='utf-8').read().split('\n')
+        assert lines[0].startswith('# ') and lines[1] == '', p
+        quote = []
+        for line in lines[2:]:
+            if not line.startswith('> '):
+                break
+            quote.append(line)
+        assert 3 <= len(quote) <= 5 and '?' in ' '.join(quote), (p, quote)
+
+
+def test_every_relative_link_in_the_readme_and_docs_resolves():
+    """Files and anchors alike: a moved section breaks the test, not the reader."""
+    broken = []
+    for p in _pages():
+        text = re.sub(r'```.*?```', '', open(p, encoding='utf-8').read(), flags=re.S)
+        for target in re.findall(r'\]\(([^)\s]+)\)', text):
+            if re.match(r'[a-z]+:', target):
+                continue
+            path, _, anchor = target.partition('#')
+            dest = os.path.normpath(os.path.join(os.path.dirname(p), path)) if path else p
+            if not os.path.exists(dest):
+                broken.append(f'{os.path.relpath(p, ROOT)}: {target} (no such file)')
+            elif anchor and dest.endswith('.md') and anchor not in _slugs(dest):
+                broken.append(f'{os.path.relpath(p, ROOT)}: {target} (no such heading)')
+    assert not broken, '\n'.join(broken)
+
+
+def test_no_doc_readme_or_source_file_refers_to_an_issue():
+    """A decision is stated with its reason, not with the ticket that asked for it."""
+    word = 'iss' + 'ue'                       # spelled apart: this file is checked too
+    pattern = re.compile(rf'\b{word}s?\s*#?\d+|\bthe {word}\b|\b{word} asked|\b{word}\'s',
+                         re.I)
+    roots = ['README.md', 'docs', 'src', 'tests', 'bench', 'scripts', 'config', '.ci',
+             'run_formation.sh', 'run_tests.sh', 'ros2run.sh', 'conftest.py', 'pytest.ini']
+    found = []
+    for r in roots:
+        top = os.path.join(ROOT, r)
+        files = [top] if os.path.isfile(top) else [
+            os.path.join(f, n) for f, _, names in os.walk(top) for n in names]
+        for path in files:
+            if not path.endswith(('.md', '.py', '.sh', '.yaml', '.ini', '.txt', '.cfg',
+                                  '.xml')) and os.path.basename(path) != 'run':
+                continue
+            if '__pycache__' in path:
+                continue
+            for k, line in enumerate(open(path, encoding='utf-8', errors='replace'), 1):
+                if pattern.search(line):
+                    found.append(f'{os.path.relpath(path, ROOT)}:{k}: {line.strip()[:80]}')
+    assert not found, '\n'.join(found)
