@@ -110,9 +110,11 @@ def test_the_readme_reads_in_five_minutes():
     """At most 12,000 characters; the detail lives in docs/ (the map links it)."""
     text = open(os.path.join(ROOT, 'README.md'), encoding='utf-8').read()
     assert len(text) <= 12_000, len(text)
-    for doc in sorted(os.listdir(os.path.join(ROOT, 'docs'))):
-        if doc.endswith('.md'):
-            assert f'](docs/{doc})' in text, f'docs/{doc} is not in the documentation map'
+    for folder, _, files in os.walk(os.path.join(ROOT, 'docs')):
+        for doc in files:
+            rel = os.path.relpath(os.path.join(folder, doc), ROOT)
+            if doc.endswith('.md'):
+                assert f']({rel})' in text, f'{rel} is not in the documentation map'
 
 
 DOCS = os.path.join(ROOT, 'docs')
