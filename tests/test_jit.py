@@ -110,3 +110,34 @@ def test_a_constant_changed_elsewhere_fails_the_import_instead_of_a_stale_cache(
     ok = subprocess.run([sys.executable, '-c', 'from k4_formation_agent.core import jit'],
                         capture_output=True, text=True, timeout=60)
     assert ok.returncode == 0, ok.stderr
+
+
+def test_the_compiled_filter_equals_quadprog_on_10000_random_instances():
+    """The kernel's own projection (``jit._safe``, no escape), compiled: the QP's solution
+    where the constraints are consistent (quadprog), the numpy filter's least violating
+    command where they are not; the instances of tests/test_safety.py's QP test."""
+    quadprog = pytest.importorskip('quadprog')
+    from k4_formation_agent.core.safety import barrier_bounds, filter_commands
+    assert jit.enabled()
+    safe = jit._safe
+    assert hasattr(safe, 'py_func')                  # the compiled function, not the Python
+    rng = np.random.default_rng(0)
+    rel = rng.normal(size=(10000, 3, 2)) * rng.uniform(0.2, 3, size=(10000, 1, 1))
+    u = rng.normal(size=(10000, 2)) * rng.uniform(0.01, 10, size=(10000, 1))
+    d, gamma = 0.6, 40.0
+    b = barrier_bounds(rel, d, gamma)
+    exact = filter_commands(u, rel, d, gamma)
+    bb, nrm = np.empty(3), np.empty(3)
+    solved = infeasible = 0
+    for n in range(len(u)):
+        x, y, _ = safe(u[n, 0], u[n, 1], np.ascontiguousarray(rel[n, :, 0]),
+                       np.ascontiguousarray(rel[n, :, 1]), bb, nrm, d, gamma, 0, 0.0)
+        scale = max(1.0, np.linalg.norm(u[n]))
+        try:
+            ref = quadprog.solve_qp(np.eye(2), u[n], -rel[n].T, -b[n])[0]
+            solved += 1
+        except ValueError:                  # inconsistent: the least violating command
+            ref = exact.command[n]
+            infeasible += 1
+        assert np.linalg.norm([x - ref[0], y - ref[1]]) <= 1e-8 * scale, n
+    assert solved > 9000 and infeasible > 100          # both kinds were exercised

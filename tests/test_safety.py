@@ -479,6 +479,29 @@ def test_lockstep_with_the_filter_equals_the_model(ros_context, law, kinematics)
     assert ('min_robot_separation' in s) == (kinematics == 'unicycle')
 
 
+@pytest.mark.parametrize('escape', ['tangent', 'slide', 'orbit', 'pass'])
+def test_every_escape_runs_the_same_in_the_nodes_as_in_the_model(ros_context, escape):
+    """The start where the filter alone deadlocks (pair 3-4): with each escape the held agent
+    moves off (the run leaves the filter-alone trajectory), and every step of the five nodes,
+    each agent escaping in its own frame, equals the centralised model."""
+    from k4_testing import run_system
+    # 600 steps: the filter alone deadlocks at 158; tangent, slide and orbit arrive within
+    # 110; pass, without the metric, goes round and round here (its chatter: docs/safety.md)
+    params = paper_params(**{**HARD_PARAMS, 'max_steps': 600}, control_law='gradient',
+                          deadlock_escape=escape, headings=[0.3, -1.2, 2.5, 0.9])
+    _, ref = _model(params)
+    _, alone = _model({**params, 'deadlock_escape': 'none'})
+    k = min(len(ref.trajectory), len(alone.trajectory))
+    assert np.max(np.abs(ref.trajectory[:k, :8] - alone.trajectory[:k, :8])) > 1e-3
+    run = run_system(ros_context, params, timeout=90)
+    assert run.trajectory.shape[0] == ref.trajectory.shape[0]
+    np.testing.assert_allclose(run.trajectory[:, 2:10], ref.trajectory[:, :8], atol=1e-6)
+    s = run.summary
+    assert s['converged'] == ref.converged and s['steps'] == ref.steps
+    assert s['deadlock'] == ref.deadlock
+    assert s['safety_active_steps'] == ref.safety['safety_active_steps']
+
+
 def test_a_deadlocked_run_ends_with_status_1_and_says_so(ros_context):
     from k4_testing import run_system
     params = paper_params(**HARD_PARAMS, control_law='gradient', deadlock_escape='none')
