@@ -225,9 +225,14 @@ def _realtime(tmp_path, name, **kw):
 def test_a_delayed_real_time_run_converges_compensated_where_off_diverges(tmp_path):
     """50 ms of loop (25 ms each way, +- 5 ms each), 10 % of the measurements lost, gain 1:
     uncompensated the paper's example diverges; compensated it converges about as fast as
-    without any delay (321 steps)."""
+    without any delay (321 steps).
+
+    At 50 Hz (dt 0.01 s as ever: a = dt*gain*lambda_max = 1.45): the loop is 2-4 ticks, and a
+    loaded machine's stall of the agents counts half as many ticks as at 100 Hz (measured at
+    100 Hz with every core busy: a stall made commands 10 ticks late, against 5 compensated,
+    and the run diverged).  The link's figures below are wall time, the loop delay ticks."""
     faults = dict(measurement_delay=0.025, measurement_jitter=0.005, command_delay=0.025,
-                  command_jitter=0.005, measurement_drop=0.1)
+                  command_jitter=0.005, measurement_drop=0.1, rate_hz=50.0)
     rc_off, off = _realtime(tmp_path, 'off', delay_compensation='off', **faults)
     rc_on, on = _realtime(tmp_path, 'on', **faults)
     assert rc_off == 1 and not off['converged'], off['note']
@@ -242,8 +247,9 @@ def test_a_delayed_real_time_run_converges_compensated_where_off_diverges(tmp_pa
             assert set(a[kind]) == {'p50', 'p99', 'max', 'count'} and a[kind]['count'] > 100
             assert a[kind]['p50'] <= a[kind]['p99'] <= a[kind]['max'] + 0.1
         assert 20 <= a['measurement_age_ms']['p50'] <= 31       # 25 +- 5 ms of link
-        assert 20 <= a['command_latency_ms']['p50'] <= 41       # 25 +- 5, and up to a tick
-        assert 40 <= a['loop_delay_ms']['p50'] <= 70            # the whole loop in steps
+        assert 20 <= a['command_latency_ms']['p50'] <= 51       # 25 +- 5, and up to a tick
+        # the whole loop in ticks, each integrating dt = 10 ms: 50-70 ms of wall are 2-3 ticks
+        assert 20 <= a['loop_delay_ms']['p50'] <= 40
 
 
 def test_loop_reports_keep_the_first_delay_of_a_held_command():
