@@ -18,6 +18,15 @@ PAPER_D2 = np.array([16.0, 25.0, 10.0, 17.0, 18.0, 5.0])
 PAPER_REALIZATION = np.array([[0.0, 0.0], [4.0, 0.0], [3.0, 4.0], [1.0, 3.0]])
 
 
+#: The gain of real-time tests whose agents cannot compensate the loop at first (restarts,
+#: a pose bridge): a = dt*gain*lambda_max = 0.36 tolerates commands three steps late
+#: even before the agents' own-motion compensation has learnt the loop (the delay bound
+#: 2 sin(pi/14) = 0.445), which a loaded machine produces while six processes start.  At gain
+#: 1 (a = 1.45) one start in 32 here diverged within 0.32 s; at 0.5 (a = 0.72: one step) one
+#: suite run with a core kept busy diverged at step 84 with commands 8 steps late.
+RESTART_GAIN = 0.25
+
+
 def paper_params(**overrides: Any) -> dict[str, Any]:
     """The paper example's parameters as the YAML gives them (integers included)."""
     from k4_formation_agent.core.rosyaml import load_yaml

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import os
 
-from k4_testing import ROOT, run_script, write_config
+from k4_testing import RESTART_GAIN, ROOT, run_script, write_config
 import numpy as np
 import pytest
 import yaml
@@ -86,14 +86,19 @@ def test_pose_bridge_real_time_run_converges(tmp_path, kinematics):
     """
     simulator -> poses -> pose_bridge -> agents -> simulator in real time, recorded.
 
-    At 50 Hz (dt 0.01 s: simulated time at half speed): the path is under test, not the
-    machine.  At 100 Hz, seven processes (with the bridge and the recorder) on a core shared
-    with the rest of the suite and a busy one missed ticks, and the measurements' delay
-    made the unlimited cubic law oscillate until it diverged (once in two suite runs).
+    The path is under test, not the machine.  No world reports the loop behind a bridge, so
+    the agents do not compensate it: the law must tolerate late commands by itself.  The
+    unicycles' speed limit caps what a late command does (at 50 Hz).  The unlimited cubic law
+    at gain 1 (a = dt*gain*lambda_max = 1.45) tolerates no tick of delay: with a core busy,
+    seven processes starting on a shared core answered their first measurements 18 ticks
+    late and it diverged within 25 steps (once in three fresh-clone runs, at 50 Hz; at 100
+    Hz once in two suite runs).  The single integrators therefore run at the restart tests'
+    gain 0.25 (a = 0.36: three ticks late tolerated), at 100 Hz.
     """
     extra = ({'kinematics': 'unicycle', 'hand_offset': 0.1, 'max_speed': 0.5,
-              'max_turn_rate': 2.0} if kinematics == 'unicycle' else {})
-    cfg = write_config(tmp_path, rate_hz=50.0, **extra)
+              'max_turn_rate': 2.0, 'rate_hz': 50.0} if kinematics == 'unicycle'
+             else {'gain': RESTART_GAIN, 'rate_hz': 100.0})
+    cfg = write_config(tmp_path, **extra)
     bag, summary = tmp_path / 'bag', tmp_path / 's.json'
     proc = run_script(['./run_formation.sh', '--config', cfg, '--pose-bridge', '--realtime',
                        '--bag', str(bag), '--summary', str(summary), '--timeout', '120'],

@@ -14,8 +14,8 @@ from k4_formation_agent.core.checks import parse
 from k4_formation_agent.core.geometry import shape_error
 from k4_formation_agent.core.linearization import linearize
 from k4_formation_agent.core.model import simulate
-from k4_testing import (PAPER_REALIZATION, Monitor, Processes, make_system, paper_params,
-                        run_script, run_system, spinning, write_config)
+from k4_testing import (PAPER_REALIZATION, Monitor, Processes, RESTART_GAIN, make_system,
+                        paper_params, run_script, run_system, spinning, write_config)
 
 
 def run(cfg, tmp_path, timeout=90):
@@ -156,12 +156,6 @@ def _wait_error_below(procs, tolerance, timeout=60.0):
     raise AssertionError(f'max|e| never reached {tolerance:g}:\n{log}')
 
 
-#: The restart tests' gain: a = dt*gain*lambda_max = 0.36 tolerates commands three steps late
-#: even before the agents' own-motion compensation has learnt the loop (the delay bound
-#: 2 sin(pi/14) = 0.445), which a loaded machine produces while six processes start.  At gain
-#: 1 (a = 1.45) one start in 32 here diverged within 0.32 s; at 0.5 (a = 0.72: one step) one
-#: suite run with a core kept busy diverged at step 84 with commands 8 steps late.
-RESTART_GAIN = 0.25
 
 
 @pytest.mark.realtime
