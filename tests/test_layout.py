@@ -236,3 +236,34 @@ def test_the_suite_runs_realtime_tests_in_one_lane_first_then_slow_ones_and_spaw
     assert rows[len(realtime):len(realtime) + len(slow)] == slow    # ... then slow
     assert all(row[3] == [['realtime']] for row in realtime)      # one lane
     assert not any(row[3] for row in rows[len(realtime):])
+
+
+def test_the_realtime_tests_really_share_one_worker(tmp_path):
+    """In a real xdist session with the suite's conftest, two tests marked realtime run on one
+    worker while the unmarked ones spread (pytest-xdist 3.8 under pytest 9 set a node id that
+    pytest 9 no longer reads, and grouped nothing)."""
+    import shutil
+    import subprocess
+    import sys
+    shutil.copy(os.path.join(ROOT, 'conftest.py'), tmp_path / 'conftest.py')
+    (tmp_path / 'pytest.ini').write_text('[pytest]\nmarkers =\n    realtime: x\n    slow: x\n')
+    (tmp_path / 'test_lanes.py').write_text(
+        'import os, time\nimport pytest\n'
+        'def _note(name):\n'
+        '    open(os.path.join(os.environ["K4_LANES"], name), "w").write(\n'
+        '        os.environ.get("PYTEST_XDIST_WORKER", "none"))\n'
+        '    time.sleep(0.3)\n'
+        + ''.join(f'@pytest.mark.realtime\ndef test_rt{k}():\n    _note("rt{k}")\n'
+                  for k in range(3))
+        + ''.join(f'def test_other{k}():\n    _note("other{k}")\n' for k in range(6)))
+    out = tmp_path / 'out'
+    out.mkdir()
+    r = subprocess.run([sys.executable, '-m', 'pytest', '-q', '-p', 'no:cacheprovider', '-n',
+                        '2', '--dist', 'loadgroup', str(tmp_path)], cwd=tmp_path,
+                       env={**os.environ, 'K4_LANES': str(out)}, capture_output=True,
+                       text=True, timeout=120)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    ran = {p.name: p.read_text() for p in out.iterdir()}
+    assert len(ran) == 9
+    assert len({ran[f'rt{k}'] for k in range(3)}) == 1            # one lane
+    assert len(set(ran.values())) == 2                             # and both workers worked
