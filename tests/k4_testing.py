@@ -27,6 +27,14 @@ PAPER_REALIZATION = np.array([[0.0, 0.0], [4.0, 0.0], [3.0, 4.0], [1.0, 3.0]])
 RESTART_GAIN = 0.25
 
 
+def random_filter_instances(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """``n`` random safety-filter instances: commands ``(n, 2)`` [m/s], neighbours ``(n, 3, 2)``."""
+    rng = np.random.default_rng(seed)
+    rel = rng.normal(size=(n, 3, 2)) * rng.uniform(0.2, 3, size=(n, 1, 1))
+    u = rng.normal(size=(n, 2)) * rng.uniform(0.01, 10, size=(n, 1))
+    return u, rel
+
+
 def paper_params(**overrides: Any) -> dict[str, Any]:
     """The paper example's parameters as the YAML gives them (integers included)."""
     from k4_formation_agent.core.rosyaml import load_yaml

@@ -8,7 +8,7 @@ from k4_formation_agent.core import batch, jit
 from k4_formation_agent.core.kinematics import Kinematics
 from k4_formation_agent.core.laws import ControlLaw
 from k4_formation_agent.core.spec import FormationSpec
-from k4_testing import PAPER_D2, safe_starts
+from k4_testing import PAPER_D2, random_filter_instances, safe_starts
 
 pytest.importorskip('numba')
 
@@ -121,9 +121,7 @@ def test_the_compiled_filter_equals_quadprog_on_10000_random_instances():
     assert jit.enabled()
     safe = jit._safe
     assert hasattr(safe, 'py_func')                  # the compiled function, not the Python
-    rng = np.random.default_rng(0)
-    rel = rng.normal(size=(10000, 3, 2)) * rng.uniform(0.2, 3, size=(10000, 1, 1))
-    u = rng.normal(size=(10000, 2)) * rng.uniform(0.01, 10, size=(10000, 1))
+    u, rel = random_filter_instances(10000)
     d, gamma = 0.6, 40.0
     b = barrier_bounds(rel, d, gamma)
     exact = filter_commands(u, rel, d, gamma)

@@ -14,6 +14,7 @@ from k4_formation_agent.core.safety import (barrier_bounds, escape_nominal, filt
 from k4_formation_agent.core.separation import pair_distances
 from k4_formation_agent.core.spec import FormationSpec
 from k4_testing import PAPER_D2, paper_params, safe_starts
+from k4_testing import random_filter_instances as _random_instances
 
 NBR = np.array([[j for j in range(4) if j != i] for i in range(4)])
 #: A shape where the filter holds pairs: agents 3 and 4 close together (d34 = 0.79 m); with
@@ -22,13 +23,6 @@ HARD_D2 = pairwise_squared_distances(classical_mds(
     np.array([4.7002, 17.4958, 17.343, 27.1899, 23.6417, 0.6294])))
 #: ... and one such start (gradient law, no escape: held from step 159 on).
 HARD_START = np.array([[-0.013, -0.038], [0.001, 2.751], [-0.9, -1.657], [0.133, 0.847]])
-
-
-def _random_instances(n, seed=0):
-    rng = np.random.default_rng(seed)
-    rel = rng.normal(size=(n, 3, 2)) * rng.uniform(0.2, 3, size=(n, 1, 1))
-    u = rng.normal(size=(n, 2)) * rng.uniform(0.01, 10, size=(n, 1))
-    return u, rel
 
 
 # --- the QP ------------------------------------------------------------------------------------

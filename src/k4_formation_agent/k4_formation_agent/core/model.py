@@ -376,7 +376,7 @@ def simulate(spec: FormationSpec, p0: np.ndarray, z0: float, dt: float, max_step
     steps, converged, diverged, traj = 0, False, False, []
     record_safety = SafetyRecord(spec.safety_distance, tolerance)
     record_safety.observe(0, p, robots if unicycle else None)   # SI: robots are the points
-    watching = spec.safety_distance > 0          # the deadlock watch (off: nothing to judge)
+    watching = spec.safe             # the deadlock watch (no filter: nothing to judge)
     queue: deque = deque()           # the delayed loop's commands not yet integrated
     # lifted: no lift with a pair this close (the barrier's); nothing to check otherwise
     reach = spec.filter_reach if spec.lifted else None
