@@ -263,7 +263,7 @@ def test_loop_reports_keep_the_first_delay_of_a_held_command():
         if step != 7:
             for i in range(1, 5):
                 held.command(i, (step - 5) * DT_NS, np.ones(2), now_ns=step * DT_NS, step=step)
-        held.velocities(step * DT_NS, 1.0, step)
+        held.velocities(step * DT_NS, step)
         assert loop_reports(held, step, DT_NS, stats, 0.0) == [(i, 5 * DT_NS, False)
                                                               for i in range(4)]
     held.command(1, 1 * DT_NS, np.ones(2), now_ns=9 * DT_NS, step=9)      # overtaken: ignored
@@ -387,7 +387,7 @@ def test_loop_reports_go_every_few_steps_and_every_step_before_the_first_command
     for step in range(1, 4 * REPORT_EVERY + 1):
         for i in range(1, 4):                       # agent 4 never commands
             held.command(i, (step - 1) * DT_NS, np.ones(2), now_ns=step * DT_NS, step=step)
-        held.velocities(step * DT_NS, 1.0, step)
+        held.velocities(step * DT_NS, step)
         for i, delay, none_yet in loop_reports(held, step, DT_NS, stats, 0.0, REPORT_EVERY):
             heard[i].append((step, delay // DT_NS, none_yet))
     for i in range(3):

@@ -173,10 +173,6 @@ def test_agent_killed_and_restarted_rejoins(tmp_path, policy):
     summary = str(tmp_path / 'summary.json')
     try:
         _start_all(procs, cfg, summary)
-        if 'agent 2 has not sent a command' in procs.log('simulator'):
-            # under load its first command can come more than 1 s in: kill it only once it
-            # commands, or the watchdog has nothing to call silent
-            _wait_log(procs, 'simulator', 'agent 2 is commanding')
         procs.kill('agent_2')          # what a supervisor does (the others still map its files)
         # the simulator's watchdog holds agent 2 still; the others keep running
         _wait_log(procs, 'simulator', 'agent 2 silent')
@@ -450,19 +446,19 @@ def test_a_run_is_not_converged_while_an_agent_is_held_for_want_of_commands():
     for i in range(1, 5):
         held.command(i, 0, np.ones(2), now_ns=0)
     held.command(2, 0, np.ones(2), now_ns=0)
-    v = held.velocities(int(0.1 * s), run_time=0.1)
+    v = held.velocities(int(0.1 * s))
     assert held.held() == () and np.all(v == 1)
     assert stop.verdict(10, 1e-6, 0.1, held=held.held()) == (True, 'max |distance error| <= '
                                                                    '1e-05 m')
     for i in (1, 3, 4):                   # agent 2 goes silent
         held.command(i, 1, np.ones(2), now_ns=int(0.3 * s))
-    v = held.velocities(int(0.35 * s), run_time=0.35)
+    v = held.velocities(int(0.35 * s))
     assert held.held() == (2,) and np.all(v[1] == 0) and np.all(v[[0, 2, 3]] == 1)
     assert any('agent 2 silent' in t for t in said)
     assert stop.verdict(10, 1e-6, 0.35, held=held.held()) is None     # the shape, not the end
     assert stop.verdict(1000, 1e-6, 0.35, held=(2,)) == (False, 'max_steps 1000 reached')
     held.command(2, 2, np.ones(2), now_ns=int(0.4 * s))
-    held.velocities(int(0.45 * s), run_time=0.45)
+    held.velocities(int(0.45 * s))
     assert held.held() == () and 'agent 2 is commanding again' in said
     assert stop.verdict(11, 1e-6, 0.45, held=held.held())[0]
 
@@ -478,6 +474,6 @@ def test_held_commands_measure_how_late_each_command_arrives():
     held.command(1, 5 * dt_ns, np.ones(2), now_ns=1, step=6)       # one step late
     held.command(2, 3 * dt_ns, np.ones(2), now_ns=1, step=7)       # from a backlog
     for _ in range(20):                  # a held command is not late again at every tick
-        held.velocities(2, 0.0)
+        held.velocities(2)
     assert held.lag_summary() == {'max_command_lag_steps': 4, 'late_commands': 2,
                                   'overtaken_commands': 1}     # older than the one held

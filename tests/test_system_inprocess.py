@@ -231,3 +231,45 @@ def test_step_0_waits_until_every_agent_hears_the_agents_it_needs(ros_context, l
         finally:
             executor.remove_node(agent_4)
             agent_4.destroy_node()
+
+
+def test_real_time_integrates_step_0_only_once_every_agent_has_answered_it(ros_context):
+    """Agent 2's commands are held back: the world stands at step 0 and sends it again; once
+    they flow, the first integration carries all four agents' first commands."""
+    from k4_formation_agent.runtime import spin_until
+    from k4_testing import record_integrations
+
+    sim, agents = make_system(ros_context, paper_params(lockstep=False, rate_hz=50.0,
+                                                        max_steps=10),
+                              sim_extra={'resend_period': 0.2})
+    integrated = record_integrations(sim)
+    publish, muted = agents[1]._cmd_pub.publish, [True]
+    agents[1]._cmd_pub.publish = lambda msg: None if muted[0] else publish(msg)
+    with spinning(ros_context, [sim, *agents]) as executor:
+        assert spin_until(executor, lambda: sim._first.resends >= 2, 20.0), sim.missing_agents()
+        assert sim.step == 0 and integrated == [] and sim._first.silent() == [2]
+        muted[0] = False                           # it answers the next re-send of step 0
+        assert spin_until(executor, sim.finished, 20.0)
+    assert sim.summary['steps'] == 10
+    assert np.all(np.linalg.norm(integrated[0], axis=1) > 0.01), integrated[0]
+
+
+def test_real_time_gives_up_on_an_agent_that_never_answers_step_0():
+    """The first answers' wait: re-sent every resend_period, ended after the limit."""
+    from k4_formation_sim.run import HeldCommands
+    from k4_formation_sim.startup import FirstAnswers
+
+    held = HeldCommands(1.0, lambda level, text: None)
+    sent, notes = [], []
+    first = FirstAnswers(held, 0.5, 3.0, lambda: sent.append(1), notes.append)
+    for i in (1, 2, 4):
+        held.command(i, 0, np.ones(2), now_ns=0, step=0)
+    waits = [first.poll(10.0 + 0.25 * k, 10.0) for k in range(13)]       # to 13 s
+    assert all(waits) and len(sent) == first.resends == 6 and notes == []
+    assert first.poll(13.25, 10.0) and notes == [
+        'agent(s) 3 sent no command 3 s after step 0 (real time integrates step 0 once every '
+        'agent has answered it)']
+    held.command(3, 0, np.ones(2), now_ns=0, step=0)
+    assert not first.poll(13.3, 10.0) and not first.waiting
+    held.forget()                                  # a hold later: the run has begun anyway
+    assert not first.poll(13.4, 10.0)

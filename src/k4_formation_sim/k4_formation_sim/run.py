@@ -148,7 +148,6 @@ class HeldCommands:
         self._held: dict[int, _Held] = {}
         self._fresh = [False] * 4
         self._went_silent = [False] * 4
-        self._never_warned = [False] * 4
 
     def command(self, agent_id: int, stamp: int, v: np.ndarray, now_ns: int,
                 step: int | None = None, arrival: float = 0.0) -> None:
@@ -170,13 +169,14 @@ class HeldCommands:
             return
         self._held[agent_id] = _Held(stamp, v, now_ns, arrival)
 
-    def velocities(self, now_ns: int, run_time: float, step: int = 0) -> np.ndarray:
+    def velocities(self, now_ns: int, step: int = 0) -> np.ndarray:
         """
         Return the commands ``(4, 2)`` to integrate now (zero for a stale or missing one).
 
-        ``run_time`` [s, steady] is the time since step 0: an agent that has not commanded
-        1 s into the run is reported once.  ``step``: the step integrated from (the loop
-        delay of a command is this minus the step it answers, at its first integration).
+        ``step``: the step integrated from (the loop delay of a command is this minus the step
+        it answers, at its first integration).  A missing one: the simulator integrates step 0
+        only once every agent has commanded (:class:`.startup.FirstAnswers`), so that is one
+        dropped at a hold.
         """
         v = np.zeros((4, 2))
         self.first_used = []
@@ -197,18 +197,10 @@ class HeldCommands:
                                          'still until it returns')
                 elif self._went_silent[i - 1]:
                     self._log('info', f'agent {i} is commanding again')
-                elif self._never_warned[i - 1]:
-                    self._log('info', f'agent {i} is commanding (its first command came late)')
-            if held is None and not self._never_warned[i - 1] and run_time > 1.0:
-                self._never_warned[i - 1] = True
-                self._log('warning', f'agent {i} has not sent a command 1 s into the run '
-                                     '(it is held still)')
         return v
 
     def forget(self) -> None:
         """Drop every held command (a hold began: they may rest on an intruder's messages)."""
-        for i in self._held:
-            self._never_warned[i - 1] = True    # it has commanded: no 'not yet' warning
         self._held.clear()
 
     def commanded(self, agent_id: int) -> bool:

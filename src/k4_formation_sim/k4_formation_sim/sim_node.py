@@ -12,6 +12,7 @@ Run as ``ros2 run k4_formation_sim simulator --ros-args --params-file config/pap
   this ``run_id`` (:mod:`.startup`); a scenario that differs from its own (distances, law,
   dt, gains...) ends the run with exit status 2 and one line naming the first key that
   differs.  z messages of another run are ignored (``other_run_messages`` in the summary).
+  In real time the world stands at step 0 until every agent has answered it.
 * Time: stamps and ``/clock`` are simulated time (``step * dt``); command staleness
   (``command_timeout``) is measured on the node clock (simulated time with ``use_sim_time``);
   wall-time durations (``wall_timeout``, start-up wait, re-send, real-time tick rate) use a
@@ -58,7 +59,7 @@ from .loop import CommandDelay, loop_reports, LoopStats, REPORT_EVERY, TickSched
 from .outputs import StepOutputs
 from .recording import Trajectory
 from .run import HeldCommands, LockstepGate, Run, StopRules
-from .startup import StartGate
+from .startup import FirstAnswers, StartGate
 from .video import open_video
 from .worlds import make_world
 
@@ -78,6 +79,8 @@ class SimulatorNode(Node):
         self.progress_period = read(values, 'progress_period')
         self.resend_period = read(values, 'resend_period')
         self.start_timeout = read(values, 'start_timeout')
+        self._start_limit = min((t for t in (self.start_timeout, self.wall_timeout) if t > 0),
+                                default=0.0)
         self.command_timeout = cfg.sim.command_timeout
         # wall-time durations: a steady clock, never the (possibly simulated) node clock
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -105,12 +108,12 @@ class SimulatorNode(Node):
         self._exit_code = 1
         self._started = False
         self._t_create = time.monotonic()
-        self._t_start = 0.0
-        self._t_progress = 0.0
-        self._t_activity = 0.0
+        self._t_start = self._t_progress = self._t_activity = 0.0
         # when a step is integrated (lockstep gate or real-time hold and ticks), when it stops
         self._gate = LockstepGate(self._dt_ns, self._virtual is not None)
         self._held = HeldCommands(self.command_timeout, self._log, self._dt_ns)
+        self._first = FirstAnswers(self._held, self.resend_period, self._start_limit,
+                                   self._publish_step, lambda note: self._finish(False, note))
         self._held_within: tuple[int, ...] = ()   # held agents last said to stop convergence
         self.ticks = TickSchedule(cfg.sim.rate_hz)
         self._z_latest: tuple[float, bool] | None = None     # real time: z and the law flag
@@ -226,9 +229,8 @@ class SimulatorNode(Node):
         now = time.monotonic()
         missing = self.missing_agents()
         if missing:
-            waited = now - self._t_create
-            limit = min(t for t in (self.start_timeout, self.wall_timeout, math.inf) if t > 0)
-            if waited > limit:
+            limit = self._start_limit or math.inf
+            if now - self._t_create > limit:
                 self._wait_timer.cancel()
                 self._finish(False, f'agents not up after {limit:g} s: ' + ', '.join(missing))
             return
@@ -327,17 +329,17 @@ class SimulatorNode(Node):
             self.get_logger().info(text)
 
     def _tick(self) -> None:
-        if not self._started:
-            return                       # idle until step 0
+        if not self._started or self.summary is not None:
+            return                       # idle until step 0, and after the end
         now = time.monotonic()
-        self.ticks.tick(now)
-        if self.summary is not None:
-            return
         now_ns = self.get_clock().now().nanoseconds                   # staleness: node clock
         if self._cmd_delay is not None:
             for agent_id, stamp, cmd, arrival in self._cmd_delay.due(now):
                 self._held.command(agent_id, stamp, cmd, now_ns, self.step, arrival)
-        v = self._held.velocities(now_ns, now - self._t_start, self.step)
+        if self._first.poll(now, self._t_start):
+            return                       # step 0 waits for every agent's first answer
+        self.ticks.tick(now)
+        v = self._held.velocities(now_ns, self.step)
         self._loop_reports = loop_reports(self._held, self.step, self._dt_ns, self.loop_stats,
                                           now, REPORT_EVERY)
         if self.holding:
@@ -418,7 +420,8 @@ class SimulatorNode(Node):
             foreign_publishers=list(self.foreign.seen),
             conflicting_answers=self.intruders.conflicting_answers,
             foreign_hold_s=self.intruders.held_s(time.monotonic()),
-            dropped_measurements=self.out.faults.dropped, resends=self.resends, **extra)
+            dropped_measurements=self.out.faults.dropped,
+            resends=self.resends + self._first.resends, **extra)
         self._exit_code = code if code is not None else (0 if converged else 1)
         if self._started:
             self.out.state()                 # the final step too: recorders see the whole run

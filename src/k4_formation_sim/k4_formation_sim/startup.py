@@ -11,6 +11,9 @@ joined the run: a scenario of an earlier run is not enough) and an empty ``waiti
 ``hand_offset``); with ``wait_for_recorder`` once the recorder has latched its ready
 message and hears the simulator's topics.  A scenario that differs ends the run (exit
 status 2, one line naming the first key that differs and both values).
+
+In real time the world then stands at step 0 until every agent has answered it
+(:class:`FirstAnswers`): the ticks integrate from the first one after the last first answer.
 """
 
 from __future__ import annotations
@@ -25,7 +28,7 @@ from k4_formation_msgs_py import qos, topics
 from rclpy.node import Node
 from std_msgs.msg import String
 
-__all__ = ['StartGate']
+__all__ = ['FirstAnswers', 'StartGate']
 
 
 class StartGate:
@@ -153,3 +156,61 @@ class StartGate:
         if theirs is None:
             return
         self.bridge_scenario = theirs
+
+
+class FirstAnswers:
+    """
+    Real time: step 0 is integrated once every agent has answered it.
+
+    Until then the world stands still at step 0; its measurements go out again every
+    ``resend_period`` (one lost, or sent before an agent's reader matched, is not waited for
+    in vain), and after ``limit`` the run ends (not converged, naming the silent agents).
+    Why: on a loaded machine an agent's first answers came 18-20 ticks after step 0 (its
+    process still busy starting), and a world already integrating measured them 20 steps
+    late.  At gain 1 (dt*gain*lambda_max = 1.45) a loop d steps late is stable only below
+    2 sin(pi/(2(2d+1))): it diverged at step 23 (in a test, once in four loaded runs).  With
+    quick agents nothing changes: the first tick after the last answer integrates step 0.
+
+    :param held: the simulator's held commands (:class:`.run.HeldCommands`).
+    :param resend_period: re-send step 0 after this long [s, steady]; 0 = never.
+    :param limit: give up after this long [s, steady] since step 0; 0 = wait for ever.
+    :param resend: publishes step 0 again.
+    :param give_up: called with the one-line reason.
+    """
+
+    def __init__(self, held, resend_period: float, limit: float, resend: Callable[[], None],
+                 give_up: Callable[[str], None]) -> None:
+        self._held = held
+        self._resend_period = resend_period
+        self._limit = limit
+        self._resend = resend
+        self._give_up = give_up
+        self._last = None                # when step 0 last went out [s, steady]
+        self.waiting = True              # until every agent has commanded (then never again)
+        self.resends = 0
+
+    def silent(self) -> list[int]:
+        """Return the agents (1..4) that have not commanded yet."""
+        return [i for i in range(1, 5) if not self._held.commanded(i)]
+
+    def poll(self, now: float, t_start: float) -> bool:
+        """
+        Tell whether step 0 still waits (``now`` [s, steady]; step 0 went out at ``t_start``).
+
+        While it waits: re-send step 0 when due, or give up past the limit.
+        """
+        if not self.waiting:
+            return False
+        silent = self.silent()
+        if not silent:
+            self.waiting = False
+            return False
+        if self._limit > 0 and now - t_start > self._limit:
+            names = ', '.join(map(str, silent))
+            self._give_up(f'agent(s) {names} sent no command {self._limit:g} s after step 0 '
+                          '(real time integrates step 0 once every agent has answered it)')
+        elif self._resend_period > 0 and now - (self._last or t_start) >= self._resend_period:
+            self._last = now
+            self.resends += 1
+            self._resend()
+        return True

@@ -320,9 +320,11 @@ KEYS: tuple[Key, ...] = (
     _k('progress_period', 'double', 1.0, unit='s', check='nonneg', group='runtime',
        description='simulator: log progress every this many wall seconds; 0 = never'),
     _k('resend_period', 'double', 0.5, unit='s', check='nonneg', group='runtime',
-       description='simulator, lockstep: re-send measurements after this idle wall time'),
+       description='simulator: re-send a step nobody answered after this idle wall time '
+                   '(lockstep; real time: step 0)'),
     _k('start_timeout', 'double', 30.0, unit='s', check='nonneg', group='runtime',
-       description='simulator: give up if the agents are not up after this (wall); 0 = wait'),
+       description='simulator: give up if the agents are not up (real time: have not all '
+                   'answered step 0) after this (wall); 0 = wait'),
     _k('marker_rate', 'double', 20.0, unit='Hz', check='nonneg', group='runtime',
        description='simulator: RViz markers per wall second (when subscribed); 0 = off'),
     _k('wait_for_recorder', 'bool', False, group='runtime',
