@@ -380,6 +380,7 @@ def test_colcon_test_runs_the_lint_tests(tmp_path):
                     '--event-handlers', 'console_direct+'], timeout=300)
     assert r.returncode == 0, (r.stdout + r.stderr)[-3000:]
     assert '2 passed' in r.stdout, r.stdout[-3000:]
+    assert 'Starting >>> k4_formation_agent' not in r.stdout      # that one package only
 
 
 def test_params_yaml_sections_are_valid_for_rcl(tmp_path):
