@@ -1,6 +1,11 @@
 """The whole suite's set-up (tests/ and every package's src/*/test/ alike)."""
 
 import multiprocessing
+import os
+
+# One BLAS thread, as the packages choose on import (their __init__), here before any test
+# module imports numpy: the workers and every process they start inherit it.
+os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
 
 import pytest
 

@@ -169,7 +169,7 @@ fi
 . scripts/k4env.sh
 # Create the environment and build in a child (interruptible), then activate it here (quick).
 run_step bash -c '. scripts/k4env.sh && k4_setup' || exit $?
-k4_setup
+k4_activate
 
 # Refuse a bad configuration before starting anything (one line, exit 2).
 k4_log "checking $config"

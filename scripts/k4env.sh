@@ -81,6 +81,10 @@ k4_build() {
     fi
     echo "$want" > "$stamp"
   fi
+  k4_source_install
+}
+
+k4_source_install() {  # source install/setup.bash; keep DDS on this host unless asked otherwise
   # install/setup.bash reads unset variables: never source it under set -u.
   local had_u=0
   case $- in *u*) had_u=1; set +u ;; esac
@@ -94,6 +98,14 @@ k4_build() {
 
 k4_setup() {
   k4_prepare_python && k4_build
+}
+
+k4_activate() {  # what k4_setup leaves in a shell, without its checks: after one in a child
+  if [ "${ROS_DISTRO:-}" != "jazzy" ] || [ -f "$k4_root/.venv/.k4-system-site" ]; then
+    # shellcheck disable=SC1091
+    . "$k4_root/.venv/bin/activate"
+  fi
+  k4_source_install
 }
 
 k4_exe() {  # k4_exe PKG EXE: the file `ros2 run PKG EXE` runs (searches AMENT_PREFIX_PATH)

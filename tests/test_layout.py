@@ -267,3 +267,19 @@ def test_the_realtime_tests_really_share_one_worker(tmp_path):
     assert len(ran) == 9
     assert len({ran[f'rt{k}'] for k in range(3)}) == 1            # one lane
     assert len(set(ran.values())) == 2                             # and both workers worked
+
+
+@pytest.mark.parametrize('pkg', ['k4_formation_agent', 'k4_formation_sim'])
+def test_the_packages_start_numpy_with_one_blas_thread_unless_told(pkg):
+    """Importing a package before numpy: OpenBLAS starts no thread pool (0.13 s of CPU a
+    process); an OPENBLAS_NUM_THREADS the caller set is kept."""
+    import subprocess
+    import sys
+    code = (f'import {pkg}, numpy, os; '
+            'print(os.environ["OPENBLAS_NUM_THREADS"], len(os.listdir("/proc/self/task")))')
+    env = {k: v for k, v in os.environ.items() if k != 'OPENBLAS_NUM_THREADS'}
+    for preset, want in ((None, '1 1'), ('2', '2 2')):
+        run_env = env if preset is None else {**env, 'OPENBLAS_NUM_THREADS': preset}
+        out = subprocess.run([sys.executable, '-c', code], env=run_env, capture_output=True,
+                             text=True, timeout=60, check=True).stdout.split()
+        assert ' '.join(out) == want

@@ -137,6 +137,36 @@ def test_kappa_far_above_the_recommendation_is_warned():
     assert any('kappa' in w and 'recommended: virtual_agent: 3' in w for w in warnings), warnings
 
 
+def test_the_warning_skips_the_search_only_where_no_kappa_warning_can_be_due(monkeypatch):
+    """Every node start checks the conditioning: kappa <= 100 (the paper's 99.1) cannot be
+    100 x a recommended kappa (>= 1), so the 0.18 s search is not run; above it, it is."""
+    from k4_formation_agent.core import analysis
+    searched = []
+
+    def counted(spec):
+        searched.append(recommend(spec))
+        return searched[-1]
+
+    monkeypatch.setattr(analysis, 'recommend', counted)
+    paper = parse(paper_params()).spec
+    assert linearize(paper).kappa <= analysis.KAPPA_WARN_RATIO
+    assert conditioning_warnings(paper) == [] and searched == []
+    rng = np.random.default_rng(5)
+    kinds = set()
+    for _ in range(6):                  # random shapes: warned exactly where one is due
+        spec = FormationSpec(pairwise_squared_distances(rng.uniform(-3, 3, (4, 2))),
+                             alpha=float(rng.uniform(0.3, 3)))
+        searched.clear()
+        got = any('recommended' in w for w in conditioning_warnings(spec))
+        lin = linearize(spec)
+        low = not lin.degenerate and lin.kappa <= analysis.KAPPA_WARN_RATIO
+        kinds.add(low)
+        assert (searched == []) is low
+        assert got is (not low and (lin.degenerate or lin.kappa > analysis.KAPPA_WARN_RATIO
+                                    * searched[0].kappa))
+    assert kinds == {True, False}       # both branches seen
+
+
 def test_tiny_alpha_is_warned_and_not_called_unstable(tmp_path):
     path = _yaml(tmp_path, paper_params(alpha=1e-9))
     text_alpha = open(path).read()

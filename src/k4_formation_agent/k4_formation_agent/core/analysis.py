@@ -398,7 +398,9 @@ def conditioning_warnings(spec: FormationSpec) -> list[str]:
     * kappa degenerate, above KAPPA_WARN_ABSOLUTE, or KAPPA_WARN_RATIO times the recommended
       setting's: names the recommended ``virtual_agent`` and ``alpha``.
 
-    Cost: one :func:`recommend` (about 60 ms).
+    Cost: one :func:`recommend` (0.18 s of CPU), skipped where no kappa warning can be due:
+    the recommended setting's kappa is at least 1, so a kappa of at most KAPPA_WARN_RATIO
+    (the paper's example: 99.1) is never KAPPA_WARN_RATIO times it.
     """
     if spec.virtual_index is None:
         return []
@@ -413,6 +415,8 @@ def conditioning_warnings(spec: FormationSpec) -> list[str]:
         out.append(f'alpha: {spec.alpha:.3g} m is more than {ALPHA_LARGE:g} x the formation '
                    f'size ({spec.scale:.3g} m): kappa grows about as alpha^2 there')
     lin = linearize(spec)
+    if not lin.degenerate and lin.kappa <= min(KAPPA_WARN_RATIO, KAPPA_WARN_ABSOLUTE):
+        return out
     try:
         rec = recommend(spec)
     except ValueError:
