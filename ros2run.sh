@@ -10,7 +10,7 @@ fi
 here="$(cd "$(dirname "$0")" && pwd)"
 # shellcheck source=scripts/k4env.sh
 . "$here/scripts/k4env.sh"
-k4_setup
+k4_ready || k4_setup
 pkg="$1"; exe="$2"; shift 2
 if command -v ros2 >/dev/null 2>&1; then
   exec ros2 run "$pkg" "$exe" "$@"

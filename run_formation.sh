@@ -167,9 +167,12 @@ fi
 
 # shellcheck source=scripts/k4env.sh
 . scripts/k4env.sh
-# Create the environment and build in a child (interruptible), then activate it here (quick).
-run_step bash -c '. scripts/k4env.sh && k4_setup' || exit $?
-k4_activate
+# Create the environment and build in a child (interruptible), then activate it here (quick);
+# inside the test session (k4_ready) it is made and active already.
+if ! k4_ready; then
+  run_step bash -c '. scripts/k4env.sh && k4_setup' || exit $?
+  k4_activate
+fi
 
 # Refuse a bad configuration before starting anything (one line, exit 2).
 k4_log "checking $config"

@@ -6,6 +6,9 @@ cd "$(dirname "$0")"
 # shellcheck source=scripts/k4env.sh
 . scripts/k4env.sh
 k4_setup
+# The tests' own runs of run_formation.sh and ros2run.sh skip the set-up check (0.2 s of CPU
+# each, about 90 of them): the session's set-up holds, since nothing edits src/ meanwhile.
+export K4_READY="$K4_ROOT"
 # Fast DDS shared-memory files that killed processes leave are removed per domain by the
 # project's own cleaner (k4_formation_msgs_py.isolation.clean_shm: each test's domain lease
 # cleans its domain); the wheels' `fastdds shm clean` removes none of them (measured).

@@ -100,6 +100,10 @@ k4_setup() {
   k4_prepare_python && k4_build
 }
 
+k4_ready() {  # true inside ./run_tests.sh's session: its set-up holds (nothing edits src/ then)
+  [ "${K4_READY:-}" = "$k4_root" ]
+}
+
 k4_activate() {  # what k4_setup leaves in a shell, without its checks: after one in a child
   if [ "${ROS_DISTRO:-}" != "jazzy" ] || [ -f "$k4_root/.venv/.k4-system-site" ]; then
     # shellcheck disable=SC1091

@@ -34,9 +34,12 @@ def tagged_processes(tag):
     return found
 
 
-def start(args, tag):
+def start(args, tag, set_up=False):
+    """Start run_formation.sh; ``set_up``: with its set-up step, as outside the session."""
     env = {**os.environ, 'K4_TEST_TAG': tag}
     env.pop('ROS_DOMAIN_ID', None)         # the script claims its own private domain
+    if set_up:
+        env.pop('K4_READY', None)
     return subprocess.Popen(['./run_formation.sh', *args], cwd=ROOT, env=env, text=True,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)
 
@@ -132,6 +135,7 @@ def test_a_signal_at_any_moment_ends_the_run_within_5_s(tmp_path, moment, signam
     cfg = write_cfg(tmp_path, convergence_tolerance=0.0, max_steps=10_000_000)
     env = {**os.environ, 'K4_TEST_TAG': tag}
     env.pop('ROS_DOMAIN_ID', None)
+    env.pop('K4_READY', None)            # the set-up step runs, as outside the test session
     with open(err_path, 'w') as err:
         proc = subprocess.Popen(['./run_formation.sh', '--config', cfg, '--summary',
                                  str(summary), '--realtime', '--log-dir', str(logs)],
@@ -178,7 +182,7 @@ def test_a_sigint_at_random_moments_of_the_start_is_never_lost(tmp_path):
         tag = uuid.uuid4().hex
         proc = start(['--config', cfg, '--realtime', '--no-trajectory', '--summary',
                       str(tmp_path / 'summary.json'), '--log-dir', str(tmp_path / f'logs{attempt}')],
-                     tag)
+                     tag, set_up=True)
         delay = rng.uniform(0.05, 0.4)
         time.sleep(delay)
         proc.send_signal(signal.SIGINT)
