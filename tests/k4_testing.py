@@ -176,6 +176,43 @@ def wait_for(predicate, timeout: float, period: float = 0.05) -> bool:
     return bool(predicate())
 
 
+def sim_stamps(err: str) -> tuple[float, float]:
+    """The rcutils wall stamps [s] of the simulator's step 0 and of its last line in ``err``."""
+    lines = [ln for ln in err.splitlines() if 'simulator]: ' in ln]     # any namespace
+    stamp = [float(ln.split('] [')[1].split(']')[0]) for ln in lines]
+    return stamp[next(i for i, ln in enumerate(lines) if 'all agents up' in ln)], stamp[-1]
+
+
+@contextlib.contextmanager
+def stepping_run(args: list[str], err_path, env: dict | None = None):
+    """
+    ``run_formation.sh args`` in the background, yielded once its simulator has taken step 0.
+
+    On leaving, it must still be running (it stepped all along); it is stopped with SIGTERM
+    (its summary says ``interrupted by SIGTERM``) and must exit with status 1.  Two runs
+    started together need not overlap at all (one was seen to finish before the other's step
+    0): a run inside this one's block overlaps it by construction.
+    """
+    import signal
+    with open(err_path, 'w') as err:
+        proc = subprocess.Popen(['./run_formation.sh', *args], cwd=ROOT, env=env,
+                                stdout=subprocess.DEVNULL, stderr=err)
+
+    def tail() -> str:
+        with open(err_path) as fh:
+            return fh.read()[-3000:]
+    try:
+        assert wait_for(lambda: 'all agents up' in tail() or proc.poll() is not None, 90.0)
+        assert proc.poll() is None, tail()
+        yield proc
+        assert proc.poll() is None, tail()
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=30) == 1, tail()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+
+
 def safe_starts(rng, n: int, d: float, half: float = 3.0):
     """``n`` starts ``(n, 4, 2)`` [m] uniform in a square of half-side ``half``, every pair >= d."""
     from k4_formation_agent.core.separation import pair_distances

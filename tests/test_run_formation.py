@@ -13,7 +13,7 @@ import pytest
 import yaml
 from k4_formation_agent.core.checks import parse
 from k4_formation_agent.core.model import simulate
-from k4_testing import ROOT, paper_params, wait_for
+from k4_testing import ROOT, paper_params, sim_stamps, stepping_run, wait_for
 
 REQUIRED = ('converged', 'steps', 'sim_time', 'positions', 'virtual_z', 'distance_errors',
             'max_abs_distance_error', 'wall_time')
@@ -82,56 +82,35 @@ def test_default_run_converges_writes_summary_and_leaves_no_process(tmp_path):
     assert wait_for(lambda: not tagged_processes(tag), 5.0), tagged_processes(tag)
 
 
-def _sim_stamps(err):
-    """The rcutils wall stamps [s] of the simulator's step 0 and of its last line."""
-    lines = [ln for ln in err.splitlines() if '] [simulator]: ' in ln]
-    stamp = [float(ln.split('] [')[1].split(']')[0]) for ln in lines]
-    return stamp[next(i for i, ln in enumerate(lines) if 'all agents up' in ln)], stamp[-1]
-
-
 @pytest.mark.slow
 def test_two_concurrent_runs_do_not_interfere(tmp_path):
     """Both lockstep runs must equal their own centralised model: any cross-talk would mix
-    commands of equal stamps between the runs.  They overlap by construction: the second
-    starts once the first is stepping, and the first is stopped (SIGTERM) once the second has
-    ended, so every step of the second is taken while the first steps (started together, one
-    was seen to finish before the other's step 0)."""
+    commands of equal stamps between the runs.  The second runs inside the first
+    (k4_testing.stepping_run): every one of its steps is taken while the first steps."""
     first = {'initial_positions': [1.0, 1.0, 3.0, -1.0, 0.0, 4.0, 2.0, 2.0]}
     cfg_a = write_cfg(tmp_path, control_law='gradient', convergence_tolerance=0.0,
                       max_steps=10_000_000, **first)
     cfg_b = write_cfg(tmp_path, control_law='virtual', convergence_tolerance=0.0,
                       max_steps=600)
     tag_a, tag_b = uuid.uuid4().hex, uuid.uuid4().hex
-    err_a = tmp_path / 'a.err'
     env = {**os.environ, 'K4_TEST_TAG': tag_a}
     env.pop('ROS_DOMAIN_ID', None)
-    with open(err_a, 'w') as err:
-        proc_a = subprocess.Popen(['./run_formation.sh', '--config', cfg_a, '--summary',
-                                   str(tmp_path / 'a.json')], cwd=ROOT, env=env,
-                                  stdout=subprocess.DEVNULL, stderr=err)
-    try:
-        assert wait_for(lambda: _file_has(err_a, 'all agents up') or proc_a.poll() is not None,
-                        90.0) and proc_a.poll() is None, err_a.read_text()[-3000:]
+    with stepping_run(['--config', cfg_a, '--summary', str(tmp_path / 'a.json')],
+                      tmp_path / 'a.err', env):
         rc, _, err_b = finish(start(['--config', cfg_b, '--summary', str(tmp_path / 'b.json')],
                                     tag_b), timeout=240)
         assert rc == 1, err_b[-3000:]              # tolerance 0: never 'converged'
-        assert proc_a.poll() is None, err_a.read_text()[-3000:]
-        proc_a.send_signal(signal.SIGTERM)
-        assert proc_a.wait(timeout=30) == 1
-    finally:
-        if proc_a.poll() is None:
-            proc_a.kill()
     a, b = (json.loads((tmp_path / f'{n}.json').read_text()) for n in 'ab')
     assert a['note'] == 'interrupted by SIGTERM' and b['steps'] == 600
     for s, law, extra in ((a, 'gradient', first), (b, 'virtual', {})):
         ref = centralised(control_law=law, convergence_tolerance=0.0, max_steps=s['steps'],
                           **extra)
         np.testing.assert_allclose(s['positions'], ref.positions.ravel(), atol=1e-6)
-    text_a = err_a.read_text()
+    text_a = (tmp_path / 'a.err').read_text()
     domains = {[ln for ln in t.splitlines() if '[k4] domain' in ln][0].split()[2]
                for t in (text_a, err_b)}
     assert len(domains) == 2
-    (a0, a1), (b0, b1) = _sim_stamps(text_a), _sim_stamps(err_b)
+    (a0, a1), (b0, b1) = sim_stamps(text_a), sim_stamps(err_b)
     assert a0 < b0 and b1 < a1 and a['steps'] > 600          # the second inside the first
     print(f"concurrent runs: the second's 600 steps inside the first's {a['steps']}")
     assert wait_for(lambda: not tagged_processes(tag_a) and not tagged_processes(tag_b), 5.0)
