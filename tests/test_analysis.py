@@ -27,6 +27,21 @@ def steps_at_margin(spec, p0, margin, tol):
     return res.steps, lin, dt
 
 
+def steps_at_tolerances(spec, p0, margin, tols):
+    """The steps :func:`steps_at_margin` gives for each of ``tols``, from one run to the
+    smallest: a run stops at the first step whose max |error| is within its tolerance, and
+    a run to a smaller one passes through the same steps (checked: the smallest's own)."""
+    lin = linearize(spec)
+    dt = margin / (spec.gain * lin.lambda_max)
+    res = simulate(spec, p0, spec.alpha, dt, 2_000_000, min(tols), record=True)
+    assert res.converged
+    err = np.max(np.abs(distance_errors(res.trajectory[:, :8].reshape(-1, 4, 2), spec.d2)),
+                 axis=1)
+    steps = [int(np.argmax(err <= tol)) for tol in tols]
+    assert steps[int(np.argmin(tols))] == res.steps
+    return steps
+
+
 def test_analyze_reports_the_documented_figures(tmp_path):
     out = tmp_path / 'a.json'
     proc = run_script(['./ros2run.sh', 'k4_formation_sim', 'analyze', '--config', PAPER_YAML,
@@ -63,13 +78,13 @@ def test_recommended_settings_settle_in_fewer_steps_at_the_same_margin(d2):
     best = FormationSpec(d2, alpha=rec.alpha, virtual_agent=rec.virtual_agent)
     assert rec.kappa < linearize(paper).kappa
     p0 = P0 * np.sqrt(np.mean(d2) / np.mean(PAPER_D2))
-    for tol in (1e-3, 1e-6):
-        n_paper, _, _ = steps_at_margin(paper, p0, 1.0, tol)
-        n_best, _, _ = steps_at_margin(best, p0, 1.0, tol)
+    tols = (1e-3, 1e-6, 1e-8)
+    paper_steps = steps_at_tolerances(paper, p0, 1.0, tols)
+    best_steps = steps_at_tolerances(best, p0, 1.0, tols)
+    for tol, n_paper, n_best in zip(tols[:2], paper_steps, best_steps):
         assert n_best < n_paper, (tol, n_best, n_paper)
     # and the linear prediction of the speed-up is borne out within a factor of two
-    n_paper, _, _ = steps_at_margin(paper, p0, 1.0, 1e-8)
-    n_best, _, _ = steps_at_margin(best, p0, 1.0, 1e-8)
+    n_paper, n_best = paper_steps[2], best_steps[2]
     predicted = linearize(paper).kappa / rec.kappa
     assert 0.5 <= (n_paper / n_best) / predicted <= 2.0
 
