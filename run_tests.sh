@@ -9,6 +9,10 @@ k4_setup
 # The tests' own runs of run_formation.sh and ros2run.sh skip the set-up check (0.2 s of CPU
 # each, about 90 of them): the session's set-up holds, since nothing edits src/ meanwhile.
 export K4_READY="$K4_ROOT"
+# Bytecode caches (__pycache__/, ignored by git) even where PYTHONDONTWRITEBYTECODE is set, as
+# on this machine: each worker otherwise compiled every test module again (collecting the
+# suite: 3.0 s of CPU without, 1.9 s with).
+unset PYTHONDONTWRITEBYTECODE
 # Fast DDS shared-memory files that killed processes leave are removed per domain by the
 # project's own cleaner (k4_formation_msgs_py.isolation.clean_shm: each test's domain lease
 # cleans its domain); the wheels' `fastdds shm clean` removes none of them (measured).

@@ -79,6 +79,10 @@ k4_build() {
       tail -n 30 "$k4_root/log/k4-build.txt" >&2
       k4_log "error: colcon build failed (full output: log/k4-build.txt)"; return 1
     fi
+    # Byte-compile what was installed: with PYTHONDONTWRITEBYTECODE set (as on this machine)
+    # nothing else does, and every process compiled the packages again (an agent's import:
+    # 0.45 s of CPU without, 0.38 s with; a test session starts about 300 such processes).
+    python3 -m compileall -q -j 0 "$k4_root/install" > /dev/null || true
     echo "$want" > "$stamp"
   fi
   k4_source_install
