@@ -18,21 +18,11 @@ THIN = pairwise_squared_distances(np.array([[0, 0], [4, 0], [2, 0.3], [1, -0.2]]
 P0 = load(PAPER_YAML).sim.initial_positions
 
 
-def steps_at_margin(spec, p0, margin, tol):
-    lin = linearize(spec)
-    dt = margin / (spec.gain * lin.lambda_max)
-    z0 = spec.alpha
-    res = simulate(spec, p0, z0, dt, 2_000_000, tol)
-    assert res.converged
-    return res.steps, lin, dt
-
-
 def steps_at_tolerances(spec, p0, margin, tols):
-    """The steps :func:`steps_at_margin` gives for each of ``tols``, from one run to the
-    smallest: a run stops at the first step whose max |error| is within its tolerance, and
-    a run to a smaller one passes through the same steps (checked: the smallest's own)."""
-    lin = linearize(spec)
-    dt = margin / (spec.gain * lin.lambda_max)
+    """The steps to each of ``tols`` at ``margin`` = dt * gain * lambda_max, from one run to the
+    smallest: a run stops at the first step whose max |error| is within its tolerance, and a
+    run to a smaller one passes through the same steps (checked: the smallest's own)."""
+    dt = margin / (spec.gain * linearize(spec).lambda_max)
     res = simulate(spec, p0, spec.alpha, dt, 2_000_000, min(tols), record=True)
     assert res.converged
     err = np.max(np.abs(distance_errors(res.trajectory[:, :8].reshape(-1, 4, 2), spec.d2)),
@@ -99,8 +89,8 @@ def test_per_agent_gains_keep_the_target_stable_and_settle_faster():
     lin = linearize(tuned)
     assert np.all(np.abs(lin.eigenvalues[:3]) < 1e-9) and lin.lambda_min > 0   # same inertia
     assert rec.kappa < linearize(base).kappa / 3
-    n_base, _, _ = steps_at_margin(base, P0, 1.0, 1e-6)
-    n_tuned, _, _ = steps_at_margin(tuned, P0, 1.0, 1e-6)
+    (n_base,) = steps_at_tolerances(base, P0, 1.0, (1e-6,))
+    (n_tuned,) = steps_at_tolerances(tuned, P0, 1.0, (1e-6,))
     assert n_tuned < n_base / 2, (n_tuned, n_base)
     # the basin is unchanged too: every sample still converges
     rng = np.random.default_rng(5)

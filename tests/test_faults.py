@@ -156,8 +156,6 @@ def _wait_error_below(procs, tolerance, timeout=60.0):
     raise AssertionError(f'max|e| never reached {tolerance:g}:\n{log}')
 
 
-
-
 @pytest.mark.realtime
 @pytest.mark.slow
 @pytest.mark.parametrize('policy', ['warn', 'hold'])

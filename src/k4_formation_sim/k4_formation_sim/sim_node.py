@@ -336,7 +336,7 @@ class SimulatorNode(Node):
         if self._cmd_delay is not None:
             for agent_id, stamp, cmd, arrival in self._cmd_delay.due(now):
                 self._held.command(agent_id, stamp, cmd, now_ns, self.step, arrival)
-        if self._first.poll(now, self._t_start):
+        if self._first.waiting and self._first.poll(now, self._t_start):
             return                       # step 0 waits for every agent's first answer
         self.ticks.tick(now)
         v = self._held.velocities(now_ns, self.step)
