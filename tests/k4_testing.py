@@ -18,13 +18,17 @@ PAPER_D2 = np.array([16.0, 25.0, 10.0, 17.0, 18.0, 5.0])
 PAPER_REALIZATION = np.array([[0.0, 0.0], [4.0, 0.0], [3.0, 4.0], [1.0, 3.0]])
 
 
-#: The gain of real-time tests whose agents cannot compensate the loop at first (restarts,
-#: a pose bridge): a = dt*gain*lambda_max = 0.36 tolerates commands three steps late
-#: even before the agents' own-motion compensation has learnt the loop (the delay bound
-#: 2 sin(pi/14) = 0.445), which a loaded machine produces while six processes start.  At gain
-#: 1 (a = 1.45) one start in 32 here diverged within 0.32 s; at 0.5 (a = 0.72: one step) one
-#: suite run with a core kept busy diverged at step 84 with commands 8 steps late.
-RESTART_GAIN = 0.25
+#: The formation of real-time tests whose agents cannot compensate the loop at first
+#: (restarts, a pose bridge).  a = dt*gain*lambda_max = 0.36 tolerates commands three steps
+#: late even before the agents' own-motion compensation has learnt the loop (the delay bound
+#: 2 sin(pi/14) = 0.445), which a loaded machine produces while six processes start.  At a =
+#: 1.45 (the paper at gain 1) one start in 32 here diverged within 0.32 s; at 0.72 (one step)
+#: one suite run with a core kept busy diverged at step 84 with commands 8 steps late.
+#: The paper's shape, start and law (virtual, agent 4), with the block-Jacobi preconditioner
+#: and alpha = 2 (what `analyze` recommends for agent 4): kappa 14.3 against the paper's 99.1,
+#: so at the same a it converges to 1e-5 in 412 steps where the paper at gain 0.25 took 2,553
+#: (these tests are about the faults, not the paper's rate; test_faults checks the figures).
+FAULT_PARAMS = {'preconditioner': 'jacobi', 'alpha': 2.0, 'gain': 0.8}
 
 
 def random_filter_instances(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:

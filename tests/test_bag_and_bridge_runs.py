@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import os
 
-from k4_testing import RESTART_GAIN, ROOT, run_script, write_config
+from k4_testing import FAULT_PARAMS, ROOT, run_script, write_config
 import numpy as np
 import pytest
 import yaml
@@ -92,12 +92,12 @@ def test_pose_bridge_real_time_run_converges(tmp_path, kinematics):
     at gain 1 (a = dt*gain*lambda_max = 1.45) tolerates no tick of delay: with a core busy,
     seven processes starting on a shared core answered their first measurements 18 ticks
     late and it diverged within 25 steps (once in three fresh-clone runs, at 50 Hz; at 100
-    Hz once in two suite runs).  The single integrators therefore run at the restart tests'
-    gain 0.25 (a = 0.36: three ticks late tolerated), at 100 Hz.
+    Hz once in two suite runs).  The single integrators therefore run the restart tests'
+    formation (``FAULT_PARAMS``: a = 0.36, three ticks late tolerated), at 100 Hz.
     """
     extra = ({'kinematics': 'unicycle', 'hand_offset': 0.1, 'max_speed': 0.5,
               'max_turn_rate': 2.0, 'rate_hz': 50.0} if kinematics == 'unicycle'
-             else {'gain': RESTART_GAIN, 'rate_hz': 100.0})
+             else {**FAULT_PARAMS, 'rate_hz': 100.0})
     cfg = write_config(tmp_path, **extra)
     bag, summary = tmp_path / 'bag', tmp_path / 's.json'
     proc = run_script(['./run_formation.sh', '--config', cfg, '--pose-bridge', '--realtime',

@@ -14,7 +14,7 @@ from k4_formation_agent.core.checks import parse
 from k4_formation_agent.core.geometry import shape_error
 from k4_formation_agent.core.linearization import linearize
 from k4_formation_agent.core.model import simulate
-from k4_testing import (PAPER_REALIZATION, Monitor, Processes, RESTART_GAIN, make_system,
+from k4_testing import (PAPER_REALIZATION, Monitor, FAULT_PARAMS, Processes, make_system,
                         paper_params, run_script, run_system, spinning, write_config)
 
 
@@ -156,6 +156,20 @@ def _wait_error_below(procs, tolerance, timeout=60.0):
     raise AssertionError(f'max|e| never reached {tolerance:g}:\n{log}')
 
 
+def test_the_fault_formation_tolerates_three_late_ticks_and_converges_fast():
+    """What ``FAULT_PARAMS`` claims: a = dt*gain*lambda_max below the three-tick delay bound
+    (no more than the gain 0.25 it replaced), and the same 1e-5 reached in under a fifth of the
+    paper's steps at that gain."""
+    from k4_formation_agent.core.linearization import delay_bound
+    fast, slow = parse(paper_params(**FAULT_PARAMS)), parse(paper_params(gain=0.25))
+    a_fast, a_slow = (c.sim.dt * c.spec.gain * linearize(c.spec).lambda_max
+                      for c in (fast, slow))
+    assert a_fast <= a_slow and a_fast < delay_bound(3)
+    steps = [simulate(c.spec, c.sim.initial_positions, c.sim.initial_virtual_z, c.sim.dt,
+                      20000, 1e-5).steps for c in (fast, slow)]
+    assert steps[0] < steps[1] / 5, steps
+
+
 @pytest.mark.realtime
 @pytest.mark.slow
 @pytest.mark.parametrize('policy', ['warn', 'hold'])
@@ -166,7 +180,7 @@ def test_agent_killed_and_restarted_rejoins(tmp_path, policy):
     # the new ones under the same name; the GID tells they are a dead process's, and the
     # restarted agent is the formation's own (graphwatch: "A restarted node").
     cfg = write_config(tmp_path, lockstep=False, max_steps=100000, convergence_tolerance=1e-5,
-                       gain=RESTART_GAIN, foreign_publishers=policy)
+                       foreign_publishers=policy, **FAULT_PARAMS)
     procs = Processes(tmp_path)
     summary = str(tmp_path / 'summary.json')
     try:
@@ -200,7 +214,7 @@ def test_virtual_agent_restart_reinitialises_z_and_others_hold_still(tmp_path):
     # simulator cannot tell from a command, so a run with a tolerance could end around one
     # that has not heard the new z yet.  The test ends the run once the shape is reached.
     cfg = write_config(tmp_path, lockstep=False, max_steps=100000, input_timeout=0.3,
-                       convergence_tolerance=0.0, gain=RESTART_GAIN)
+                       convergence_tolerance=0.0, **FAULT_PARAMS)
     procs = Processes(tmp_path)
     summary = str(tmp_path / 'summary.json')
     try:
@@ -210,7 +224,7 @@ def test_virtual_agent_restart_reinitialises_z_and_others_hold_still(tmp_path):
             _wait_log(procs, f'agent_{i}', 'commanding zero velocity', timeout=10)
         assert procs.procs['simulator'].poll() is None
         name, restarted = _restart(procs, 4, cfg)
-        t_init = _wait_log(procs, name, 'virtual z initialised to 1 ')
+        t_init = _wait_log(procs, name, f'virtual z initialised to {FAULT_PARAMS["alpha"]:g} ')
         resumed = max(_wait_log(procs, f'agent_{i}', 'resuming') for i in (1, 2, 3))
         line = _wait_error_below(procs, 1e-5)
         assert _stamp(line) >= resumed
