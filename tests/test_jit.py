@@ -4,7 +4,7 @@ import math
 
 import numpy as np
 import pytest
-from k4_formation_agent.core import batch, jit
+from k4_formation_agent.core import batch, jit, scalar
 from k4_formation_agent.core.kinematics import Kinematics
 from k4_formation_agent.core.laws import ControlLaw
 from k4_formation_agent.core.spec import FormationSpec
@@ -86,7 +86,7 @@ def test_the_infeasible_case_gives_the_least_violating_command(monkeypatch):
 
 def test_it_knows_every_escape():
     from k4_formation_agent.core.safety import ESCAPES
-    assert set(jit._ESCAPE_CODE) == set(ESCAPES)
+    assert set(scalar.ESCAPE_CODE) == set(ESCAPES)
 
 
 def test_k4_jit_0_turns_it_off(monkeypatch):
@@ -96,40 +96,58 @@ def test_k4_jit_0_turns_it_off(monkeypatch):
     assert jit.enabled()
 
 
-def test_a_constant_changed_elsewhere_fails_the_import_instead_of_a_stale_cache():
-    """A kernel's globals live on in numba's cache; core.jit refuses constants it does not list."""
-    import subprocess
-    import sys
-    code = ('from k4_formation_agent.core import barrier\n'
-            'barrier.FEASIBILITY_RTOL = 2e-9\n'
-            'from k4_formation_agent.core import jit\n')
-    res = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
-                         timeout=60)
-    assert res.returncode != 0
-    assert 'update _FROZEN in core/jit.py' in res.stderr
-    ok = subprocess.run([sys.executable, '-c', 'from k4_formation_agent.core import jit'],
-                        capture_output=True, text=True, timeout=60)
-    assert ok.returncode == 0, ok.stderr
+def test_the_compiled_code_reads_nothing_from_outside_its_own_file():
+    """numba caches a compiled function with the constants and callees it was compiled with,
+    and drops that cache only when the function's own file changes (measured: a constant
+    changed in another module left a cached kernel on its old value).  So what the compiled
+    functions read is scalar.py's own: its constants, its functions (compiled too), math and
+    builtins; the rest (edge order, targets) comes in as arguments."""
+    import builtins
+    import dis
+    import types
+    source = open(scalar.__file__).read()
+    for name in jit._COMPILED:
+        fn = getattr(scalar, name)
+        assert fn.__code__.co_filename == scalar.__file__
+        for ins in dis.get_instructions(fn):
+            if ins.opname != 'LOAD_GLOBAL':
+                continue
+            g = ins.argval
+            if g not in vars(scalar):
+                assert hasattr(builtins, g), (name, g)
+                continue
+            obj = vars(scalar)[g]
+            if isinstance(obj, types.FunctionType):
+                assert g in jit._COMPILED, (name, g)     # a compiled caller, a compiled callee
+            elif isinstance(obj, types.ModuleType):
+                assert obj is math, (name, g)
+            else:
+                assert f'\n{g} = ' in source, (name, g)  # stated in scalar.py, not imported
+
+
+def test_the_compiled_functions_are_the_scalar_tiers_own_code():
+    assert jit.enabled()
+    for name in jit._COMPILED:
+        assert jit.compiled(name).py_func.__code__ is getattr(scalar, name).__code__
 
 
 def test_the_compiled_filter_equals_quadprog_on_10000_random_instances():
-    """The kernel's own projection (``jit._safe``, no escape), compiled: the QP's solution
+    """The scalar tier's safety layer (``scalar.safe``, no escape), compiled: the QP's solution
     where the constraints are consistent (quadprog), the numpy filter's least violating
     command where they are not; the instances of tests/test_safety.py's QP test."""
     quadprog = pytest.importorskip('quadprog')
     from k4_formation_agent.core.safety import barrier_bounds, filter_commands
     assert jit.enabled()
-    safe = jit._safe
+    safe = jit.compiled('safe')
     assert hasattr(safe, 'py_func')                  # the compiled function, not the Python
     u, rel = random_filter_instances(10000)
     d, gamma = 0.6, 40.0
     b = barrier_bounds(rel, d, gamma)
     exact = filter_commands(u, rel, d, gamma)
-    bb, nrm = np.empty(3), np.empty(3)
     solved = infeasible = 0
     for n in range(len(u)):
-        x, y, _ = safe(u[n, 0], u[n, 1], np.ascontiguousarray(rel[n, :, 0]),
-                       np.ascontiguousarray(rel[n, :, 1]), bb, nrm, d, gamma, 0, 0.0)
+        x, y, _ = safe(u[n, 0], u[n, 1], tuple(rel[n, :, 0]), tuple(rel[n, :, 1]), d, gamma,
+                       0, 0.0)
         scale = max(1.0, np.linalg.norm(u[n]))
         try:
             ref = quadprog.solve_qp(np.eye(2), u[n], -rel[n].T, -b[n])[0]

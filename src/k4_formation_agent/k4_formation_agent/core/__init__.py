@@ -4,7 +4,9 @@ Pure numerical core of k4_formation: numpy (and PyYAML to read files), never rcl
 The layers, lowest first; a module imports only from layers below its own (a test checks
 it, and that no import, function-local or not, closes a circle):
 
-0. ``errors``: the one-line refusals every layer raises (ConfigError, StabilityError).
+0. ``errors``: the one-line refusals every layer raises (ConfigError, StabilityError);
+   ``scalar``: one agent's step in plain floats, the only implementation of its decision
+   (the agents run it as Python, ``jit`` compiles the same functions).
 1. ``geometry``: the K4 graph, realizability, MDS; ``rosyaml``: params files as rcl types them;
    ``barrier``: the safety filter's exact solver and escapes on component arrays (batches);
    ``schedule``: which law a switching law (hybrid, lifted) runs at each step.
@@ -13,8 +15,8 @@ it, and that no import, function-local or not, closes a circle):
    ``separation``: what a run records about safety (closest approach, deadlocks).
 3. ``keys``: the key table, one record per parameter; ``spec``: FormationSpec, the formation's
    data and derived geometry; ``world``: the simulated world; ``critical``: the gradient
-   potential's critical points (it needs only the laws); ``jit``: the batch kernel compiled
-   (numba, optional), one sample at a time; ``prediction``: each agent's own motion over
+   potential's critical points (it needs only the laws); ``jit``: the scalar tier compiled
+   (numba, optional), with its loop over samples; ``prediction``: each agent's own motion over
    the loop's delay (``delay_compensation``).
 4. ``settings``: per-node settings read from the key table (no model, no analysis);
    ``scenario``: what every node announces, and the check that they agree;
@@ -36,7 +38,7 @@ New code goes into the lowest layer whose imports it needs (see docs/development
 
 #: The layers of the core, lowest first (see the module docstring).
 LAYERS: tuple[tuple[str, ...], ...] = (
-    ('errors',),
+    ('errors', 'scalar'),
     ('geometry', 'rosyaml', 'barrier', 'schedule'),
     ('laws', 'kinematics', 'safety', 'separation'),
     ('keys', 'spec', 'world', 'critical', 'jit', 'prediction'),

@@ -13,18 +13,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from .scalar import FEASIBILITY_RTOL, PAIRS, PASS_LEAN
+
 __all__ = ['escape_xy', 'FEASIBILITY_RTOL', 'filter_xy', 'holders', 'least_violation', 'PAIRS',
            'PASS_LEAN', 'solve', 'solve_single']
 
-#: Relative tolerance of the feasibility test (the constraints are assembled from products of
-#: lengths and speeds, exact to a few ulps).
-FEASIBILITY_RTOL = 1e-9
-#: The pairs of a command's three constraints (the vertices of their polygon).
-PAIRS = ((0, 1), (0, 2), (1, 2))
-#: ``pass``: the nominal leans to the left when its sideways part, to the left, exceeds this
-#: fraction of its speed (the sine of its angle to the neighbour); otherwise the agent goes
-#: right, like ``orbit``.
-PASS_LEAN = 0.0
+# The constants of the rule are the scalar tier's (one statement of each: the compiled kernel
+# reads them there): FEASIBILITY_RTOL (the feasibility test's relative tolerance), PAIRS (the
+# vertices of a command's three constraints), PASS_LEAN ('pass': the lean that picks a side).
 
 
 def solve(ux: np.ndarray, uy: np.ndarray, ax: np.ndarray, ay: np.ndarray,

@@ -11,8 +11,9 @@ then, with ``safety_distance`` > 0, the safety layer (:func:`.safety.safe_comman
 deadlock escape's term, then the filter); then the robot's limits (:mod:`.kinematics`: one
 factor keeping the direction; a unicycle takes the result as its hand point's velocity,
 ``(v, omega)``; the two factors' product is what the virtual agent also applies to the rate
-of z), here in plain Python floats for one agent (``tests/test_robots.py`` checks
-it against :mod:`.kinematics`).  The centralised model does the same for all agents at once
+of z): the scalar tier's :func:`.scalar.command`, in plain floats for one agent
+(``tests/test_scalar.py`` checks it against the array tier, :mod:`.kinematics` and
+:mod:`.barrier`).  The centralised model does the same for all agents at once
 (:func:`.model.velocities` and :func:`.model.step`).
 """
 
@@ -22,8 +23,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .laws import precondition
-from .safety import safe_commands
+from . import scalar
+from .laws import JACOBI_DAMPING
+from .safety import components, escape_cap
 from .spec import FormationSpec
 
 __all__ = ['AgentCommand', 'agent_command']
@@ -44,42 +46,42 @@ def agent_command(spec: FormationSpec, agent: int, u: np.ndarray,
     Return agent ``agent``'s (0-based) command for its unit-gain law ``u`` ``(2,)``.
 
     ``rel`` ``(3, 2)`` [m] are its measurements (neighbours' controlled points relative to
-    its own, in its own frame), which the safety filter needs.
+    its own, in its own frame), which the metric and the safety filter need (None: neither
+    is on).
     """
-    u = np.asarray(u, dtype=float)
-    if spec.jacobi:
-        u = precondition(rel, u, spec.scale)
-    vel = spec.gain * spec.agent_gains[agent] * u
-    active = infeasible = False
-    pre = 1.0
-    if spec.limit_first:          # the filter sees what the robot would do: limited first
-        pre = _limits(spec, float(vel[0]), float(vel[1]))
-        vel = pre * vel
-    if spec.safe:
-        vel, active, infeasible = safe_commands(vel, rel, spec.safety_distance,
-                                                spec.safety_gain, spec.deadlock_escape)
-        active, infeasible = bool(active), bool(infeasible)
-    vx, vy = float(vel[0]), float(vel[1])
+    rx, ry = _NOWHERE if rel is None else components(rel)
+    args = _arguments(spec)
+    vx, vy, s, pre, active, infeasible = scalar.command(
+        float(u[0]), float(u[1]), rx, ry, spec.gain * spec.agent_gains[agent], *args)
     if spec.unicycle:            # (v, omega) = s (u_x, u_y / l), as kinematics.unicycle_limited
-        v, w = vx, vy / spec.hand_offset
-        s = _limits(spec, vx, vy)
-        return AgentCommand(np.array([s * v, s * w]), s * pre, active, infeasible)
-    if spec.max_speed <= 0:
-        return AgentCommand(vel, 1.0, active, infeasible)
-    s = _limits(spec, vx, vy)
-    return AgentCommand(s * vel, s * pre, active, infeasible)
+        return AgentCommand(np.array([s * vx, s * (vy / spec.hand_offset)]), s * pre, active,
+                            infeasible)
+    return AgentCommand(np.array([s * vx, s * vy]), s * pre, active, infeasible)
 
 
-def _limits(spec: FormationSpec, vx: float, vy: float) -> float:
-    """Return the robot's limit factor for the body-frame velocity ``(vx, vy)`` [m/s]."""
-    if spec.unicycle:            # as kinematics.unicycle_limited: (v, omega) = (vx, vy / l)
-        return min(_factor(spec.max_speed, abs(vx)),
-                   _factor(spec.max_turn_rate, abs(vy / spec.hand_offset)))
-    return _factor(spec.max_speed, float(np.hypot(vx, vy)))   # as kinematics.speed_factor
+_NOWHERE = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+#: :func:`_arguments` per spec (a spec holds arrays, so it cannot be a key itself); the spec is
+#: kept with them, so its id is not reused while it is here.
+_ARGS: dict[int, tuple[FormationSpec, tuple]] = {}
 
 
-def _factor(limit: float, magnitude: float) -> float:
-    """Return min(1, limit / magnitude), 1 where the limit is off: kinematics.limit_factor."""
-    if limit <= 0 or magnitude <= limit:
-        return 1.0
-    return limit / max(magnitude, limit)
+def _arguments(spec: FormationSpec) -> tuple:
+    """Return the spec's settings of :func:`.scalar.command` after the gain (once a spec)."""
+    hit = _ARGS.get(id(spec))
+    if hit is not None and hit[0] is spec:
+        return hit[1]
+    if len(_ARGS) >= 16:
+        _ARGS.clear()
+    s2 = float(spec.scale) ** 2
+    safe = bool(spec.safe)
+    escape = spec.deadlock_escape if safe else 'none'
+    args = (bool(spec.jacobi), s2, JACOBI_DAMPING * s2, bool(spec.limit_first),
+            float(spec.safety_distance) if safe else 0.0,
+            float(spec.safety_gain) if safe else 0.0, scalar.ESCAPE_CODE[escape],
+            escape_cap(escape, spec.safety_distance, spec.safety_gain)
+            if escape != 'none' else 0.0,
+            bool(spec.unicycle), float(spec.max_speed),
+            float(spec.max_turn_rate) if spec.unicycle else 0.0,
+            float(spec.hand_offset) if spec.unicycle else 1.0)
+    _ARGS[id(spec)] = (spec, args)
+    return args

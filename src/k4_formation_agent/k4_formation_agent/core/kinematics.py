@@ -63,7 +63,9 @@ def speed_factor(u: np.ndarray, max_speed: float) -> np.ndarray:
     ``max_speed`` [m/s]; 0 means unlimited (factor 1).
     """
     u = np.asarray(u, dtype=float)
-    return limit_factor(max_speed, np.hypot(u[..., 0], u[..., 1]))
+    # sqrt(x^2 + y^2), not hypot: the scalar tier's figure to the bit (math.hypot and numpy's
+    # differ in the last bit; both of these are correctly rounded operations)
+    return limit_factor(max_speed, np.sqrt(u[..., 0] * u[..., 0] + u[..., 1] * u[..., 1]))
 
 
 def limit_speed(u: np.ndarray, max_speed: float) -> np.ndarray:

@@ -31,11 +31,13 @@ from enum import Enum
 
 import numpy as np
 
+from . import scalar
 from .geometry import edge_index, EDGES, incidence_matrix, neighbours
 
 __all__ = [
     'ControlLaw',
     'agent_control',
+    'agent_edges',
     'centralized_velocity',
     'edge_errors',
     'JACOBI_DAMPING',
@@ -138,20 +140,35 @@ def agent_control(agent: int, relative: np.ndarray, z: float | None, target_d2: 
     :returns: ``(u, u_z)``: ``u`` ``(2,)`` [m^3 per unit gain; body frame], and ``u_z`` (only for
         the virtual agent itself, else None).
     """
-    rel = np.asarray(relative, dtype=float).reshape(3, 2)
-    u = np.zeros(2)
-    sum_ez = 0.0
-    for r, j in zip(rel, neighbours(agent)):
-        e = float(r @ r) - float(target_d2[edge_index(agent, j)])
-        if virtual_agent is not None and virtual_agent in (agent, j):
-            if z is None:
-                raise ValueError('the virtual law needs the virtual coordinate z')
-            e += z * z
-            sum_ez += e
-        u += r * e
+    (x0, y0), (x1, y1), (x2, y2) = np.asarray(relative, dtype=float).reshape(3, 2).tolist()
+    d2, touch = agent_edges(agent, target_d2, virtual_agent)
+    if virtual_agent is not None and z is None:
+        raise ValueError('the virtual law needs the virtual coordinate z')
+    zf = 0.0 if z is None else float(z)
+    ux, uy, s = scalar.law((x0, x1, x2), (y0, y1, y2), d2, touch, zf)
     if virtual_agent is not None and agent == virtual_agent:
-        return u, -float(z) * sum_ez  # type: ignore[arg-type]
-    return u, None
+        return np.array([ux, uy]), -zf * s
+    return np.array([ux, uy]), None
+
+
+def agent_edges(agent: int, target_d2: np.ndarray, virtual_agent: int | None
+                ) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """Return the agent's three edges' targets and z flags (ascending neighbours)."""
+    t = np.asarray(target_d2, dtype=float)
+    key = (agent, virtual_agent, t.tobytes())
+    hit = _EDGES_OF.get(key)
+    if hit is None:                  # a node asks the same every step: built once (5 us)
+        nb = neighbours(agent)
+        hit = (tuple(float(t[edge_index(agent, j)]) for j in nb),
+               tuple(1.0 if virtual_agent is not None and virtual_agent in (agent, j) else 0.0
+                     for j in nb))
+        if len(_EDGES_OF) >= 64:
+            _EDGES_OF.clear()
+        _EDGES_OF[key] = hit
+    return hit
+
+
+_EDGES_OF: dict[tuple, tuple[tuple[float, ...], tuple[float, ...]]] = {}
 
 
 #: The block Jacobi metric's damping eps, relative to the formation's size squared: it bounds

@@ -46,10 +46,12 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .barrier import escape_xy, FEASIBILITY_RTOL, filter_xy, least_violation, PAIRS, PASS_LEAN
+from . import scalar
+from .barrier import escape_xy, filter_xy, least_violation
 
 __all__ = ['ESCAPES', 'ESCAPE_CAP', 'ESCAPE_TEXT', 'SafetyResult', 'barrier_bounds',
-           'escape_cap', 'escape_nominal', 'filter_command', 'filter_commands', 'least_violation',
+           'components', 'escape_cap', 'escape_nominal', 'filter_command', 'filter_commands',
+           'least_violation',
            'safe_commands', 'safe_rows']
 
 #: The deadlock escapes (``deadlock_escape``), and their one-line description.
@@ -117,69 +119,34 @@ def filter_commands(u: np.ndarray, rel: np.ndarray, safety_distance: float,
 _ONE_BY_ONE = 8
 
 
-def _solve_one(ux: float, uy: float, a: list[tuple[float, float]],
-               b: list[float]) -> tuple[float, float] | None:
-    """Project (ux, uy) onto ``{x: a_j . x <= b_j}``, or None if empty (pure Python)."""
-    speed = math.hypot(ux, uy)
-
-    def feasible(x: float, y: float) -> bool:
-        r = math.hypot(x, y) + speed        # rounding scales with |x| and |u| (x is from u)
-        for (ax, ay), bj in zip(a, b):
-            if ax * x + ay * y > bj + FEASIBILITY_RTOL * (math.hypot(ax, ay) * r + abs(bj)):
-                return False
-        return True
-
-    if feasible(ux, uy):
-        return ux, uy
-    best, best_d = None, math.inf
-    for (ax, ay), bj in zip(a, b):
-        n2 = ax * ax + ay * ay
-        if n2 > 0:
-            t = (ax * ux + ay * uy - bj) / n2
-            x, y = ux - t * ax, uy - t * ay
-            d = (x - ux) ** 2 + (y - uy) ** 2
-            if d < best_d and feasible(x, y):
-                best, best_d = (x, y), d
-    for i, j in PAIRS:
-        (aix, aiy), (ajx, ajy) = a[i], a[j]
-        det = aix * ajy - aiy * ajx
-        if abs(det) <= 1e-12 * math.hypot(aix, aiy) * math.hypot(ajx, ajy):
-            continue
-        x = (b[i] * ajy - aiy * b[j]) / det
-        y = (aix * b[j] - b[i] * ajx) / det
-        d = (x - ux) ** 2 + (y - uy) ** 2
-        if d < best_d and feasible(x, y):
-            best, best_d = (x, y), d
-    return best
-
-
 def filter_command(u: np.ndarray, rel: np.ndarray, safety_distance: float,
                    safety_gain: float) -> tuple[np.ndarray, bool, bool]:
     """
     Filter one agent's command ``u`` ``(2,)`` [m/s] given ``rel`` ``(3, 2)`` [m], same frame.
 
-    The same solution as :func:`filter_commands` (a test checks both against quadprog),
-    computed in plain Python floats: about 10 us a call, where numpy's per-call overhead
-    makes the batched form cost about 1 ms for one agent.  Returns ``(command, active,
-    infeasible)``.
+    The scalar tier's filter (:func:`.scalar.safe_filter`, what the agents and the compiled
+    kernel run): the same solution as :func:`filter_commands`' batched one (a test checks
+    both against quadprog), in plain floats: about 10 us a call, where numpy's per-call
+    overhead makes the batched form cost about 1 ms for one agent.  Returns ``(command,
+    active, infeasible)``.
     """
     ux, uy = float(u[0]), float(u[1])
     if safety_distance <= 0:
         return np.array([ux, uy]), False, False
-    a = [(float(r[0]), float(r[1])) for r in rel]
-    quarter = 0.25 * safety_gain
-    b = [quarter * (ax * ax + ay * ay - safety_distance ** 2) for ax, ay in a]
-    x = _solve_one(ux, uy, a, b)
-    if x is None:                      # infeasible: the least violating command
-        aa, bb = np.array([a]), np.array([b])
-        s = float(least_violation(aa, bb)[0])
-        s = s if math.isfinite(s) else 0.0
-        slack = (s + 1e-9 * abs(s) + 1e-300)
-        x = _solve_one(ux, uy, a, [bj + slack * math.hypot(ax, ay)
-                                   for (ax, ay), bj in zip(a, b)]) or (ux, uy)
-        return np.array(x), True, True
-    active = (x[0] - ux) ** 2 + (x[1] - uy) ** 2 > 1e-12 * (ux * ux + uy * uy) + 1e-300
-    return np.array(x), active, False
+    rx, ry = components(rel)
+    bb, r2 = scalar._bounds(rx, ry, safety_distance, safety_gain)
+    nrm = (math.sqrt(r2[0]), math.sqrt(r2[1]), math.sqrt(r2[2]))
+    x, y, infeasible = scalar.safe_filter(ux, uy, rx, ry, bb, nrm)
+    return np.array([x, y]), x != ux or y != uy, infeasible
+
+
+_Triple = tuple[float, float, float]
+
+
+def components(rel: np.ndarray) -> tuple[_Triple, _Triple]:
+    """Return ``rel`` ``(3, 2)`` as the scalar tier's ``(rx, ry)`` tuples of floats."""
+    (x0, y0), (x1, y1), (x2, y2) = np.asarray(rel, dtype=float).tolist()
+    return (x0, x1, x2), (y0, y1, y2)
 
 
 def escape_nominal(u: np.ndarray, rel: np.ndarray, safety_distance: float, safety_gain: float,
@@ -216,31 +183,13 @@ def escape_nominal(u: np.ndarray, rel: np.ndarray, safety_distance: float, safet
 
 def _escape_one(u: np.ndarray, rel: np.ndarray, safety_distance: float, safety_gain: float,
                 escape: str) -> np.ndarray:
-    """:func:`escape_nominal` for one command ``(2,)``, in plain Python floats (no numpy)."""
-    ux, uy = float(u[0]), float(u[1])
-    cap = escape_cap(escape, safety_distance, safety_gain)
-    terms = []
-    for r in rel:
-        rx, ry = float(r[0]), float(r[1])
-        rn = math.sqrt(max(rx * rx + ry * ry, 1e-300))
-        nx, ny = rx / rn, ry / rn
-        bound = 0.25 * safety_gain * (rx * rx + ry * ry - safety_distance ** 2) / rn
-        excess = nx * ux + ny * uy - bound
-        if excess > 0:
-            terms.append((excess, nx, ny, bound))
-    if not terms:
-        return u
-    if escape == 'tangent':
-        for excess, nx, ny, _ in terms:
-            slide = min(excess, cap)
-            ux, uy = ux + slide * ny, uy - slide * nx
-        return np.array([ux, uy])
-    _, nx, ny, bound = max(terms, key=lambda t: t[0])
-    norm = math.hypot(ux, uy)
-    speed = min(norm, cap)
-    if escape == 'pass' and ux * ny - uy * nx < -PASS_LEAN * norm:
-        speed = -speed                    # the nominal leans left: around the other side
-    return np.array([bound * nx + speed * ny, bound * ny - speed * nx])
+    """Apply :func:`escape_nominal` to one command ``(2,)``: :func:`.scalar.escape`."""
+    rx, ry = components(rel)
+    bb, r2 = scalar._bounds(rx, ry, safety_distance, safety_gain)
+    nrm = (math.sqrt(r2[0]), math.sqrt(r2[1]), math.sqrt(r2[2]))
+    x, y = scalar.escape(float(u[0]), float(u[1]), rx, ry, bb, nrm, scalar.ESCAPE_CODE[escape],
+                         escape_cap(escape, safety_distance, safety_gain))
+    return np.array([x, y])
 
 
 def safe_rows(ux: np.ndarray, uy: np.ndarray, rx: np.ndarray, ry: np.ndarray,
@@ -270,11 +219,15 @@ def safe_commands(u: np.ndarray, rel: np.ndarray, safety_distance: float, safety
     if safety_distance <= 0:
         off = np.zeros(u.shape[:-1], dtype=bool)
         return SafetyResult(u, off, off)
+    if u.ndim == 1:                    # the scalar tier (:func:`.scalar.safe`)
+        rx, ry = components(rel)
+        x, y, infeasible = scalar.safe(float(u[0]), float(u[1]), rx, ry, safety_distance,
+                                       safety_gain, scalar.ESCAPE_CODE[escape],
+                                       escape_cap(escape, safety_distance, safety_gain)
+                                       if escape != 'none' else 0.0)
+        changed = x != float(u[0]) or y != float(u[1])
+        return SafetyResult(np.array([x, y]), np.bool_(changed), np.bool_(infeasible))
     v = escape_nominal(u, rel, safety_distance, safety_gain, escape)
-    if u.ndim == 1:
-        cmd, active, infeasible = filter_command(v, rel, safety_distance, safety_gain)
-        changed = bool(active) or escape != 'none' and bool(np.any(v != u))
-        return SafetyResult(cmd, np.bool_(changed), np.bool_(infeasible))
     res = filter_commands(v, rel, safety_distance, safety_gain)
     if escape == 'none':
         return res
