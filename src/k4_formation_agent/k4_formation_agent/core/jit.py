@@ -72,10 +72,11 @@ def _load() -> dict | None:
         fn = getattr(scalar, name)
         twin = types.FunctionType(fn.__code__, space, fn.__name__, fn.__defaults__)
         twin.__qualname__, twin.__module__ = fn.__qualname__, fn.__module__
+        opts = {'inline': 'always'} if name in scalar.INLINED else {}
         try:
-            space[name] = numba.njit(cache=True, nogil=True)(twin)
+            space[name] = numba.njit(cache=True, nogil=True, **opts)(twin)
         except RuntimeError:     # no writable cache location: compile on every start
-            space[name] = numba.njit(nogil=True)(twin)
+            space[name] = numba.njit(nogil=True, **opts)(twin)
     return {name: space[name] for name in _COMPILED}
 
 

@@ -31,8 +31,8 @@ from __future__ import annotations
 
 import math
 
-__all__ = ['ESCAPE_CODE', 'FEASIBILITY_RTOL', 'PAIRS', 'PASS_LEAN', 'agent_step', 'command',
-           'escape', 'integrate_samples', 'jacobi', 'law', 'least_slack', 'limit',
+__all__ = ['ESCAPE_CODE', 'FEASIBILITY_RTOL', 'INLINED', 'PAIRS', 'PASS_LEAN', 'agent_step',
+           'command', 'escape', 'integrate_samples', 'jacobi', 'law', 'least_slack', 'limit',
            'robot_factor', 'safe', 'safe_filter']
 
 #: Relative tolerance of the feasibility test (the constraints are assembled from products of
@@ -46,6 +46,12 @@ _PAIR_J = (1, 2, 2)
 #: fraction of its speed (the sine of its angle to the neighbour); otherwise the agent goes
 #: right, like ``orbit``.
 PASS_LEAN = 0.0
+#: What :mod:`.jit` compiles into its callers (numba's own inlining; stated here, not in
+#: jit.py, so that changing it drops the compiled cache as any change of this file does): the
+#: glue that passes a dozen arguments and returns tuples.  Measured on the filter basin
+#: (``bench_safety.py``): 3.1e6 -> 4.9e6 sample-steps/s with ``orbit``, the first compile
+#: 4.4 s either way; inlining every function gave the same speed and a 16.6 s compile.
+INLINED = ('law', 'safe', 'command', 'agent_step')
 #: ``deadlock_escape`` as the integer the compiled code takes (``slide`` and ``orbit`` differ
 #: only in their cap, :func:`.safety.escape_cap`).
 ESCAPE_CODE = {'none': 0, 'tangent': 1, 'slide': 2, 'orbit': 2, 'pass': 3}
@@ -116,6 +122,8 @@ def robot_factor(unicycle, vx, vy, max_speed, max_turn, hand):
     """
     if unicycle:
         return min(limit(max_speed, abs(vx)), limit(max_turn, abs(vy / hand)))
+    if max_speed <= 0:
+        return 1.0                           # no limit: no square root
     return limit(max_speed, math.sqrt(vx * vx + vy * vy))
 
 
@@ -410,8 +418,9 @@ def integrate_samples(x, y, z, th, t, sep, nb, d2, touch, virtual, h, steps, max
                     rx, ry, zn, (d2[i, 0], d2[i, 1], d2[i, 2]),
                     (touch[i, 0], touch[i, 1], touch[i, 2]), ki, jac, s2, damp, first, dist,
                     gamma, code, cap, unicycle, max_speed, max_turn, hand)
-                vx *= s / ki                     # back to unit gain, in the world
-                vy *= s / ki
+                back = s / ki                    # back to unit gain, in the world
+                vx *= back
+                vy *= back
                 if unicycle:
                     vel[i, 2] = vy / hand
                     vx, vy = c * vx - sn * vy, sn * vx + c * vy
