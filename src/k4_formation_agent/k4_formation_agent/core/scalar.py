@@ -20,11 +20,11 @@ Frames and units: ``rx, ry`` ``(3,)`` are the agent's three neighbours relative 
 world in the kernel); every velocity is in that same frame.  A unit-gain law ``u`` is in
 [m^3] per unit gain; a command in [m/s].
 
-Compiled code is cached on disk per source file, and numba invalidates a cache only when its
-own file changes: a compiled caller keeps the callee it was compiled with.  So every compiled
-function and every constant they read live in this one file (the kernel loop included), and
-whatever else the kernel needs (the edge order, the targets) comes in as an argument: a
-stale compiled constant or callee cannot happen.
+Why one module over 450 lines: compiled code is cached on disk per source file, and numba
+invalidates a cache only when its own file changes: a compiled caller keeps the callee it was
+compiled with.  So every compiled function and every constant they read live in this one
+file (the kernel loop included), and whatever else the kernel needs (the edge order, the
+targets) comes in as an argument: a stale compiled constant or callee cannot happen.
 """
 
 from __future__ import annotations
