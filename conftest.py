@@ -1,12 +1,11 @@
 """The whole suite's set-up (tests/ and every package's src/*/test/ alike)."""
 
 import multiprocessing
-import os
 
-# One BLAS thread, as the packages choose on import (their __init__), here before any test
-# module imports numpy: the workers and every process they start inherit it.
-os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
-
+# One BLAS thread, the packages' choice, made on their import (k4_formation_agent/__init__):
+# imported here before any test module imports numpy, so the workers and every process they
+# start inherit it.
+import k4_formation_agent  # noqa: F401
 import pytest
 
 # The suite runs in pytest-xdist workers, processes full of DDS threads: a fork there copies

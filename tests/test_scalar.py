@@ -57,7 +57,8 @@ def test_each_agents_scalar_step_equals_the_model_in_its_own_frame(law, escape, 
     z = rng.uniform(0.2, 1.5, n)
     theta = rng.uniform(-math.pi, math.pi, (n, 4))
     ref = velocities(spec, p, z, theta)
-    final = ref.vel * limit_factors(spec, ref.vel, theta)[..., None]
+    factors = limit_factors(spec, ref.vel, theta)
+    final = ref.vel * factors[..., None]
     held = scale = 0
     for b in range(n):
         for i in range(4):
@@ -71,8 +72,7 @@ def test_each_agents_scalar_step_equals_the_model_in_its_own_frame(law, escape, 
             np.testing.assert_allclose(world, final[b, i], rtol=0,
                                        atol=1e-9 * (1.0 + np.linalg.norm(final[b, i])))
             if i == spec.virtual_index:
-                pre = ref.pre[b, i]
-                s = limit_factors(spec, ref.vel, theta)[b, i] * pre
+                s = factors[b, i] * ref.pre[b, i]
                 np.testing.assert_allclose(out.factor * uz, s * ref.u_z[b], rtol=1e-9,
                                            atol=1e-12)
             held += out.active
@@ -110,7 +110,7 @@ def test_the_scalar_safety_layer_equals_barriers_batched_one(escape):
     ux, uy = (u[:, 0], u[:, 1]) if escape == 'none' else escape_xy(
         u[:, 0], u[:, 1], rx, ry, d, gamma, escape, ESCAPE_CAP[escape])
     x, y, _, infeasible = filter_xy(ux, uy, rx, ry, d, gamma)
-    cap = escape_cap(escape, d, gamma) if escape != 'none' else 0.0
+    cap = escape_cap(escape, d, gamma)
     changed = 0
     for n in range(len(u)):
         sx, sy, sinf = scalar.safe(u[n, 0], u[n, 1], tuple(rx[:, n]), tuple(ry[:, n]), d,

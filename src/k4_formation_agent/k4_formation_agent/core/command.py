@@ -78,8 +78,7 @@ def _arguments(spec: FormationSpec) -> tuple:
     args = (bool(spec.jacobi), s2, JACOBI_DAMPING * s2, bool(spec.limit_first),
             float(spec.safety_distance) if safe else 0.0,
             float(spec.safety_gain) if safe else 0.0, scalar.ESCAPE_CODE[escape],
-            escape_cap(escape, spec.safety_distance, spec.safety_gain)
-            if escape != 'none' else 0.0,
+            escape_cap(escape, spec.safety_distance, spec.safety_gain),
             bool(spec.unicycle), float(spec.max_speed),
             float(spec.max_turn_rate) if spec.unicycle else 0.0,
             float(spec.hand_offset) if spec.unicycle else 1.0)

@@ -36,8 +36,8 @@ __all__ = ['ENV', 'compiled', 'enabled', 'integrate']
 #: Environment variable: ``0`` turns the compiled kernel off (numpy is used).
 ENV = 'K4_JIT'
 #: The functions of :mod:`.scalar` that are compiled (every one the kernel loop reaches).
-_COMPILED = ('law', 'jacobi', 'limit', 'robot_factor', '_bounds', '_feasible', '_project',
-             'least_slack', '_screened', 'escape', 'safe_filter', 'safe', 'command',
+_COMPILED = ('law', 'jacobi', 'limit', 'robot_factor', '_bounds', '_norms', '_feasible',
+             '_project', 'least_slack', '_screened', 'escape', 'safe_filter', 'safe', 'command',
              'agent_step', 'integrate_samples')
 
 
@@ -108,8 +108,7 @@ def integrate(spec, p: np.ndarray, z: np.ndarray, h: float, steps: int,
     gains = np.asarray(spec.agent_gains, dtype=float)
     safe = bool(spec.safe)
     code = scalar.ESCAPE_CODE[spec.deadlock_escape] if safe else 0
-    cap = (escape_cap(spec.deadlock_escape, spec.safety_distance, spec.safety_gain)
-           if code else 0.0)
+    cap = escape_cap(spec.deadlock_escape, spec.safety_distance, spec.safety_gain) if safe else 0.0
     v = spec.virtual_index
     nb, d2, touch = _agent_tables(spec)
     kernel(x, y, zz, th, t, sep, nb, d2, touch, -1 if v is None else int(v), float(h),

@@ -41,7 +41,6 @@ for ``gamma dt <= 1``.  A speed limit's factor in (0, 1] keeps each constraint w
 
 from __future__ import annotations
 
-import math
 from typing import NamedTuple
 
 import numpy as np
@@ -61,8 +60,9 @@ ESCAPE_TEXT = ("'orbit' (an agent the barrier holds goes around that neighbour, 
                'on the side its nominal leans to; with preconditioner: jacobi the best '
                "measured, the robots' example), 'slide' (as 'orbit' at up to gamma D / 4), "
                "'tangent' (a sideways term added), 'none' (the filter alone)")
-#: The escapes' sideways speed cap, in units of the barrier's speed scale gamma D / 4.
-ESCAPE_CAP = {'tangent': 1.0, 'slide': 1.0, 'orbit': 4.0, 'pass': 4.0}
+#: The escapes' sideways speed cap, in units of the barrier's speed scale gamma D / 4 (``none``:
+#: no sideways term).
+ESCAPE_CAP = {'none': 0.0, 'tangent': 1.0, 'slide': 1.0, 'orbit': 4.0, 'pass': 4.0}
 
 
 def escape_cap(escape: str, safety_distance: float, safety_gain: float) -> float:
@@ -134,8 +134,7 @@ def filter_command(u: np.ndarray, rel: np.ndarray, safety_distance: float,
     if safety_distance <= 0:
         return np.array([ux, uy]), False, False
     rx, ry = components(rel)
-    bb, r2 = scalar._bounds(rx, ry, safety_distance, safety_gain)
-    nrm = (math.sqrt(r2[0]), math.sqrt(r2[1]), math.sqrt(r2[2]))
+    bb, nrm = scalar.constraints(rx, ry, safety_distance, safety_gain)
     x, y, infeasible = scalar.safe_filter(ux, uy, rx, ry, bb, nrm)
     return np.array([x, y]), x != ux or y != uy, infeasible
 
@@ -185,8 +184,7 @@ def _escape_one(u: np.ndarray, rel: np.ndarray, safety_distance: float, safety_g
                 escape: str) -> np.ndarray:
     """Apply :func:`escape_nominal` to one command ``(2,)``: :func:`.scalar.escape`."""
     rx, ry = components(rel)
-    bb, r2 = scalar._bounds(rx, ry, safety_distance, safety_gain)
-    nrm = (math.sqrt(r2[0]), math.sqrt(r2[1]), math.sqrt(r2[2]))
+    bb, nrm = scalar.constraints(rx, ry, safety_distance, safety_gain)
     x, y = scalar.escape(float(u[0]), float(u[1]), rx, ry, bb, nrm, scalar.ESCAPE_CODE[escape],
                          escape_cap(escape, safety_distance, safety_gain))
     return np.array([x, y])
@@ -223,8 +221,7 @@ def safe_commands(u: np.ndarray, rel: np.ndarray, safety_distance: float, safety
         rx, ry = components(rel)
         x, y, infeasible = scalar.safe(float(u[0]), float(u[1]), rx, ry, safety_distance,
                                        safety_gain, scalar.ESCAPE_CODE[escape],
-                                       escape_cap(escape, safety_distance, safety_gain)
-                                       if escape != 'none' else 0.0)
+                                       escape_cap(escape, safety_distance, safety_gain))
         changed = x != float(u[0]) or y != float(u[1])
         return SafetyResult(np.array([x, y]), np.bool_(changed), np.bool_(infeasible))
     v = escape_nominal(u, rel, safety_distance, safety_gain, escape)

@@ -32,8 +32,8 @@ from __future__ import annotations
 import math
 
 __all__ = ['ESCAPE_CODE', 'FEASIBILITY_RTOL', 'INLINED', 'PAIRS', 'PASS_LEAN', 'agent_step',
-           'command', 'escape', 'integrate_samples', 'jacobi', 'law', 'least_slack', 'limit',
-           'robot_factor', 'safe', 'safe_filter']
+           'command', 'constraints', 'escape', 'integrate_samples', 'jacobi', 'law',
+           'least_slack', 'limit', 'robot_factor', 'safe', 'safe_filter']
 
 #: Relative tolerance of the feasibility test (the constraints are assembled from products of
 #: lengths and speeds, exact to a few ulps).
@@ -109,7 +109,7 @@ def jacobi(rx, ry, ux, uy, s2, damp):
 def limit(bound, magnitude):
     """Return min(1, bound / magnitude); 1 where the bound is off (<= 0)."""
     if bound > 0 and magnitude > bound:
-        return bound / max(magnitude, bound)
+        return bound / magnitude
     return 1.0
 
 
@@ -137,6 +137,17 @@ def _bounds(rx, ry, dist, gamma):
     r1 = rx[1] * rx[1] + ry[1] * ry[1]
     r2 = rx[2] * rx[2] + ry[2] * ry[2]
     return ((r0 - d2) * q, (r1 - d2) * q, (r2 - d2) * q), (r0, r1, r2)
+
+
+def _norms(r2):
+    """Return ``|r_j|`` [m] from ``|r_j|^2``."""
+    return math.sqrt(r2[0]), math.sqrt(r2[1]), math.sqrt(r2[2])
+
+
+def constraints(rx, ry, dist, gamma):
+    """Return the constraints' bounds [m^2/s] and their normals' lengths ``|r_j|`` [m]."""
+    bb, r2 = _bounds(rx, ry, dist, gamma)
+    return bb, _norms(r2)
 
 
 def _feasible(ax, ay, bb, nrm, cx, cy, speed, skip):
@@ -211,7 +222,7 @@ def least_slack(ax, ay, bb, nrm):
     return best
 
 
-def _screened(ux, uy, rx, ry, bb, r2):
+def _screened(ux, uy, rx, ry, bb):
     """Tell whether a constraint may hold ``u`` (no square root: most commands are free)."""
     for j in range(3):
         dot = rx[j] * ux + ry[j] * uy
@@ -309,9 +320,9 @@ def safe(ux, uy, rx, ry, dist, gamma, code, cap):
     a command no constraint can hold comes back unchanged without a square root.
     """
     bb, r2 = _bounds(rx, ry, dist, gamma)
-    if not _screened(ux, uy, rx, ry, bb, r2):
+    if not _screened(ux, uy, rx, ry, bb):
         return ux, uy, False
-    nrm = (math.sqrt(r2[0]), math.sqrt(r2[1]), math.sqrt(r2[2]))
+    nrm = _norms(r2)
     ux, uy = escape(ux, uy, rx, ry, bb, nrm, code, cap)
     return safe_filter(ux, uy, rx, ry, bb, nrm)
 
