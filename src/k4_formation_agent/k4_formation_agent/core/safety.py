@@ -126,9 +126,9 @@ def filter_command(u: np.ndarray, rel: np.ndarray, safety_distance: float,
 
     The scalar tier's filter (:func:`.scalar.safe_filter`, what the agents and the compiled
     kernel run): the same solution as :func:`filter_commands`' batched one (a test checks
-    both against quadprog), in plain floats: about 10 us a call, where numpy's per-call
-    overhead makes the batched form cost about 1 ms for one agent.  Returns ``(command,
-    active, infeasible)``.
+    both against quadprog), in plain floats: 3.4 us a call (``bench_safety.py``), where
+    numpy's per-call overhead makes the batched form cost about 1 ms for one agent.  Returns
+    ``(command, active, infeasible)``.
     """
     ux, uy = float(u[0]), float(u[1])
     if safety_distance <= 0:
