@@ -17,7 +17,6 @@ with that ``run_id`` once it hears the agents it needs: :mod:`.joining`), starts
 new run is announced and uses only z of the run it joined (:mod:`.zinbox`).  The virtual
 agent integrates z with the simulator's zero-order hold and publishes z for the *next* step
 as soon as it has answered the current one (one round trip per lockstep step, not 1.5).
-
 ``gain``, ``agent_gains`` (its entry), ``virtual_gain``, ``input_timeout`` and ``loop_delay``
 can be set while it runs (``ros2 param set``); they apply from the next command.
 
@@ -50,6 +49,7 @@ from .core.geometry import edge_index, neighbours
 from .core.keys import AGENT, live_keys, node_keys, read
 from .core.laws import agent_control
 from .core.scenario import scenario_of
+from .core.schedule import window_steps
 from .core.settings import AgentSettings, read_agent
 from .halting import DeadlockHalt
 from .inputguard import InputGuard
@@ -107,9 +107,9 @@ class AgentNode(StopsWithZero, Node):
         self.vz = VirtualZ(settings.initial_virtual_z, settings.dt, self._dt_ns)
         # Switching laws: the virtual agent decides the law from the four shares of v.
         self._hybrid = self.spec.switching
+        window = window_steps(self.spec.lift_window, settings.dt)
         self.switch = HybridSwitch(agent_id, self._dt_ns, self.spec.switch_potential,
-                                   settings.lockstep, self.spec.lifted,
-                                   int(round(self.spec.lift_window / settings.dt)))
+                                   settings.lockstep, self.spec.lifted, window)
         self._gradient_d2 = np.array(self.spec.d2, dtype=float)
         # real time, the filter on: every agent halts itself in a held formation
         self.halt = (DeadlockHalt(self.spec, self.index, self._dt_ns, self.get_logger().error)

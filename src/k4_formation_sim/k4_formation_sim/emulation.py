@@ -24,7 +24,7 @@ from typing import Any
 from k4_formation_agent.core.command import agent_command
 from k4_formation_agent.core.geometry import edge_index, neighbours
 from k4_formation_agent.core.laws import agent_control
-from k4_formation_agent.core.schedule import LawSchedule
+from k4_formation_agent.core.schedule import LawSchedule, window_steps
 from k4_formation_agent.core.settings import AgentSettings, FormationConfig
 from k4_formation_agent.ownmotion import OwnMotion
 from k4_formation_agent.switch import seen_near
@@ -67,7 +67,7 @@ def emulate(cfg: FormationConfig, world: Any, log=lambda level, text: None,
                      lambda text: log('warning', text))
            for _ in range(4)]
     schedule = (LawSchedule(spec.lifted, spec.switch_potential,
-                            int(round(spec.lift_window / sim.dt))) if spec.switching else None)
+                            window_steps(spec.lift_window, sim.dt)) if spec.switching else None)
     t0 = time.monotonic()
     verdict = None
     while True:

@@ -18,13 +18,14 @@ Classification after the horizon (which follows from lambda_min, not a fixed tim
   negative eigenvalue (a local minimum other than the target);
 * deadlock (safety filter on): held by the filter, as :class:`.safety.DeadlockWatch`
   defines it (the shape changing at less than ``DEADLOCK_RATIO`` of the rate the law asks,
-  errors above tolerance, the barrier holding a pair) at ``HELD_CHECKS`` (8) convergence
-  checks in a row (``chunk`` steps apart: 400 steps; with 2, 11 of 100 samples of a thin
+  errors above tolerance, the barrier holding a pair) at ``HELD_CHECKS`` (8) judgements
+  in a row (``DEADLOCK_STEPS`` steps apart: 400 steps; with 2, 11 of 100 samples of a thin
   shape were called deadlocks that escape later and converge).  The shape's change is
-  measured over the ``chunk`` steps since the last check (the distances and z then and
-  now), as the simulator measures the motion made: a formation that chatters in place (an
+  measured over the steps since the last judgement (the distances and z then and now)
+  against the rate asked at the start of the last step (:mod:`.basin_events`, where the
+  schedule of the switching laws is decided as well): a formation that chatters in place (an
   escape that pushes one way and back, or turns a held pair on the spot, step after step)
-  changes its shape at every step but not over the chunk, and is held just the same
+  changes its shape at every step but not over 50, and is held just the same
   (measured: 29 of 2000 paper-example samples with ``slide`` at D = 0.75 d_min, counted
   unsettled when the instantaneous rate was used);
 * unsettled: anything else, including samples lingering near a saddle (the virtual law's
@@ -42,13 +43,11 @@ from typing import Callable
 import numpy as np
 
 from .batch import gradient_norm, integrate_batch
-from .critical import gradient_potential
+from .basin_events import Checks
 from .geometry import EDGES
 from .laws import ControlLaw, potential
 from .linearization import hessian, linearize, state_gradient
-from .model import asked
-from .schedule import LIFT_DROP
-from .separation import DEADLOCK_RATIO, near_barrier, pair_distances
+from .separation import pair_distances
 from .spec import FormationSpec
 
 __all__ = ['BasinResult', 'CONVERGED', 'DEADLOCK', 'DEFAULT_MARGIN', 'DEFAULT_MAX_HORIZON_STEPS',
@@ -102,6 +101,12 @@ class BasinResult:
     switched: np.ndarray | None = None
     #: ``(B,)`` each sample's smallest pair distance [m] over its whole integration.
     min_separation: np.ndarray | None = None
+    #: ``(B,)`` the step a sample was found converged or in a deadlock (-1: neither).
+    decided_at: np.ndarray | None = None
+    #: Lifted law: ``(B,)`` the first step of the virtual phase (-1: never lifted).
+    lifted_at: np.ndarray | None = None
+    #: Switching laws: ``(B,)`` the first step of the final gradient phase (-1: none).
+    switched_at: np.ndarray | None = None
 
     def fraction(self, kind: int) -> float:
         """Fraction of samples with outcome ``kind``."""
@@ -186,7 +191,8 @@ def classify(spec: FormationSpec, p0: np.ndarray, z0: np.ndarray, tolerance: flo
              horizon_steps: int | None = None,
              theta0: np.ndarray | None = None,
              max_horizon_steps: float = DEFAULT_MAX_HORIZON_STEPS,
-             step: float | None = None) -> BasinResult:
+             step: float | None = None, deadlock_every: int = DEADLOCK_STEPS,
+             held_checks: int = HELD_CHECKS) -> BasinResult:
     """
     Integrate every sample and classify it (see the module docstring).
 
@@ -211,6 +217,9 @@ def classify(spec: FormationSpec, p0: np.ndarray, z0: np.ndarray, tolerance: flo
     :param step: the unit-gain step ``dt * gain`` to run at instead of ``margin /
         lambda_max``: with ``max_move`` None the samples are the discrete system as the
         robots run it (settling times in its seconds).
+    :param deadlock_every: steps between deadlock judgements (at the first check after);
+        ``held_checks``: judgements in a row held that make a deadlock.  ``chunk`` 1, 1 and
+        :data:`.separation.DEADLOCK_STEPS` are the model's watch (:mod:`.basin_events`).
 
     The robots' limits of ``spec`` apply (see :func:`integrate_batch`); near the target they
     are inactive, so the horizon from the linearisation still describes the last phase.
@@ -240,15 +249,11 @@ def classify(spec: FormationSpec, p0: np.ndarray, z0: np.ndarray, tolerance: flo
         max_extensions = max(max_extensions, int(math.ceil(math.log2(
             max(max_horizon_steps / max(total_steps, 1), 1.0)))))
     active = np.arange(b)
-    # hybrid: each sample runs the virtual law until its v is below the switch level (checked
-    # every chunk), the gradient law after; lifted: the gradient law first, the virtual law
-    # from its start z0 once it stalls above the level (judged at the checks), the gradient
-    # law for good below it (core/schedule.py's rule)
+    # switching laws: the law of each sample decided at each check as the model decides it at
+    # every step (core/schedule.py's rule; core/basin_events.py), in force one step later
     gradient = spec.with_law(ControlLaw.GRADIENT) if spec.switching else None
     switched = np.full(b, spec.lifted)                 # running the gradient law
-    final = np.zeros(b, dtype=bool)
-    ref_v, ref_t = np.full(b, np.nan), np.zeros(b)     # lifted: the stall's reference
-    lifted = np.zeros(b, dtype=bool)
+    checks = Checks(spec, gradient, p, z, None if step is None else h / spec.gain)
     budget_reached = False
     done_steps = 0
     judged = 0                         # the step of the last deadlock judgement
@@ -256,38 +261,47 @@ def classify(spec: FormationSpec, p0: np.ndarray, z0: np.ndarray, tolerance: flo
     sample_steps = 0
     grad_tol = 1e-9 * scale ** 3       # |grad V| [m^3] that counts as an equilibrium
     separation = pair_distances(p).min(axis=-1)
-    held = np.zeros(b, dtype=int)      # consecutive checks a sample was held by the filter
-    # the shape (six distances, z) and the time at the last check: the motion made since
-    shape = np.concatenate([pair_distances(p), z[:, None]], axis=1)
-    shape_t = t.copy()
+    decided_at = np.full(b, -1)
+    cap = None if max_move is None else max_move * scale
+
+    def advance(n: int) -> None:
+        for law_spec, idx in _law_groups(spec, gradient, active, switched):
+            sep = separation[idx]
+            pi, zi, ti, thi = integrate_batch(law_spec, p[idx], z[idx], h, n, cap, th[idx], sep)
+            p[idx], z[idx], th[idx], separation[idx] = pi, zi, thi, sep
+            t[idx] += ti
+
+    checks.decide(0, active, p, t, switched)
     while active.size:
         while done_steps < total_steps and active.size:
-            for law_spec, idx in _law_groups(spec, gradient, active, switched):
-                sep = separation[idx]
-                pi, zi, ti, thi = integrate_batch(law_spec, p[idx], z[idx], h, chunk,
-                                                  None if max_move is None else
-                                                  max_move * scale, th[idx], sep)
-                p[idx], z[idx], th[idx], separation[idx] = pi, zi, thi, sep
-                t[idx] += ti
+            # a chunk, cut after its first step (the last check's decisions come in force)
+            # and before its last (the watch's asked rate is that step's)
+            judge = spec.safe and done_steps + chunk - judged >= deadlock_every
+            pend = checks.due(active)
+            cuts = sorted({0, chunk} | ({1} if pend else set()) | ({chunk - 1} if judge else set()))
+            for n, x in enumerate(cuts):
+                if pend and x == 1:
+                    checks.apply(active, switched, z, z0)
+                if judge and x == chunk - 1:
+                    error = np.zeros(b)
+                    error[active] = _max_abs_error(spec, p[active])
+                    checks.start(_law_groups(spec, gradient, active, switched), p, z, error)
+                if n + 1 < len(cuts):
+                    advance(cuts[n + 1] - x)
             sample_steps += chunk * active.size
             done_steps += chunk
-            if gradient is not None and spec.lifted:
-                _lift(spec, active, p, z, z0, t, switched, final, lifted, ref_v, ref_t)
-            elif gradient is not None:
-                cand = active[~switched[active]]
-                below = gradient_potential(p[cand], spec.d2) < spec.switch_potential
-                switched[cand[below]] = True
-            pa = p[active]
-            conv = _max_abs_error(spec, pa) <= tolerance
+            # the model's order at a step: the watch, convergence, the schedule
+            if judge:
+                judged = done_steps
+                dead = checks.judge(active, p, z, t, tolerance, held_checks)
+                outcome[dead], decided_at[dead] = DEADLOCK, done_steps
+                active = active[outcome[active] == UNSETTLED]
+            conv = _max_abs_error(spec, p[active]) <= tolerance
             idx = active[conv]
-            outcome[idx] = CONVERGED
+            outcome[idx], decided_at[idx] = CONVERGED, done_steps
             settle[idx] = t[idx] / spec.gain
             active = active[~conv]
-            # the deadlock is judged over DEADLOCK_STEPS, whatever the convergence checks' chunk
-            if spec.safe and active.size and done_steps - judged >= DEADLOCK_STEPS:
-                judged = done_steps
-                active = _deadlocks(spec, gradient, active, switched, p, z, t, held,
-                                    shape, shape_t, outcome)
+            checks.decide(done_steps, active, p, t, switched)
             if progress is not None:
                 total = total_steps * (2 ** (max_extensions - extensions))
                 progress(min(1.0, 1.0 - active.size / max(b, 1) * (1 - done_steps / total)))
@@ -319,57 +333,11 @@ def classify(spec: FormationSpec, p0: np.ndarray, z0: np.ndarray, tolerance: flo
     equilibria = _distinct_equilibria(spec, p, z, outcome, lin.lambda_max)
     if progress is not None:
         progress(1.0)
+    switching = gradient is not None
     return BasinResult(outcome, settle, total_steps * h / spec.gain, extensions, equilibria,
-                       sample_steps, budget_reached, switched if gradient is not None else None,
-                       separation)
-
-
-def _lift(spec: FormationSpec, active: np.ndarray, p: np.ndarray, z: np.ndarray,
-          z0: np.ndarray, t: np.ndarray, switched: np.ndarray, final: np.ndarray,
-          lifted: np.ndarray, ref_v: np.ndarray, ref_t: np.ndarray) -> None:
-    """Apply the lifted law's schedule at a check to every active sample (in place)."""
-    cand = active[~final[active]]
-    if not cand.size:
-        return
-    v = gradient_potential(p[cand], spec.d2)
-    below = v < spec.switch_potential
-    switched[cand[below]] = True                       # the gradient law for good
-    final[cand[below]] = True
-    first = ~below & switched[cand] & ~lifted[cand]    # the first gradient phase, above it
-    idx, vi = cand[first], v[first]
-    fresh = np.isnan(ref_v[idx])
-    ref_v[idx[fresh]], ref_t[idx[fresh]] = vi[fresh], t[idx[fresh]]
-    due = ~fresh & ((t[idx] - ref_t[idx]) / spec.gain >= spec.lift_window)
-    stall = due & (vi > (1.0 - LIFT_DROP) * ref_v[idx])
-    stall[stall] = ~near_barrier(p[idx[stall]], spec.filter_reach)   # the barrier's: no lift
-    go = idx[stall]
-    switched[go], lifted[go] = False, True             # the virtual law, from z0
-    z[go] = z0[go]
-    again = idx[due & ~stall]
-    ref_v[again], ref_t[again] = vi[due & ~stall], t[again]
-
-
-def _deadlocks(spec: FormationSpec, gradient: FormationSpec | None, active: np.ndarray,
-               switched: np.ndarray, p: np.ndarray, z: np.ndarray, t: np.ndarray,
-               held: np.ndarray, shape: np.ndarray, shape_t: np.ndarray,
-               outcome: np.ndarray) -> np.ndarray:
-    """
-    Mark the samples the filter holds at two checks in a row; return the active rest.
-
-    ``shape`` ``(B, 7)`` (distances and z) and ``shape_t`` ``(B,)`` (unit-gain time) are those
-    of the last check, updated here; the shape's rate is its change since then.
-    """
-    now = np.concatenate([pair_distances(p[active]), z[active, None]], axis=1)
-    dt = (t[active] - shape_t[active]) / spec.gain
-    moved = np.sqrt(np.sum((now - shape[active]) ** 2, axis=1)) / np.where(dt > 0, dt, np.inf)
-    shape[active], shape_t[active] = now, t[active]
-    for law_spec, idx in _law_groups(spec, gradient, active, switched):
-        nominal, held_now = asked(law_spec, p[idx], z[idx])
-        rate = moved[np.searchsorted(active, idx)]
-        stalled = np.any(held_now, axis=-1) & (rate < DEADLOCK_RATIO * nominal)
-        held[idx] = np.where(stalled, held[idx] + 1, 0)
-    outcome[active[held[active] >= HELD_CHECKS]] = DEADLOCK
-    return active[outcome[active] == UNSETTLED]
+                       sample_steps, budget_reached, switched if switching else None,
+                       separation, decided_at, checks.lifted_at if spec.lifted else None,
+                       checks.switched_at if switching else None)
 
 
 def _equilibrium_near(spec: FormationSpec, p: np.ndarray, z: float,

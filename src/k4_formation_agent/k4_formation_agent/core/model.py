@@ -30,7 +30,7 @@ from .kinematics import speed_factor, unicycle_euler, unicycle_limited
 from .laws import centralized_velocity, ControlLaw, precondition
 from .prediction import predict_points
 from .safety import safe_commands
-from .schedule import LawSchedule
+from .schedule import LawSchedule, window_steps
 from .separation import held_pairs, moved_shape, near_barrier, SafetyRecord, shape_rate
 from .spec import FormationSpec
 from .world import controlled_points, rotation
@@ -362,7 +362,7 @@ def simulate(spec: FormationSpec, p0: np.ndarray, z0: float, dt: float, max_step
     p = points()
     gradient = spec.with_law(ControlLaw.GRADIENT)
     schedule = (LawSchedule(spec.lifted, spec.switch_potential,
-                            int(round(spec.lift_window / dt))) if spec.switching else None)
+                            window_steps(spec.lift_window, dt)) if spec.switching else None)
 
     def law_at(k: int) -> FormationSpec:
         if schedule is not None:

@@ -29,11 +29,16 @@ window and drop, and the rule near the barrier) is in docs/safety.md.
 
 from __future__ import annotations
 
-__all__ = ['LIFT_DROP', 'LawSchedule']
+__all__ = ['LIFT_DROP', 'LawSchedule', 'window_steps']
 
 #: A first gradient phase whose v has fallen by less than this fraction over a lift window
 #: is stalled (a saddle's plateau, or a pair the safety filter holds).
 LIFT_DROP = 0.01
+
+
+def window_steps(lift_window: float, dt: float) -> int:
+    """Return the lift window [steps] of ``lift_window`` [s] at the step ``dt`` [s] (>= 1)."""
+    return max(int(round(lift_window / dt)), 1)
 
 
 class LawSchedule:
@@ -42,7 +47,7 @@ class LawSchedule:
 
     :param lifted: the ``lifted`` law (gradient first); False: ``hybrid`` (virtual first).
     :param level: the switch level ``switch_margin`` x c* [m^4].
-    :param window: the lift window [steps] (``lift_window`` / dt).
+    :param window: the lift window [steps] (:func:`window_steps`).
     """
 
     def __init__(self, lifted: bool, level: float, window: int) -> None:

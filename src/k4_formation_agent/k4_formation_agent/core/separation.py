@@ -15,7 +15,7 @@ import math
 import numpy as np
 
 __all__ = ['DEADLOCK_RATIO', 'DEADLOCK_STEPS', 'DeadlockWatch', 'SafetyRecord', 'held_pairs',
-           'moved_shape', 'near_barrier', 'pair_distances', 'shape_rate']
+           'moved_shape', 'near_barrier', 'pair_distances', 'shape_rate', 'stalled']
 
 #: A deadlock: the formation moves at less than this fraction of the speed its law asks for...
 DEADLOCK_RATIO = 1e-3
@@ -24,6 +24,21 @@ DEADLOCK_RATIO = 1e-3
 DEADLOCK_STEPS = 100
 _I = np.array([0, 0, 0, 1, 1, 2])
 _J = np.array([1, 2, 3, 2, 3, 3])
+
+
+def stalled(rate: np.ndarray | float, nominal: np.ndarray | float, max_error: np.ndarray | float,
+            held: np.ndarray, tolerance: float) -> np.ndarray:
+    """
+    Tell whether a formation was held over a stretch of the run ``(...)``: the deadlock test.
+
+    ``rate`` [m/s]: how fast the shape changed over the stretch; ``nominal`` [m/s], the rate
+    the law asked at its start, ``max_error`` [m] the largest distance error there and ``held``
+    ``(..., 6)`` the pairs the barrier held there.  Held: the shape moved at less than
+    :data:`DEADLOCK_RATIO` of the asked rate, the errors above ``tolerance``, some pair held.
+    :class:`DeadlockWatch` tests every step; the basin study every 50 steps (its ``chunk``).
+    """
+    return ((np.asarray(rate) < DEADLOCK_RATIO * np.asarray(nominal))
+            & (np.asarray(max_error) > tolerance) & np.any(held, axis=-1))
 
 
 def shape_rate(points: np.ndarray, vel: np.ndarray, z_rate: np.ndarray | float = 0.0
@@ -122,9 +137,8 @@ class DeadlockWatch:
         if self.deadlock is not None or self.safety_distance <= 0:
             return self.deadlock
         held = np.asarray(held, dtype=bool)
-        stalled = (rate < DEADLOCK_RATIO * nominal_rate and max_error > self.tolerance
-                   and bool(np.any(held)))
-        self._count = self._count + 1 if stalled else 0
+        self._count = (self._count + 1
+                       if stalled(rate, nominal_rate, max_error, held, self.tolerance) else 0)
         if self._count >= DEADLOCK_STEPS:
             self.deadlock = {'step': int(step),
                              'pairs': [[int(_I[k]) + 1, int(_J[k]) + 1]
