@@ -36,10 +36,16 @@ def main() -> int:
     p0 = rng.uniform(-half, half, (n, 4, 2))
     z0 = np.full(n, spec.alpha)
 
+    # the first call loads the compiled kernel from its cache (0.3-0.4 s here, as much as the
+    # run itself, and as noisy): timed apart, the throughput is the second call's
+    t0 = time.perf_counter()
+    integrate_batch(spec, p0, z0, h, steps, 0.02 * spec.scale)
+    first = n * steps / (time.perf_counter() - t0)
     t0 = time.perf_counter()
     integrate_batch(spec, p0, z0, h, steps, 0.02 * spec.scale)
     vec = n * steps / (time.perf_counter() - t0)
-    print(f'vectorised: {vec:.3g} sample-steps/s ({n} samples x {steps} steps)  (target >= 1e7)')
+    print(f'vectorised: {vec:.3g} sample-steps/s ({n} samples x {steps} steps)  (target >= 1e7; '
+          f'the first call, the kernel loaded: {first:.3g})')
 
     m, loop_steps = 200, 100
     # (near the target, so the uncapped Euler step of the loop stays finite)

@@ -26,7 +26,8 @@ it, and that no import, function-local or not, closes a circle):
 5. ``model``: the centralised model (one step of every agent, whole runs);
    ``linearization``: the law at its target (its fit, Hessian, spectrum, the Euler bound).
 6. ``analysis``: convergence rates, the recommended virtual agent, alpha and gains;
-   ``watch``: the deadlock watch on one agent's measurements (it needs the model).
+   ``watch``: the deadlock watch on one agent's measurements (it needs the model);
+   ``basin_events``: the schedule and the watch, vectorised for the basin's checks.
 7. ``checks``: the refusals, resolutions and warnings that need the model or the analysis;
    ``latency``: the loop's delay judged at the target (the bound, the compensation, the
    per-agent gains for a long loop: it needs the analysis).
@@ -44,7 +45,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ('keys', 'spec', 'world', 'critical', 'jit', 'prediction'),
     ('settings', 'scenario', 'command', 'batch', 'keydocs'),
     ('model', 'linearization'),
-    ('analysis', 'watch'),
+    ('analysis', 'watch', 'basin_events'),
     ('checks', 'latency'),
     ('basin', 'report'),
     ('basin_delay',),

@@ -42,8 +42,8 @@ from typing import Callable
 
 import numpy as np
 
-from .batch import gradient_norm, integrate_batch
 from .basin_events import Checks
+from .batch import gradient_norm, integrate_batch
 from .geometry import EDGES
 from .laws import ControlLaw, potential
 from .linearization import hessian, linearize, state_gradient
@@ -278,7 +278,8 @@ def classify(spec: FormationSpec, p0: np.ndarray, z0: np.ndarray, tolerance: flo
             # and before its last (the watch's asked rate is that step's)
             judge = spec.safe and done_steps + chunk - judged >= deadlock_every
             pend = checks.due(active)
-            cuts = sorted({0, chunk} | ({1} if pend else set()) | ({chunk - 1} if judge else set()))
+            cuts = sorted({0, chunk} | ({1} if pend else set())
+                          | ({chunk - 1} if judge else set()))
             for n, x in enumerate(cuts):
                 if pend and x == 1:
                     checks.apply(active, switched, z, z0)
