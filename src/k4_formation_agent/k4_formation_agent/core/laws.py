@@ -37,6 +37,7 @@ from .geometry import edge_index, EDGES, incidence_matrix, neighbours
 __all__ = [
     'ControlLaw',
     'agent_control',
+    'aligned_velocity',
     'agent_edges',
     'centralized_velocity',
     'edge_errors',
@@ -122,6 +123,43 @@ def centralized_velocity(p: np.ndarray, z: np.ndarray | float, target_d2: np.nda
     # u_i = -sum_k inc[k, i] * diff_k * e_k : +1 rows give (p_j - p_i) e, -1 rows (p_i - p_j) e.
     u = -np.einsum('ki,...kd->...id', _INC, diff * e[..., None])
     return u, u_z
+
+
+def aligned_velocity(p: np.ndarray, shape: np.ndarray, mirror: np.ndarray, keep: float
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """
+    Return the aligned law of every agent at once ``(u (..., 4, 2), mirror (..., 4))``.
+
+    The array tier of :func:`.scalar.aligned` (issue 41, not wired into the nodes yet): in K4
+    every agent sees the whole configuration, so each one's fit is that of ``p`` ``(..., 4, 2)``
+    [m; world] to ``shape`` ``(4, 2)`` [m; any frame]: the proper rotation R of 2-D
+    Procrustes (from the SVD of the cross-covariance, with the determinant's sign), about
+    the centroids, for the shape as it is and mirrored (y -> -y), each agent choosing its
+    image from its ``mirror`` ``(..., 4)`` (+1, -1, 0: none yet) with the hysteresis factor
+    ``keep`` as the scalar tier does.  ``u_i = p_bar + R a_i - p_i`` [m per unit gain].
+    """
+    p = np.asarray(p, dtype=float)
+    a = np.asarray(shape, dtype=float) - np.mean(shape, axis=0)
+    b = p - np.mean(p, axis=-2, keepdims=True)
+    fits, places = [], []
+    for image in (1.0, -1.0):
+        ai = a * np.array([1.0, image])
+        h = np.einsum('kd,...ke->...de', ai, b)               # sum_k a_k b_k^T, (..., 2, 2)
+        u_, sv, vt = np.linalg.svd(h)
+        v = np.swapaxes(vt, -1, -2)
+        d = np.sign(np.linalg.det(v @ np.swapaxes(u_, -1, -2)))
+        d = np.where(d == 0, 1.0, d)
+        fix = np.stack([np.ones_like(d), d], axis=-1)[..., None, :]
+        r = (v * fix) @ np.swapaxes(u_, -1, -2)                # V diag(1, d) U^T
+        fits.append(sv[..., 0] + d * sv[..., 1])
+        places.append(np.einsum('...de,ke->...kd', r, ai))
+    fit_p, fit_m = (f[..., None] for f in fits)
+    m = np.asarray(mirror, dtype=float)
+    use = np.where(m > 0, np.where(fit_m > keep * fit_p, -1, 1),
+                   np.where(m < 0, np.where(fit_p > keep * fit_m, 1, -1),
+                            np.where(fit_m > fit_p, -1, 1)))
+    place = np.where((use > 0)[..., None], places[0], places[1])
+    return np.mean(p, axis=-2, keepdims=True) + place - p, use
 
 
 def agent_control(agent: int, relative: np.ndarray, z: float | None, target_d2: np.ndarray,

@@ -32,7 +32,7 @@ from __future__ import annotations
 import math
 
 __all__ = ['ESCAPE_CODE', 'FEASIBILITY_RTOL', 'INLINED', 'PAIRS', 'PASS_LEAN', 'agent_step',
-           'command', 'constraints', 'escape', 'integrate_samples', 'jacobi', 'law',
+           'aligned', 'command', 'constraints', 'escape', 'integrate_samples', 'jacobi', 'law',
            'least_slack', 'limit', 'robot_factor', 'safe', 'safe_filter']
 
 #: Relative tolerance of the feasibility test (the constraints are assembled from products of
@@ -81,6 +81,53 @@ def law(rx, ry, d2, touch, z):
         ux += rx[j] * e
         uy += ry[j] * e
     return ux, uy, s
+
+
+def aligned(rx, ry, index, ax, ay, mirror, keep):
+    """
+    Return one agent's aligned law ``(ux, uy, mirror)``: towards its place in the best fit.
+
+    Issue 41's coordinate-free law (Aranda et al., Automatica 2015, for the complete graph):
+    the agent (0-based ``index``, at the origin of its frame) fits the desired shape to the
+    four points it sees by the rotation about the centroids that aligns them best (least
+    squares), and moves to its own point of that fit: ``u = q_bar + R a_index`` [m per unit
+    gain, 1/s], the negative half-gradient of the fit's residual.  ``ax, ay`` ``(4,)`` [m]:
+    the desired shape about its centroid (any frame); the image used is ``ax, mirror * ay``.
+    ``mirror``: the image of the last step (+1, -1; 0: none yet, the better one); the other
+    image is taken only once it fits better by the factor ``keep`` (> 1: the hysteresis that
+    keeps a tie from chattering).  Not wired into the nodes yet (see docs/development.md).
+    """
+    mx = 0.25 * (rx[0] + rx[1] + rx[2])
+    my = 0.25 * (ry[0] + ry[1] + ry[2])
+    cp = sp = cm = sm = 0.0
+    for k in range(4):
+        bx = -mx                                 # the agent itself, at the origin
+        by = -my
+        if k != index:
+            j = k - 1 if k > index else k        # its neighbours in ascending order
+            bx += rx[j]
+            by += ry[j]
+        cp += ax[k] * bx + ay[k] * by           # the image as it is
+        sp += ax[k] * by - ay[k] * bx
+        cm += ax[k] * bx - ay[k] * by           # its mirror image (ay -> -ay)
+        sm += ax[k] * by + ay[k] * bx
+    fit_p = math.sqrt(cp * cp + sp * sp)
+    fit_m = math.sqrt(cm * cm + sm * sm)
+    if mirror > 0:
+        use = -1 if fit_m > keep * fit_p else 1
+    elif mirror < 0:
+        use = 1 if fit_p > keep * fit_m else -1
+    else:
+        use = -1 if fit_m > fit_p else 1
+    c, sn, fit = (cp, sp, fit_p) if use > 0 else (cm, sm, fit_m)
+    if fit > 0.0:
+        c /= fit
+        sn /= fit
+    else:
+        c, sn = 1.0, 0.0                     # every point at one place: any rotation fits
+    gx = ax[index]
+    gy = use * ay[index]
+    return mx + c * gx - sn * gy, my + sn * gx + c * gy, use
 
 
 def jacobi(rx, ry, ux, uy, s2, damp):
