@@ -5,10 +5,14 @@ import math
 import numpy as np
 import pytest
 from k4_formation_agent.core import scalar
+from k4_formation_agent.core.basin import classify
+from k4_formation_agent.core.checks import check_scenario, config_warnings, parse
+from k4_formation_agent.core.errors import ConfigError, StabilityError
 from k4_formation_agent.core.geometry import (classical_mds, distance_errors, neighbours,
                                               pairwise_squared_distances)
 from k4_formation_agent.core.laws import aligned_velocity
-from k4_testing import PAPER_D2
+from k4_formation_agent.core.model import simulate
+from k4_testing import PAPER_D2, paper_params, run_system
 
 SHAPE = classical_mds(PAPER_D2)
 A = SHAPE - SHAPE.mean(axis=0)
@@ -110,3 +114,57 @@ def test_every_random_start_reaches_the_shape():
     assert np.all(err < 1e-9), np.sort(err)[-5:]
     assert np.all(mirror == mirror[:, :1])            # every agent took the same image
     np.testing.assert_allclose(pairwise_squared_distances(p[0]), PAPER_D2, rtol=1e-9)
+
+
+# --- in the model and the nodes -----------------------------------------------------------
+
+def _centralised(params):
+    cfg = parse(params)
+    return simulate(cfg.spec, cfg.sim.initial_positions, cfg.sim.initial_virtual_z,
+                    cfg.sim.dt, cfg.sim.max_steps, cfg.sim.convergence_tolerance,
+                    record=True, headings=cfg.sim.headings)
+
+
+ALIGNED = {'control_law': 'aligned', 'gain': 20.0, 'convergence_tolerance': 0.0,
+           'max_steps': 150, 'headings': [0.3, -1.2, 2.5, 0.9]}
+
+
+@pytest.mark.parametrize('case', ['single_integrator', 'unicycle_filter'])
+def test_aligned_lockstep_equals_the_centralised_model_at_any_heading(ros_context, case):
+    """
+    Five processes against the model, each agent in its own frame (headings 0.3 to 2.5 rad).
+
+    The model of single integrators has no frames at all, so equal to it the run does not
+    depend on the headings; unicycles turn, with the filter active on the way.
+    """
+    extra = ({'kinematics': 'unicycle', 'max_speed': 0.5, 'max_turn_rate': 2.0,
+              'safety_distance': 2.0, 'max_steps': 1000} if case == 'unicycle_filter' else {})
+    params = paper_params(**{**ALIGNED, **extra})
+    ref = _centralised(params)
+    assert np.max(np.abs(ref.distance_errors)) < 1e-9                 # there, and held
+    if extra:
+        assert ref.safety['safety_active_steps'] > 100
+        assert ref.safety['min_separation'] >= 2.0 * (1 - 1e-9)
+    run = run_system(ros_context, params, timeout=120)
+    assert run.summary['control_law'] == 'aligned'
+    assert run.summary['steps'] == params['max_steps']
+    np.testing.assert_allclose(run.trajectory[:, 2:10], ref.trajectory[:, :8], rtol=0, atol=1e-6)
+
+
+def test_its_rate_is_the_gain_on_every_mode_and_euler_is_bounded():
+    from k4_formation_agent.core.linearization import linearize
+    lin = linearize(parse(paper_params(**ALIGNED)).spec)
+    assert lin.lambda_min == pytest.approx(1.0, rel=1e-6)
+    assert lin.lambda_max == pytest.approx(1.0, rel=1e-6)
+    with pytest.raises(StabilityError, match='dt'):
+        check_scenario(parse(paper_params(**{**ALIGNED, 'gain': 200.0})))
+        config_warnings(parse(paper_params(**{**ALIGNED, 'gain': 200.0})).spec, 0.01)
+
+
+def test_bad_values_for_the_aligned_law_are_refused():
+    with pytest.raises(ConfigError, match='^preconditioner: jacobi does not apply to '
+                                          'control_law: aligned'):
+        parse(paper_params(**ALIGNED, preconditioner='jacobi'))
+    spec = parse(paper_params(**ALIGNED)).spec
+    with pytest.raises(ConfigError, match='^control_law: aligned does not run in the basin'):
+        classify(spec, np.zeros((1, 4, 2)) + A, np.zeros(1), 1e-3)

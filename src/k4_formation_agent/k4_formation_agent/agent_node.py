@@ -47,7 +47,7 @@ from .core.command import agent_command, AgentCommand
 from .core.errors import ConfigError
 from .core.geometry import edge_index, neighbours
 from .core.keys import AGENT, live_keys, node_keys, read
-from .core.laws import agent_control
+from .core.laws import agent_control, AgentLaw
 from .core.scenario import scenario_of
 from .core.schedule import window_steps
 from .core.settings import AgentSettings, read_agent
@@ -88,11 +88,11 @@ class AgentNode(StopsWithZero, Node):
                 f'-p agent_id:={agent_id}')
         values = declare_node_parameters(self, AGENT)
         settings = check_agent(read_agent(values))
-        self.agent_id = agent_id
-        self.index = agent_id - 1
+        self.agent_id, self.index = agent_id, agent_id - 1
         self.settings = settings
         self.spec = settings.spec
         self._target_d2 = self.spec.target_d2
+        self.law = AgentLaw(self.spec, self.index)      # its law, the aligned law's image kept
         self._apply_gains()
         self._virtual = self.spec.virtual_index
         self._is_virtual = self._virtual is not None and self._virtual == self.index
@@ -221,8 +221,8 @@ class AgentNode(StopsWithZero, Node):
         self.z_inbox.join(run, self._now_ns())
         self._pending = None
         self._last_stamp = None
-        self.switch.reset()
-        self.own.reset()
+        for part in (self.switch, self.own, self.law):
+            part.reset()
         if self.halt is not None:
             self.halt.reset()
         if self._is_virtual:
@@ -342,7 +342,7 @@ class AgentNode(StopsWithZero, Node):
         if gradient:              # a gradient phase of a switching law: no z
             target, virtual, z = self._gradient_d2, None, None
         seen = self.own.seen(stamp, rel)          # against its own point over the loop
-        u, _ = agent_control(self.index, seen, z, target, virtual)
+        u = self.law(seen, z, target, virtual)
         self._send(self.robot_command(u, seen).command, stamp)
 
     def _step_virtual(self, stamp: int, rel: np.ndarray) -> None:

@@ -29,7 +29,8 @@ from k4_formation_agent.core.critical import find_critical_points
 from k4_formation_agent.core.geometry import distance_errors
 from k4_formation_agent.core.latency import declared_delay, delay_lines, delay_verdict
 from k4_formation_agent.core.laws import ControlLaw
-from k4_formation_agent.core.linearization import hessian, hybrid_dt_bound, linearize
+from k4_formation_agent.core.linearization import (aligned_analysis, hessian, hybrid_dt_bound,
+                                                   linearize)
 from k4_formation_agent.core.model import simulate
 from k4_formation_agent.core.report import write_json
 from k4_formation_agent.core.settings import default_tolerance, tolerance_warnings
@@ -435,8 +436,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.loop_delay is not None and not args.loop_delay >= 0:
             return fail(f'--loop-delay: must be >= 0 s, got {args.loop_delay!r}', PROG)
         cfg = load(args.config, positions_required=False)
-        res = analyze(cfg, args.loop_delay)
-        print(render(res, args.config))
+        res = (aligned_analysis(cfg.spec, cfg.sim.dt, args.config) if cfg.spec.aligned
+               else analyze(cfg, args.loop_delay))        # the aligned law: its own rate
+        print(res.pop('report') if cfg.spec.aligned else render(res, args.config))
         if args.json:
             write_json(args.json, res)
         return 0

@@ -23,7 +23,7 @@ from typing import Any
 
 from k4_formation_agent.core.command import agent_command
 from k4_formation_agent.core.geometry import edge_index, neighbours
-from k4_formation_agent.core.laws import agent_control
+from k4_formation_agent.core.laws import agent_control, AgentLaw
 from k4_formation_agent.core.schedule import LawSchedule, window_steps
 from k4_formation_agent.core.settings import AgentSettings, FormationConfig
 from k4_formation_agent.ownmotion import OwnMotion
@@ -66,6 +66,7 @@ def emulate(cfg: FormationConfig, world: Any, log=lambda level, text: None,
     own = [OwnMotion(AgentSettings(spec, sim.dt, sim.initial_virtual_z, True), dt_ns,
                      lambda text: log('warning', text))
            for _ in range(4)]
+    laws = [AgentLaw(spec, i) for i in range(4)]      # the aligned law's images kept
     schedule = (LawSchedule(spec.lifted, spec.switch_potential,
                             window_steps(spec.lift_window, sim.dt)) if spec.switching else None)
     t0 = time.monotonic()
@@ -86,7 +87,10 @@ def emulate(cfg: FormationConfig, world: Any, log=lambda level, text: None,
                 u, _ = agent_control(i, rel[i], None, gradient_d2, None)
                 cmds[i] = agent_command(spec, i, u, rel[i]).command
                 continue
-            u, uz = agent_control(i, rel[i], z, target, virtual)
+            if spec.aligned:
+                u, uz = laws[i](rel[i], None, target, None), None
+            else:
+                u, uz = agent_control(i, rel[i], z, target, virtual)
             out = agent_command(spec, i, u, rel[i])
             cmds[i] = out.command
             if i == virtual:

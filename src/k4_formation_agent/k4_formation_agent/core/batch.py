@@ -18,6 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import jit
+from .errors import ConfigError
 from .geometry import EDGES
 from .kinematics import limit_factor
 from .laws import precondition
@@ -166,6 +167,9 @@ def integrate_batch(spec: FormationSpec, p: np.ndarray, z: np.ndarray, h: float,
     Where numba is installed the same steps run compiled, sample by sample (:mod:`.jit`,
     equal to rounding; ``K4_JIT=0`` keeps numpy).
     """
+    if spec.aligned:
+        raise ConfigError('control_law: aligned does not run in the basin study or the sweeps yet '
+                          '(issue 41); run it in the centralised model or the nodes')
     if theta is None:
         theta = np.zeros(p.shape[:2])
     if jit.enabled():

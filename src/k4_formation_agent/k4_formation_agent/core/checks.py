@@ -69,7 +69,10 @@ def check_spec(spec: FormationSpec) -> FormationSpec:
         except RealizabilityError as err:
             raise ConfigError(str(err)) from None
         spec = replace(spec, realizability=real, input_warning=real.warning)
-    if spec.law is not ControlLaw.GRADIENT:
+    if spec.aligned and spec.jacobi:
+        raise ConfigError('preconditioner: jacobi does not apply to control_law: aligned (its '
+                          'rate is already the gain on every mode of the shape); use none')
+    if spec.law not in (ControlLaw.GRADIENT, ControlLaw.ALIGNED):
         _check_virtual_base(spec)
     if spec.switching:
         spec = with_hybrid(spec, spec.switch_margin, spec.critical_value)
@@ -220,7 +223,7 @@ def config_warnings(spec: FormationSpec, dt: float, conditioning: bool = True,
         if conditioning:
             out += hybrid_warnings(spec, dt)
     margin, lin = euler_stability(spec, dt)
-    if conditioning:
+    if conditioning and not spec.aligned:          # alpha and kappa: the paper's laws'
         out += conditioning_warnings(spec)
     if margin < SLOW_WARN_MARGIN and not lin.degenerate:
         out.append(f'dt*gain*lambda_max = {margin:.3g}: the rates of the law scale with gain and '

@@ -144,7 +144,9 @@ KEYS: tuple[Key, ...] = (
                    "until the gradient potential is below switch_margin x c*) or 'lifted' "
                    '(gradient first, lifted to the virtual law if it stalls above that level '
                    "with no pair within the safety filter's reach r*, the gradient law for good "
-                   'below it; docs/safety.md)'),
+                   "below it; docs/safety.md) or 'aligned' (each agent moves to its place in "
+                   'the least-squares fit of the shape to what it sees; gain in 1/s; '
+                   'docs/analysis.md)'),
     _k('virtual_agent', 'integer', 4, lo=1, hi=4, nodes=_FORMATION, scenario='virtual',
        description='agent 1..4 carrying the virtual coordinate (paper: 4)'),
     _k('alpha', 'double', derived="the formation's size (rms d_ij)", unit='m',

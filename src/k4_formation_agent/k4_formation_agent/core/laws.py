@@ -35,6 +35,7 @@ from . import scalar
 from .geometry import edge_index, EDGES, incidence_matrix, neighbours
 
 __all__ = [
+    'AgentLaw',
     'ControlLaw',
     'agent_control',
     'aligned_velocity',
@@ -62,6 +63,9 @@ class ControlLaw(str, Enum):
     #: The gradient law first; lifted to the virtual law if it stalls above switch_margin * c*,
     #: back to the gradient law for good below it (see :mod:`.schedule`).
     LIFTED = 'lifted'
+    #: Each agent moves to its place in the least-squares fit of the shape to what it sees
+    #: (:func:`.scalar.aligned`; issue 41: the model and the nodes, not the basin study yet).
+    ALIGNED = 'aligned'
 
 
 def _virtual_mask(virtual_agent: int) -> np.ndarray:
@@ -187,6 +191,38 @@ def agent_control(agent: int, relative: np.ndarray, z: float | None, target_d2: 
     if virtual_agent is not None and agent == virtual_agent:
         return np.array([ux, uy]), -zf * s
     return np.array([ux, uy]), None
+
+
+class AgentLaw:
+    """
+    One agent's unit-gain law from what it sees, as its node runs it.
+
+    The paper's two laws (:func:`agent_control`), or the aligned law, whose image of the shape
+    it keeps from step to step.
+
+    :param spec: the formation (:class:`.spec.FormationSpec`); ``index``: the agent (0-based).
+    """
+
+    def __init__(self, spec, index: int) -> None:
+        self.index = index
+        self.aligned = spec.law is ControlLaw.ALIGNED
+        a = np.asarray(spec.shape, dtype=float) if self.aligned else np.zeros((4, 2))
+        self.ax, self.ay = tuple(a[:, 0].tolist()), tuple(a[:, 1].tolist())
+        self.mirror = 0
+
+    def reset(self) -> None:
+        """Start again (a new run): the aligned law chooses its image afresh."""
+        self.mirror = 0
+
+    def __call__(self, relative: np.ndarray, z: float | None, target_d2: np.ndarray,
+                 virtual_agent: int | None) -> np.ndarray:
+        """Return ``u`` ``(2,)`` [the agent's frame] (:func:`agent_control`'s arguments)."""
+        if not self.aligned:
+            return agent_control(self.index, relative, z, target_d2, virtual_agent)[0]
+        (x0, y0), (x1, y1), (x2, y2) = np.asarray(relative, dtype=float).reshape(3, 2).tolist()
+        ux, uy, self.mirror = scalar.aligned((x0, x1, x2), (y0, y1, y2), self.index, self.ax,
+                                             self.ay, self.mirror, scalar.ALIGN_KEEP)
+        return np.array([ux, uy])
 
 
 def agent_edges(agent: int, target_d2: np.ndarray, virtual_agent: int | None

@@ -22,11 +22,11 @@ import numpy as np
 from .critical import sublevel_curvature
 from .errors import StabilityError
 from .geometry import classical_mds, distance_errors, EDGES
-from .laws import centralized_velocity, precondition
+from .laws import aligned_velocity, centralized_velocity, precondition
 from .spec import FormationSpec
 
-__all__ = ['Linearization', 'ZERO_EIGEN_RTOL', 'delayed_loop_radius', 'delay_bound',
-           'euler_stability', 'hessian', 'hybrid_dt_bound', 'law_fit', 'linearize',
+__all__ = ['Linearization', 'ZERO_EIGEN_RTOL', 'aligned_analysis', 'delayed_loop_radius',
+           'delay_bound', 'euler_stability', 'hessian', 'hybrid_dt_bound', 'law_fit', 'linearize',
            'metric_matrix',
            'state_gradient', 'target_state']
 
@@ -74,6 +74,25 @@ def law_fit(spec: FormationSpec, iterations: int = 30) -> tuple[np.ndarray, floa
     return q, (float(x[8]) if virtual else 0.0), residual
 
 
+def _aligned_hessian(spec: FormationSpec, p: np.ndarray) -> np.ndarray:
+    """
+    Return the aligned law's ``(8, 8)`` Hessian: -du/dp by central differences (symmetric).
+
+    Its law is the negative gradient of half the fit's residual (``tests/test_aligned.py``),
+    whose Hessian at the target is the projection off the rigid motions: 1 on the five shape
+    modes (the rate is the gain's on every one of them), 0 on the three rigid ones.
+    """
+    h = 1e-6 * spec.scale
+    out = np.zeros((8, 8))
+    for k in range(8):
+        e = np.zeros(8)
+        e[k] = h
+        up = aligned_velocity(p + e.reshape(4, 2), spec.shape, np.zeros(4), 1.0)[0]
+        down = aligned_velocity(p - e.reshape(4, 2), spec.shape, np.zeros(4), 1.0)[0]
+        out[:, k] = -(up - down).ravel() / (2 * h)
+    return 0.5 * (out + out.T)
+
+
 def hessian(spec: FormationSpec, p: np.ndarray, z: float = 0.0) -> np.ndarray:
     """
     Analytic Hessian of the law's potential at ``(p, z)``.
@@ -84,6 +103,8 @@ def hessian(spec: FormationSpec, p: np.ndarray, z: float = 0.0) -> np.ndarray:
     :attr:`FormationSpec.metric` (identity with the default per-agent gains).
     """
     p = np.asarray(p, dtype=float).reshape(4, 2)
+    if spec.aligned:
+        return _aligned_hessian(spec, p)
     v = spec.virtual_index
     n = 8 if v is None else 9
     target = spec.target_d2
@@ -317,3 +338,30 @@ def delayed_loop_radius(spec: FormationSpec, dt: float, d: int,
     q, _ = np.linalg.qr(np.concatenate([rigid, np.eye(size)], axis=1))
     rest = q[:, 3:size]
     return float(np.max(np.abs(np.linalg.eigvals(rest.T @ a @ rest))))
+
+
+def aligned_analysis(spec: FormationSpec, dt: float, path: str) -> dict:
+    """
+    Return the aligned law's rate and recommended gain, with ``report``: its lines for ``path``.
+
+    Its Hessian at the target is 1 on every mode of the shape (kappa 1): each mode's error
+    shrinks by ``|1 - dt gain|`` a step near the target, and ``dt gain = 1`` (the gain
+    recommended, 1/dt [1/s]) removes it in one.  A speed limit, not the gain, then sets the
+    time far from the target; a loop delay is judged by ``check_config``.
+    """
+    lin = linearize(spec)
+    h = dt * spec.gain
+    out = {'law': 'aligned', 'lambda_min': lin.lambda_min, 'lambda_max': lin.lambda_max,
+           'kappa': lin.kappa, 'dt_gain': h, 'rate_per_s': spec.gain * lin.lambda_min,
+           'steps_per_decade': lin.steps_per_decade(h),
+           'max_stable_dt': lin.max_stable_dt(spec.gain),
+           'recommended_gain': 1.0 / (dt * lin.lambda_max)}
+    out['report'] = '\n'.join([
+        f'{path}: dt {dt:g} s, gain {spec.gain:g}',
+        f'aligned: lambda_min {lin.lambda_min:.4g}, lambda_max {lin.lambda_max:.4g} (kappa '
+        f'{lin.kappa:.3g}): every mode of the shape decays at {out["rate_per_s"]:.4g} /s; '
+        f'dt*gain = {h:.3g} (< 2 required): {out["steps_per_decade"]:.3g} steps per tenfold '
+        'error reduction',
+        f'recommended: gain {out["recommended_gain"]:.4g} (dt*gain = 1: near the target the '
+        'error goes in one step; far from it a speed limit sets the time)'])
+    return out

@@ -12,7 +12,12 @@ with ``preconditioner: jacobi`` u_i is first multiplied by agent i's block Jacob
 (:func:`.laws.precondition`), as the agents do.
 
 Explicit Euler is stable near the target only while dt * gain * lambda_max < 2
-(:mod:`.linearization` has the linearisation and the bound).
+(:mod:`.linearization` has the linearisation and the bound).  The aligned law has no z; its
+state is each agent's image of the shape (``mirror``), carried from step to step.
+
+Why one module over 450 lines: one step of the whole system (:func:`step`, its delayed
+form) and the run around it (:func:`simulate`) share every stage of the agents' pipeline
+(law, gains, limits, filter) in one order; split, that order would be written twice.
 """
 
 from __future__ import annotations
@@ -27,9 +32,10 @@ import numpy as np
 from .critical import gradient_potential
 from .geometry import distance_errors, neighbours
 from .kinematics import speed_factor, unicycle_euler, unicycle_limited
-from .laws import centralized_velocity, ControlLaw, precondition
+from .laws import aligned_velocity, centralized_velocity, ControlLaw, precondition
 from .prediction import predict_points
 from .safety import safe_commands
+from .scalar import ALIGN_KEEP
 from .schedule import LawSchedule, window_steps
 from .separation import held_pairs, moved_shape, near_barrier, SafetyRecord, shape_rate
 from .spec import FormationSpec
@@ -52,6 +58,7 @@ class Step(NamedTuple):
     infeasible: np.ndarray      # (...) bool: some agent's safety constraints had no solution
     nominal_rate: np.ndarray    # (...) [m/s]: how fast the law's velocities change the shape
     held: np.ndarray            # (..., 6) bool: the pairs the barrier holds (edge order)
+    mirror: np.ndarray | None = None    # (..., 4) the aligned law's image of each agent
 
 
 def _filtered(spec: FormationSpec, points: np.ndarray, vel: np.ndarray
@@ -79,6 +86,7 @@ class Velocities(NamedTuple):
     held: np.ndarray            # (..., 6) bool: the pairs the barrier holds (edge order)
     pre: np.ndarray             # (..., 4) the limits' factor applied before the filter (1 but
     #                             with limit_first); the virtual agent's slows z too
+    mirror: np.ndarray | None = None    # (..., 4) the aligned law's image of each agent
 
 
 def limit_factors(spec: FormationSpec, vel: np.ndarray, theta: np.ndarray | None
@@ -130,20 +138,32 @@ def asked(spec: FormationSpec, points: np.ndarray, z: np.ndarray | float
     return _asked(spec, points, spec.gain * g * u, u_z)
 
 
-def law_velocity(spec: FormationSpec, points: np.ndarray, z: np.ndarray | float
-                 ) -> tuple[np.ndarray, np.ndarray]:
+def law_velocity(spec: FormationSpec, points: np.ndarray, z: np.ndarray | float,
+                 mirror: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """
     Return the unit-gain law ``(u, u_z)`` at ``points`` ``(..., 4, 2)`` [m; world], ``z``.
 
     :func:`.laws.centralized_velocity`, each agent's input then multiplied by its block
-    Jacobi metric with ``preconditioner: jacobi`` (as :func:`.command.agent_command`).
+    Jacobi metric with ``preconditioner: jacobi`` (as :func:`.command.agent_command`); the
+    aligned law's :func:`.laws.aligned_velocity` with each agent's image ``mirror``
+    ``(..., 4)`` (None: the better one).
     """
+    return _law(spec, points, z, mirror)[:2]
+
+
+def _law(spec: FormationSpec, points: np.ndarray, z: np.ndarray | float,
+         mirror: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """:func:`law_velocity` and the aligned law's new images (None for the other laws)."""
+    if spec.aligned:
+        m = np.zeros(np.shape(points)[:-1]) if mirror is None else mirror
+        u, m = aligned_velocity(points, spec.shape, m, ALIGN_KEEP)
+        return u, np.zeros(np.shape(points)[:-2]), m
     u, u_z = centralized_velocity(points, z, spec.target_d2, spec.virtual_index)
     if spec.jacobi:
         points = np.asarray(points, dtype=float)
         rel = points[..., _NBR, :] - points[..., :, None, :]         # (..., 4, 3, 2)
         u = precondition(rel, u, spec.scale)
-    return u, u_z
+    return u, u_z, None
 
 
 def _asked(spec: FormationSpec, points: np.ndarray, vel: np.ndarray, u_z: np.ndarray
@@ -156,7 +176,8 @@ def _asked(spec: FormationSpec, points: np.ndarray, vel: np.ndarray, u_z: np.nda
 
 
 def velocities(spec: FormationSpec, points: np.ndarray, z: np.ndarray | float,
-               theta: np.ndarray | None = None) -> Velocities:
+               theta: np.ndarray | None = None, mirror: np.ndarray | None = None
+               ) -> Velocities:
     """
     Return every agent's velocity at controlled points ``points`` ``(..., 4, 2)`` and ``z``.
 
@@ -164,8 +185,9 @@ def velocities(spec: FormationSpec, points: np.ndarray, z: np.ndarray | float,
     world frame; the robots' limits are applied by :func:`step`.  With the filter and a limit
     on (:attr:`.spec.FormationSpec.limit_first`) the filter sees the limited velocity (a
     unicycle's limits need its headings ``theta`` ``(..., 4)``), and ``pre`` is that factor.
+    ``mirror``: the aligned law's images of the step before (:func:`law_velocity`).
     """
-    u, u_z = law_velocity(spec, points, z)
+    u, u_z, mirror = _law(spec, points, z, mirror)
     g = np.asarray(spec.agent_gains, dtype=float)[:, None]
     vel = spec.gain * g * u                                           # world frame [m/s]
     batch = np.shape(vel)[:-2]              # no filter, no deadlock to judge: 0, none held
@@ -176,11 +198,11 @@ def velocities(spec: FormationSpec, points: np.ndarray, z: np.ndarray | float,
         pre = limit_factors(spec, vel, theta)
         vel = vel * pre[..., None]
     vel, active, infeasible = _filtered(spec, points, vel)
-    return Velocities(u, vel, u_z, active, infeasible, nominal, held, pre)
+    return Velocities(u, vel, u_z, active, infeasible, nominal, held, pre, mirror)
 
 
 def step(spec: FormationSpec, robots: np.ndarray, theta: np.ndarray, z: np.ndarray | float,
-         dt: float) -> Step:
+         dt: float, mirror: np.ndarray | None = None) -> Step:
     """
     One explicit-Euler step of the whole system (batch-capable), as the agents compute it.
 
@@ -192,12 +214,13 @@ def step(spec: FormationSpec, robots: np.ndarray, theta: np.ndarray, z: np.ndarr
 
     :param robots: ``(..., 4, 2)`` robot positions [m; world]; theta: ``(..., 4)`` [rad].
     :param z: ``(...)`` virtual coordinate [m] (carried unchanged by the gradient law).
-    :param dt: step [s].
+    :param dt: step [s]; ``mirror``: the aligned law's images (:func:`velocities`).
     """
     z = np.asarray(z, dtype=float)
     theta = np.asarray(theta, dtype=float)
     points = controlled_points(robots, theta, spec.kinematics, spec.hand_offset)
-    u, vel, u_z, active, infeasible, nominal, held, pre = velocities(spec, points, z, theta)
+    out = velocities(spec, points, z, theta, mirror)
+    u, vel, u_z, active, infeasible, nominal, held, pre = out[:8]
     if spec.unicycle:
         body = np.einsum('...iba,...ib->...ia', rotation(theta), vel)   # R(theta_i)^T vel_i
         cmd, s = unicycle_limited(body, spec.hand_offset, spec.max_speed, spec.max_turn_rate)
@@ -211,14 +234,15 @@ def step(spec: FormationSpec, robots: np.ndarray, theta: np.ndarray, z: np.ndarr
         g = np.asarray(spec.agent_gains, dtype=float)[:, None]
         return Step(robots + dt * spec.gain * g * u, theta,
                     z + dt * spec.gain * spec.virtual_gain * u_z, active, infeasible, nominal,
-                    held)
+                    held, out.mirror)
     sz = s[..., spec.virtual_agent] if spec.virtual_index is not None else 1.0
     return Step(robots, theta, z + dt * spec.gain * spec.virtual_gain * sz * u_z, active,
-                infeasible, nominal, held)
+                infeasible, nominal, held, out.mirror)
 
 
 def delayed_step(spec: FormationSpec, robots: np.ndarray, theta: np.ndarray,
-                 z: np.ndarray | float, dt: float, queue: deque) -> Step:
+                 z: np.ndarray | float, dt: float, queue: deque,
+                 mirror: np.ndarray | None = None) -> Step:
     """
     One step of the delayed loop (``loop_delay_steps`` d > 0), batch-capable.
 
@@ -236,8 +260,9 @@ def delayed_step(spec: FormationSpec, robots: np.ndarray, theta: np.ndarray,
     z = np.asarray(z, dtype=float)
     theta = np.asarray(theta, dtype=float)
     points = controlled_points(robots, theta, spec.kinematics, spec.hand_offset)
-    measured = velocities(spec, points, z, theta)
+    measured = velocities(spec, points, z, theta, mirror)
     vel, u_z, heading, pre = measured.vel, measured.u_z, theta, measured.pre
+    images = measured.mirror
     if spec.compensating and queue:
         hat, heading = predict_points(robots, theta, list(queue), dt, spec.unicycle,
                                       spec.hand_offset)
@@ -245,9 +270,12 @@ def delayed_step(spec: FormationSpec, robots: np.ndarray, theta: np.ndarray,
         for i in range(4):
             seen = np.array(points)
             seen[..., i, :] = hat[..., i, :]
-            own = velocities(spec, seen, z, heading)
+            own = velocities(spec, seen, z, heading, mirror)
             vel[..., i, :] = own.vel[..., i, :]
             pre[..., i] = own.pre[..., i]
+            if images is not None:           # each agent's image, from what it sees
+                images = np.array(images)
+                images[..., i] = own.mirror[..., i]
             if i == spec.virtual_index:
                 u_z = own.u_z
     if spec.unicycle:
@@ -265,7 +293,8 @@ def delayed_step(spec: FormationSpec, robots: np.ndarray, theta: np.ndarray,
         robots = robots + dt * applied
     sz = s[..., spec.virtual_agent] if spec.virtual_index is not None else 1.0
     return Step(robots, theta, z + dt * spec.gain * spec.virtual_gain * sz * u_z,
-                measured.active, measured.infeasible, measured.nominal_rate, measured.held)
+                measured.active, measured.infeasible, measured.nominal_rate, measured.held,
+                images)
 
 
 def euler_step(spec: FormationSpec, p: np.ndarray, z: np.ndarray | float,
@@ -378,6 +407,7 @@ def simulate(spec: FormationSpec, p0: np.ndarray, z0: float, dt: float, max_step
     record_safety.observe(0, p, robots if unicycle else None)   # SI: robots are the points
     watching = spec.safe             # the deadlock watch (no filter: nothing to judge)
     queue: deque = deque()           # the delayed loop's commands not yet integrated
+    mirror = None                    # the aligned law: each agent chooses its image afresh
     # lifted: no lift with a pair this close (the barrier's); nothing to check otherwise
     reach = spec.filter_reach if spec.lifted else None
     while True:
@@ -396,9 +426,10 @@ def simulate(spec: FormationSpec, p0: np.ndarray, z0: float, dt: float, max_step
         if steps >= max_steps:
             break
         if spec.loop_delay_steps > 0:
-            out = delayed_step(law_at(steps), robots, theta, z, dt, queue)
+            out = delayed_step(law_at(steps), robots, theta, z, dt, queue, mirror)
         else:
-            out = step(law_at(steps), robots, theta if unicycle else np.zeros(4), z, dt)
+            out = step(law_at(steps), robots, theta if unicycle else np.zeros(4), z, dt, mirror)
+        mirror = out.mirror              # the aligned law's images (None for the others)
         before, z_before = p, z
         robots, z = out.robots, float(out.z)
         if lift:

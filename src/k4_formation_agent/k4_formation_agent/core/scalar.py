@@ -31,9 +31,9 @@ from __future__ import annotations
 
 import math
 
-__all__ = ['ESCAPE_CODE', 'FEASIBILITY_RTOL', 'INLINED', 'PAIRS', 'PASS_LEAN', 'agent_step',
-           'aligned', 'command', 'constraints', 'escape', 'integrate_samples', 'jacobi', 'law',
-           'least_slack', 'limit', 'robot_factor', 'safe', 'safe_filter']
+__all__ = ['ALIGN_KEEP', 'ESCAPE_CODE', 'FEASIBILITY_RTOL', 'INLINED', 'PAIRS', 'PASS_LEAN',
+           'agent_step', 'aligned', 'command', 'constraints', 'escape', 'integrate_samples',
+           'jacobi', 'law', 'least_slack', 'limit', 'robot_factor', 'safe', 'safe_filter']
 
 #: Relative tolerance of the feasibility test (the constraints are assembled from products of
 #: lengths and speeds, exact to a few ulps).
@@ -52,6 +52,9 @@ PASS_LEAN = 0.0
 #: (``bench_safety.py``): 3.1e6 -> 4.9e6 sample-steps/s with ``orbit``, the first compile
 #: 4.4 s either way; inlining every function gave the same speed and a 16.6 s compile.
 INLINED = ('law', 'safe', 'command', 'agent_step')
+#: The aligned law takes the other image of the shape only once it fits this much better
+#: (|S| of the fit, :func:`aligned`): a tie (the four points on a line) does not chatter.
+ALIGN_KEEP = 1.05
 #: ``deadlock_escape`` as the integer the compiled code takes (``slide`` and ``orbit`` differ
 #: only in their cap, :func:`.safety.escape_cap`).
 ESCAPE_CODE = {'none': 0, 'tangent': 1, 'slide': 2, 'orbit': 2, 'pass': 3}
@@ -95,7 +98,7 @@ def aligned(rx, ry, index, ax, ay, mirror, keep):
     the desired shape about its centroid (any frame); the image used is ``ax, mirror * ay``.
     ``mirror``: the image of the last step (+1, -1; 0: none yet, the better one); the other
     image is taken only once it fits better by the factor ``keep`` (> 1: the hysteresis that
-    keeps a tie from chattering).  Not wired into the nodes yet (see docs/development.md).
+    keeps a tie from chattering: :data:`ALIGN_KEEP`).
     """
     mx = 0.25 * (rx[0] + rx[1] + rx[2])
     my = 0.25 * (ry[0] + ry[1] + ry[2])

@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 
-from .geometry import Realizability, virtual_squared_distances
+from .geometry import classical_mds, Realizability, virtual_squared_distances
 from .kinematics import Kinematics
 from .laws import ControlLaw
 
@@ -29,7 +29,7 @@ class FormationSpec:
     :ivar d2: ``(6,)`` desired squared distances [m^2] in edge order (12,13,14,23,24,34).
     :ivar alpha: height of the virtual tetrahedron [m], > 0.
     :ivar law: the control law.
-    :ivar gain: scalar gain [1/(m^2 s)] multiplying the unit-gain law, > 0.
+    :ivar gain: scalar gain [1/(m^2 s); the aligned law's: 1/s] multiplying the unit-gain law.
     :ivar virtual_agent: 0-based index of the agent carrying the virtual coordinate.
     """
 
@@ -163,7 +163,24 @@ class FormationSpec:
     @property
     def virtual_index(self) -> int | None:
         """0-based virtual agent for the virtual (and hybrid) law, None for the gradient law."""
-        return self.virtual_agent if self.law is not ControlLaw.GRADIENT else None
+        if self.law in (ControlLaw.GRADIENT, ControlLaw.ALIGNED):
+            return None
+        return self.virtual_agent
+
+    @property
+    def aligned(self) -> bool:
+        """Tell whether the law is the aligned one (no virtual coordinate, no potential of d)."""
+        return self.law is ControlLaw.ALIGNED
+
+    @property
+    def shape(self) -> np.ndarray:
+        """Return the desired shape ``(4, 2)`` [m] about its centroid (MDS; the aligned law)."""
+        hit = self.__dict__.get('_shape')
+        if hit is None:
+            hit = classical_mds(self.d2)
+            hit = hit - hit.mean(axis=0)
+            object.__setattr__(self, '_shape', hit)
+        return hit
 
     @property
     def target_d2(self) -> np.ndarray:
