@@ -1,4 +1,4 @@
-"""The aligned law's core (issue 41): the scalar tier against the array tier, and its behaviour."""
+"""The aligned law: the scalar tier against the array tier, its behaviour, model and nodes."""
 
 import math
 

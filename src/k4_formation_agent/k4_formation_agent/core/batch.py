@@ -169,7 +169,7 @@ def integrate_batch(spec: FormationSpec, p: np.ndarray, z: np.ndarray, h: float,
     """
     if spec.aligned:
         raise ConfigError('control_law: aligned does not run in the basin study or the sweeps yet '
-                          '(issue 41); run it in the centralised model or the nodes')
+                          '(not in the kernel); run it in the centralised model or the nodes')
     if theta is None:
         theta = np.zeros(p.shape[:2])
     if jit.enabled():

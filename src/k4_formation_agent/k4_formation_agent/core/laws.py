@@ -64,7 +64,7 @@ class ControlLaw(str, Enum):
     #: back to the gradient law for good below it (see :mod:`.schedule`).
     LIFTED = 'lifted'
     #: Each agent moves to its place in the least-squares fit of the shape to what it sees
-    #: (:func:`.scalar.aligned`; issue 41: the model and the nodes, not the basin study yet).
+    #: (:func:`.scalar.aligned`; the model and the nodes, not the basin study yet).
     ALIGNED = 'aligned'
 
 
@@ -134,7 +134,7 @@ def aligned_velocity(p: np.ndarray, shape: np.ndarray, mirror: np.ndarray, keep:
     """
     Return the aligned law of every agent at once ``(u (..., 4, 2), mirror (..., 4))``.
 
-    The array tier of :func:`.scalar.aligned` (issue 41, not wired into the nodes yet): in K4
+    The array tier of :func:`.scalar.aligned` (the model's; the nodes run the scalar one): in K4
     every agent sees the whole configuration, so each one's fit is that of ``p`` ``(..., 4, 2)``
     [m; world] to ``shape`` ``(4, 2)`` [m; any frame]: the proper rotation R of 2-D
     Procrustes (from the SVD of the cross-covariance, with the determinant's sign), about

@@ -90,7 +90,7 @@ def aligned(rx, ry, index, ax, ay, mirror, keep):
     """
     Return one agent's aligned law ``(ux, uy, mirror)``: towards its place in the best fit.
 
-    Issue 41's coordinate-free law (Aranda et al., Automatica 2015, for the complete graph):
+    The coordinate-free law of Aranda et al. (Automatica 2015) for the complete graph:
     the agent (0-based ``index``, at the origin of its frame) fits the desired shape to the
     four points it sees by the rotation about the centroids that aligns them best (least
     squares), and moves to its own point of that fit: ``u = q_bar + R a_index`` [m per unit
