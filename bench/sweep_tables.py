@@ -152,10 +152,11 @@ def arrival(path: str) -> None:
     rows = _rows(path)
     _header(rows, 'robots | gains | D / d_min | ')
     laws = list(dict.fromkeys(r['control_law'] for r in rows))
+    fracs = sorted({float(r['safety_distance'].split()[0]) for r in rows})   # 'K x d_min'
     for kin in dict.fromkeys(r['kinematics'] for r in rows):
         for gains in GAINS:
             for law in laws:
-                for frac in (0.25, 0.75):
+                for frac in fracs:
                     cell = [{**r, '_d': frac * r['d_min']} for r in rows
                             if r['kinematics'] == kin and r['control_law'] == law
                             and r['safety_distance'] == f'{frac:g} x d_min'

@@ -1,18 +1,21 @@
 """The aligned law: the scalar tier against the array tier, its behaviour, model and nodes."""
 
+from dataclasses import replace
 import math
 
 import numpy as np
 import pytest
-from k4_formation_agent.core import scalar
-from k4_formation_agent.core.basin import classify
-from k4_formation_agent.core.checks import check_scenario, config_warnings, parse
+from k4_formation_agent.core import jit, scalar
+from k4_formation_agent.core.basin import classify, CONVERGED
+from k4_formation_agent.core.batch import integrate_batch
+from k4_formation_agent.core.checks import config_warnings, parse
 from k4_formation_agent.core.errors import ConfigError, StabilityError
 from k4_formation_agent.core.geometry import (classical_mds, distance_errors, neighbours,
                                               pairwise_squared_distances)
 from k4_formation_agent.core.laws import aligned_velocity
+from k4_formation_agent.core.linearization import euler_stability
 from k4_formation_agent.core.model import simulate
-from k4_testing import PAPER_D2, paper_params, run_system
+from k4_testing import PAPER_D2, paper_params, run_system, safe_starts
 
 SHAPE = classical_mds(PAPER_D2)
 A = SHAPE - SHAPE.mean(axis=0)
@@ -156,15 +159,38 @@ def test_its_rate_is_the_gain_on_every_mode_and_euler_is_bounded():
     lin = linearize(parse(paper_params(**ALIGNED)).spec)
     assert lin.lambda_min == pytest.approx(1.0, rel=1e-6)
     assert lin.lambda_max == pytest.approx(1.0, rel=1e-6)
-    with pytest.raises(StabilityError, match='dt'):
-        check_scenario(parse(paper_params(**{**ALIGNED, 'gain': 200.0})))
-        config_warnings(parse(paper_params(**{**ALIGNED, 'gain': 200.0})).spec, 0.01)
+    assert config_warnings(parse(paper_params(**ALIGNED)).spec, 0.01) == []
 
 
 def test_bad_values_for_the_aligned_law_are_refused():
     with pytest.raises(ConfigError, match='^preconditioner: jacobi does not apply to '
                                           'control_law: aligned'):
         parse(paper_params(**ALIGNED, preconditioner='jacobi'))
+    with pytest.raises(StabilityError, match='dt'):
+        euler_stability(parse(paper_params(**{**ALIGNED, 'gain': 200.0})).spec, 0.01)
+
+
+@pytest.mark.parametrize('limits', [{}, {'max_speed': 1.0},
+                                    {'max_speed': 1.0, 'safety_distance': 1.1}])
+def test_the_basin_kernel_steps_the_aligned_law_as_the_model_does(limits):
+    """Compiled, and as Python (numba absent), the kernel's steps are the model's."""
+    spec = replace(parse(paper_params(**ALIGNED)).spec, **limits)
+    p0 = safe_starts(np.random.default_rng(1), 6, 1.2, 4.0)
+    mirror, slow = np.zeros((6, 4)), np.zeros((6, 4))
+    q = integrate_batch(spec, p0, np.zeros(6), 0.01 * spec.gain, 300, None, None, None, mirror)[0]
+    q2 = jit.integrate(spec, p0, np.zeros(6), 0.01 * spec.gain, 300, None, np.zeros((6, 4)),
+                       None, slow, compiled=False)[0]
+    ref = np.array([simulate(spec, p, 0.0, 0.01, 300, 0.0).positions for p in p0])
+    np.testing.assert_allclose(q, ref, rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(q2, q)
+    np.testing.assert_array_equal(slow, mirror)
+    assert np.all(np.abs(mirror) == 1)
+    res = classify(spec, p0, np.zeros(6), 1e-4, step=0.01 * spec.gain, max_move=None)
+    assert np.all(res.outcome == CONVERGED)
+
+
+def test_a_sweeps_gain_margin_is_the_aligned_laws_own():
+    """``gain: margin 1`` is dt x gain x lambda_max = 1 with the aligned law's lambda (1)."""
+    from k4_formation_sim.sweepfile import _resolve
     spec = parse(paper_params(**ALIGNED)).spec
-    with pytest.raises(ConfigError, match='^control_law: aligned does not run in the basin'):
-        classify(spec, np.zeros((1, 4, 2)) + A, np.zeros(1), 1e-3)
+    assert _resolve('gain', 'margin 1', spec, 0.01) == pytest.approx(100.0, rel=1e-6)

@@ -14,8 +14,8 @@ A sweep file is YAML with these top-level keys (any other is refused):
   distance) or ``'K x d_min'`` (K times its shortest distance) for a length, and
   ``recommended`` for ``alpha`` and ``virtual_agent`` (``analyze``'s recommendation for the
   shape), ``'margin M'`` for ``gain`` (the gain at which dt * gain * lambda_max = M, the
-  largest lambda_max of the cell's law and, any law but ``gradient``, of the gradient law
-  it may run, with the cell's own law, gains and dt; 0 < M < 2, Euler's bound), and
+  largest lambda_max of the cell's law and, any law but ``gradient`` and ``aligned``, of the
+  gradient law it may run, with the cell's own law, gains and dt; 0 < M < 2), and
   ``recommended`` for ``agent_gains`` (``analyze``'s per-agent gains for the law the cell
   ends in: the virtual law's for ``virtual``, the gradient law's for the others);
 * ``cases``: a list of mappings (scenario key: value) crossed with the axes where a full
@@ -227,8 +227,8 @@ def _resolve(name: str, value: Any, spec, dt: float = 0.01) -> Any:
         if not 0.0 < float(m.group(1)) < 2.0:
             raise ConfigError(f'gain: {value!r}: the margin M = dt x gain x lambda_max must '
                               "be in (0, 2) (explicit Euler's bound)")
-        laws = ([ControlLaw.VIRTUAL, ControlLaw.GRADIENT] if spec.law is not ControlLaw.GRADIENT
-                else [ControlLaw.GRADIENT])
+        laws = ([spec.law] if spec.law in (ControlLaw.GRADIENT, ControlLaw.ALIGNED)
+                else [ControlLaw.VIRTUAL, ControlLaw.GRADIENT])
         lam = max(linearize(spec.with_law(law)).lambda_max for law in laws)
         return float(m.group(1)) / (dt * lam)
     m = _RELATIVE.match(value) if isinstance(value, str) else None

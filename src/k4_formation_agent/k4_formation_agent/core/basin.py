@@ -264,11 +264,14 @@ def classify(spec: FormationSpec, p0: np.ndarray, z0: np.ndarray, tolerance: flo
     decided_at = np.full(b, -1)
     cap = None if max_move is None else max_move * scale
 
+    mirror = np.zeros((b, 4))          # the aligned law: each agent's image of the shape
+
     def advance(n: int) -> None:
         for law_spec, idx in _law_groups(spec, gradient, active, switched):
-            sep = separation[idx]
-            pi, zi, ti, thi = integrate_batch(law_spec, p[idx], z[idx], h, n, cap, th[idx], sep)
-            p[idx], z[idx], th[idx], separation[idx] = pi, zi, thi, sep
+            sep, m = separation[idx], mirror[idx]
+            pi, zi, ti, thi = integrate_batch(law_spec, p[idx], z[idx], h, n, cap, th[idx], sep,
+                                              m)
+            p[idx], z[idx], th[idx], separation[idx], mirror[idx] = pi, zi, thi, sep, m
             t[idx] += ti
 
     checks.decide(0, active, p, t, switched)
@@ -313,7 +316,7 @@ def classify(spec: FormationSpec, p0: np.ndarray, z0: np.ndarray, tolerance: flo
         g = np.empty(active.size)
         for law_spec, idx in _law_groups(spec, gradient, active, switched):
             g[np.isin(active, idx)] = gradient_norm(law_spec, p[idx], z[idx])
-        stalled = active[g < grad_tol]
+        stalled = active[g < grad_tol] if not spec.aligned else active[:0]   # no potential of d
         for s in stalled:
             law_spec = gradient if switched[s] else spec
             eq = _equilibrium_near(law_spec, p[s], float(z[s]))

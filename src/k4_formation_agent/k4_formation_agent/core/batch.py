@@ -18,7 +18,6 @@ from __future__ import annotations
 import numpy as np
 
 from . import jit
-from .errors import ConfigError
 from .geometry import EDGES
 from .kinematics import limit_factor
 from .laws import precondition
@@ -138,10 +137,13 @@ BLOCK = 8192
 
 def integrate_batch(spec: FormationSpec, p: np.ndarray, z: np.ndarray, h: float, steps: int,
                     max_move: float | None = None, theta: np.ndarray | None = None,
-                    separation: np.ndarray | None = None
+                    separation: np.ndarray | None = None, mirror: np.ndarray | None = None
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """
     Integrate ``steps`` explicit-Euler steps of unit-gain size ``h`` for a batch.
+
+    The aligned law runs the scalar tier's kernel (:mod:`.jit`; as Python without numba),
+    each agent's image kept in ``mirror`` ``(B, 4)`` (updated in place).
 
     :param spec: formation and law (its gain scales time only; ``h`` is dt * gain), with the
         robots' limits (``max_speed``; for unicycles also ``max_turn_rate``).
@@ -167,13 +169,11 @@ def integrate_batch(spec: FormationSpec, p: np.ndarray, z: np.ndarray, h: float,
     Where numba is installed the same steps run compiled, sample by sample (:mod:`.jit`,
     equal to rounding; ``K4_JIT=0`` keeps numpy).
     """
-    if spec.aligned:
-        raise ConfigError('control_law: aligned does not run in the basin study or the sweeps yet '
-                          '(not in the kernel); run it in the centralised model or the nodes')
     if theta is None:
         theta = np.zeros(p.shape[:2])
-    if jit.enabled():
-        return jit.integrate(spec, p, z, h, steps, max_move, theta, separation)
+    if jit.enabled() or spec.aligned:
+        return jit.integrate(spec, p, z, h, steps, max_move, theta, separation, mirror,
+                             compiled=jit.enabled())
     if p.shape[0] > BLOCK:
         parts = []
         for s in range(0, p.shape[0], BLOCK):

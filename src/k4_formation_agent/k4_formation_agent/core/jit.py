@@ -36,9 +36,9 @@ __all__ = ['ENV', 'compiled', 'enabled', 'integrate']
 #: Environment variable: ``0`` turns the compiled kernel off (numpy is used).
 ENV = 'K4_JIT'
 #: The functions of :mod:`.scalar` that are compiled (every one the kernel loop reaches).
-_COMPILED = ('law', 'jacobi', 'limit', 'robot_factor', '_bounds', '_norms', '_feasible',
-             '_project', 'least_slack', '_screened', 'escape', 'safe_filter', 'safe', 'command',
-             'agent_step', 'integrate_samples')
+_COMPILED = ('law', 'aligned', 'jacobi', 'limit', 'robot_factor', '_bounds', '_norms',
+             '_feasible', '_project', 'least_slack', '_screened', 'escape', 'safe_filter',
+             'safe', 'command', 'agent_step', 'integrate_samples')
 
 
 def enabled() -> bool:
@@ -105,12 +105,16 @@ def _constants(spec, h: float, steps: int, max_move: float, track: bool) -> tupl
                 float(spec.safety_gain) if safe else 0.0, code, cap, float(spec.max_speed), uni,
                 float(spec.max_turn_rate) if uni else 0.0,
                 float(spec.hand_offset) if uni else 1.0)
-        last = (bool(spec.limit_first), bool(spec.jacobi), s2, JACOBI_DAMPING * s2)
+        shape = np.asarray(spec.shape if spec.aligned else np.zeros((4, 2)), dtype=float)
+        last = (bool(spec.limit_first), bool(spec.jacobi), s2, JACOBI_DAMPING * s2,
+                bool(spec.aligned), np.ascontiguousarray(shape[:, 0]),
+                np.ascontiguousarray(shape[:, 1]))
         if len(_CONSTANTS) >= 64:
             _CONSTANTS.clear()
         hit = _CONSTANTS[id(spec)] = (spec, head, tail, last)
     _, head, tail, last = hit
-    return head + (h, steps, max_move) + tail + (track,) + last + (np.zeros((4, 3)),)
+    return (head + (h, steps, max_move) + tail + (track,) + last[:4] + (np.zeros((4, 3)),)
+            + last[4:])
 
 
 #: :func:`_constants` by ``id(spec)``, the spec kept with them (a basin study calls the kernel
@@ -119,15 +123,18 @@ _CONSTANTS: dict[int, tuple] = {}
 
 
 def integrate(spec, p: np.ndarray, z: np.ndarray, h: float, steps: int,
-              max_move: float | None, theta: np.ndarray, separation: np.ndarray | None
+              max_move: float | None, theta: np.ndarray, separation: np.ndarray | None,
+              mirror: np.ndarray | None = None, compiled: bool = True
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """
     :func:`.batch.integrate_batch` compiled: the same arguments (``theta`` given) and results.
 
     ``p`` ``(B, 4, 2)`` [m], ``z`` ``(B,)`` [m], ``theta`` ``(B, 4)`` [rad]; ``separation``
-    ``(B,)`` [m] is lowered in place (None: not tracked).  Returns ``(p, z, t, theta)``.
+    ``(B,)`` [m] is lowered in place (None: not tracked); ``mirror`` ``(B, 4)``: the aligned
+    law's images, updated in place.  Returns ``(p, z, t, theta)``.  ``compiled`` False runs
+    the same kernel as Python (the aligned law without numba: slow, the same numbers).
     """
-    kernel = _load()['integrate_samples']
+    kernel = _load()['integrate_samples'] if compiled else scalar.integrate_samples
     b = p.shape[0]
     x = np.array(p[:, :, 0], dtype=float, order='C')
     y = np.array(p[:, :, 1], dtype=float, order='C')
@@ -136,9 +143,13 @@ def integrate(spec, p: np.ndarray, z: np.ndarray, h: float, steps: int,
     t = np.zeros(b)
     track = separation is not None
     sep = np.array(separation, dtype=float) if track else np.full(b, np.inf)
+    images = (np.zeros((b, 4)) if mirror is None
+              else np.array(mirror, dtype=float, order='C').reshape(b, 4))
     kernel(x, y, zz, th, t, sep, *_constants(spec, float(h), int(steps),
                                              -1.0 if max_move is None else float(max_move),
-                                             track))
+                                             track), images)
     if track:
         separation[...] = sep
+    if mirror is not None:
+        mirror[...] = images
     return np.stack([x, y], axis=-1), zz, t, th

@@ -430,9 +430,13 @@ def agent_step(rx, ry, z, d2, touch, k, jac, s2, damp, first, dist, gamma, code,
 
 def integrate_samples(x, y, z, th, t, sep, nb, d2, touch, virtual, h, steps, max_move, gains,
                       gain, virtual_gain, dist, gamma, code, cap, max_speed, unicycle,
-                      max_turn, hand, track, first, jac, s2, damp, vel):
+                      max_turn, hand, track, first, jac, s2, damp, vel, align, ax, ay, mirror):
     """
     Integrate every sample in place: ``x, y, th`` ``(B, 4)``, ``z, t, sep`` ``(B,)``.
+
+    ``align``: the aligned law (:func:`aligned`) on the shape ``ax, ay`` ``(4,)`` [m] about
+    its centroid, each agent's image in ``mirror`` ``(B, 4)`` (in place), instead of
+    :func:`law`.
 
     :func:`.batch.integrate_batch`'s step, sample by sample: each agent's
     :func:`agent_step` on its neighbours (``nb`` ``(4, 3)``, ascending) with its edges'
@@ -446,6 +450,8 @@ def integrate_samples(x, y, z, th, t, sep, nb, d2, touch, virtual, h, steps, max
     # nothing but the law (the paper's case): command() would only multiply by the gain and
     # divide it out again, so the law's velocity is taken as it is
     plain = not (jac or first or dist > 0 or max_speed > 0 or unicycle)
+    sx = (ax[0], ax[1], ax[2], ax[3])
+    sy = (ay[0], ay[1], ay[2], ay[3])
     for n in range(b):
         min_d2 = sep[n] * sep[n] if track else math.inf
         zn = z[n]
@@ -460,6 +466,10 @@ def integrate_samples(x, y, z, th, t, sep, nb, d2, touch, virtual, h, steps, max
                 if track:
                     for j in range(3):
                         min_d2 = min(min_d2, rx[j] * rx[j] + ry[j] * ry[j])
+                if plain and align:
+                    vel[i, 0], vel[i, 1], mirror[n, i] = aligned(rx, ry, i, sx, sy,
+                                                                 mirror[n, i], ALIGN_KEEP)
+                    continue
                 if plain:
                     vel[i, 0], vel[i, 1], sz = law(rx, ry, (d2[i, 0], d2[i, 1], d2[i, 2]),
                                                    (touch[i, 0], touch[i, 1], touch[i, 2]), zn)
@@ -475,10 +485,17 @@ def integrate_samples(x, y, z, th, t, sep, nb, d2, touch, virtual, h, steps, max
                               (c * ry[0] - sn * rx[0], c * ry[1] - sn * rx[1],
                                c * ry[2] - sn * rx[2]))
                 ki = gain * gains[i]
-                vx, vy, s, pre, _, _, lz = agent_step(
-                    rx, ry, zn, (d2[i, 0], d2[i, 1], d2[i, 2]),
-                    (touch[i, 0], touch[i, 1], touch[i, 2]), ki, jac, s2, damp, first, dist,
-                    gamma, code, cap, unicycle, max_speed, max_turn, hand)
+                if align:
+                    ux, uy, mirror[n, i] = aligned(rx, ry, i, sx, sy, mirror[n, i], ALIGN_KEEP)
+                    vx, vy, s, pre, _, _ = command(ux, uy, rx, ry, ki, jac, s2, damp, first,
+                                                   dist, gamma, code, cap, unicycle, max_speed,
+                                                   max_turn, hand)
+                    lz = 0.0
+                else:
+                    vx, vy, s, pre, _, _, lz = agent_step(
+                        rx, ry, zn, (d2[i, 0], d2[i, 1], d2[i, 2]),
+                        (touch[i, 0], touch[i, 1], touch[i, 2]), ki, jac, s2, damp, first,
+                        dist, gamma, code, cap, unicycle, max_speed, max_turn, hand)
                 back = s / ki                    # back to unit gain, in the world
                 vx *= back
                 vy *= back
