@@ -194,3 +194,23 @@ def test_a_sweeps_gain_margin_is_the_aligned_laws_own():
     from k4_formation_sim.sweepfile import _resolve
     spec = parse(paper_params(**ALIGNED)).spec
     assert _resolve('gain', 'margin 1', spec, 0.01) == pytest.approx(100.0, rel=1e-6)
+
+
+def test_the_delayed_loop_runs_the_aligned_law_as_the_model_does(ros_context):
+    """
+    A 5-step loop (50 ms), each agent predicting its own motion: unicycles, the filter on.
+
+    The nodes in lockstep equal the delayed model, which arrives within 1.2 x the steps of
+    the loop without delay (measured: 699 against 691).
+    """
+    params = paper_params(**{**ALIGNED, 'kinematics': 'unicycle', 'max_speed': 0.5,
+                             'max_turn_rate': 2.0, 'safety_distance': 2.0, 'max_steps': 2000,
+                             'loop_delay_steps': 5, 'convergence_tolerance': 1e-3})
+    ref = _centralised(params)
+    prompt = _centralised({**params, 'loop_delay_steps': 0})
+    assert ref.converged and prompt.converged and ref.steps <= 1.2 * prompt.steps
+    run = run_system(ros_context, params, timeout=120)
+    s = run.summary
+    assert s['converged'] and s['steps'] == ref.steps and s['loop_delay_steps'] == 5
+    np.testing.assert_allclose(run.trajectory[:, 2:10], ref.trajectory[:, :8], rtol=0,
+                               atol=1e-9 * parse(params).spec.scale)
