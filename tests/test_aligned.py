@@ -1,6 +1,7 @@
 """The aligned law: the scalar tier against the array tier, its behaviour, model and nodes."""
 
 from dataclasses import replace
+import json
 import math
 
 import numpy as np
@@ -15,7 +16,8 @@ from k4_formation_agent.core.geometry import (classical_mds, distance_errors, ne
 from k4_formation_agent.core.laws import aligned_velocity
 from k4_formation_agent.core.linearization import euler_stability
 from k4_formation_agent.core.model import simulate
-from k4_testing import PAPER_D2, paper_params, run_system, safe_starts
+from k4_testing import (PAPER_D2, paper_params, run_script, run_system, safe_starts,
+                        write_config)
 
 SHAPE = classical_mds(PAPER_D2)
 A = SHAPE - SHAPE.mean(axis=0)
@@ -214,3 +216,33 @@ def test_the_delayed_loop_runs_the_aligned_law_as_the_model_does(ros_context):
     assert s['converged'] and s['steps'] == ref.steps and s['loop_delay_steps'] == 5
     np.testing.assert_allclose(run.trajectory[:, 2:10], ref.trajectory[:, :8], rtol=0,
                                atol=1e-9 * parse(params).spec.scale)
+
+
+@pytest.mark.realtime
+@pytest.mark.slow
+def test_a_real_time_loop_of_50_plus_50_ms_arrives_within_1_2_x_the_prompt_steps(tmp_path):
+    """
+    Unicycles with the filter at 50 Hz: 50 ms to each measurement and 50 ms to each command
+    (+- 5 ms each), 10 % of the measurements lost; every agent predicts its own motion.
+
+    Measured: 696 steps, twice, against 691 for the model without delay; the closest
+    approach 1.984 m at D = 2 m: a delay lets a pair pass within D by up to 2 v_max tau
+    (docs/safety.md's bound: 0.1 m here).
+    """
+    faults = dict(lockstep=False, rate_hz=50.0, measurement_delay=0.05, measurement_jitter=0.005,
+                  command_delay=0.05, command_jitter=0.005, measurement_drop=0.1,
+                  command_timeout=0.5, input_timeout=1.0, seed=4)
+    robots = {**ALIGNED, 'kinematics': 'unicycle', 'max_speed': 0.5, 'max_turn_rate': 2.0,
+              'safety_distance': 2.0, 'max_steps': 3000, 'convergence_tolerance': 1e-3}
+    prompt = _centralised(paper_params(**robots))
+    assert prompt.converged
+    cfg = write_config(tmp_path, 'rt.yaml', **robots, **faults)
+    summary = tmp_path / 'rt.json'
+    proc = run_script(['./run_formation.sh', '--config', cfg, '--summary', str(summary),
+                       '--no-trajectory', '--timeout', '90'], timeout=150)
+    assert summary.exists(), proc.stderr[-3000:]
+    s = json.loads(summary.read_text())
+    assert proc.returncode == 0 and s['converged'], s['note']
+    assert s['steps'] <= 1.2 * prompt.steps, (s['steps'], prompt.steps)
+    assert s['loop']['agent_1']['loop_delay_ms']['p50'] >= 40       # 4 ticks or more of loop
+    assert s['min_separation'] >= 2.0 - 2 * 0.5 * 0.1
