@@ -1,6 +1,7 @@
 # The aligned law (docs/analysis.md) on docs/safety.md's arrival sweep (config/sweeps/
 # arrival.yaml: its shapes, starts, D, robots, fixed step and 20 T_opt), at dt x gain = 1,
-# with deadlock_escape: pass (orbit left worse tails at D = 0.75: p90 up to 2.38 / 2.88 T_opt);
+# with deadlock_escape: pass for single integrators and tangent for unicycles (the escapes
+# whose tails at D = 0.75 were shortest: docs/results/arrival.md);
 # the other laws' rows are that sweep's.
 #   ./ros2run.sh k4_formation_sim sweep config/sweeps/aligned_arrival.yaml --out T.csv
 #   python3 bench/sweep_tables.py arrival T.csv
@@ -20,4 +21,4 @@ axes:
 cases:
   - {kinematics: single_integrator, max_speed: 0.5, gain: margin 1, deadlock_escape: pass}
   - {kinematics: unicycle, max_speed: 0.22, max_turn_rate: 2.8, hand_offset: 0.05,
-     gain: margin 1, deadlock_escape: pass}
+     gain: margin 1, deadlock_escape: tangent}
