@@ -342,7 +342,7 @@ class AgentNode(StopsWithZero, Node):
         if gradient:              # a gradient phase of a switching law: no z
             target, virtual, z = self._gradient_d2, None, None
         seen = self.own.seen(stamp, rel)          # against its own point over the loop
-        u = self.law(seen, z, target, virtual)
+        u, _ = self.law(seen, z, target, virtual)
         self._send(self.robot_command(u, seen).command, stamp)
 
     def _step_virtual(self, stamp: int, rel: np.ndarray) -> None:

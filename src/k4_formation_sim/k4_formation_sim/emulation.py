@@ -87,10 +87,7 @@ def emulate(cfg: FormationConfig, world: Any, log=lambda level, text: None,
                 u, _ = agent_control(i, rel[i], None, gradient_d2, None)
                 cmds[i] = agent_command(spec, i, u, rel[i]).command
                 continue
-            if spec.aligned:
-                u, uz = laws[i](rel[i], None, target, None), None
-            else:
-                u, uz = agent_control(i, rel[i], z, target, virtual)
+            u, uz = laws[i](rel[i], z, target, virtual)
             out = agent_command(spec, i, u, rel[i])
             cmds[i] = out.command
             if i == virtual:

@@ -264,14 +264,16 @@ def classify(spec: FormationSpec, p0: np.ndarray, z0: np.ndarray, tolerance: flo
     decided_at = np.full(b, -1)
     cap = None if max_move is None else max_move * scale
 
-    mirror = np.zeros((b, 4))          # the aligned law: each agent's image of the shape
+    mirror = np.zeros((b, 4)) if spec.aligned else None   # the aligned law: each agent's image
 
     def advance(n: int) -> None:
         for law_spec, idx in _law_groups(spec, gradient, active, switched):
-            sep, m = separation[idx], mirror[idx]
+            sep, m = separation[idx], (mirror[idx] if spec.aligned else None)
             pi, zi, ti, thi = integrate_batch(law_spec, p[idx], z[idx], h, n, cap, th[idx], sep,
                                               m)
-            p[idx], z[idx], th[idx], separation[idx], mirror[idx] = pi, zi, thi, sep, m
+            p[idx], z[idx], th[idx], separation[idx] = pi, zi, thi, sep
+            if m is not None:
+                mirror[idx] = m
             t[idx] += ti
 
     checks.decide(0, active, p, t, switched)
@@ -287,9 +289,7 @@ def classify(spec: FormationSpec, p0: np.ndarray, z0: np.ndarray, tolerance: flo
                 if pend and x == 1:
                     checks.apply(active, switched, z, z0)
                 if judge and x == chunk - 1:
-                    error = np.zeros(b)
-                    error[active] = _max_abs_error(spec, p[active])
-                    checks.start(_law_groups(spec, gradient, active, switched), p, z, error)
+                    checks.start(_law_groups(spec, gradient, active, switched), p, z)
                 if n + 1 < len(cuts):
                     advance(cuts[n + 1] - x)
             sample_steps += chunk * active.size

@@ -27,6 +27,7 @@ from __future__ import annotations
 import numpy as np
 
 from .critical import gradient_potential
+from .geometry import distance_errors
 from .model import asked
 from .schedule import LIFT_DROP, window_steps
 from .separation import near_barrier, pair_distances, stalled
@@ -77,15 +78,15 @@ class Checks:
         switched[up], z[up] = False, z0[up]
         self.pending[active] = 0
 
-    def start(self, groups, p: np.ndarray, z: np.ndarray, error: np.ndarray) -> None:
+    def start(self, groups, p: np.ndarray, z: np.ndarray) -> None:
         """
         Keep what the watch judges of the coming step: the asked rate, held pairs, errors.
 
-        ``groups``: :func:`.basin._law_groups` of the active samples; ``error`` ``(B,)`` [m].
+        ``groups``: :func:`.basin._law_groups` of the active samples.
         """
         for law_spec, idx in groups:
             self.nominal[idx], self.held[idx] = asked(law_spec, p[idx], z[idx])
-            self.error[idx] = error[idx]
+            self.error[idx] = np.max(np.abs(distance_errors(p[idx], self.spec.d2)), axis=-1)
 
     def judge(self, active: np.ndarray, p: np.ndarray, z: np.ndarray, t: np.ndarray,
               tolerance: float, held_checks: int) -> np.ndarray:

@@ -72,7 +72,7 @@ def check_spec(spec: FormationSpec) -> FormationSpec:
     if spec.aligned and spec.jacobi:
         raise ConfigError('preconditioner: jacobi does not apply to control_law: aligned (its '
                           'rate is already the gain on every mode of the shape); use none')
-    if spec.law not in (ControlLaw.GRADIENT, ControlLaw.ALIGNED):
+    if spec.virtual_index is not None:
         _check_virtual_base(spec)
     if spec.switching:
         spec = with_hybrid(spec, spec.switch_margin, spec.critical_value)

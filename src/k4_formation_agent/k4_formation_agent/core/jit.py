@@ -106,17 +106,18 @@ def _constants(spec, h: float, steps: int, max_move: float, track: bool) -> tupl
                 float(spec.max_turn_rate) if uni else 0.0,
                 float(spec.hand_offset) if uni else 1.0)
         shape = np.asarray(spec.shape if spec.aligned else np.zeros((4, 2)), dtype=float)
-        last = (bool(spec.limit_first), bool(spec.jacobi), s2, JACOBI_DAMPING * s2,
-                bool(spec.aligned), np.ascontiguousarray(shape[:, 0]),
-                np.ascontiguousarray(shape[:, 1]))
+        last = (bool(spec.limit_first), bool(spec.jacobi), s2, JACOBI_DAMPING * s2)
+        images = (bool(spec.aligned), np.ascontiguousarray(shape[:, 0]),
+                  np.ascontiguousarray(shape[:, 1]))
         if len(_CONSTANTS) >= 64:
             _CONSTANTS.clear()
-        hit = _CONSTANTS[id(spec)] = (spec, head, tail, last)
-    _, head, tail, last = hit
-    return (head + (h, steps, max_move) + tail + (track,) + last[:4] + (np.zeros((4, 3)),)
-            + last[4:])
+        hit = _CONSTANTS[id(spec)] = (spec, head, tail, last, images)
+    _, head, tail, last, images = hit
+    return head + (h, steps, max_move) + tail + (track,) + last + (np.zeros((4, 3)),) + images
 
 
+#: The kernel's ``mirror`` for the laws without images (never read: their branch skips it).
+_NO_IMAGES = np.zeros((0, 4))
 #: :func:`_constants` by ``id(spec)``, the spec kept with them (a basin study calls the kernel
 #: for each chunk with the same two specs: 0.2 ms a call of building them, measured).
 _CONSTANTS: dict[int, tuple] = {}
@@ -143,7 +144,7 @@ def integrate(spec, p: np.ndarray, z: np.ndarray, h: float, steps: int,
     t = np.zeros(b)
     track = separation is not None
     sep = np.array(separation, dtype=float) if track else np.full(b, np.inf)
-    images = (np.zeros((b, 4)) if mirror is None
+    images = (_NO_IMAGES if mirror is None
               else np.array(mirror, dtype=float, order='C').reshape(b, 4))
     kernel(x, y, zz, th, t, sep, *_constants(spec, float(h), int(steps),
                                              -1.0 if max_move is None else float(max_move),

@@ -215,14 +215,14 @@ class AgentLaw:
         self.mirror = 0
 
     def __call__(self, relative: np.ndarray, z: float | None, target_d2: np.ndarray,
-                 virtual_agent: int | None) -> np.ndarray:
-        """Return ``u`` ``(2,)`` [the agent's frame] (:func:`agent_control`'s arguments)."""
+                 virtual_agent: int | None) -> tuple[np.ndarray, float | None]:
+        """Return :func:`agent_control`'s ``(u, u_z)`` for its arguments (aligned: no u_z)."""
         if not self.aligned:
-            return agent_control(self.index, relative, z, target_d2, virtual_agent)[0]
+            return agent_control(self.index, relative, z, target_d2, virtual_agent)
         (x0, y0), (x1, y1), (x2, y2) = np.asarray(relative, dtype=float).reshape(3, 2).tolist()
         ux, uy, self.mirror = scalar.aligned((x0, x1, x2), (y0, y1, y2), self.index, self.ax,
                                              self.ay, self.mirror, scalar.ALIGN_KEEP)
-        return np.array([ux, uy])
+        return np.array([ux, uy]), None
 
 
 def agent_edges(agent: int, target_d2: np.ndarray, virtual_agent: int | None

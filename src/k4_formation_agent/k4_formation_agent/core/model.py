@@ -262,7 +262,7 @@ def delayed_step(spec: FormationSpec, robots: np.ndarray, theta: np.ndarray,
     points = controlled_points(robots, theta, spec.kinematics, spec.hand_offset)
     measured = velocities(spec, points, z, theta, mirror)
     vel, u_z, heading, pre = measured.vel, measured.u_z, theta, measured.pre
-    images = measured.mirror
+    images = None if measured.mirror is None else np.array(measured.mirror)
     if spec.compensating and queue:
         hat, heading = predict_points(robots, theta, list(queue), dt, spec.unicycle,
                                       spec.hand_offset)
@@ -274,7 +274,6 @@ def delayed_step(spec: FormationSpec, robots: np.ndarray, theta: np.ndarray,
             vel[..., i, :] = own.vel[..., i, :]
             pre[..., i] = own.pre[..., i]
             if images is not None:           # each agent's image, from what it sees
-                images = np.array(images)
                 images[..., i] = own.mirror[..., i]
             if i == spec.virtual_index:
                 u_z = own.u_z

@@ -10,6 +10,7 @@ the shortest distance).  It is built by :mod:`.settings` from the key table and 
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 import math
 
 import numpy as np
@@ -172,15 +173,11 @@ class FormationSpec:
         """Tell whether the law is the aligned one (no virtual coordinate, no potential of d)."""
         return self.law is ControlLaw.ALIGNED
 
-    @property
+    @cached_property
     def shape(self) -> np.ndarray:
         """Return the desired shape ``(4, 2)`` [m] about its centroid (MDS; the aligned law)."""
-        hit = self.__dict__.get('_shape')
-        if hit is None:
-            hit = classical_mds(self.d2)
-            hit = hit - hit.mean(axis=0)
-            object.__setattr__(self, '_shape', hit)
-        return hit
+        p = classical_mds(self.d2)
+        return p - p.mean(axis=0)
 
     @property
     def target_d2(self) -> np.ndarray:
