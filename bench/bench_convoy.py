@@ -14,8 +14,8 @@ one rigid translation, and each agent's descent rate ``-grad_i V . v_i`` of the 
 potential (the agent whose escape changed its command is the one going uphill).  A *convoy*:
 every point within 2 % of the robots' top speed (``max_speed``; a unicycle's hand point going
 straight) and the velocities within 1 % of it of one translation; *turning*: within 1 % of one
-rigid motion (a translation and a turn), not all at the top speed.  ``--then``: each
-deadlocked start goes on from its deadlock with those escapes in turn (not a shipped rule).
+rigid motion (a translation and a turn), not all at the top speed.  ``--then``: each such
+start is run again in the model with ``deadlock_then`` set to those escapes.
 """
 
 from __future__ import annotations
@@ -77,31 +77,27 @@ def _follow(task, index: int, then: list[str]) -> str:
     line = (f'{kind}: held {held}, speed / top {np.round(speed / top, 3).tolist()}, off one '
             f'translation {rigid:.1e} of top, off one rigid motion {turning:.1e}, '
             f'descent {np.round(descent, 3).tolist()}')
-    if then and res.deadlock:
-        line += '; ' + _escalate(spec, res, then, steps, task.tolerance, sim, t_opt)
+    if then:
+        line += '; ' + _escalate(spec, then, robots[0], theta[0], steps, task.tolerance, sim,
+                                 t_opt)
     return line
 
 
-def _escalate(spec, res, then: list[str], steps: int, tolerance: float, sim,
+def _escalate(spec, then: list[str], start, headings, steps: int, tolerance: float, sim,
               t_opt: float) -> str:
     """
-    Go on from a declared deadlock with each escape of ``then`` in turn (a measured lead).
+    Run the start again in the model with ``deadlock_then: then`` (the shipped rule).
 
-    Each stage restarts the model from the robots' state at the deadlock (z from its start
-    again, the law's schedule afresh: these runs never lifted) with the next escape, until
-    one converges, the escapes run out or the 20 T_opt run out.
+    Every agent takes the next escape at the step its watch declares a deadlock, z and the
+    law's schedule going on as they are; a deadlock once none is left ends the run.
     """
-    total, path = res.steps, [spec.deadlock_escape]
-    for escape in then:
-        res = simulate(replace(spec, deadlock_escape=escape), res.robot_positions,
-                       sim.initial_virtual_z, sim.dt, steps - total, tolerance,
-                       headings=res.headings)
-        total += res.steps
-        path.append(escape)
-        if not res.deadlock:
-            break
-    end = f'converged, {total * sim.dt / t_opt:.2f} T_opt' if res.converged else 'not converged'
-    return f"then {' -> '.join(path)}: {end}"
+    res = simulate(replace(spec, deadlock_then=tuple(then)), start, sim.initial_virtual_z,
+                   sim.dt, steps, tolerance, headings=headings)
+    taken = [f"{s['escape']} at step {s['step']}" for s in res.safety['deadlock_switches']]
+    path = ' -> '.join([spec.deadlock_escape] + taken)
+    end = (f'converged, {res.steps * sim.dt / t_opt:.2f} T_opt' if res.converged
+           else 'deadlock' if res.deadlock else 'not converged')
+    return f'with deadlock_then {then}: {path}: {end}'
 
 
 def _rigid_residual(p: np.ndarray, vel: np.ndarray) -> float:
@@ -119,8 +115,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
     parser.add_argument('--escape', default='pass', choices=('orbit', 'pass'))
     parser.add_argument('--shapes', help='comma-separated shape names (default: all)')
-    parser.add_argument('--then', help='after a deadlock go on with these escapes in turn, '
-                        'e.g. orbit,none (a measured lead: docs/safety.md)')
+    parser.add_argument('--then', help='run those starts again with deadlock_then: these '
+                        'escapes, e.g. orbit,none (docs/safety.md)')
     args = parser.parse_args()
     then = args.then.split(',') if args.then else []
     sweep = load_sweep(SWEEP)

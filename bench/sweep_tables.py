@@ -21,6 +21,7 @@ worst cell's median and 90th percentile, the largest) and the closest approach /
 from __future__ import annotations
 
 import csv
+import json
 import sys
 
 ESCAPES = ('none', 'tangent', 'slide', 'orbit')
@@ -136,15 +137,24 @@ def _gains(r: dict) -> str:
     """
     The gains column: each agent's block Jacobi metric, analyze's per-agent gains, or one.
 
-    A case with the ``pass`` escape (the robots' example's) is marked ``jacobi, pass``; the
-    rest run the default escape, ``orbit``.
+    Then the escape where it is not the default ``orbit`` (``jacobi, pass``: the robots' law
+    before the aligned one), and ``deadlock_then``'s escapes (``then orbit, none``).
     """
-    if r.get('preconditioner') == 'jacobi':
-        return 'jacobi, pass' if r.get('deadlock_escape') == 'pass' else 'jacobi'
-    return 'recommended' if r.get('agent_gains') == 'recommended' else 'one'
+    base = ('jacobi' if r.get('preconditioner') == 'jacobi' else
+            'recommended' if r.get('agent_gains') == 'recommended' else 'one')
+    escape = r.get('deadlock_escape') or 'orbit'
+    label = base if escape == 'orbit' else f'{base}, {escape}'
+    then = json.loads(r['deadlock_then']) if r.get('deadlock_then') else []
+    return label + (f", then {', '.join(then)}" if then else '')
 
 
 GAINS = ('one', 'recommended', 'jacobi', 'jacobi, pass')
+
+
+def _labels(rows: list[dict]) -> list[str]:
+    """The gains column's values in the table's order: :data:`GAINS`, then the others."""
+    seen = dict.fromkeys(_gains(r) for r in rows)
+    return [g for g in GAINS if g in seen] + [g for g in seen if g not in GAINS]
 
 
 def arrival(path: str) -> None:
@@ -154,7 +164,7 @@ def arrival(path: str) -> None:
     laws = list(dict.fromkeys(r['control_law'] for r in rows))
     fracs = sorted({float(r['safety_distance'].split()[0]) for r in rows})   # 'K x d_min'
     for kin in dict.fromkeys(r['kinematics'] for r in rows):
-        for gains in GAINS:
+        for gains in _labels(rows):
             for law in laws:
                 for frac in fracs:
                     cell = [{**r, '_d': frac * r['d_min']} for r in rows
@@ -172,7 +182,7 @@ def robots(path: str, safety_distance: float = 0.4) -> None:
     """Print docs/safety.md's realistic-robot table (config/sweeps/robots.yaml: D = 0.4 m)."""
     rows = _rows(path)
     _header(rows, 'gains | ')
-    for gains in GAINS:
+    for gains in _labels(rows):
         for law in dict.fromkeys(r['control_law'] for r in rows):
             cell = [r for r in rows if r['control_law'] == law and _gains(r) == gains]
             if cell:

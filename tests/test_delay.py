@@ -22,6 +22,9 @@ from k4_testing import ROOT, paper_params, run_script, run_system, write_config
 DT_NS = 10_000_000
 UNICYCLE_YAML = f'{ROOT}/config/paper_example_unicycle.yaml'
 SAFE_YAML = f'{ROOT}/config/paper_example_safe.yaml'
+#: The robots' example's law before the aligned one (lifted, the metric, pass).
+LIFTED = {'control_law': 'lifted', 'gain': 4.6, 'preconditioner': 'jacobi',
+          'deadlock_escape': 'pass'}
 
 
 def _model(params, **kw):
@@ -169,10 +172,12 @@ CASES = {
     'unicycle_off': (lambda: {**_yaml(UNICYCLE_YAML), 'loop_delay_steps': 2,
                               'delay_compensation': 'off'}),
     'safety_filter_own_motion': (lambda: {**_yaml(SAFE_YAML), 'loop_delay_steps': 5}),
-    # uncompensated, d = 2 needs dt*gain*lambda_max < 2 sin(pi/10) = 0.62: below the example's
-    # 4.6 (1.49 with its block Jacobi metric; it chatters and never converges there)
-    'safety_filter_off': (lambda: {**_yaml(SAFE_YAML), 'loop_delay_steps': 2, 'gain': 1.5,
-                                   'delay_compensation': 'off'}),
+    'lifted_safety_filter_own_motion': (lambda: {**_yaml(SAFE_YAML), **LIFTED,
+                                                 'loop_delay_steps': 5}),
+    # uncompensated, d = 2 needs dt*gain*lambda_max < 2 sin(pi/10) = 0.62: below the lifted
+    # law's 4.6 (1.49 with its block Jacobi metric; it chatters and never converges there)
+    'lifted_safety_filter_off': (lambda: {**_yaml(SAFE_YAML), **LIFTED, 'loop_delay_steps': 2,
+                                          'gain': 1.5, 'delay_compensation': 'off'}),
 }
 
 
@@ -190,7 +195,8 @@ def test_delayed_lockstep_equals_the_delayed_model(ros_context, case):
     assert ref.converged and s['converged'] and s['steps'] == ref.steps, s['note']
     assert s['loop_delay_steps'] == params['loop_delay_steps']
     scale = parse(params).spec.scale
-    np.testing.assert_allclose(run.trajectory[:, 2:11], ref.trajectory[:, :9], rtol=0,
+    z = parse(params).spec.virtual_index is not None          # the aligned law has no z
+    np.testing.assert_allclose(run.trajectory[:, 2:10 + z], ref.trajectory[:, :8 + z], rtol=0,
                                atol=1e-9 * scale)
     np.testing.assert_allclose(run.trajectory[:, 17:21], ref.trajectory[:, 9:13], rtol=0,
                                atol=1e-9)

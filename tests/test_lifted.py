@@ -1,6 +1,8 @@
 """The lifted law: gradient first, lifted to the virtual law on a stall, distributed = model."""
 
+from dataclasses import replace
 import math
+import re
 
 import numpy as np
 import pytest
@@ -9,6 +11,7 @@ from k4_formation_agent.core.checks import parse
 from k4_formation_agent.core.critical import find_critical_points
 from k4_formation_agent.core.errors import ConfigError
 from k4_formation_agent.core.geometry import classical_mds
+from k4_formation_agent.core.laws import ControlLaw
 from k4_formation_agent.core.model import simulate
 from k4_formation_agent.core.schedule import LIFT_DROP, LawSchedule
 from k4_formation_agent.core.world import controlled_points
@@ -254,20 +257,41 @@ def test_the_paper_case_is_untouched_by_the_lifted_law_keys():
 
 
 def test_analyze_times_the_configured_lifted_law_against_t_opt(tmp_path):
-    """The robots' example: analyze runs its lifted law too, beside both plain laws."""
+    """The robots' example under the lifted law: analyze runs it too, beside both plain laws."""
     import json
     from k4_formation_agent.core.checks import load
     from k4_testing import executable, ROOT, run_script
-    path = f'{ROOT}/config/paper_example_safe.yaml'
+    text = open(f'{ROOT}/config/paper_example_safe.yaml').read()
+    for key, value in (('control_law', 'lifted'), ('gain', '4.6'), ('preconditioner', 'jacobi'),
+                       ('deadlock_escape', 'pass')):
+        text, n = re.subn(rf'^(\s+{key}:) *\S+', rf'\g<1> {value}', text, flags=re.M)
+        assert n <= 1
+        if not n:
+            text = text.replace('    dt: 0.01', f'    {key}: {value}\n    dt: 0.01')
+    path = tmp_path / 'lifted.yaml'
+    path.write_text(text)
     out = tmp_path / 'a.json'
-    proc = run_script([executable('k4_formation_sim', 'analyze'), '--config', path,
+    proc = run_script([executable('k4_formation_sim', 'analyze'), '--config', str(path),
                        '--json', str(out)])
     assert proc.returncode == 0, proc.stderr
     rb = json.loads(out.read_text())['robots']
-    cfg = load(path)
+    cfg = load(str(path))
+    assert cfg.spec.lifted and cfg.spec.jacobi and cfg.spec.deadlock_escape == 'pass'
     ref = simulate(cfg.spec, cfg.sim.initial_positions, cfg.sim.initial_virtual_z, cfg.sim.dt,
                    cfg.sim.max_steps, cfg.sim.convergence_tolerance, headings=cfg.sim.headings)
     assert rb['lifted']['steps'] == ref.steps and rb['lifted']['converged']
     assert rb['lifted']['ratio_to_t_opt'] == pytest.approx(
         ref.steps * cfg.sim.dt / rb['time_lower_bound_opt'])
     assert 'lifted    converged' in proc.stdout
+    # the robots' law (the aligned one) is run from the same start
+    law = rb['robots_law']
+    robots = replace(cfg.spec, law=ControlLaw.ALIGNED, gain=law['gain'], preconditioner='none',
+                     deadlock_escape=law['deadlock_escape'],
+                     deadlock_then=tuple(law['deadlock_then']))
+    ref = simulate(robots, cfg.sim.initial_positions, cfg.sim.initial_virtual_z, cfg.sim.dt,
+                   cfg.sim.max_steps, cfg.sim.convergence_tolerance, headings=cfg.sim.headings)
+    assert rb['aligned']['steps'] == ref.steps and ref.converged
+    assert rb['aligned']['steps'] < rb['lifted']['steps']
+    assert 'aligned   converged' in proc.stdout
+
+

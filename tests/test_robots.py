@@ -16,7 +16,7 @@ from k4_formation_agent.core.checks import load, parse
 from k4_formation_agent.core.errors import ConfigError
 from k4_formation_agent.core.kinematics import (hand_points, limit_speed, speed_factor,
                                                 unicycle_command, unicycle_euler)
-from k4_formation_agent.core.laws import centralized_velocity, potential
+from k4_formation_agent.core.laws import centralized_velocity, ControlLaw, potential
 from k4_formation_agent.core.linearization import linearize, target_state
 from k4_formation_agent.core.model import euler_step, simulate
 from k4_formation_agent.core.world import rotation
@@ -564,12 +564,15 @@ def test_analyze_reports_the_limited_model_against_the_physical_bound(tmp_path):
         assert rb[law]['ratio_to_t_opt'] >= 1.0
     assert 'physical lower bounds: T_opt' in proc.stdout and 'x T_opt' in proc.stdout
     rl = rb['robots_law']                      # the robots' law for this shape and dt
-    assert rl['control_law'] == 'lifted' and rl['agent_gains'] == [1.0] * 4
-    assert rl['preconditioner'] == 'jacobi' and rl['kappa'] < 2.5 < rl['kappa_equal_gains']
-    assert rl['deadlock_escape'] == 'pass'
-    tuned = replace(cfg.spec, preconditioner='jacobi')
-    lam = max(linearize(tuned.with_law(law)).lambda_max for law in ('virtual', 'gradient'))
-    assert cfg.sim.dt * rl['gain'] * lam == pytest.approx(1.5)
+    assert rl['control_law'] == 'aligned' and rl['deadlock_escape'] == 'tangent'
+    assert rl['deadlock_then'] == ['orbit', 'none']
+    aligned = replace(cfg.spec, law=ControlLaw.ALIGNED, gain=rl['gain'], deadlock_escape='tangent',
+                      deadlock_then=('orbit', 'none'))
+    assert cfg.sim.dt * rl['gain'] * linearize(aligned).lambda_max == pytest.approx(1.0)
+    ref = simulate(aligned, cfg.sim.initial_positions, 1.0, 0.01, 20000, 1e-3,
+                   headings=cfg.sim.headings)
+    assert rb['aligned']['steps'] == ref.steps and rb['aligned']['converged']
+    assert rb['aligned']['sim_time'] < min(rb[law]['sim_time'] for law in ('gradient', 'virtual'))
 
 
 def test_an_unlimited_turn_rate_leaves_the_hand_point_unbounded():

@@ -51,7 +51,7 @@ from .core.laws import agent_control, AgentLaw
 from .core.scenario import scenario_of
 from .core.schedule import window_steps
 from .core.settings import AgentSettings, read_agent
-from .halting import DeadlockHalt
+from .halting import deadlock_halt
 from .inputguard import InputGuard
 from .joining import Announcer
 from .ownmotion import OwnMotion
@@ -111,9 +111,9 @@ class AgentNode(StopsWithZero, Node):
         self.switch = HybridSwitch(agent_id, self._dt_ns, self.spec.switch_potential,
                                    settings.lockstep, self.spec.lifted, window)
         self._gradient_d2 = np.array(self.spec.d2, dtype=float)
-        # real time, the filter on: every agent halts itself in a held formation
-        self.halt = (DeadlockHalt(self.spec, self.index, self._dt_ns, self.get_logger().error)
-                     if self.spec.safe and not settings.lockstep else None)
+        # the filter on: every agent halts itself in a held formation (or takes deadlock_then)
+        self.halt = deadlock_halt(self.spec, self.index, self._dt_ns, settings.lockstep,
+                                  self.get_logger().error)
         self._own_edges = [edge_index(self.index, j) for j in neighbours(self.index)]
         self._reject = RejectLog(self.get_logger())   # malformed messages: logged, counted
         self.safety_infeasible = 0             # commands whose safety filter was infeasible
@@ -168,11 +168,10 @@ class AgentNode(StopsWithZero, Node):
         self.inputs.watch.add(run_topic, topics.RUN, control=False)
         live_parameters(self, self._validate_live, self._apply_live)
         refuse_unknown_overrides(self)
-        role = ' (virtual agent)' if self._is_virtual else ''
         self.get_logger().info(
-            f'agent {agent_id}{role}: law={self.spec.law.value} gain={self.spec.gain:g} '
-            f'alpha={self.spec.alpha:g} lockstep={settings.lockstep} '
-            f'kinematics={self.spec.kinematics.value}'
+            f"agent {agent_id}{' (virtual agent)' if self._is_virtual else ''}: "
+            f'law={self.spec.law.value} gain={self.spec.gain:g} alpha={self.spec.alpha:g} '
+            f'lockstep={settings.lockstep} kinematics={self.spec.kinematics.value}'
             + (f' max_speed={self.spec.max_speed:g}' if self.spec.max_speed > 0 else ''))
 
     # --- live parameters -------------------------------------------------------------------
@@ -420,7 +419,8 @@ class AgentNode(StopsWithZero, Node):
         The gain, the safety filter (on ``rel`` ``(3, 2)``), the limits' one factor (which the
         virtual agent also applies to the rate of z); an infeasible filter is logged once.
         """
-        out = agent_command(self.spec, self.index, u, rel)
+        out = agent_command(self.halt.command_spec if self.halt else self.spec, self.index, u,
+                            rel)                        # deadlock_then: this stage's escape
         if out.infeasible:
             self.safety_infeasible += 1
             if self.safety_infeasible == 1:

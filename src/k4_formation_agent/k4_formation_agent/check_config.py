@@ -60,7 +60,8 @@ def main(argv: list[str] | None = None) -> int:
             print(robots)
             if spec.safe:
                 print(f'  safety: safety_distance {spec.safety_distance:g} m, safety_gain '
-                      f'{spec.safety_gain:g} /s, deadlock_escape {spec.deadlock_escape}')
+                      f'{spec.safety_gain:g} /s, deadlock_escape {spec.deadlock_escape}'
+                      + (f", then {', '.join(spec.deadlock_then)}" if spec.deadlock_then else ''))
             w = cfg.world
             if w.physics:
                 print(f'  world: mujoco, robots of radius {w.robot_radius:g} m and '

@@ -9,7 +9,10 @@ commands zero and stops answering until a new run.  The virtual agent also stops
 z, so an agent that has not declared yet holds still through its z watchdog
 (``input_timeout``); with ``input_timeout: 0`` its own watch still stops it (it sees the
 same shape, and z no longer changes).  Lockstep runs always have a simulator, which stops
-them at the same step, so there the watch is off.
+them at the same step, so there the watch is off, unless ``deadlock_then`` names escapes to
+go on with: a declaration with one left makes the agent take it from its next command on
+(:attr:`DeadlockHalt.command_spec`), in lockstep too, each agent by itself at the step it
+declares (every agent's watch sees the same shape, so that is the same step).
 """
 
 from __future__ import annotations
@@ -22,7 +25,7 @@ from .core.separation import DEADLOCK_STEPS
 from .core.spec import FormationSpec
 from .core.watch import MeasuredWatch, own_points
 
-__all__ = ['DeadlockHalt']
+__all__ = ['DeadlockHalt', 'deadlock_halt']
 
 
 class DeadlockHalt:
@@ -39,6 +42,7 @@ class DeadlockHalt:
         self.watch = MeasuredWatch(spec)
         self.index, self.dt_ns, self.log = index, dt_ns, log
         self.virtual = spec.virtual_index == index
+        self._stage, self._command_spec = 0, spec
 
     @property
     def spec(self) -> FormationSpec:
@@ -48,6 +52,12 @@ class DeadlockHalt:
     @spec.setter
     def spec(self, spec: FormationSpec) -> None:
         self.watch.spec = spec
+        self._command_spec = spec.after_deadlocks(self._stage)
+
+    @property
+    def command_spec(self) -> FormationSpec:
+        """Return the formation the agent commands with: the escape of this stage."""
+        return self._command_spec
 
     @property
     def deadlock(self) -> dict | None:
@@ -55,8 +65,9 @@ class DeadlockHalt:
         return self.watch.deadlock
 
     def reset(self) -> None:
-        """Watch again (a new run)."""
+        """Watch again (a new run), with the first escape."""
         self.watch.reset()
+        self._stage, self._command_spec = 0, self.spec
 
     def halted(self, stamp: int, rel: np.ndarray, z: float, gradient: bool,
                stop: Callable[[], None]) -> bool:
@@ -71,10 +82,16 @@ class DeadlockHalt:
             return True
         found = self.watch.update(round(stamp / self.dt_ns), own_points(self.index, rel), z,
                                   gradient, self.dt_ns * 1e-9)
+        if self.watch.watch.stage != self._stage:             # the next escape, by itself
+            self._stage = self.watch.watch.stage
+            self._command_spec = self.spec.after_deadlocks(self._stage)
+            sw = self.watch.watch.switches[-1]
+            self.log(f"deadlock at step {sw['step']}: the safety filter holds pair(s) "
+                     f"{_pairs(sw['pairs'])}: going on with escape {sw['escape']}")
         if found is None:
             return False
         stop()
-        pairs = ', '.join(f'{i}-{j}' for i, j in found['pairs'])
+        pairs = _pairs(found['pairs'])
         how = ('no more z: the others hold still within input_timeout' if self.virtual
                else 'every agent halts itself')
         self.log(f"DEADLOCK at step {found['step']}: the safety filter holds pair(s) {pairs} "
@@ -82,3 +99,15 @@ class DeadlockHalt:
                  f'still be moving, all one way): halting (zero command, {how}) until a new '
                  'run')
         return True
+
+
+def deadlock_halt(spec: FormationSpec, index: int, dt_ns: int, lockstep: bool,
+                  log: Callable[[str], None]) -> DeadlockHalt | None:
+    """Return agent ``index``'s halt: the filter on, in real time or with ``deadlock_then``."""
+    if spec.safe and (spec.deadlock_then or not lockstep):
+        return DeadlockHalt(spec, index, dt_ns, log)
+    return None
+
+
+def _pairs(pairs: list[list[int]]) -> str:
+    return ', '.join(f'{i}-{j}' for i, j in pairs)

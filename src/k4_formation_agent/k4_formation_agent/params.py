@@ -104,6 +104,10 @@ def declare(node: Node, name: str, *, read_only: bool = True) -> Any:
     # The override has another type: read it untyped once, convert, declare it typed.
     probe = node.declare_parameter(name, None, ParameterDescriptor(dynamic_typing=True)).value
     node.undeclare_parameter(name)
+    if kind == 'string_array' and isinstance(probe, (list, tuple)) and not len(probe):
+        # an empty list has no element type (rclpy takes it for bytes): the key not given
+        return node.declare_parameter(name, ptype, _descriptor(name, read_only),
+                                      ignore_override=True).value
     value = _convert(name, kind, probe)
     return node.declare_parameter(name, value, _descriptor(name, read_only),
                                   ignore_override=True).value

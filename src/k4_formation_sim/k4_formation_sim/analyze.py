@@ -5,9 +5,8 @@ Reports lambda_min (smallest nonzero) and lambda_max of the linearisation for bo
 the largest stable dt for the configured gain and the steps per tenfold error reduction.
 With ``initial_positions`` also the predicted steps to the tolerance, checked against the
 centralised model (the lockstep run's exact twin) and flagged where a plateau makes the
-linear prediction unreliable.  Then recommends the virtual agent and alpha minimising kappa,
-with the predicted speed-up at the same stability margin.  Needs only the formation; exit
-status 0, or 2 on a bad configuration.
+linear prediction unreliable.  Then recommends the virtual agent and alpha minimising kappa
+(the speed-up at the same margin).  The aligned law: :mod:`.analyze_aligned`.  Exit 0, or 2.
 """
 
 from __future__ import annotations
@@ -29,13 +28,14 @@ from k4_formation_agent.core.critical import find_critical_points
 from k4_formation_agent.core.geometry import distance_errors
 from k4_formation_agent.core.latency import declared_delay, delay_lines, delay_verdict
 from k4_formation_agent.core.laws import ControlLaw
-from k4_formation_agent.core.linearization import (aligned_analysis, hessian, hybrid_dt_bound,
-                                                   linearize)
+from k4_formation_agent.core.linearization import hessian, hybrid_dt_bound, linearize
 from k4_formation_agent.core.model import simulate
 from k4_formation_agent.core.report import write_json
 from k4_formation_agent.core.settings import default_tolerance, tolerance_warnings
 from k4_formation_agent.core.world import controlled_points
 import numpy as np
+
+from .analyze_aligned import aligned_report, robots_law_run
 
 PROG = 'analyze'
 #: Stability margin dt * gain * lambda_max at which speed-ups are compared.
@@ -259,13 +259,13 @@ def _robots(cfg, res: dict[str, Any]) -> dict[str, Any]:
     t_lb = time_lower_bound(spec, points)
     t_opt = time_lower_bound_opt(spec, points)
     rl = robots_law(spec, sim.dt)
-    law = {'control_law': 'lifted', 'agent_gains': list(rl.agent_gains), 'gain': rl.gain,
-           'preconditioner': rl.preconditioner, 'deadlock_escape': rl.deadlock_escape,
-           'kappa': rl.kappa, 'kappa_equal_gains': rl.kappa_equal, 'margin': ROBOTS_MARGIN}
+    law = {'control_law': rl.control_law, 'gain': rl.gain, 'deadlock_escape': rl.deadlock_escape,
+           'deadlock_then': list(rl.deadlock_then), 'margin': ROBOTS_MARGIN}
     out: dict[str, Any] = {'kinematics': spec.kinematics.value, 'max_speed': spec.max_speed,
                            'max_turn_rate': spec.max_turn_rate, 'lower_bound_time': t_lb,
                            'time_lower_bound_opt': t_opt, 'robots_law': law}
     runs = {law: res[law].get('simulated') for law in ('gradient', 'virtual')}
+    runs[rl.control_law] = robots_law_run(cfg, rl, res['tolerance'])   # the robots' law
     if spec.hybrid:                 # _hybrid ran this very law from this start already
         runs['hybrid'] = res['hybrid'].get('simulated')
     elif spec.lifted:
@@ -401,7 +401,7 @@ def render(res: dict[str, Any], path: str) -> str:
                          '(every robot to its place, best placement of the target), T_lb = '
                          f"{rb['lower_bound_time']:.3g} s (a distance changes at most "
                          "twice a controlled point's top speed)")
-        for law in ('gradient', 'virtual', 'hybrid', 'lifted'):
+        for law in ('gradient', 'virtual', 'hybrid', 'lifted', 'aligned'):
             d = rb.get(law)
             if d is None:
                 continue
@@ -411,11 +411,10 @@ def render(res: dict[str, Any], path: str) -> str:
             lines.append(f"  {law:<9} {state} in {d['steps']} steps ({d['sim_time']:.3g} s"
                          + ratio + ')')
         rl = rb['robots_law']
-        lines.append(f"  the robots' law (docs/safety.md, Arrival): control_law: lifted, "
-                     f"preconditioner: {rl['preconditioner']}, gain: {rl['gain']:.3g}, deadlock_"
-                     f"escape: {rl['deadlock_escape']} (dt*gain*lambda_max = {rl['margin']:g}; "
-                     f"gradient kappa {rl['kappa']:.3g}, {rl['kappa_equal_gains']:.3g} without "
-                     'the metric)')
+        lines.append(f"  the robots' law (docs/safety.md): control_law: {rl['control_law']}, "
+                     f"gain: {rl['gain']:.4g} (dt*gain = {rl['margin']:g}), deadlock_escape: "
+                     f"{rl['deadlock_escape']}, deadlock_then: [{', '.join(rl['deadlock_then'])}]"
+                     ' (its run from this start: the aligned row above)')
     if res.get('safety') is not None:
         lines += _safety_lines(res['safety'])
     if res.get('delay') is not None:
@@ -436,8 +435,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.loop_delay is not None and not args.loop_delay >= 0:
             return fail(f'--loop-delay: must be >= 0 s, got {args.loop_delay!r}', PROG)
         cfg = load(args.config, positions_required=False)
-        res = (aligned_analysis(cfg.spec, cfg.sim.dt, args.config) if cfg.spec.aligned
-               else analyze(cfg, args.loop_delay))        # the aligned law: its own rate
+        res = (aligned_report(cfg, args.config) if cfg.spec.aligned   # no potential of d
+               else analyze(cfg, args.loop_delay))
         print(res.pop('report') if cfg.spec.aligned else render(res, args.config))
         if args.json:
             write_json(args.json, res)

@@ -85,10 +85,10 @@ def emulate(cfg: FormationConfig, world: Any, log=lambda level, text: None,
         for i in range(4):
             if gradient:
                 u, _ = agent_control(i, rel[i], None, gradient_d2, None)
-                cmds[i] = agent_command(spec, i, u, rel[i]).command
+                cmds[i] = agent_command(run.spec, i, u, rel[i]).command
                 continue
             u, uz = laws[i](rel[i], z, target, virtual)
-            out = agent_command(spec, i, u, rel[i])
+            out = agent_command(run.spec, i, u, rel[i])   # deadlock_then: its escape
             cmds[i] = out.command
             if i == virtual:
                 z_next = z + sim.dt * kz * (out.factor * float(uz))

@@ -302,7 +302,9 @@ class Run:
         # watch compare step k + 1 with what the law asked at step k)
         self._recorded = (world.p.copy(), self.z, self.spec, float(np.max(np.abs(self.errors))),
                           world.headings.copy())
-        self.safety = SafetyRecord(cfg.spec.safety_distance, cfg.sim.convergence_tolerance)
+        self.safety = SafetyRecord(cfg.spec.safety_distance, cfg.sim.convergence_tolerance,
+                                   cfg.spec.deadlock_then)
+        self._base = cfg.spec                   # deadlock_then: self.spec takes each escape
         self.safety.observe(0, world.p, world.robots)
         # lockstep loop_delay_steps d: the commands answering the last d steps, not yet
         # integrated (the command answering k is integrated at step k + d)
@@ -355,8 +357,16 @@ class Run:
         if asked is not None:
             self.safety.filtered(bool(asked.active), bool(asked.infeasible))
             moved = moved_shape(points, self.world.p, self.z - z, self.sim.dt)
-            self.safety.watch.update(self.step, moved, float(asked.nominal_rate), max_error,
-                                     asked.held)
+            watch = self.safety.watch
+            stage = watch.stage
+            watch.update(self.step, moved, float(asked.nominal_rate), max_error, asked.held)
+            if watch.stage != stage:                # the agents take the next escape
+                self.spec = self._base.after_deadlocks(watch.stage)
+                self._gradient = self.spec.with_law(ControlLaw.GRADIENT)
+                sw = watch.switches[-1]
+                pairs = ', '.join(f'{i}-{j}' for i, j in sw['pairs'])
+                self._log('warning', f"deadlock at step {sw['step']} (the filter holds pair(s) "
+                                     f"{pairs}): every agent goes on with escape {sw['escape']}")
         return None
 
     @property
@@ -383,9 +393,9 @@ class Run:
     def summary(self, converged: bool, wall: float, **extra: Any) -> dict[str, Any]:
         """Build the run's summary, as ``core.report.make_summary`` lays it out."""
         return make_summary(
-            self.spec, self.world.p, self.z, self.step, self.sim.dt, converged, wall,
+            self._base, self.world.p, self.z, self.step, self.sim.dt, converged, wall,
             headings=self.world.headings, robot_positions=self.world.robots,
             start_points=self._start, mode='lockstep' if self.sim.lockstep else 'realtime',
             model='distributed (5 processes or nodes)',
             **self.safety.summary(self.spec.unicycle), **self.world.summary(), **extra,
-            **hybrid_summary(self.spec, self.switched_at_step, self.lifted_at_step))
+            **hybrid_summary(self._base, self.switched_at_step, self.lifted_at_step))

@@ -336,44 +336,35 @@ def recommend_gains(spec: FormationSpec, sweeps: int = 6) -> GainRecommendation:
                               float(g[4]) if n > 4 else 1.0, float(k_of(g)))
 
 
-#: The stability margin ``dt * gain * lambda_max`` of :func:`robots_law` (below Euler's 2,
-#: with room for the lifted phase and a delayed loop; docs/safety.md, "Arrival").
-ROBOTS_MARGIN = 1.5
-#: The robots' law's ``deadlock_escape``: around a held neighbour on the side the nominal
-#: leans to (with the metric it beat ``orbit`` on time in both of docs/safety.md's tables).
-ROBOTS_ESCAPE = 'pass'
+#: The stability margin ``dt * gain * lambda_max`` of :func:`robots_law`: the aligned law's
+#: lambda_max is 1, so ``dt * gain = 1`` (near the target the error goes in one step).
+ROBOTS_MARGIN = 1.0
+#: The robots' law's ``deadlock_escape`` by robot kind: the escapes with the shortest tails
+#: of the aligned law's sweeps at D = 0.75 d_min (docs/results/aligned.md).
+ROBOTS_ESCAPE = {'single_integrator': 'pass', 'unicycle': 'tangent'}
+#: ... and its ``deadlock_then``: what broke the lifted law's last convoys (docs/safety.md).
+ROBOTS_THEN = ('orbit', 'none')
 
 
 @dataclass(frozen=True)
 class RobotsLaw:
-    """The robots' law for a shape: lifted, each agent's block Jacobi metric, a gain, 'pass'."""
+    """The robots' law for a shape: the aligned law at ``dt * gain = 1``, its escapes."""
 
-    agent_gains: tuple[float, float, float, float]   # equal: the metric needs none
-    preconditioner: str
-    gain: float             # [1/(m^2 s)] the gain at ROBOTS_MARGIN for the given dt
-    kappa: float            # the gradient law's kappa with the metric
-    kappa_equal: float      # ... without it, equal gains
-    deadlock_escape: str = ROBOTS_ESCAPE
+    gain: float             # [1/s] the gain at ROBOTS_MARGIN for the given dt
+    deadlock_escape: str
+    deadlock_then: tuple[str, ...] = ROBOTS_THEN
+    control_law: str = 'aligned'
 
 
 def robots_law(spec: FormationSpec, dt: float, margin: float = ROBOTS_MARGIN) -> RobotsLaw:
     """
-    Recommend the lifted law's settings for robots at step ``dt`` [s].
+    Recommend the robots' law at step ``dt`` [s]: ``control_law: aligned``.
 
-    The lifted law with ``preconditioner: jacobi`` and equal gains (the metric brings the
-    gradient law's kappa to about 2 on every shape measured, where per-agent gains left
-    thin shapes in the thousands); the gain puts ``dt * gain * lambda_max`` at ``margin``
-    for the larger lambda_max of its two phases (the virtual phase with the configured
-    virtual agent, alpha and z gain); the escape ``pass``.  Measured, not proven
-    (docs/safety.md's arrival table).
+    On every table measured it arrived from every start and fastest against T_opt
+    (docs/safety.md); its Hessian is 1 on every mode of the shape, so the gain is
+    ``margin / dt``; the escape by ``spec``'s robot kind.  Measured, not proven.
     """
-    lifted = replace(spec.with_law(ControlLaw.LIFTED), agent_gains=(1.0,) * 4,
-                     preconditioner='jacobi', input_warning=None)
-    final = linearize(lifted.with_law(ControlLaw.GRADIENT))
-    lam = max(linearize(lifted.with_law(ControlLaw.VIRTUAL)).lambda_max, final.lambda_max)
-    plain = replace(lifted, preconditioner='none')
-    return RobotsLaw((1.0,) * 4, 'jacobi', margin / (dt * lam), final.kappa,
-                     linearize(plain.with_law(ControlLaw.GRADIENT)).kappa)
+    return RobotsLaw(margin / dt, ROBOTS_ESCAPE[spec.kinematics.value])
 
 
 #: A virtual-law config whose kappa exceeds the recommendation's by this factor, or exceeds

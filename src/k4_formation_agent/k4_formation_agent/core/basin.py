@@ -107,6 +107,8 @@ class BasinResult:
     lifted_at: np.ndarray | None = None
     #: Switching laws: ``(B,)`` the first step of the final gradient phase (-1: none).
     switched_at: np.ndarray | None = None
+    #: ``deadlock_then``: ``(B,)`` how many of its escapes each sample took.
+    escapes_taken: np.ndarray | None = None
 
     def fraction(self, kind: int) -> float:
         """Fraction of samples with outcome ``kind``."""
@@ -266,8 +268,19 @@ def classify(spec: FormationSpec, p0: np.ndarray, z0: np.ndarray, tolerance: flo
 
     mirror = np.zeros((b, 4)) if spec.aligned else None   # the aligned law: each agent's image
 
+    # deadlock_then: each sample runs the escape of its stage (the watch takes the next)
+    stages = [(spec.after_deadlocks(n), None if gradient is None
+               else gradient.after_deadlocks(n)) for n in range(len(spec.deadlock_then) + 1)]
+
+    def groups():
+        if len(stages) == 1:
+            return _law_groups(spec, gradient, active, switched)
+        return [g for n, (s, grad) in enumerate(stages)
+                for g in _law_groups(s, grad, active[checks.stage[active] == n], switched)
+                if g[1].size]
+
     def advance(n: int) -> None:
-        for law_spec, idx in _law_groups(spec, gradient, active, switched):
+        for law_spec, idx in groups():
             sep, m = separation[idx], (mirror[idx] if spec.aligned else None)
             pi, zi, ti, thi = integrate_batch(law_spec, p[idx], z[idx], h, n, cap, th[idx], sep,
                                               m)
@@ -341,7 +354,8 @@ def classify(spec: FormationSpec, p0: np.ndarray, z0: np.ndarray, tolerance: flo
     return BasinResult(outcome, settle, total_steps * h / spec.gain, extensions, equilibria,
                        sample_steps, budget_reached, switched if switching else None,
                        separation, decided_at, checks.lifted_at if spec.lifted else None,
-                       checks.switched_at if switching else None)
+                       checks.switched_at if switching else None,
+                       checks.stage if spec.deadlock_then else None)
 
 
 def _equilibrium_near(spec: FormationSpec, p: np.ndarray, z: float,

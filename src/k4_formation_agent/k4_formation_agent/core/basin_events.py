@@ -60,6 +60,7 @@ class Checks:
         self.switched_at = np.full(b, -1)             # the first step of the final gradient
         self.ref_v, self.ref_t = np.full(b, np.nan), np.zeros(b)
         self.count = np.zeros(b, dtype=int)           # judgements in a row held
+        self.stage = np.zeros(b, dtype=int)           # deadlock_then: the escapes taken
         self.shape = np.concatenate([pair_distances(p), np.reshape(z, (b, 1))], axis=1)
         self.shape_t = np.zeros(b)
         self.nominal, self.error = np.zeros(b), np.zeros(b)
@@ -94,7 +95,9 @@ class Checks:
         Judge the stretch since the last judgement; return the samples now in a deadlock.
 
         ``t`` ``(B,)``: unit-gain time; the shape's rate is its change since the last
-        judgement over the time between.
+        judgement over the time between.  A sample with an escape of ``deadlock_then``
+        left takes it instead (its stage goes up, its count starts again), from the next
+        step on, as :class:`.separation.DeadlockWatch` does.
         """
         now = np.concatenate([pair_distances(p[active]), z[active, None]], axis=1)
         span = (t[active] - self.shape_t[active]) / self.spec.gain
@@ -104,7 +107,12 @@ class Checks:
         held = stalled(moved, self.nominal[active], self.error[active], self.held[active],
                        tolerance)
         self.count[active] = np.where(held, self.count[active] + 1, 0)
-        return active[self.count[active] >= held_checks]
+        dead = active[self.count[active] >= held_checks]
+        left = self.stage[dead] < len(self.spec.deadlock_then)
+        go_on = dead[left]
+        self.stage[go_on] += 1
+        self.count[go_on] = 0
+        return dead[~left]
 
     def decide(self, k: int, active: np.ndarray, p: np.ndarray, t: np.ndarray,
                switched: np.ndarray) -> None:

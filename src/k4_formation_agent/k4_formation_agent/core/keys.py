@@ -204,6 +204,11 @@ KEYS: tuple[Key, ...] = (
     _k('deadlock_escape', 'string', 'orbit', choices=ESCAPES, nodes=_FORMATION,
        scenario='always', group='safety',
        description='what an agent held by the filter does (docs/safety.md): ' + ESCAPE_TEXT),
+    _k('deadlock_then', 'string_array', derived='none: a declared deadlock ends the run',
+       choices=ESCAPES, nodes=_FORMATION, scenario='always', group='safety',
+       description='the escapes every agent takes in turn, by itself, after each declared '
+                   'deadlock (its watch starts again); a deadlock once none is left ends the '
+                   'run (docs/safety.md)'),
     # --- delay: the loop's latency and each agent's own-motion compensation -------------------
     _k('delay_compensation', 'string', 'own_motion', choices=('own_motion', 'off'),
        nodes=_FORMATION, scenario='always', group='delay',
@@ -450,11 +455,11 @@ def _choice(name: str, v: Any, choices: tuple[str, ...]) -> str:
     raise ConfigError(f'{name}: expected {options}, got {v!r}')
 
 
-def _strings(name: str, v: Any, n: int | None) -> tuple[str, ...]:
+def _strings(name: str, v: Any, n: int | None, choices: tuple[str, ...]) -> tuple[str, ...]:
     if (isinstance(v, str) or not hasattr(v, '__len__') or (n is not None and len(v) != n)
             or not all(isinstance(t, str) and t.strip() for t in v)):
-        raise ConfigError(f'{name}: expected {n} non-empty strings, got {v!r}')
-    return tuple(str(t) for t in v)
+        raise ConfigError(f"{name}: expected {n or 'a list of'} non-empty strings, got {v!r}")
+    return tuple(_choice(name, str(t), choices) for t in v)
 
 
 def read(raw: Mapping[str, Any], name: str) -> Any:
@@ -484,4 +489,4 @@ def read(raw: Mapping[str, Any], name: str) -> Any:
         return bool(v)
     if rec.ros_type == 'string':
         return _choice(name, v, rec.choices)
-    return _strings(name, v, rec.size)
+    return _strings(name, v, rec.size, rec.choices)

@@ -366,7 +366,8 @@ def simulate(spec: FormationSpec, p0: np.ndarray, z0: float, dt: float, max_step
     controlled points h (checked before each step; a zero tolerance disables the early
     stop).  A run whose state (z included) turns non-finite or grows beyond 1e6 times the
     formation's size stops with ``diverged=True``; one that the safety filter holds in a deadlock
-    (:class:`.safety.DeadlockWatch`) stops there, with ``deadlock`` set.
+    (:class:`.safety.DeadlockWatch`) stops there, with ``deadlock`` set, unless an escape of
+    ``deadlock_then`` is left: then the commands from that step on take it.
 
     With ``loop_delay_steps`` d > 0 each step is :func:`delayed_step`: the command answering
     step k is integrated at step k + d (the lockstep run of the nodes does the same).
@@ -402,7 +403,8 @@ def simulate(spec: FormationSpec, p0: np.ndarray, z0: float, dt: float, max_step
 
     limit = 1e6 * spec.scale
     steps, converged, diverged, traj = 0, False, False, []
-    record_safety = SafetyRecord(spec.safety_distance, tolerance)
+    record_safety = SafetyRecord(spec.safety_distance, tolerance, spec.deadlock_then)
+    base, stage = spec, 0            # deadlock_then: the escapes taken so far
     record_safety.observe(0, p, robots if unicycle else None)   # SI: robots are the points
     watching = spec.safe             # the deadlock watch (no filter: nothing to judge)
     queue: deque = deque()           # the delayed loop's commands not yet integrated
@@ -447,6 +449,10 @@ def simulate(spec: FormationSpec, p0: np.ndarray, z0: float, dt: float, max_step
                 steps, moved_shape(before, p, z - z_before, dt), float(out.nominal_rate),
                 float(np.max(np.abs(err))), out.held):
             break
+        if watching and record_safety.watch.stage != stage:   # the next escape, from now on
+            stage = record_safety.watch.stage
+            spec = base.after_deadlocks(stage)
+            gradient = spec.with_law(ControlLaw.GRADIENT)
     if record and (converged or diverged or record_safety.watch.deadlock):
         traj.append(row(steps))
     return SimResult(converged, steps, p, z, distance_errors(p, spec.d2),

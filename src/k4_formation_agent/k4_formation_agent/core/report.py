@@ -72,6 +72,8 @@ def make_summary(spec: FormationSpec, positions: np.ndarray, virtual_z: float, s
         out.update(max_turn_rate=spec.max_turn_rate, hand_offset=spec.hand_offset)
     if spec.safe:
         out['deadlock_escape'] = spec.deadlock_escape
+        if spec.deadlock_then:
+            out['deadlock_then'] = list(spec.deadlock_then)
     if spec.max_speed > 0 and start_points is not None:
         start = np.asarray(start_points, dtype=float).reshape(4, 2)
         t_opt = time_lower_bound_opt(spec, start)

@@ -46,6 +46,7 @@ def scenario_of(spec: FormationSpec, dt: float, lockstep: bool,
         'safety_distance': spec.safety_distance,
         'safety_gain': spec.safety_gain,
         'deadlock_escape': spec.deadlock_escape,
+        'deadlock_then': list(spec.deadlock_then),
         'delay_compensation': spec.delay_compensation,
         'loop_delay_steps': int(spec.loop_delay_steps),
     }

@@ -116,15 +116,29 @@ class DeadlockWatch:
     The shape, not the positions: a formation that turns on the spot (an escape's sideways
     push can turn the whole of it) is held just the same.
 
+    With escapes to go on with (``deadlock_then``), a declaration that has one left is not
+    the run's end: it is kept in :attr:`switches` (``{step, pairs, escape}``, the escape taken
+    from the next step's command on), the count starts again, and :attr:`stage` tells how
+    many were taken (:meth:`.spec.FormationSpec.after_deadlocks`).
+
     :param safety_distance: D [m] (0: never a deadlock).
     :param tolerance: the convergence tolerance [m].
+    :param then: the escapes to go on with, in turn, one per declared deadlock.
     """
 
-    def __init__(self, safety_distance: float, tolerance: float) -> None:
+    def __init__(self, safety_distance: float, tolerance: float,
+                 then: tuple[str, ...] = ()) -> None:
         self.safety_distance = safety_distance
         self.tolerance = tolerance
+        self.then = tuple(then)
         self._count = 0
         self.deadlock: dict | None = None
+        self.switches: list[dict] = []
+
+    @property
+    def stage(self) -> int:
+        """Return how many escapes of ``then`` were taken so far."""
+        return len(self.switches)
 
     def update(self, step: int, rate: float, nominal_rate: float, max_error: float,
                held: np.ndarray) -> dict | None:
@@ -140,9 +154,13 @@ class DeadlockWatch:
         self._count = (self._count + 1
                        if stalled(rate, nominal_rate, max_error, held, self.tolerance) else 0)
         if self._count >= DEADLOCK_STEPS:
-            self.deadlock = {'step': int(step),
-                             'pairs': [[int(_I[k]) + 1, int(_J[k]) + 1]
-                                       for k in np.flatnonzero(held)]}
+            found = {'step': int(step),
+                     'pairs': [[int(_I[k]) + 1, int(_J[k]) + 1] for k in np.flatnonzero(held)]}
+            if self.stage < len(self.then):
+                self.switches.append({**found, 'escape': self.then[self.stage]})
+                self._count = 0
+            else:
+                self.deadlock = found
         return self.deadlock
 
 
@@ -150,16 +168,18 @@ class SafetyRecord:
     """
     What a run reports about safety: closest approach, the filter's activity, deadlocks.
 
-    :param safety_distance: D [m]; :param tolerance: the convergence tolerance [m].
+    :param safety_distance: D [m]; :param tolerance: the convergence tolerance [m]; ``then``:
+        the escapes after each deadlock (:class:`DeadlockWatch`).
     """
 
-    def __init__(self, safety_distance: float, tolerance: float) -> None:
+    def __init__(self, safety_distance: float, tolerance: float,
+                 then: tuple[str, ...] = ()) -> None:
         self.min_separation = np.inf
         self.min_separation_at: dict | None = None
         self.min_robot_separation = np.inf
         self.active_steps = 0
         self.infeasible_steps = 0
-        self.watch = DeadlockWatch(safety_distance, tolerance)
+        self.watch = DeadlockWatch(safety_distance, tolerance, then)
 
     def observe(self, step: int, points: np.ndarray, robots: np.ndarray | None = None) -> None:
         """Take the controlled points (and robot centres) ``(4, 2)`` [m] of ``step``."""
@@ -184,6 +204,8 @@ class SafetyRecord:
                'safety_active_steps': self.active_steps,
                'safety_infeasible_steps': self.infeasible_steps,
                'deadlock': self.watch.deadlock}
+        if self.watch.then:
+            out['deadlock_switches'] = self.watch.switches
         if unicycle:
             out['min_robot_separation'] = self.min_robot_separation
         return out

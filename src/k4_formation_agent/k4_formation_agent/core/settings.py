@@ -9,9 +9,8 @@ key and the value.  On top of that this module applies the rules between keys th
 model (a turn-rate limit only for unicycles, drops only in real time, ...) and the geometry
 of the distances (:func:`.geometry.check_realizable`).
 
-What needs the centralised model or the analysis (a rounded distance set judged by the
-law's least-squares fit, a flat virtual tetrahedron, the hybrid law's c*, the explicit-Euler
-bound) is :mod:`.checks`' job: nodes and tools read their settings here, then run the checks.
+What needs the model or the analysis (a rounded set judged by the law's fit, a flat virtual
+tetrahedron, c*, the Euler bound) is :mod:`.checks`' job: nodes read here, then run the checks.
 """
 
 from __future__ import annotations
@@ -195,6 +194,7 @@ def read_spec(raw: Mapping[str, Any]) -> FormationSpec:
                          safety_distance=read(raw, 'safety_distance'),
                          safety_gain=read(raw, 'safety_gain'),
                          deadlock_escape=read(raw, 'deadlock_escape'),
+                         deadlock_then=read(raw, 'deadlock_then') or (),
                          delay_compensation=read(raw, 'delay_compensation'),
                          loop_delay_steps=read(raw, 'loop_delay_steps'))
     if spec.safety_distance >= spec.shortest_distance:

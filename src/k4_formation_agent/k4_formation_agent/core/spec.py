@@ -61,10 +61,12 @@ class FormationSpec:
     max_turn_rate: float = 0.0      # [rad/s], unicycle only, 0 = unlimited
     hand_offset: float = 0.1        # [m], unicycle only
     #: Safety (see :mod:`.safety`): no pair of controlled points closer than
-    #: ``safety_distance`` D [m] (0 = off); the barrier gain gamma [1/s]; the deadlock escape.
+    #: ``safety_distance`` D [m] (0 = off); the barrier gain gamma [1/s]; the deadlock escape,
+    #: and the escapes taken in turn after each declared deadlock (:meth:`after_deadlocks`).
     safety_distance: float = 0.0
     safety_gain: float = 40.0
     deadlock_escape: str = 'orbit'
+    deadlock_then: tuple[str, ...] = ()
     #: Delay (see :mod:`.prediction`): each agent's own-motion compensation (``own_motion``
     #: or ``off``) and, in lockstep, the loop's deterministic delay [steps]: a command
     #: answering step k is integrated at step k + loop_delay_steps.
@@ -205,3 +207,15 @@ class FormationSpec:
     def with_law(self, law: ControlLaw) -> 'FormationSpec':
         """Return the same formation under another law."""
         return replace(self, law=ControlLaw(law))
+
+    def after_deadlocks(self, n: int) -> 'FormationSpec':
+        """
+        Return the formation as it runs after ``n`` declared deadlocks (``n`` 0: itself).
+
+        Each declared deadlock moves every agent, by itself at the step its watch declares,
+        to the next escape of ``deadlock_then``; the watch starts again.  A deadlock once
+        none is left ends the run (:class:`.separation.DeadlockWatch`).
+        """
+        if n == 0:
+            return self
+        return replace(self, deadlock_escape=self.deadlock_then[n - 1])

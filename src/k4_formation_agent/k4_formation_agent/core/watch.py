@@ -49,7 +49,7 @@ class MeasuredWatch:
 
     def __init__(self, spec: FormationSpec) -> None:
         self.spec = spec
-        self.watch = DeadlockWatch(spec.safety_distance, 0.0)
+        self.watch = DeadlockWatch(spec.safety_distance, 0.0, spec.deadlock_then)
         self._last: tuple[int, np.ndarray, float, bool] | None = None
 
     @property
@@ -59,7 +59,7 @@ class MeasuredWatch:
 
     def reset(self) -> None:
         """Forget everything (a new run)."""
-        self.watch = DeadlockWatch(self.spec.safety_distance, 0.0)
+        self.watch = DeadlockWatch(self.spec.safety_distance, 0.0, self.spec.deadlock_then)
         self._last = None
 
     def update(self, step: int, points: np.ndarray, z: float, gradient: bool,
