@@ -41,6 +41,15 @@ def test_the_key_is_read_and_bad_escapes_are_refused_in_one_line():
         assert text.startswith('deadlock_then:') and word in text and '\n' not in text
 
 
+def test_escapes_without_the_filter_are_warned_about():
+    from k4_formation_agent.core.checks import config_warnings
+    spec = parse(paper_params(deadlock_then=['none'])).spec
+    assert any(w.startswith('deadlock_then:') and 'safety_distance: 0' in w
+               for w in config_warnings(spec, 0.01))
+    assert not any('deadlock_then' in w for w in config_warnings(parse(_params(['none'])).spec,
+                                                                    0.01))
+
+
 def test_the_model_takes_the_next_escape_at_the_declared_step_and_arrives():
     """orbit -> none: the convoy breaks and the formation arrives, never closer than D."""
     res = _model(('none',))

@@ -218,6 +218,9 @@ def config_warnings(spec: FormationSpec, dt: float, conditioning: bool = True,
     out = [spec.input_warning] if spec.input_warning else []
     if tolerance is not None:
         out += tolerance_warnings(spec, tolerance)
+    if spec.deadlock_then and not spec.safe:
+        out.append(f'deadlock_then: {list(spec.deadlock_then)} has no effect without the safety '
+                   'filter (safety_distance: 0): there is no deadlock to go on from')
     if spec.switching:
         euler_stability(spec.with_law(ControlLaw.GRADIENT), dt)   # the gradient phases
         if conditioning:
