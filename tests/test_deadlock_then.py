@@ -135,3 +135,23 @@ def test_lockstep_takes_the_escape_as_the_model(ros_context):
     assert s['converged'] and s['steps'] == ref.steps
     assert s['deadlock_switches'] == ref.safety['deadlock_switches']
     np.testing.assert_allclose(run.trajectory[:, 2:11], ref.trajectory[:, :9], rtol=0, atol=1e-6)
+
+
+def test_the_aligned_law_with_the_filter_arrives_and_no_agents_watch_declares():
+    """The aligned law, unicycles, the barrier at work: it arrives, every agent's watch quiet."""
+    params = paper_params(control_law='aligned', gain=20.0, kinematics='unicycle',
+                          max_speed=0.5, max_turn_rate=2.0, safety_distance=2.0,
+                          deadlock_escape='tangent', deadlock_then=['orbit', 'none'],
+                          convergence_tolerance=1e-3, max_steps=3000)
+    res = centralised(params)
+    assert res.converged and res.safety['deadlock_switches'] == []
+    assert res.safety['safety_active_steps'] > 0            # the barrier is at work
+    assert res.safety['min_separation'] >= 2.0 - 1e-9
+    spec = parse(params).spec
+    for index in range(4):
+        halt = DeadlockHalt(spec, index, DT_NS, lambda line: pytest.fail(line))
+        turns = np.linspace(0.0, 2.0, len(res.trajectory))      # its frame turning
+        for k, rel, row in _measured(res.trajectory, index, turns):
+            assert not halt.halted(k * DT_NS, rel, row[8], False, lambda: None)
+        assert halt.command_spec.deadlock_escape == 'tangent'
+
