@@ -113,7 +113,7 @@ class AgentNode(StopsWithZero, Node):
         self._gradient_d2 = np.array(self.spec.d2, dtype=float)
         # the filter on: every agent halts itself in a held formation (or takes deadlock_then)
         self.halt = deadlock_halt(self.spec, self.index, self._dt_ns, settings.lockstep,
-                                  self.get_logger().error)
+                                  self.get_logger())
         self._own_edges = [edge_index(self.index, j) for j in neighbours(self.index)]
         self._reject = RejectLog(self.get_logger())   # malformed messages: logged, counted
         self.safety_infeasible = 0             # commands whose safety filter was infeasible

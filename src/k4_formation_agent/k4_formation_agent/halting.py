@@ -34,13 +34,16 @@ class DeadlockHalt:
 
     :param spec: the formation as the agent runs it (updated on live changes: :attr:`spec`).
     :param index: the agent (0-based), which halts itself; ``dt_ns``: the step [ns].
-    :param log: called once with the line to log when the watch declares.
+    :param log: called once with the line to log when the watch declares (the halt).
+    :param note: called with the line of each escape taken (``deadlock_then``); default
+        ``log``.
     """
 
     def __init__(self, spec: FormationSpec, index: int, dt_ns: int,
-                 log: Callable[[str], None]) -> None:
+                 log: Callable[[str], None], note: Callable[[str], None] | None = None) -> None:
         self.watch = MeasuredWatch(spec)
         self.index, self.dt_ns, self.log = index, dt_ns, log
+        self.note = log if note is None else note
         self.virtual = spec.virtual_index == index
         self._stage, self._command_spec = 0, spec
 
@@ -86,8 +89,8 @@ class DeadlockHalt:
             self._stage = self.watch.watch.stage
             self._command_spec = self.spec.after_deadlocks(self._stage)
             sw = self.watch.watch.switches[-1]
-            self.log(f"deadlock at step {sw['step']}: the safety filter holds pair(s) "
-                     f"{_pairs(sw['pairs'])}: going on with escape {sw['escape']}")
+            self.note(f"deadlock at step {sw['step']}: the safety filter holds pair(s) "
+                      f"{_pairs(sw['pairs'])}: going on with escape {sw['escape']}")
         if found is None:
             return False
         stop()
@@ -102,10 +105,14 @@ class DeadlockHalt:
 
 
 def deadlock_halt(spec: FormationSpec, index: int, dt_ns: int, lockstep: bool,
-                  log: Callable[[str], None]) -> DeadlockHalt | None:
-    """Return agent ``index``'s halt: the filter on, in real time or with ``deadlock_then``."""
+                  logger) -> DeadlockHalt | None:
+    """
+    Return agent ``index``'s halt: the filter on, in real time or with ``deadlock_then``.
+
+    ``logger``: the node's; the halt is an error, an escape taken a warning.
+    """
     if spec.safe and (spec.deadlock_then or not lockstep):
-        return DeadlockHalt(spec, index, dt_ns, log)
+        return DeadlockHalt(spec, index, dt_ns, logger.error, logger.warning)
     return None
 
 

@@ -360,8 +360,9 @@ def aligned_analysis(spec: FormationSpec, dt: float, path: str) -> dict:
         f'{path}: dt {dt:g} s, gain {spec.gain:g}',
         f'aligned: lambda_min {lin.lambda_min:.4g}, lambda_max {lin.lambda_max:.4g} (kappa '
         f'{lin.kappa:.3g}): every mode of the shape decays at {out["rate_per_s"]:.4g} /s; '
-        f'dt*gain = {h:.3g} (< 2 required): {out["steps_per_decade"]:.3g} steps per tenfold '
-        'error reduction',
+        f'dt*gain = {h:.3g} (< 2 required): '
+        + ('near the target the error goes in one step' if abs(1.0 - h) < 1e-6 else
+           f'{out["steps_per_decade"]:.3g} steps per tenfold error reduction'),
         f'recommended: gain {out["recommended_gain"]:.4g} (dt*gain = 1: near the target the '
         'error goes in one step; far from it a speed limit sets the time)'])
     return out
