@@ -103,8 +103,9 @@ def format_summary(s: dict[str, Any]) -> str:
         f"{verdict} after {s['steps']} steps ({s['sim_time']:.3f} s simulated, "
         f"{s['wall_time']:.2f} s wall), law={s['control_law']}"
         + (f", virtual agent {s['virtual_agent']}" if s['control_law'] == 'virtual' else ''),
-        f"  max |distance error| = {s['max_abs_distance_error']:.3e} m,"
-        f"  virtual z = {s['virtual_z']:.{nd + 2}f} m",
+        f"  max |distance error| = {s['max_abs_distance_error']:.3e} m"
+        + (f",  virtual z = {s['virtual_z']:.{nd + 2}f} m"      # the laws without z: none
+           if s['control_law'] not in ('gradient', 'aligned') else ''),
         '  positions [m, world]: ' + '  '.join(
             f'{i + 1}:({s["positions"][2 * i]:.{nd}f}, {s["positions"][2 * i + 1]:.{nd}f})'
             for i in range(4)),
