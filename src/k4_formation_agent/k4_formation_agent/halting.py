@@ -21,7 +21,7 @@ from typing import Callable
 
 import numpy as np
 
-from .core.separation import DEADLOCK_STEPS
+from .core.separation import DEADLOCK_STEPS, pairs_text
 from .core.spec import FormationSpec
 from .core.watch import MeasuredWatch, own_points
 
@@ -85,16 +85,16 @@ class DeadlockHalt:
             return True
         found = self.watch.update(round(stamp / self.dt_ns), own_points(self.index, rel), z,
                                   gradient, self.dt_ns * 1e-9)
-        if self.watch.watch.stage != self._stage:             # the next escape, by itself
-            self._stage = self.watch.watch.stage
+        if self.watch.stage != self._stage:                   # the next escape, by itself
+            self._stage = self.watch.stage
             self._command_spec = self.spec.after_deadlocks(self._stage)
-            sw = self.watch.watch.switches[-1]
+            sw = self.watch.switches[-1]
             self.note(f"deadlock at step {sw['step']}: the safety filter holds pair(s) "
-                      f"{_pairs(sw['pairs'])}: going on with escape {sw['escape']}")
+                      f"{pairs_text(sw['pairs'])}: going on with escape {sw['escape']}")
         if found is None:
             return False
         stop()
-        pairs = _pairs(found['pairs'])
+        pairs = pairs_text(found['pairs'])
         how = ('no more z: the others hold still within input_timeout' if self.virtual
                else 'every agent halts itself')
         self.log(f"DEADLOCK at step {found['step']}: the safety filter holds pair(s) {pairs} "
@@ -114,7 +114,3 @@ def deadlock_halt(spec: FormationSpec, index: int, dt_ns: int, lockstep: bool,
     if spec.safe and (spec.deadlock_then or not lockstep):
         return DeadlockHalt(spec, index, dt_ns, logger.error, logger.warning)
     return None
-
-
-def _pairs(pairs: list[list[int]]) -> str:
-    return ', '.join(f'{i}-{j}' for i, j in pairs)

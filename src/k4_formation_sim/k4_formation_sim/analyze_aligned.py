@@ -10,11 +10,9 @@ the escapes as configured): steps, time against T_opt, closest approach, deadloc
 
 from __future__ import annotations
 
-from dataclasses import replace
 from typing import Any
 
 from k4_formation_agent.core.analysis import RobotsLaw, time_lower_bound_opt
-from k4_formation_agent.core.laws import ControlLaw
 from k4_formation_agent.core.linearization import aligned_analysis
 from k4_formation_agent.core.model import simulate
 from k4_formation_agent.core.settings import default_tolerance, FormationConfig
@@ -59,10 +57,7 @@ def aligned_report(cfg: FormationConfig, path: str) -> dict[str, Any]:
 
 def robots_law_run(cfg: FormationConfig, law: RobotsLaw, tol: float) -> dict[str, Any]:
     """Run the robots' law ``law`` from the configured start: ``{converged, steps}``."""
-    spec, sim = cfg.spec, cfg.sim
-    robots = replace(spec, law=ControlLaw(law.control_law), gain=law.gain, agent_gains=(1.0,) * 4,
-                     preconditioner='none', deadlock_escape=law.deadlock_escape,
-                     deadlock_then=law.deadlock_then, input_warning=None)
-    res = simulate(robots, sim.initial_positions, sim.initial_virtual_z, sim.dt, sim.max_steps,
-                   tol, headings=sim.headings)
+    sim = cfg.sim
+    res = simulate(law.applied(cfg.spec), sim.initial_positions, sim.initial_virtual_z, sim.dt,
+                   sim.max_steps, tol, headings=sim.headings)
     return {'converged': res.converged, 'steps': res.steps}

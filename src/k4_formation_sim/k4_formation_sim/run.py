@@ -36,7 +36,7 @@ from typing import Any, Callable
 from k4_formation_agent.core.laws import ControlLaw
 from k4_formation_agent.core.model import hybrid_summary, velocities
 from k4_formation_agent.core.report import make_summary
-from k4_formation_agent.core.separation import moved_shape, SafetyRecord
+from k4_formation_agent.core.separation import moved_shape, pairs_text, SafetyRecord
 from k4_formation_agent.core.settings import FormationConfig
 import numpy as np
 
@@ -258,9 +258,8 @@ class StopRules:
         run is not converged.
         """
         if deadlock is not None:
-            pairs = ', '.join(f'{i}-{j}' for i, j in deadlock['pairs'])
             return False, (f'deadlock at step {deadlock["step"]}: the safety filter holds '
-                           f'pair(s) {pairs} (see docs/safety.md)')
+                           f"pair(s) {pairs_text(deadlock['pairs'])} (see docs/safety.md)")
         if self.within(max_error) and not held:
             return True, f'max |distance error| <= {self.tolerance:g} m'
         if step >= self.max_steps:
@@ -364,9 +363,9 @@ class Run:
                 self.spec = self._base.after_deadlocks(watch.stage)
                 self._gradient = self.spec.with_law(ControlLaw.GRADIENT)
                 sw = watch.switches[-1]
-                pairs = ', '.join(f'{i}-{j}' for i, j in sw['pairs'])
                 self._log('warning', f"deadlock at step {sw['step']} (the filter holds pair(s) "
-                                     f"{pairs}): every agent goes on with escape {sw['escape']}")
+                                     f"{pairs_text(sw['pairs'])}): every agent goes on with "
+                                     f"escape {sw['escape']}")
         return None
 
     @property

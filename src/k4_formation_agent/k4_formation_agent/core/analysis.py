@@ -355,6 +355,13 @@ class RobotsLaw:
     deadlock_then: tuple[str, ...] = ROBOTS_THEN
     control_law: str = 'aligned'
 
+    def applied(self, spec: FormationSpec) -> FormationSpec:
+        """Return ``spec`` under this law: its law, gain and escapes, equal gains, no metric."""
+        return replace(spec, law=ControlLaw(self.control_law), gain=self.gain,
+                       agent_gains=(1.0,) * 4, preconditioner='none',
+                       deadlock_escape=self.deadlock_escape, deadlock_then=self.deadlock_then,
+                       input_warning=None)
+
 
 def robots_law(spec: FormationSpec, dt: float, margin: float = ROBOTS_MARGIN) -> RobotsLaw:
     """

@@ -11,6 +11,7 @@ import numpy as np
 
 from .analysis import time_lower_bound, time_lower_bound_opt
 from .geometry import distance_errors, EDGE_LABELS
+from .separation import pairs_text
 from .spec import FormationSpec
 
 __all__ = ['format_summary', 'make_summary', 'position_decimals', 'safety_lines', 'write_json']
@@ -134,8 +135,8 @@ def safety_lines(s: dict[str, Any]) -> list[str]:
     out = []
     dead = s.get('deadlock')
     if dead:
-        pairs = ', '.join(f'{i}-{j}' for i, j in dead['pairs'])
-        out.append(f"  DEADLOCK at step {dead['step']}: the safety filter holds pair(s) {pairs} "
+        out.append(f"  DEADLOCK at step {dead['step']}: the safety filter holds pair(s) "
+                   f"{pairs_text(dead['pairs'])} "
                    'at the safety distance while the law pushes them together')
     d = s.get('safety_distance') or 0.0
     if d > 0 and s.get('min_separation') is not None:

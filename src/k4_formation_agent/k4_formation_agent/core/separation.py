@@ -15,7 +15,8 @@ import math
 import numpy as np
 
 __all__ = ['DEADLOCK_RATIO', 'DEADLOCK_STEPS', 'DeadlockWatch', 'SafetyRecord', 'held_pairs',
-           'moved_shape', 'near_barrier', 'pair_distances', 'shape_rate', 'stalled']
+           'moved_shape', 'near_barrier', 'pair_distances', 'pairs_text', 'shape_rate',
+           'stalled']
 
 #: A deadlock: the formation moves at less than this fraction of the speed its law asks for...
 DEADLOCK_RATIO = 1e-3
@@ -24,6 +25,11 @@ DEADLOCK_RATIO = 1e-3
 DEADLOCK_STEPS = 100
 _I = np.array([0, 0, 0, 1, 1, 2])
 _J = np.array([1, 2, 3, 2, 3, 3])
+
+
+def pairs_text(pairs: list[list[int]]) -> str:
+    """Return held pairs ``[[i, j], ...]`` (agents 1-4) as the logs write them: ``1-4, 2-3``."""
+    return ', '.join(f'{i}-{j}' for i, j in pairs)
 
 
 def stalled(rate: np.ndarray | float, nominal: np.ndarray | float, max_error: np.ndarray | float,

@@ -57,6 +57,16 @@ class MeasuredWatch:
         """Return the deadlock once declared: ``{step, pairs}`` (agents 1-4), else None."""
         return self.watch.deadlock
 
+    @property
+    def stage(self) -> int:
+        """Return how many escapes of ``deadlock_then`` the watch took (this run)."""
+        return self.watch.stage
+
+    @property
+    def switches(self) -> list[dict]:
+        """Return each escape taken: ``{step, pairs, escape}``."""
+        return self.watch.switches
+
     def reset(self) -> None:
         """Forget everything (a new run)."""
         self.watch = DeadlockWatch(self.spec.safety_distance, 0.0, self.spec.deadlock_then)
