@@ -13,7 +13,7 @@ from k4_formation_agent.core.checks import parse
 from k4_formation_agent.core.errors import ConfigError
 from k4_formation_agent.core.separation import DEADLOCK_STEPS
 from k4_formation_agent.halting import DeadlockHalt
-from k4_testing import make_agent, paper_params, run_system
+from k4_testing import make_agent, paper_params, ROOT, run_system
 from test_lifted import centralised, SHAPE16
 from test_watch import _measured, DT_NS
 
@@ -39,6 +39,16 @@ def test_the_key_is_read_and_bad_escapes_are_refused_in_one_line():
             parse(_params(bad))
         text = str(err.value)
         assert text.startswith('deadlock_then:') and word in text and '\n' not in text
+
+
+def test_a_mixed_list_in_a_params_file_is_refused_in_one_line(tmp_path):
+    from k4_formation_agent.core.checks import load
+    text = open(f'{ROOT}/config/paper_example_safe.yaml').read()
+    path = tmp_path / 'mixed.yaml'
+    path.write_text(text.replace('deadlock_then: [orbit, none]', 'deadlock_then: [orbit, 3]'))
+    with pytest.raises(ConfigError) as err:
+        load(str(path))
+    assert str(err.value).startswith('deadlock_then:') and 'holds text only' in str(err.value)
 
 
 def test_escapes_without_the_filter_are_warned_about():

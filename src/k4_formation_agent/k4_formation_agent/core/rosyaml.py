@@ -150,7 +150,8 @@ def check_ros_types(params: Mapping[str, Any]) -> None:
                 raise ConfigError(
                     f'{key}: ROS 2 parameter lists need one element type, {value!r} mixes '
                     + ' and '.join(sorted(k.__name__ for k in kinds))
-                    + ' (write every value as an integer or every value with a decimal point)')
+                    + (' (a list of strings holds text only)' if str in kinds else
+                       ' (write every value as an integer or every value with a decimal point)'))
 
 
 def _read_yaml(path: str) -> Any:
