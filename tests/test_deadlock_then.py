@@ -144,6 +144,9 @@ def test_lockstep_takes_the_escape_as_the_model(ros_context):
     s = run.summary
     assert s['converged'] and s['steps'] == ref.steps
     assert s['deadlock_switches'] == ref.safety['deadlock_switches']
+    # each step is booked after its publish (the final one before the summary): all of it
+    assert s['min_separation'] == pytest.approx(ref.safety['min_separation'], abs=1e-9)
+    assert s['min_separation_at'] == ref.safety['min_separation_at']
     np.testing.assert_allclose(run.trajectory[:, 2:11], ref.trajectory[:, :9], rtol=0, atol=1e-6)
 
 

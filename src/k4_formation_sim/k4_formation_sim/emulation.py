@@ -73,6 +73,7 @@ def emulate(cfg: FormationConfig, world: Any, log=lambda level, text: None,
     verdict = None
     while True:
         max_err = run.record()
+        run.book()
         verdict = run.stop.verdict(run.step, max_err, 0.0, run.deadlock)
         if verdict is not None:
             break

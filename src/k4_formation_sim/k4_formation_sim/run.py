@@ -5,7 +5,10 @@ The simulator node (:mod:`.sim_node`) owns the ROS side (publishers, subscriptio
 messages); this module holds the run and decides, from what arrived and when:
 
 * :class:`Run`: the world, the step, the virtual coordinate and the law in force (the hybrid
-  switch), the trajectory record, one step's integration and the verdict after it;
+  switch), the trajectory record, one step's integration and the verdict after it.  A step
+  is integrated, judged (:meth:`Run.record`), published by the node, and only then booked
+  (:meth:`Run.book`: its trajectory row, closest approach, what the filter's law asks),
+  so the bookkeeping runs while the agents compute the next step;
 
 * :class:`LockstepGate`: step k is integrated only when all four commands answering step k,
   and (virtual law) the virtual agent's z(k+1), have arrived; anything else is ignored.
@@ -304,7 +307,8 @@ class Run:
         self.safety = SafetyRecord(cfg.spec.safety_distance, cfg.sim.convergence_tolerance,
                                    cfg.spec.deadlock_then)
         self._base = cfg.spec                   # deadlock_then: self.spec takes each escape
-        self.safety.observe(0, world.p, world.robots)
+        self.safety.observe(0, world.p, world.robots)   # a run that never starts has it too
+        self._asked: tuple[int, Any] | None = None      # (step, what the law asked there)
         # lockstep loop_delay_steps d: the commands answering the last d steps, not yet
         # integrated (the command answering k is integrated at step k + d)
         self._delayed: deque[np.ndarray] = deque()
@@ -338,8 +342,8 @@ class Run:
         a command or had no solution; the deadlock watch compares the motion made with the
         motion the law asked (:class:`k4_formation_agent.core.safety.DeadlockWatch`).
         """
-        points, z, law, max_error, headings = self._recorded
-        asked = velocities(law, points, z, headings) if self.spec.safe else None
+        points, z, _, max_error, _ = self._recorded
+        asked = self._asked_now()
         if self.sim.lockstep and self.spec.loop_delay_steps > 0:
             self._delayed.append(np.array(v, dtype=float))
             v = (self._delayed.popleft() if len(self._delayed) > self.spec.loop_delay_steps
@@ -352,7 +356,6 @@ class Run:
                     'the delay)' if self.sim.lockstep and self.spec.loop_delay_steps else '')
             return (f'integration diverged at step {self.step}: reduce dt '
                     f'(dt*gain*lambda_max must stay well below 2){late}')
-        self.safety.observe(self.step, self.world.p, self.world.robots)
         if asked is not None:
             self.safety.filtered(bool(asked.active), bool(asked.infeasible))
             moved = moved_shape(points, self.world.p, self.z - z, self.sim.dt)
@@ -374,15 +377,36 @@ class Run:
         return self.safety.watch.deadlock
 
     def record(self) -> float:
-        """Record the current step (its row of the trajectory); return max |error| [m]."""
+        """Take the current step's errors (what the verdict needs); return max |error| [m]."""
         err = self.errors = self.world.errors()
-        self.trajectory.append(self.step, self.step * self.sim.dt, self.world.p, self.z, err,
-                               self.world.headings, self.law_code())
         max_error = float(np.max(np.abs(err)))
         law = self._gradient if self.gradient_phase else self.spec
         self._recorded = (self.world.p.copy(), self.z, law, max_error,
                           self.world.headings.copy())
         return max_error
+
+    def book(self) -> None:
+        """
+        Keep the recorded step's trajectory row, closest approach and what the law asks there.
+
+        What the law asks (safety filter) is what the next integration compares with.
+        Nothing the verdict or the published step needs: the simulator node calls it after
+        publishing the step, so this runs while the agents compute (a lockstep step waits
+        only for the integration, the verdict and the publishing).
+        """
+        self.trajectory.append(self.step, self.step * self.sim.dt, self.world.p, self.z,
+                               self.errors, self.world.headings, self.law_code())
+        if self.step > 0:                       # step 0: observed as the run was made
+            self.safety.observe(self.step, self.world.p, self.world.robots)
+        self._asked_now()
+
+    def _asked_now(self) -> Any:
+        """Return (once per step) what the law asks at the recorded step; None unfiltered."""
+        if self._asked is None or self._asked[0] != self.step:
+            points, z, law, _, headings = self._recorded
+            self._asked = (self.step, velocities(law, points, z, headings)
+                           if self.spec.safe else None)
+        return self._asked[1]
 
     def progress_line(self, max_error: float) -> str:
         """Return the progress line of the current step."""

@@ -87,8 +87,7 @@ class SimulatorNode(Node):
         # raises StabilityError past dt*gain*lambda_max = 2
         for warning in scenario_warnings(cfg):
             self.get_logger().warning(warning)
-        self.spec = cfg.spec
-        self.sim = cfg.sim
+        self.spec, self.sim = cfg.spec, cfg.sim
         self.world = make_world(cfg)
         self.video = open_video(self.world, cfg, read(values, 'video_file'),
                                 self.get_logger().warning)
@@ -125,7 +124,6 @@ class SimulatorNode(Node):
         self._loop_reports: list[tuple[int, int, bool]] = []
         self.run_id = conv.new_run_id()
         self.other_run_messages = 0       # z messages of another run (ignored)
-
         cq = qos.control_qos()
         self._publish_poses = cfg.sim.publish_poses
         # /clock, measurements or poses (through the link faults), ground truth, markers
@@ -238,10 +236,8 @@ class SimulatorNode(Node):
         self._started = True
         self._t_start = self._t_progress = self._t_activity = now
         self.get_logger().info(f'all agents up after {now - self._t_create:.2f} s; step 0')
-        if self._converged_or_done():
-            return
-        self._publish_step()
         self._next_tick = now
+        self._judge_and_publish()
 
     def _drop_collected(self) -> None:
         """Drop the answers and commands that may rest on an intruder's (a hold began)."""
@@ -362,11 +358,19 @@ class SimulatorNode(Node):
                              '2 sin(pi/(2(2d+1))): lower gain, docs/robustness.md)')
             self._finish(False, diverged)
             return
-        if self._converged_or_done():
-            return
-        self._publish_step()
+        self._judge_and_publish()
 
-    def _converged_or_done(self) -> bool:
+    def _judge_and_publish(self) -> None:
+        """End the run at the current step or publish it; then book it (the agents computing)."""
+        verdict = self._verdict()
+        if verdict is None:
+            self._publish_step()
+        self.run.book()
+        if verdict is not None:
+            self._finish(*verdict)
+
+    def _verdict(self) -> tuple[bool, str] | None:
+        """Record the current step's errors; return ``(converged, note)`` if the run ends."""
         max_err = self.run.record()
         now = time.monotonic()
         if self.progress_period > 0 and now - self._t_progress >= self.progress_period:
@@ -380,12 +384,8 @@ class SimulatorNode(Node):
                     f'max|e|={max_err:.3e} m is within tolerance, but agent(s) {names} held '
                     'still (no fresh command): the run goes on until they command again')
             self._held_within = held
-        verdict = self.run.stop.verdict(self.step, max_err, now - self._t_start,
-                                        self.run.deadlock, held)
-        if verdict is not None:
-            self._finish(*verdict)
-            return True
-        return False
+        return self.run.stop.verdict(self.step, max_err, now - self._t_start,
+                                     self.run.deadlock, held)
 
     def _publish_step(self) -> None:
         self.out.step(measurements=not self.holding,    # hold: no measurements

@@ -8,6 +8,8 @@ w reads ``R(theta_i)^T w`` in that frame and a body-frame command v moves the ag
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .geometry import distance_errors, neighbours
@@ -115,7 +117,9 @@ class World:
 
     def is_finite(self) -> bool:
         """Tell whether every coordinate is still finite."""
-        return bool(np.all(np.isfinite(self.robots)) and np.all(np.isfinite(self.headings)))
+        # twelve floats: Python's isfinite on a list is a fifth of numpy's cost per step
+        return (all(map(math.isfinite, self.robots.ravel().tolist()))
+                and all(map(math.isfinite, self.headings.tolist())))
 
     def summary(self) -> dict:
         """Return what the run's summary adds about this world: its kind."""
