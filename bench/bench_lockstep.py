@@ -6,9 +6,11 @@
 1. The rclpy ping-pong round trip between two processes (bench/pingpong.py).
 2. Lockstep: the step period of the five-process system (simulator + four agents), from two
    runs of different length so start-up cancels, and the CPU each process spends per step.
-   Target: step period <= 1.5 x the round trip.
-3. Real time: for increasing rate_hz, the achieved rate and the p99 lateness of the simulator's
-   loop; the highest rate held with p99 < 5 ms.
+   Targets: step period <= 1.5 x the round trip, and <= 1.2 x its floor (the CPU per step
+   over the cores: what the cores could give if nothing waited).
+3. Real time: for increasing rate_hz, the achieved rate, the p50 and p99 lateness of the
+   simulator's loop against its schedule and the ticks it fell behind; the highest rate held
+   with p99 < 5 ms.
 """
 
 from __future__ import annotations
@@ -104,15 +106,18 @@ def main() -> int:
                                                      for k, v in per_step.items())
           + f'; total {total * 1e3:.3f} ms over {os.cpu_count()} cores '
           f'= floor {total / os.cpu_count() * 1e3:.3f} ms/step')
+    print(f'ratio step period / floor: {period / (total / os.cpu_count()):.3f}  (target <= 1.2)')
 
     best = None
-    print('real time: rate_hz  achieved_hz  p50_ms  p99_ms')
+    # behind: ticks the timer skipped (each adds a period to every later tick's lateness)
+    print('real time: rate_hz  achieved_hz  p50_ms  p99_ms  behind')
     for rate in (100, 200, 400, 600, 800, 1000):
         s, _ = run_system({'lockstep': False, 'rate_hz': float(rate), 'dt': 0.001,
                            'convergence_tolerance': 0.0, 'max_steps': int(rate * 3)})
         ok = s.get('tick_lateness_p99_ms', 1e9) < 5.0 and s['achieved_rate_hz'] > 0.95 * rate
         print(f'           {rate:7d}  {s["achieved_rate_hz"]:11.1f}  '
-              f'{s["tick_lateness_p50_ms"]:6.2f}  {s["tick_lateness_p99_ms"]:6.2f}'
+              f'{s["tick_lateness_p50_ms"]:6.2f}  {s["tick_lateness_p99_ms"]:6.2f}  '
+              f'{s.get("ticks_behind_schedule", 0):6d}'
               + ('' if ok else '   (not held)'))
         if ok:
             best = rate
