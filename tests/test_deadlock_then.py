@@ -56,8 +56,8 @@ def test_escapes_without_the_filter_are_warned_about():
     spec = parse(paper_params(deadlock_then=['none'])).spec
     assert any(w.startswith('deadlock_then:') and 'safety_distance: 0' in w
                for w in config_warnings(spec, 0.01))
-    assert not any('deadlock_then' in w for w in config_warnings(parse(_params(['none'])).spec,
-                                                                    0.01))
+    filtered = parse(_params(['none'])).spec
+    assert not any('deadlock_then' in w for w in config_warnings(filtered, 0.01))
 
 
 def test_the_model_takes_the_next_escape_at_the_declared_step_and_arrives():
@@ -167,4 +167,3 @@ def test_the_aligned_law_with_the_filter_arrives_and_no_agents_watch_declares():
         for k, rel, row in _measured(res.trajectory, index, turns):
             assert not halt.halted(k * DT_NS, rel, row[8], False, lambda: None)
         assert halt.command_spec.deadlock_escape == 'tangent'
-

@@ -293,5 +293,3 @@ def test_analyze_times_the_configured_lifted_law_against_t_opt(tmp_path):
     assert rb['aligned']['steps'] == ref.steps and ref.converged
     assert rb['aligned']['steps'] < rb['lifted']['steps']
     assert 'aligned   converged' in proc.stdout
-
-

@@ -29,13 +29,12 @@ from k4_formation_agent.core.geometry import distance_errors
 from k4_formation_agent.core.latency import declared_delay, delay_lines, delay_verdict
 from k4_formation_agent.core.laws import ControlLaw
 from k4_formation_agent.core.linearization import hessian, hybrid_dt_bound, linearize
-from k4_formation_agent.core.model import simulate
 from k4_formation_agent.core.report import write_json
 from k4_formation_agent.core.settings import default_tolerance, tolerance_warnings
 from k4_formation_agent.core.world import controlled_points
 import numpy as np
 
-from .analyze_aligned import aligned_report, robots_law_run
+from .analyze_aligned import aligned_report, from_start
 
 PROG = 'analyze'
 #: Stability margin dt * gain * lambda_max at which speed-ups are compared.
@@ -61,8 +60,7 @@ def _path_min_curvature(spec, trajectory: np.ndarray, lambda_max: float) -> floa
 
 def _simulated(spec, sim, tol: float, predicted: float, lambda_max: float) -> dict[str, Any]:
     """Run the centralised model (the lockstep run's twin) and judge the prediction."""
-    res = simulate(spec, sim.initial_positions, sim.initial_virtual_z, sim.dt, sim.max_steps,
-                   tol, record=True, headings=sim.headings)
+    res = from_start(spec, sim, tol, record=True)
     out: dict[str, Any] = {'converged': res.converged, 'steps': res.steps,
                            'sim_time': res.steps * sim.dt, 'diverged': res.diverged}
     ratio = res.steps / predicted if res.converged and predicted > 0 else math.nan
@@ -180,8 +178,7 @@ def _safety(cfg, tol: float) -> dict[str, Any]:
     if spec.safe:
         cases.append(('with_filter', spec))
     for name, case in cases:
-        res = simulate(case, sim.initial_positions, sim.initial_virtual_z, sim.dt,
-                       sim.max_steps, tol, headings=sim.headings)
+        res = from_start(case, sim, tol)
         out[name] = {'converged': res.converged, 'steps': res.steps,
                      'min_separation': res.safety['min_separation'],
                      'min_separation_at': res.safety['min_separation_at'],
@@ -235,8 +232,7 @@ def _hybrid(cfg, tol: float) -> dict[str, Any]:
                configured_critical_value=hyb.critical_value,
                sublevel_curvature=curvature, max_certified_dt=dt_max)
     if sim.initial_positions is not None:
-        res = simulate(hyb, sim.initial_positions, sim.initial_virtual_z, sim.dt,
-                       sim.max_steps, tol, headings=sim.headings)
+        res = from_start(hyb, sim, tol)
         out['simulated'] = {'converged': res.converged, 'steps': res.steps,
                             'switched_at_step': res.switched_at_step,
                             'diverged': res.diverged}
@@ -265,12 +261,12 @@ def _robots(cfg, res: dict[str, Any]) -> dict[str, Any]:
                            'max_turn_rate': spec.max_turn_rate, 'lower_bound_time': t_lb,
                            'time_lower_bound_opt': t_opt, 'robots_law': law}
     runs = {law: res[law].get('simulated') for law in ('gradient', 'virtual')}
-    runs[rl.control_law] = robots_law_run(cfg, rl, res['tolerance'])   # the robots' law
+    r = from_start(rl.applied(spec), sim, res['tolerance'])           # the robots' law
+    runs[rl.control_law] = {'converged': r.converged, 'steps': r.steps}
     if spec.hybrid:                 # _hybrid ran this very law from this start already
         runs['hybrid'] = res['hybrid'].get('simulated')
     elif spec.lifted:
-        r = simulate(spec, sim.initial_positions, sim.initial_virtual_z, sim.dt,
-                     sim.max_steps, res['tolerance'], headings=sim.headings)
+        r = from_start(spec, sim, res['tolerance'])
         runs['lifted'] = {'converged': r.converged, 'steps': r.steps}
     for law, run in runs.items():
         if run is None:

@@ -6,19 +6,28 @@ paper's laws' report (both laws' rates, the recommended virtual agent and alpha,
 not apply; :func:`.linearization.aligned_analysis` gives its rate and gain, and with
 ``initial_positions`` the centralised model runs it from there (the limits, the filter and
 the escapes as configured): steps, time against T_opt, closest approach, deadlocks.
+:func:`from_start` is every ``analyze`` run of the model from the configured start.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-from k4_formation_agent.core.analysis import RobotsLaw, time_lower_bound_opt
+from k4_formation_agent.core.analysis import time_lower_bound_opt
 from k4_formation_agent.core.linearization import aligned_analysis
-from k4_formation_agent.core.model import simulate
-from k4_formation_agent.core.settings import default_tolerance, FormationConfig
+from k4_formation_agent.core.model import SimResult, simulate
+from k4_formation_agent.core.settings import default_tolerance, FormationConfig, SimSettings
+from k4_formation_agent.core.spec import FormationSpec
 from k4_formation_agent.core.world import controlled_points
 
-__all__ = ['aligned_report', 'robots_law_run']
+__all__ = ['aligned_report', 'from_start']
+
+
+def from_start(spec: FormationSpec, sim: SimSettings, tolerance: float,
+               record: bool = False) -> SimResult:
+    """Run the centralised model of ``spec`` from ``sim``'s start (z0, dt, max_steps, headings)."""
+    return simulate(spec, sim.initial_positions, sim.initial_virtual_z, sim.dt, sim.max_steps,
+                    tolerance, record=record, headings=sim.headings)
 
 
 def aligned_report(cfg: FormationConfig, path: str) -> dict[str, Any]:
@@ -28,8 +37,7 @@ def aligned_report(cfg: FormationConfig, path: str) -> dict[str, Any]:
     if sim.initial_positions is None:
         return out
     tol = sim.convergence_tolerance if sim.convergence_tolerance > 0 else default_tolerance(spec)
-    res = simulate(spec, sim.initial_positions, sim.initial_virtual_z, sim.dt, sim.max_steps,
-                   tol, headings=sim.headings)
+    res = from_start(spec, sim, tol)
     start = controlled_points(sim.initial_positions, sim.headings, spec.kinematics,
                               spec.hand_offset)
     t = res.steps * sim.dt
@@ -53,11 +61,3 @@ def aligned_report(cfg: FormationConfig, path: str) -> dict[str, Any]:
         line += f"; escape {s['escape']} from step {s['step']}"
     out['report'] += '\n' + line
     return out
-
-
-def robots_law_run(cfg: FormationConfig, law: RobotsLaw, tol: float) -> dict[str, Any]:
-    """Run the robots' law ``law`` from the configured start: ``{converged, steps}``."""
-    sim = cfg.sim
-    res = simulate(law.applied(cfg.spec), sim.initial_positions, sim.initial_virtual_z, sim.dt,
-                   sim.max_steps, tol, headings=sim.headings)
-    return {'converged': res.converged, 'steps': res.steps}
