@@ -170,6 +170,14 @@ def python() -> str:
     return sys.executable
 
 
+def fifo_permitted(priority: int = 10) -> bool:
+    """Tell whether a process of this user may take ``SCHED_FIFO`` ``priority`` here."""
+    code = ('import os; os.sched_setscheduler(0, os.SCHED_FIFO, '
+            f'os.sched_param({priority}))')
+    return subprocess.run([sys.executable, '-c', code], capture_output=True,
+                          timeout=30).returncode == 0
+
+
 def wait_for(predicate, timeout: float, period: float = 0.05) -> bool:
     """Poll ``predicate`` until true or ``timeout`` seconds."""
     deadline = time.monotonic() + timeout

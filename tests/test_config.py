@@ -79,6 +79,8 @@ BAD = {
     'agent_gains_negative': ({**BASE, 'agent_gains': [1.0, -1.0, 1.0, 1.0]}, 'agent_gains',
                              '-1.0'),
     'virtual_gain_zero': ({**BASE, 'virtual_gain': 0.0}, 'virtual_gain', '> 0'),
+    'realtime_priority_100': ({**BASE, 'lockstep': False, 'realtime_priority': 100},
+                              'realtime_priority', '100'),
     # delay
     'measurement_delay_negative': ({**BASE, 'lockstep': False, 'measurement_delay': -0.01},
                                    'measurement_delay', '-0.01'),

@@ -386,8 +386,8 @@ def test_the_delayed_basin_converges_compensated_and_not_uncompensated():
     assert np.nanmedian(own.settling_time) <= 1.2 * np.nanmedian(free.settling_time)
 
 
-def test_loop_reports_go_every_few_steps_and_every_step_before_the_first_command():
-    """Real time samples the loop (REPORT_EVERY): an agent never integrated hears every step."""
+def test_loop_reports_go_every_few_steps_staggered_and_every_step_before_the_first_command():
+    """Real time samples the loop (REPORT_EVERY), one agent a step; one never integrated: all."""
     from k4_formation_sim.loop import loop_reports, LoopStats, REPORT_EVERY
     from k4_formation_sim.run import HeldCommands
     assert REPORT_EVERY > 1
@@ -400,9 +400,12 @@ def test_loop_reports_go_every_few_steps_and_every_step_before_the_first_command
         held.velocities(step * DT_NS, step)
         for i, delay, none_yet in loop_reports(held, step, DT_NS, stats, 0.0, REPORT_EVERY):
             heard[i].append((step, delay // DT_NS, none_yet))
-    for i in range(3):
-        assert heard[i] == [(s, 1, False) for s in range(REPORT_EVERY, 4 * REPORT_EVERY + 1,
-                                                          REPORT_EVERY)]
-    assert heard[3] == [(s, s + 1, True) for s in range(1, 4 * REPORT_EVERY + 1)]
+    steps = range(1, 4 * REPORT_EVERY + 1)
+    for i in range(3):                              # agent index i at (k + i) % REPORT_EVERY == 0
+        assert heard[i] == [(s, 1, False) for s in steps if (s + i) % REPORT_EVERY == 0]
+        assert len(heard[i]) == 4
+    sampled = [s for i in range(3) for s, _, _ in heard[i]]
+    assert len(sampled) == len(set(sampled))        # never two of them in one step
+    assert heard[3] == [(s, s + 1, True) for s in steps]
     # the statistics still count every command's first integration
     assert stats.summary('own_motion')['agent_1']['loop_delay_ms']['count'] == 4 * REPORT_EVERY

@@ -6,6 +6,9 @@ README's fault table.
 
 import json
 import math
+import os
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -14,8 +17,9 @@ from k4_formation_agent.core.checks import parse
 from k4_formation_agent.core.geometry import shape_error
 from k4_formation_agent.core.linearization import linearize
 from k4_formation_agent.core.model import simulate
-from k4_testing import (PAPER_REALIZATION, Monitor, FAULT_PARAMS, Processes, make_system,
-                        paper_params, run_script, run_system, spinning, write_config)
+from k4_testing import (PAPER_REALIZATION, Monitor, FAULT_PARAMS, Processes, fifo_permitted,
+                        make_system, paper_params, run_script, run_system, spinning,
+                        write_config)
 
 
 def run(cfg, tmp_path, timeout=90):
@@ -34,6 +38,61 @@ def test_twenty_percent_measurement_loss_is_survived(tmp_path):
     assert rc == 0 and s['converged'] and s['max_abs_distance_error'] <= 1e-3
     sent = 4 * (s['steps'] + 1)
     assert 0.15 < s['dropped_measurements'] / sent < 0.25
+    # the simulator's loop ran at SCHED_FIFO 10 (the default) wherever that is permitted
+    assert s['realtime_priority'] == (10 if fifo_permitted(10) else 0)
+
+
+PRIORITY_PROBE = """
+import errno, json, os, sys, threading
+from k4_formation_agent.runtime import RealtimePriority
+if sys.argv[2] == 'deny':            # as without the right: the second thread is refused
+    real, calls = os.sched_setscheduler, []
+    def refuse(tid, policy, param):
+        calls.append(tid)
+        if policy == os.SCHED_FIFO and len(calls) > 1:
+            raise PermissionError(errno.EPERM, 'Operation not permitted')
+        real(tid, policy, param)
+    os.sched_setscheduler = refuse
+threading.Thread(target=threading.Event().wait, args=(5,), daemon=True).start()
+lines = []
+prio = RealtimePriority(int(sys.argv[1]), lines.append)
+out = {}
+def later():                         # a thread started while the priority is on
+    out['later'] = os.sched_getscheduler(0)
+t = threading.Thread(target=later)
+t.start()
+t.join()
+def policies():
+    return sorted({os.sched_getscheduler(int(tid)) for tid in os.listdir('/proc/self/task')})
+out.update(applied=prio.applied, lines=lines, all=policies())
+prio.leave()
+out['after'] = policies()
+print(json.dumps(out))
+"""
+
+
+def _probe_priority(priority, mode):
+    proc = subprocess.run([sys.executable, '-c', PRIORITY_PROBE, str(priority), mode],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return json.loads(proc.stdout)
+
+
+@pytest.mark.parametrize('mode', ['as_is', 'deny'])
+def test_the_loop_priority_is_taken_where_permitted_and_one_line_where_not(mode):
+    """Every thread at SCHED_FIFO, later ones too, back after leave(); refused: one line."""
+    fifo, other = os.SCHED_FIFO, os.SCHED_OTHER
+    out = _probe_priority(10, mode)
+    if mode == 'as_is' and fifo_permitted(10):
+        assert out['applied'] == 10 and out['lines'] == []
+        assert out['all'] == [fifo] and out['later'] == fifo
+    else:                            # refused part way: the threads already set go back
+        assert out['applied'] == 0 and out['all'] == [other] and out['later'] == other
+        assert len(out['lines']) == 1, out['lines']
+        assert out['lines'][0].startswith('realtime_priority 10: not permitted ('), out
+    assert out['after'] == [other]
+    off = _probe_priority(0, mode)       # 0: the scheduling left alone, nothing said
+    assert off['applied'] == 0 and off['lines'] == [] and off['all'] == [other]
 
 
 @pytest.mark.realtime

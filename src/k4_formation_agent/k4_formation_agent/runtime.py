@@ -49,8 +49,8 @@ from .security import explain, first_line, quiet
 RCLError = _rclpy.RCLError
 UnknownROSArgsError = _rclpy.UnknownROSArgsError
 
-__all__ = ['FinishingNode', 'RejectLog', 'StopsWithZero', 'make_executor', 'run_node',
-           'spin_until']
+__all__ = ['FinishingNode', 'RealtimePriority', 'RejectLog', 'StopsWithZero', 'make_executor',
+           'run_node', 'spin_until']
 
 #: Longest time [s] one spin_once may block.
 POLL = 0.05
@@ -62,6 +62,58 @@ class FinishingNode(Protocol):
     def finished(self) -> bool: ...
     def exit_code(self) -> int: ...
     def request_stop(self, reason: str) -> None: ...
+
+
+def _threads() -> list[int]:
+    """Return the thread ids of this process (Linux: ``/proc/self/task``)."""
+    return [int(tid) for tid in os.listdir('/proc/self/task')]
+
+
+class RealtimePriority:
+    """
+    Every thread of this process at ``SCHED_FIFO`` ``priority`` until :meth:`leave`.
+
+    Why: on a shared machine a woken loop thread can wait behind the other processes' time
+    slices.  Measured at 400 Hz on two cores (the simulator and four agents, 60-80 % busy):
+    at normal priority the simulator's tick ran a period late, and so fell behind its
+    schedule, in most runs; at ``SCHED_FIFO`` 10 its p99 lateness stayed under 0.3 ms.
+    Threads started later inherit the policy of the thread that starts them.  Not permitted
+    (no root, no ``CAP_SYS_NICE``, ``ulimit -r`` below ``priority``) or not Linux: one line
+    to ``log``, and the process stays at normal scheduling.
+
+    :param priority: 1..99, the ``SCHED_FIFO`` priority; 0: leave the scheduling alone.
+    :param log: ``log(text)`` for the one line when it is not permitted.
+    :ivar applied: the priority in force (0: normal scheduling).
+    """
+
+    def __init__(self, priority: int, log: Callable[[str], None]) -> None:
+        self.applied = 0
+        if priority <= 0:
+            return
+        try:
+            for tid in _threads():
+                try:
+                    os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+                except ProcessLookupError:
+                    pass                             # the thread ended meanwhile
+        except (OSError, AttributeError) as err:     # PermissionError; not Linux
+            self.leave()
+            why = err.strerror if isinstance(err, OSError) else 'not Linux'
+            log(f'realtime_priority {priority}: not permitted ({why}): the loop runs at '
+                f'normal priority (allow it with ulimit -r {priority}, or set '
+                'realtime_priority: 0)')
+            return
+        self.applied = priority
+
+    def leave(self) -> None:
+        """Put every thread back at normal scheduling (those started since included)."""
+        self.applied = 0
+        for tid in _threads():
+            try:
+                if os.sched_getscheduler(tid) == os.SCHED_FIFO:
+                    os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+            except (OSError, AttributeError):
+                pass
 
 
 class RejectLog:

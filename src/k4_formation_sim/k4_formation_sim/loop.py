@@ -135,15 +135,17 @@ def loop_reports(held, step: int, dt_ns: int, stats: LoopStats,
     held over a lost successor does not lengthen the loop).  One that has never commanded
     hears that state k + 1 lacks all of them: k + 1 steps.  One held still for staleness
     hears nothing.  Returns ``(agent index, delay [ns], none of its commands integrated yet)``;
-    with ``every`` > 1 an agent with a command integrated hears it only at steps that are
-    multiples of ``every`` (the statistics still count every first integration).
+    with ``every`` > 1 an agent with a command integrated hears it every ``every`` steps,
+    staggered: agent index i at the steps k with (k + i) % every == 0, so a step carries at
+    most one of those reports (four at once made every fourth tick long: at 400 Hz the
+    simulator's tick then fell behind 3-45 times in 1,200, staggered 0-4).  The statistics
+    still count every first integration.
     """
     for agent_id, lag, arrival in held.first_used:
         stats.first_use(agent_id, now - arrival, lag * dt_ns * 1e-9)
-    sampled = step % every == 0
     return [(i, (lag if lag is not None else step + 1) * dt_ns, lag is None)
             for i, lag in enumerate(held.applied)
-            if (lag is not None and sampled) or not held.commanded(i + 1)]
+            if (lag is not None and (step + i) % every == 0) or not held.commanded(i + 1)]
 
 
 class TickSchedule:

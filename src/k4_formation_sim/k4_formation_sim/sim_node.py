@@ -22,8 +22,7 @@ Run as ``ros2 run k4_formation_sim simulator --ros-args --params-file config/pap
   ``pose_bridge`` to turn into measurements as it would from motion capture.
 * ``wait_for_recorder: true``: step 0 also waits for the recorder's ready message.
 * Intruders (``foreign_publishers``: named; ``hold``: the formation held still): :mod:`.intruders`.
-* When a step is integrated (lockstep, real time) and when the run stops is
-  :mod:`.run`'s: it owns the run's state, the node its ROS side.
+* When a step is integrated and when the run stops: :mod:`.run` (the node is its ROS side).
 * Stops at convergence (``convergence_tolerance``), ``max_steps``, divergence, ``wall_timeout``
   or SIGINT/SIGTERM, then publishes the summary on ``/formation/summary`` (latched), writes it
   to ``summary_file`` (JSON) and the trajectory to ``trajectory_file`` (CSV), and exits with
@@ -46,7 +45,7 @@ from k4_formation_agent.core.scenario import scenario_of
 from k4_formation_agent.core.settings import live_value, read_scenario
 from k4_formation_agent.params import (declare_node_parameters, live_parameters,
                                        refuse_unknown_overrides)
-from k4_formation_agent.runtime import RejectLog, run_node
+from k4_formation_agent.runtime import RealtimePriority, RejectLog, run_node
 from k4_formation_msgs_py import conversions as conv
 from k4_formation_msgs_py import qos, topics
 import numpy as np
@@ -69,7 +68,8 @@ __all__ = ['SimulatorNode', 'main']
 class SimulatorNode(Node):
     """The simulator (see the module docstring)."""
 
-    def __init__(self, keep_trajectory: bool = False, **kwargs: Any) -> None:
+    def __init__(self, keep_trajectory: bool = False, own_process: bool = False,
+                 **kwargs: Any) -> None:
         super().__init__(topics.SIM_NODE_NAME, **kwargs)
         values = declare_node_parameters(self, SIMULATOR)
         cfg = check_scenario(read_scenario(values, strict=False))
@@ -84,8 +84,7 @@ class SimulatorNode(Node):
         self.command_timeout = cfg.sim.command_timeout
         # wall-time durations: a steady clock, never the (possibly simulated) node clock
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
-        # raises StabilityError past dt*gain*lambda_max = 2
-        for warning in scenario_warnings(cfg):
+        for warning in scenario_warnings(cfg):     # StabilityError past dt*gain*lambda_max 2
             self.get_logger().warning(warning)
         self.spec, self.sim = cfg.spec, cfg.sim
         self.world = make_world(cfg)
@@ -104,8 +103,7 @@ class SimulatorNode(Node):
         self._rejections = RejectLog(self.get_logger())
         self.resends = 0                 # lockstep: steps re-sent after resend_period idle
         self.summary: dict[str, Any] | None = None
-        self._exit_code = 1
-        self._started = False
+        self._exit_code, self._started = 1, False
         self._t_create = time.monotonic()
         self._t_start = self._t_progress = self._t_activity = 0.0
         # when a step is integrated (lockstep gate or real-time hold and ticks), when it stops
@@ -160,9 +158,11 @@ class SimulatorNode(Node):
         self._run_pub = self.create_publisher(String, topics.RUN, qos.latched_qos())
         self._run_pub.publish(conv.run_to_msg(self.run_id))
         self._wait_timer = self.create_timer(0.02, self._wait_for_agents, clock=self._steady)
-        # The loop's timer is created here, with the node, and idles until step 0: a timer
-        # created inside another timer's callback sometimes never fired under the
-        # EventsExecutor (a real-time run then stopped after step 0; seen in full test runs).
+        # The loop's timer idles from here until step 0: one created inside another timer's
+        # callback sometimes never fired under the EventsExecutor (a run stopped after step 0)
+        own_loop = own_process and not self.sim.lockstep   # real time, its own process: FIFO
+        self.priority = RealtimePriority(cfg.sim.realtime_priority if own_loop else 0,
+                                         self.get_logger().info)
         if not self.sim.lockstep:
             self._tick_timer = self.create_timer(1.0 / self.sim.rate_hz, self._tick,
                                                  clock=self._steady)
@@ -204,11 +204,10 @@ class SimulatorNode(Node):
 
     def missing_agents(self) -> list[str]:
         """
-        List what the simulator still waits for before step 0 (graph, scenarios, intruders).
+        List what step 0 still waits for: the graph, the scenarios, then the intruders.
 
-        Once the formation is up, the graph is listed: under ``hold`` step 0 waits until the
-        control topics carry only the formation's own endpoints; under ``warn`` until every
-        endpoint is named (or its grace is over), so that an intruder is named before step 0.
+        ``hold``: until the control topics carry only the formation's own endpoints; ``warn``:
+        until every endpoint is named (or its grace is over), an intruder named before step 0.
         """
         return self.start_gate.missing() or self.intruders.before_step_0(time.monotonic())
 
@@ -236,7 +235,6 @@ class SimulatorNode(Node):
         self._started = True
         self._t_start = self._t_progress = self._t_activity = now
         self.get_logger().info(f'all agents up after {now - self._t_create:.2f} s; step 0')
-        self._next_tick = now
         self._judge_and_publish()
 
     def _drop_collected(self) -> None:
@@ -411,7 +409,9 @@ class SimulatorNode(Node):
         wall = time.monotonic() - (self._t_start or self._t_create)
         extra = {} if self.sim.lockstep else {
             **self.ticks.summary(wall), **self._held.lag_summary(),
-            'loop': self.loop_stats.summary(self.spec.delay_compensation)}
+            'loop': self.loop_stats.summary(self.spec.delay_compensation),
+            'realtime_priority': self.priority.applied}
+        self.priority.leave()                # the summary and the files: normal scheduling
         extra.update(delay_compensation=self.spec.delay_compensation,
                      loop_delay_steps=self.spec.loop_delay_steps)
         self.summary = self.run.summary(
@@ -443,7 +443,7 @@ class SimulatorNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``ros2 run k4_formation_sim simulator``."""
-    return run_node(SimulatorNode, 'simulator', args)
+    return run_node(lambda: SimulatorNode(own_process=True), 'simulator', args)
 
 
 if __name__ == '__main__':

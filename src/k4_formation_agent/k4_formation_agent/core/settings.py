@@ -2,12 +2,11 @@
 Per-node settings read from the key table (pure Python + numpy, no model, no analysis).
 
 Every value is read by the key table's generic reader (:func:`.keys.read`), which applies
-the key's record: the type rcl gives it (integers accepted for doubles), the element count
-of an array, ``positive`` / ``nonneg`` / ``nonzero``, an integer's range and a string's
-choices; a bad value raises :class:`.errors.ConfigError` whose message is one line naming the
-key and the value.  On top of that this module applies the rules between keys that need no
-model (a turn-rate limit only for unicycles, drops only in real time, ...) and the geometry
-of the distances (:func:`.geometry.check_realizable`).
+the key's record (rcl's type, integers accepted for doubles; an array's count; ``positive`` /
+``nonneg`` / ``nonzero``; an integer's range, a string's choices): a bad value raises
+:class:`.errors.ConfigError`, one line naming the key and the value.  On top of that, the
+rules between keys that need no model (a turn-rate limit only for unicycles, drops only in
+real time, ...) and the geometry of the distances (:func:`.geometry.check_realizable`).
 
 What needs the model or the analysis (a rounded set judged by the law's fit, a flat virtual
 tetrahedron, c*, the Euler bound) is :mod:`.checks`' job: nodes read here, then run the checks.
@@ -54,6 +53,7 @@ class SimSettings:
     tolerance_warning: str | None = field(default=None, compare=False)
     lockstep: bool = True
     rate_hz: float = 100.0                   # [Hz] wall-clock rate in real-time mode
+    realtime_priority: int = 10              # SCHED_FIFO of the real-time loop; 0: none
     command_timeout: float = 0.2             # [s wall] older commands count as zero velocity
     seed: int = 0
     measurement_noise: float = 0.0           # sigma / formation size
@@ -74,11 +74,7 @@ class SimSettings:
 
 @dataclass(frozen=True)
 class WorldSettings:
-    """
-    The world the simulator integrates (``world``) and, for MuJoCo, its robots' figures.
-
-    Defaults from a TurtleBot3 Burger's published specification; see docs/physics.md.
-    """
+    """The world the simulator integrates and, for MuJoCo, its robots (TurtleBot3 Burger)."""
 
     kind: str = 'kinematic'          # 'kinematic' | 'mujoco'
     robot_radius: float = 0.105      # [m]
@@ -317,7 +313,8 @@ def read_scenario(raw: Mapping[str, Any], *, strict: bool = True,
         initial_virtual_z=_initial_z(raw, spec), dt=read(raw, 'dt'),
         max_steps=read(raw, 'max_steps'), convergence_tolerance=tolerance,
         default_tolerance=tolerance_is_default, lockstep=read(raw, 'lockstep'),
-        rate_hz=read(raw, 'rate_hz'), command_timeout=read(raw, 'command_timeout'),
+        rate_hz=read(raw, 'rate_hz'), realtime_priority=read(raw, 'realtime_priority'),
+        command_timeout=read(raw, 'command_timeout'),
         seed=read(raw, 'seed'), measurement_noise=read(raw, 'measurement_noise'),
         measurement_drop=read(raw, 'measurement_drop'),
         measurement_delay=read(raw, 'measurement_delay'),
