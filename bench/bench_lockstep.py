@@ -10,7 +10,9 @@
    over the cores: what the cores could give if nothing waited).
 3. Real time: for increasing rate_hz, the achieved rate, the p50 and p99 lateness of the
    simulator's loop against its schedule and the ticks it fell behind; the highest rate held
-   with p99 < 5 ms.
+   with p99 < 5 ms.  The ladder runs at the default ``realtime_priority`` (the simulator's
+   loop at SCHED_FIFO where permitted); 400 Hz once more at normal scheduling, the setting
+   the commits before it had.
 """
 
 from __future__ import annotations
@@ -121,7 +123,17 @@ def main() -> int:
               + ('' if ok else '   (not held)'))
         if ok:
             best = rate
+        fifo = s.get('realtime_priority', 0)
     print(f'highest rate_hz held with p99 lateness < 5 ms: {best}')
+    # the ladder ran at the default realtime_priority (the simulator's loop at SCHED_FIFO
+    # where permitted); 400 Hz again at normal scheduling, as before that setting existed
+    s, _ = run_system({'lockstep': False, 'rate_hz': 400.0, 'dt': 0.001,
+                       'convergence_tolerance': 0.0, 'max_steps': 1200,
+                       'realtime_priority': 0})
+    print((f'the ladder ran at SCHED_FIFO {fifo}' if fifo else 'the ladder ran at normal '
+           'scheduling (SCHED_FIFO not permitted here)') + '; 400 Hz at normal scheduling '
+          f'(realtime_priority: 0): p50 {s["tick_lateness_p50_ms"]:.2f} ms, p99 '
+          f'{s["tick_lateness_p99_ms"]:.2f} ms, {s.get("ticks_behind_schedule", 0)} behind')
     lease.release()
     return 0
 
