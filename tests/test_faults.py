@@ -78,6 +78,38 @@ def _probe_priority(priority, mode):
     return json.loads(proc.stdout)
 
 
+SETTLE_PROBE = """
+import gc, json, sys
+from rclpy.node import Node
+from k4_formation_agent.runtime import run_node
+seen = {}
+class Probe(Node):
+    def __init__(self):
+        super().__init__('settle_probe')
+        self.built = [[i] for i in range(20000)]     # made with the node
+        self.polls = 0
+    def finished(self):
+        seen['frozen'] = gc.get_freeze_count()
+        self.polls += 1
+        return self.polls > 2
+    def exit_code(self):
+        return 0
+    def request_stop(self, reason):
+        pass
+code = run_node(Probe, 'probe', [sys.argv[0]])
+print(json.dumps({'code': code, **seen}))
+"""
+
+
+def test_a_node_process_keeps_what_it_was_built_from_out_of_the_collector():
+    """run_node freezes the heap once the node is built (no collection walks it in a loop)."""
+    proc = subprocess.run([sys.executable, '-c', SETTLE_PROBE], capture_output=True,
+                          text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert out['code'] == 0 and out['frozen'] >= 20000, out
+
+
 @pytest.mark.parametrize('mode', ['as_is', 'deny'])
 def test_the_loop_priority_is_taken_where_permitted_and_one_line_where_not(mode):
     """Every thread at SCHED_FIFO, later ones too, back after leave(); refused: one line."""
