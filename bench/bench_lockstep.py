@@ -10,9 +10,9 @@
    over the cores: what the cores could give if nothing waited).
 3. Real time: for increasing rate_hz, the achieved rate, the p50 and p99 lateness of the
    simulator's loop against its schedule and the ticks it fell behind; the highest rate held
-   with p99 < 5 ms.  The ladder runs at the default ``realtime_priority`` (the simulator's
-   loop at SCHED_FIFO where permitted); 400 Hz once more at normal scheduling, the setting
-   the commits before it had.
+   with p99 < 5 ms.  The ladder runs at ``realtime_priority`` 10 (the simulator's loop at
+   SCHED_FIFO where permitted); 400 Hz once more at normal scheduling, the default (and the
+   only setting of the commits before it).
 """
 
 from __future__ import annotations
@@ -36,6 +36,8 @@ import pingpong  # noqa: E402
 from k4_formation_msgs_py.isolation import LOCALHOST_ENV, claim_domain_id  # noqa: E402
 
 PAPER = os.path.join(ROOT, 'config', 'paper_example.yaml')
+#: The real-time ladder's realtime_priority (docs/running.md).
+PRIORITY = 10
 
 
 def exe(pkg: str, name: str) -> str:
@@ -115,7 +117,8 @@ def main() -> int:
     print('real time: rate_hz  achieved_hz  p50_ms  p99_ms  behind')
     for rate in (100, 200, 400, 600, 800, 1000):
         s, _ = run_system({'lockstep': False, 'rate_hz': float(rate), 'dt': 0.001,
-                           'convergence_tolerance': 0.0, 'max_steps': int(rate * 3)})
+                           'convergence_tolerance': 0.0, 'max_steps': int(rate * 3),
+                           'realtime_priority': PRIORITY})
         ok = s.get('tick_lateness_p99_ms', 1e9) < 5.0 and s['achieved_rate_hz'] > 0.95 * rate
         print(f'           {rate:7d}  {s["achieved_rate_hz"]:11.1f}  '
               f'{s["tick_lateness_p50_ms"]:6.2f}  {s["tick_lateness_p99_ms"]:6.2f}  '
@@ -125,14 +128,14 @@ def main() -> int:
             best = rate
         fifo = s.get('realtime_priority', 0)
     print(f'highest rate_hz held with p99 lateness < 5 ms: {best}')
-    # the ladder ran at the default realtime_priority (the simulator's loop at SCHED_FIFO
-    # where permitted); 400 Hz again at normal scheduling, as before that setting existed
+    # the ladder ran at realtime_priority PRIORITY (the simulator's loop at SCHED_FIFO where
+    # permitted); 400 Hz again at normal scheduling (the default, and commits before it)
     s, _ = run_system({'lockstep': False, 'rate_hz': 400.0, 'dt': 0.001,
                        'convergence_tolerance': 0.0, 'max_steps': 1200,
                        'realtime_priority': 0})
     print((f'the ladder ran at SCHED_FIFO {fifo}' if fifo else 'the ladder ran at normal '
            'scheduling (SCHED_FIFO not permitted here)') + '; 400 Hz at normal scheduling '
-          f'(realtime_priority: 0): p50 {s["tick_lateness_p50_ms"]:.2f} ms, p99 '
+          f'(realtime_priority: 0, the default): p50 {s["tick_lateness_p50_ms"]:.2f} ms, p99 '
           f'{s["tick_lateness_p99_ms"]:.2f} ms, {s.get("ticks_behind_schedule", 0)} behind')
     lease.release()
     return 0

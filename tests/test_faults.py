@@ -33,12 +33,13 @@ def run(cfg, tmp_path, timeout=90):
 @pytest.mark.realtime
 @pytest.mark.slow
 def test_twenty_percent_measurement_loss_is_survived(tmp_path):
-    cfg = write_config(tmp_path, lockstep=False, measurement_drop=0.2, seed=3)
+    cfg = write_config(tmp_path, lockstep=False, measurement_drop=0.2, seed=3,
+                       realtime_priority=10)
     rc, s = run(cfg, tmp_path)
     assert rc == 0 and s['converged'] and s['max_abs_distance_error'] <= 1e-3
     sent = 4 * (s['steps'] + 1)
     assert 0.15 < s['dropped_measurements'] / sent < 0.25
-    # the simulator's loop ran at SCHED_FIFO 10 (the default) wherever that is permitted
+    # the simulator's loop ran at SCHED_FIFO 10 (as asked) wherever that is permitted
     assert s['realtime_priority'] == (10 if fifo_permitted(10) else 0)
 
 

@@ -253,10 +253,10 @@ KEYS: tuple[Key, ...] = (
                    'above 10 % refused'),
     _k('rate_hz', 'double', 100.0, unit='Hz', check='positive', group='simulator',
        description='real-time mode: wall-clock step rate, > 0'),
-    _k('realtime_priority', 'integer', 10, lo=0, hi=99, group='simulator',
+    _k('realtime_priority', 'integer', 0, lo=0, hi=99, group='simulator',
        description='real-time mode: the simulator runs its loop at this SCHED_FIFO '
                    'priority, 0..99 (0: normal scheduling; not permitted: one info line, '
-                   'normal scheduling)'),
+                   'normal scheduling); 10 held 400 Hz on two cores (docs/running.md)'),
     _k('command_timeout', 'double', 0.2, unit='s', check='positive', live=(_SIM,),
        group='simulator',
        description='real-time mode: commands older than this (node clock) count as zero'),

@@ -53,7 +53,7 @@ class SimSettings:
     tolerance_warning: str | None = field(default=None, compare=False)
     lockstep: bool = True
     rate_hz: float = 100.0                   # [Hz] wall-clock rate in real-time mode
-    realtime_priority: int = 10              # SCHED_FIFO of the real-time loop; 0: none
+    realtime_priority: int = 0               # SCHED_FIFO of the real-time loop; 0: none
     command_timeout: float = 0.2             # [s wall] older commands count as zero velocity
     seed: int = 0
     measurement_noise: float = 0.0           # sigma / formation size
