@@ -54,7 +54,8 @@ if sys.argv[2] == 'deny':            # as without the right: the second thread i
             raise PermissionError(errno.EPERM, 'Operation not permitted')
         real(tid, policy, param)
     os.sched_setscheduler = refuse
-threading.Thread(target=threading.Event().wait, args=(5,), daemon=True).start()
+idle = threading.Event()               # a second thread, there until the probe ends
+threading.Thread(target=idle.wait, daemon=True).start()
 lines = []
 prio = RealtimePriority(int(sys.argv[1]), lines.append)
 out = {}
@@ -64,10 +65,17 @@ t = threading.Thread(target=later)
 t.start()
 t.join()
 def policies():
-    return sorted({os.sched_getscheduler(int(tid)) for tid in os.listdir('/proc/self/task')})
+    seen = set()
+    for tid in os.listdir('/proc/self/task'):
+        try:
+            seen.add(os.sched_getscheduler(int(tid)))
+        except ProcessLookupError:   # a thread that ended after the listing
+            pass
+    return sorted(seen)
 out.update(applied=prio.applied, lines=lines, all=policies())
 prio.leave()
 out['after'] = policies()
+idle.set()
 print(json.dumps(out))
 """
 
