@@ -92,6 +92,7 @@ class RealtimePriority:
 
     def __init__(self, priority: int, log: Callable[[str], None]) -> None:
         self.applied = 0
+        self._asked = priority
         if priority <= 0:
             return
         try:
@@ -112,6 +113,8 @@ class RealtimePriority:
     def leave(self) -> None:
         """Put every thread back at normal scheduling (those started since included)."""
         self.applied = 0
+        if self._asked <= 0:
+            return                                   # nothing was ever changed
         for tid in _threads():
             try:
                 if os.sched_getscheduler(tid) == os.SCHED_FIFO:
@@ -120,7 +123,7 @@ class RealtimePriority:
                 pass
 
 
-def settle_heap() -> int:
+def settle_heap() -> None:
     """
     Collect garbage, then keep everything alive out of the collector's reach (``gc.freeze``).
 
@@ -128,12 +131,10 @@ def settle_heap() -> int:
     that the cyclic collector would traverse again in its first collections of the older
     generations.  Measured in the simulator at 400 Hz: the first generation-1 collection
     took 2.1-2.5 ms in the middle of the loop, a tick late by most of a period, about a
-    second into every run.  Frozen, the collections in the loop took at most 0.2 ms.  Returns
-    the number of objects frozen.
+    second into every run.  Frozen, the collections in the loop took at most 0.2 ms.
     """
     gc.collect()
     gc.freeze()
-    return gc.get_freeze_count()
 
 
 class RejectLog:
