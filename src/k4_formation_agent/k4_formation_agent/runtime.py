@@ -80,7 +80,8 @@ class RealtimePriority:
     Why: on a shared machine a woken loop thread can wait behind the other processes' time
     slices.  Measured at 400 Hz on two cores (the simulator and four agents, 60-80 % busy):
     at normal priority the simulator's tick ran a period late, and so fell behind its
-    schedule, in most runs; at ``SCHED_FIFO`` 10 its p99 lateness stayed under 0.3 ms.
+    schedule, in most runs; at ``SCHED_FIFO`` 10, with :func:`settle_heap`, its p99 lateness
+    stayed under 5 ms in 12 of 13 runs (docs/results/benchmarks.md).
     Threads started later inherit the policy of the thread that starts them.  Not permitted
     (no root, no ``CAP_SYS_NICE``, ``ulimit -r`` below ``priority``) or not Linux: one line
     to ``log``, and the process stays at normal scheduling.
