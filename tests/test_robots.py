@@ -417,6 +417,27 @@ def test_lockstep_through_the_pose_bridge_equals_the_centralised_model(ros_conte
         assert bridge.rounds >= ref.steps and bridge.rejected == 0
 
 
+@pytest.mark.realtime
+@pytest.mark.parametrize('poses', [False, True])
+def test_no_world_reports_the_loop_behind_a_pose_bridge(ros_context, poses):
+    """Behind a pose bridge (the path of real robots) the agents hear no loop report and
+    take the configured loop_delay; with the simulator's own measurements they hear it."""
+    from k4_testing import make_system, spinning
+    from k4_formation_agent.runtime import spin_until
+    params = paper_params(lockstep=False, rate_hz=100.0, loop_delay=0.02)
+    sim, agents = make_system(ros_context, params, {'publish_poses': poses})
+    nodes = [sim, *agents] + ([_bridge(ros_context, params)] if poses else [])
+    with spinning(ros_context, nodes) as ex:
+        assert spin_until(ex, lambda: sim.finished() or sim.step >= 60, 60), \
+            f'stalled at step {sim.step}'
+        heard = [a.own.reported for a in agents]
+        if poses:
+            assert heard == [0, 0, 0, 0]
+            assert {a.own.delay_ns(sim.step * 10**7) for a in agents} == {2 * 10**7}
+        else:
+            assert all(n > 0 for n in heard), heard
+
+
 def test_pose_bridge_measurements_follow_the_simulator_contract(ros_context):
     """Same frames, neighbour order and stamps as the simulator's own measurements."""
     from geometry_msgs.msg import PoseArray, PoseStamped

@@ -59,8 +59,10 @@ class StepOutputs:
                                   qos_overriding_options=qos.overridable())
             for i in range(1, 5)]
         self.stats = stats
-        #: Real time: the world's report of each agent's loop (see conversions).
-        self.loop_pubs = [] if cfg.sim.lockstep else [
+        #: Real time: the world's report of each agent's loop (see conversions).  None behind a
+        #: pose bridge: that is the path of real robots, where no world reports the loop (the
+        #: agents take the configured ``loop_delay``).
+        self.loop_pubs = [] if cfg.sim.lockstep or self.poses else [
             node.create_publisher(PointStamped, topics.agent_topic(i, topics.LOOP), cq)
             for i in range(1, 5)]
         self.clock_pub = node.create_publisher(ClockMsg, topics.CLOCK, qos.clock_qos())
@@ -88,13 +90,13 @@ class StepOutputs:
         ``loop``: real time, ``(agent index, delay [ns], none yet)`` of each agent whose
         command the step integrated (or that has none integrated yet): its loop report goes
         out before its measurements (on the robot's own link, not through the measurement
-        faults), so it is there when they arrive.
+        faults), so it is there when they arrive; none behind a pose bridge.
         """
         stamp = self._run.step * self._dt_ns
         if self.clock_pub.get_subscription_count() > 0:
             conv.set_time(self._clock_msg.clock, stamp)      # /clock first: then the step
             self.clock_pub.publish(self._clock_msg)
-        for i, delay, none_yet in loop:
+        for i, delay, none_yet in (loop if self.loop_pubs else ()):
             self.loop_pubs[i].publish(conv.loop_report_to_cdr(i + 1, stamp, delay, none_yet))
         if not measurements:
             pass
