@@ -171,3 +171,10 @@ def test_check_config_warns_on_rounded_distances(tmp_path):
     path = write_yaml(str(tmp_path), params)
     proc = run_script(['./ros2run.sh', 'k4_formation_agent', 'check_config', path], timeout=60)
     assert proc.returncode == 0 and 'warning' in proc.stderr and 'planar only to' in proc.stderr
+
+
+def test_the_real_time_loop_runs_at_normal_scheduling_unless_a_priority_is_asked_for():
+    """realtime_priority defaults to 0: SCHED_FIFO starved the other processes of a loaded
+    machine (docs/running.md); 10 only when the config says so."""
+    assert parse({**BASE, 'lockstep': False}).sim.realtime_priority == 0
+    assert parse({**BASE, 'lockstep': False, 'realtime_priority': 10}).sim.realtime_priority == 10
