@@ -12,6 +12,7 @@ import socket
 import subprocess
 import threading
 import time
+import warnings
 
 import pytest
 import yaml
@@ -109,12 +110,12 @@ def test_a_worker_killed_mid_sweep_has_its_task_rerun(tmp_path):
     """A LocalCluster of two workers; one is SIGKILLed once results come in: Dask reruns its
     task elsewhere (the nanny restarts the worker) and the table is the serial one."""
     from distributed import Client, LocalCluster
-    from k4_formation_sim.sweep import run_sweep
+    from k4_formation_sim.sweep import NO_DASHBOARD, run_sweep
     from k4_formation_sim.sweepfile import load_sweep
     sweep = _sweep_file(tmp_path, samples=24, chunk=4)
     out = tmp_path / 'table.csv'
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                      dashboard_address=None) as cluster, Client(cluster) as client:
+                      **NO_DASHBOARD) as cluster, Client(cluster) as client:
         pids = client.run(os.getpid)
         result = {}
         thread = threading.Thread(target=lambda: result.update(
@@ -132,6 +133,24 @@ def test_a_worker_killed_mid_sweep_has_its_task_rerun(tmp_path):
     assert serial.returncode == 0
     assert _rows(out) == _rows(tmp_path / 'serial.csv')
 
+
+
+def test_an_embedded_cluster_serves_http_on_a_free_port_and_warns_nothing():
+    """The embedded LocalCluster's scheduler always serves HTTP: on a free loopback port, so
+    a cluster already on Dask's 8787 (another sweep, held here) neither moves it nor warns."""
+    from distributed import LocalCluster
+    from k4_formation_sim.sweep import NO_DASHBOARD
+    with socket.socket() as held, warnings.catch_warnings(record=True) as said:
+        warnings.simplefilter('always')
+        try:
+            held.bind(('127.0.0.1', 8787))
+            held.listen()
+        except OSError:
+            pass                          # another process holds it: the same case
+        with LocalCluster(n_workers=0, processes=False, **NO_DASHBOARD) as cluster:
+            port = cluster.scheduler.http_server.port
+    assert port not in (0, 8787)
+    assert not [w for w in said if 'already in use' in str(w.message)], said
 
 def _free_port():
     with socket.socket() as s:

@@ -47,6 +47,10 @@ from .sweeptasks import run_task, Task
 PROG = 'sweep'
 #: How long a scheduler given with --scheduler has to answer [s].
 CONNECT_TIMEOUT = 10.0
+#: A LocalCluster's keywords for no dashboard: its scheduler's HTTP server (always started) on
+#: a free loopback port, not 8787, which another cluster may hold (Dask then warns and moves).
+NO_DASHBOARD = {'dashboard_address': None,
+                'scheduler_kwargs': {'dashboard_address': '127.0.0.1:0'}}
 
 
 def plan(sweep: Sweep, cells, journal: Journal) -> list[Task]:
@@ -88,7 +92,7 @@ def on_dask(tasks: list[Task], workers: int, scheduler: str | None
     cluster = None
     if scheduler is None:
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               dashboard_address=None, silence_logs=logging.ERROR)
+                               silence_logs=logging.ERROR, **NO_DASHBOARD)
         client = Client(cluster)
     else:
         try:
