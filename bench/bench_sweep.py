@@ -85,9 +85,10 @@ def main() -> int:
         print(f'{name}: {walls[name]:.1f} s', flush=True)
     # LocalClusters started here (their start-up outside the timing): 1 and 2 workers
     from distributed import LocalCluster   # the same engine the sweep embeds
+    from k4_formation_sim.sweep import NO_DASHBOARD
     for n in (1, 2):
-        with LocalCluster(n_workers=n, threads_per_worker=1, dashboard_address=None,
-                          silence_logs=logging.ERROR) as lc:
+        with LocalCluster(n_workers=n, threads_per_worker=1, silence_logs=logging.ERROR,
+                          **NO_DASHBOARD) as lc:
             name = f'{n} worker' + ('s' if n > 1 else '')
             walls[name] = run([sweep, '--out', os.path.join(args.out, f'local{n}.csv'),
                                '--scheduler', lc.scheduler_address])
