@@ -105,7 +105,8 @@ k4_setup() {
 }
 
 k4_ready() {  # true inside ./run_tests.sh's session: its set-up holds (nothing edits src/ then)
-  [ "${K4_READY:-}" = "$k4_root" ]
+  # and is active here: K4_READY in a shell without the workspace sourced means set up again
+  [ "${K4_READY:-}" = "$k4_root" ] && k4_exe k4_formation_agent check_config >/dev/null
 }
 
 k4_activate() {  # what k4_setup leaves in a shell, without its checks: after one in a child

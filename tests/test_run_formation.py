@@ -273,6 +273,21 @@ def test_centralized_mode_is_labelled_and_matches_the_distributed_steps(tmp_path
     assert s['model'].startswith('centralised')
 
 
+
+def test_the_session_flag_in_a_shell_without_the_workspace_sets_up_first(tmp_path):
+    """K4_READY (run_tests.sh's: the set-up holds) where install/ is not sourced: the script
+    sets up and runs, rather than dying on an executable it cannot find (exit 127)."""
+    install = os.path.join(ROOT, 'install')
+    env = {**os.environ, 'K4_READY': ROOT}
+    for key in ('AMENT_PREFIX_PATH', 'COLCON_PREFIX_PATH', 'PYTHONPATH'):  # a system ROS stays
+        env[key] = ':'.join(p for p in env.get(key, '').split(':')
+                            if p and not p.startswith(install))
+    summary = tmp_path / 'c.json'
+    done = subprocess.run(['./run_formation.sh', '--centralized', '--summary', str(summary)],
+                          cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert json.loads(summary.read_text())['steps'] == centralised().steps
+
 def test_ros2run_resolves_executables_and_refuses_unknown_ones():
     from k4_testing import run_script
     ok = run_script(['./ros2run.sh', 'k4_formation_agent', 'check_config', '--help'])
