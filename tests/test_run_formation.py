@@ -240,7 +240,6 @@ def test_sigkill_of_the_script_stops_every_node_and_frees_the_domain(tmp_path):
     assert wait_for(free, 5.0), f'domain lock {lock} still held'
 
 
-
 def test_timeout_stops_the_run_with_status_1(tmp_path):
     tag = uuid.uuid4().hex
     summary = tmp_path / 'summary.json'
@@ -273,7 +272,6 @@ def test_centralized_mode_is_labelled_and_matches_the_distributed_steps(tmp_path
     assert s['model'].startswith('centralised')
 
 
-
 def test_the_session_flag_in_a_shell_without_the_workspace_sets_up_first(tmp_path):
     """K4_READY (run_tests.sh's: the set-up holds) where install/ is not sourced: the script
     sets up and runs, rather than dying on an executable it cannot find (exit 127)."""
@@ -287,6 +285,7 @@ def test_the_session_flag_in_a_shell_without_the_workspace_sets_up_first(tmp_pat
                           cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr[-2000:]
     assert json.loads(summary.read_text())['steps'] == centralised().steps
+
 
 def test_ros2run_resolves_executables_and_refuses_unknown_ones():
     from k4_testing import run_script

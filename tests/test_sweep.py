@@ -134,7 +134,6 @@ def test_a_worker_killed_mid_sweep_has_its_task_rerun(tmp_path):
     assert _rows(out) == _rows(tmp_path / 'serial.csv')
 
 
-
 def test_an_embedded_cluster_serves_http_on_a_free_port_and_warns_nothing():
     """The embedded LocalCluster's scheduler always serves HTTP: on a free loopback port, so
     a cluster already on Dask's 8787 (another sweep, held here) neither moves it nor warns."""
@@ -151,6 +150,7 @@ def test_an_embedded_cluster_serves_http_on_a_free_port_and_warns_nothing():
             port = cluster.scheduler.http_server.port
     assert port not in (0, 8787)
     assert not [w for w in said if 'already in use' in str(w.message)], said
+
 
 def _free_port():
     with socket.socket() as s:
