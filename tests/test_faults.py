@@ -213,7 +213,9 @@ def _wait_log(procs, name, text, timeout=30.0):
             if text in line:
                 return _stamp(line)
         time.sleep(0.05)
-    raise AssertionError(f'{name} never logged {text!r}:\n{procs.log(name)[-2000:]}')
+    # the other nodes' last lines too: who stopped is often in another log
+    others = ''.join(f'\n--- {n}:\n{procs.log(n)[-800:]}' for n in procs.procs if n != name)
+    raise AssertionError(f'{name} never logged {text!r}:\n{procs.log(name)[-2000:]}{others}')
 
 
 def _start_all(procs, cfg, summary, sim_cfg=None):
