@@ -320,6 +320,11 @@ if [ -n "$bag" ]; then
   for _ in $(seq 1 100); do kill -0 "$recorder_pid" 2>/dev/null || break; sleep 0.1; done
 fi
 stop_all
+if [ -n "$bag" ] && [ -n "${helper_pids[0]}" ]; then   # the recorder, if not reaped above
+  rec_rc=0; wait "$recorder_pid" 2>/dev/null || rec_rc=$?
+  [ "$rec_rc" != 0 ] && k4_log "warning: the recorder ended with status $rec_rc, the bag" \
+    "may lack the run's summary or last messages (log: $log_dir/recorder.log)"
+fi
 k4_shm_clean "$ROS_DOMAIN_ID"   # segments of nodes that had to be killed (this domain only)
 trap - EXIT
 sleep 0.1  # let tee flush the simulator's last lines

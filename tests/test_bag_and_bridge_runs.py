@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import time
 
 from k4_testing import FAULT_PARAMS, ROOT, run_script, write_config
 import numpy as np
@@ -71,6 +72,52 @@ def test_lockstep_bag_holds_every_message_of_the_run(tmp_path):
 def _exe(pkg, name):
     from k4_testing import executable
     return executable(pkg, name)
+
+
+#: A summary subscriber (announced before its run subscriber) that says when it hears the run.
+LISTENER = """
+import rclpy
+from rclpy.node import Node
+from std_msgs.msg import String
+from k4_formation_msgs_py import qos, topics
+rclpy.init()
+node = Node('summary_listener')
+node.create_subscription(String, topics.SUMMARY, lambda m: None, qos.latched_qos())
+node.create_subscription(String, topics.RUN, lambda m: print('run heard', flush=True),
+                         qos.latched_qos())
+while rclpy.ok():
+    rclpy.spin_once(node, timeout_sec=0.1)
+"""
+
+
+def test_the_simulator_waits_for_its_summary_to_be_acknowledged(tmp_path):
+    """
+    A reliable sample lost on the way is re-sent only while its publisher lives, so the
+    simulator waits (bounded) for the summary's acknowledgements before it exits, and says
+    so when one never comes: here its one subscriber is frozen (SIGSTOP).
+    """
+    import signal
+    from k4_formation_sim.outputs import SUMMARY_ACK_S
+    from k4_testing import Processes, python, wait_for
+    procs = Processes(tmp_path)
+    listener = procs.start('listener', [python(), '-c', LISTENER])
+    try:
+        sim = procs.simulator(write_config(tmp_path, wall_timeout=120.0),
+                              str(tmp_path / 's.json'))
+        # the run heard: the simulator knows the listener's readers, the summary's first
+        assert wait_for(lambda: 'run heard' in procs.log('listener'), 30), procs.log('listener')
+        listener.send_signal(signal.SIGSTOP)
+        t0 = time.monotonic()
+        sim.send_signal(signal.SIGTERM)
+        sim.wait(timeout=30)
+        took, log = time.monotonic() - t0, procs.log('simulator')
+        assert sim.returncode == 1 and (tmp_path / 's.json').exists(), log
+        assert (f'summary not acknowledged by its 1 subscriber(s) within {SUMMARY_ACK_S:g} s'
+                in log), log
+        assert took >= SUMMARY_ACK_S, took
+    finally:
+        listener.send_signal(signal.SIGCONT)
+        procs.stop_all()
 
 
 def test_bag_folder_that_exists_is_refused(tmp_path):

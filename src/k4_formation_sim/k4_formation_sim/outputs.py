@@ -6,7 +6,9 @@ In this order: the simulated time on ``/clock``, then each agent's measurements 
 (:mod:`.faults`: noise, loss, delay; the virtual agent first, it has the longest chain), then
 the ground truth on ``formation/state`` and the RViz markers.  ``/clock``, the ground truth
 and the markers are published only when someone listens; the markers at most
-``marker_rate`` times per wall second.
+``marker_rate`` times per wall second.  At the end, the summary (latched), whose delivery is
+waited for (at most ``SUMMARY_ACK_S``): a reliable sample lost on the way is re-sent only
+while its publisher lives.
 """
 
 from __future__ import annotations
@@ -17,14 +19,18 @@ from geometry_msgs.msg import PointStamped, PoseArray, PoseStamped
 from k4_formation_msgs_py import conversions as conv
 from k4_formation_msgs_py import qos, topics
 from k4_formation_msgs_py.markers import formation_markers
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
-from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import Float64MultiArray, String
 from visualization_msgs.msg import MarkerArray
 
 from .faults import LinkFaults
 
-__all__ = ['StepOutputs']
+__all__ = ['SUMMARY_ACK_S', 'StepOutputs']
+
+#: Longest wait [s, wall] at the end for the summary's subscribers to acknowledge it.
+SUMMARY_ACK_S = 2.0
 
 
 class StepOutputs:
@@ -73,6 +79,7 @@ class StepOutputs:
         self.marker_pub = node.create_publisher(MarkerArray, topics.MARKERS,
                                                 qos.monitoring_qos())
         self._t_markers = 0.0
+        self.summary_pub = node.create_publisher(String, topics.SUMMARY, qos.latched_qos())
         # The control loop publishes serialized messages (see conversions).
         self.faults = LinkFaults(cfg.sim.seed, cfg.sim.measurement_noise * cfg.spec.scale,
                                  cfg.sim.measurement_drop, cfg.sim.measurement_delay,
@@ -124,6 +131,18 @@ class StepOutputs:
                 run.step, run.step * self._dt, world.p, run.z, run.errors, world.headings,
                 run.law_code()), self._state_msg)
             self.state_pub.publish(self._state_msg)
+
+    def summary(self, text: str) -> None:
+        """Publish the run's summary, JSON ``text`` (latched)."""
+        self.summary_pub.publish(conv.summary_to_msg(text))
+
+    def summary_unacknowledged(self) -> str | None:
+        """Wait (bounded) for the summary's acknowledgements; return a warning if one lacks."""
+        readers = self.summary_pub.get_subscription_count()
+        if readers and not self.summary_pub.wait_for_all_acked(Duration(seconds=SUMMARY_ACK_S)):
+            return f'summary not acknowledged by its {readers} subscriber(s) within ' \
+                   f'{SUMMARY_ACK_S:g} s'
+        return None
 
     def _poses(self, stamp: int) -> None:
         """Publish every robot's pose (centre and heading, world frame) for a pose bridge."""

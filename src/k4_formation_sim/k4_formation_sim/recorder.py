@@ -11,8 +11,8 @@ formation namespace NS: add ``-r __ns:=/NS``); ``run_formation.sh --bag DIR`` st
 * Topics: every agent's ``measurements``, ``cmd_vel`` and ``scenario``, ``formation/virtual_z``,
   ``formation/state``, ``formation/summary``, the clock, and the robots' ``pose`` topics when
   poses are published.  A topic gets its connection with its first message.
-* Readiness: it latches ``formation/recorder_ready`` once every control topic has a
-  publisher and every agent's scenario has arrived (which proves discovery both ways); a
+* Readiness: it latches ``formation/recorder_ready`` once every control topic and the
+  summary have a publisher and every agent's scenario has arrived (discovery both ways); a
   simulator started with ``wait_for_recorder: true`` takes step 0 only after that, so in
   lockstep the bag holds every command and every virtual-z message of the run.  Readers keep
   up to 1000 samples per topic, so a busy recorder falls behind without losing any.
@@ -143,7 +143,7 @@ class RecorderNode(Node):
              law in ('virtual', 'hybrid', 'lifted')),
             (topics.EDGE_POTENTIAL, PointStamped, qos.control_qos(), law in ('hybrid', 'lifted')),
             (topics.STATE, Float64MultiArray, qos.monitoring_qos(), True),
-            (topics.SUMMARY, String, lq, False),
+            (topics.SUMMARY, String, lq, True),
             (topics.CLOCK, ClockMsg, qos.clock_qos(), True)]
         self._required = []
         for name, msg_type, profile, required in wanted:

@@ -24,9 +24,9 @@ Run as ``ros2 run k4_formation_sim simulator --ros-args --params-file config/pap
 * Intruders (``foreign_publishers``: named; ``hold``: the formation held still): :mod:`.intruders`.
 * When a step is integrated and when the run stops: :mod:`.run` (the node is its ROS side).
 * Stops at convergence (``convergence_tolerance``), ``max_steps``, divergence, ``wall_timeout``
-  or SIGINT/SIGTERM, then publishes the summary on ``/formation/summary`` (latched), writes it
-  to ``summary_file`` (JSON) and the trajectory to ``trajectory_file`` (CSV), and exits with
-  status 0 if converged, 1 if not, 2 on a bad configuration.
+  or SIGINT/SIGTERM, then publishes the summary on ``/formation/summary`` (latched, delivery
+  awaited), writes it to ``summary_file`` (JSON) and the trajectory to ``trajectory_file``
+  (CSV), and exits with status 0 if converged, 1 if not, 2 on a bad configuration.
 """
 
 from __future__ import annotations
@@ -138,12 +138,11 @@ class SimulatorNode(Node):
             self._z_sub = self.create_subscription(PointStamped, topics.VIRTUAL_Z, self._on_z,
                                                    qos.reader(qos.virtual_z_qos()), raw=True,
                                                    qos_overriding_options=qos.overridable())
-        self._summary_pub = self.create_publisher(String, topics.SUMMARY, qos.latched_qos())
         self.start_gate = StartGate(
             self, scenario_of(cfg.spec, cfg.sim.dt, cfg.sim.lockstep, cfg.sim.initial_virtual_z),
             self.run_id,
             (self.out.measurement_pubs, self._cmd_subs, self._z_sub, self.out.state_pub,
-             self.out.clock_pub),
+             self.out.clock_pub, self.out.summary_pub),
             self._publish_poses, self.wait_for_recorder,
             lambda note: self._finish(False, note, code=2), self._reject)
         # intruders: publishers that are not the formation's own (foreign_publishers)
@@ -426,14 +425,15 @@ class SimulatorNode(Node):
         if self._started:
             self.out.state()                 # the final step too: recorders see the whole run
         self.out.markers(force=True)
-        text = json.dumps(self.summary)
-        self._summary_pub.publish(conv.summary_to_msg(text))
+        self.out.summary(json.dumps(self.summary))
         if self.summary_file:
             write_json(self.summary_file, self.summary)
         self.trajectory.close()
         if self.video is not None:
             self.video.close()
             self.get_logger().info(f'video: {self.video.frames} frames in {self.video.path}')
+        if unheard := self.out.summary_unacknowledged():
+            self.get_logger().warning(unheard)
         if self._exit_code == 2:
             self.get_logger().error(note)        # one line: a configuration problem
             return

@@ -39,7 +39,7 @@ class StartGate:
     :param scenario: the simulator's own scenario (:func:`...settings.scenario_of`).
     :param run_id: this run's id (the agents' scenarios must carry it).
     :param endpoints: ``(measurement or pose publishers, command subscriptions, z
-        subscription or None, state publisher, clock publisher)``.
+        subscription or None, state publisher, clock publisher, summary publisher)``.
     :param publish_poses: the simulator publishes poses for a pose bridge.
     :param wait_for_recorder: step 0 also waits for the recorder.
     :param mismatch: called with the one-line reason when an agent runs another scenario.
@@ -54,7 +54,7 @@ class StartGate:
         self._scenario = scenario
         self._run_id = run_id
         (self._meas_pubs, self._cmd_subs, self._z_sub, self._state_pub,
-         self._clock_pub) = endpoints
+         self._clock_pub, self._summary_pub) = endpoints
         self._publish_poses = publish_poses
         self._wait_for_recorder = wait_for_recorder
         self._mismatch = mismatch
@@ -81,6 +81,7 @@ class StartGate:
         if self._wait_for_recorder and not (
                 self._recorder_ready and self._state_pub.get_subscription_count() > 0
                 and self._clock_pub.get_subscription_count() > 0
+                and self._summary_pub.get_subscription_count() > 0
                 and all(p.get_subscription_count() > 1 for p in self._meas_pubs)):
             missing.append('recorder')
         for i in range(4):
