@@ -30,6 +30,13 @@ PAPER_REALIZATION = np.array([[0.0, 0.0], [4.0, 0.0], [3.0, 4.0], [1.0, 3.0]])
 #: (these tests are about the faults, not the paper's rate; test_faults checks the figures).
 FAULT_PARAMS = {'preconditioner': 'jacobi', 'alpha': 2.0, 'gain': 0.8}
 
+#: The environment of tests that SIGKILL a node and go on: Fast DDS over loopback UDP, no
+#: shared memory (config/fastdds_udp_loopback.xml says why; the LOCALHOST discovery range would
+#: bring shared memory back).
+UDP_ONLY = {'FASTRTPS_DEFAULT_PROFILES_FILE': os.path.join(ROOT, 'config',
+                                                           'fastdds_udp_loopback.xml'),
+            'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET'}
+
 
 def random_filter_instances(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """``n`` random safety-filter instances: commands ``(n, 2)`` [m/s], neighbours ``(n, 3, 2)``."""
@@ -243,6 +250,12 @@ def write_config(folder, name: str = 'cfg.yaml', **overrides: Any) -> str:
     with open(path, 'w') as fh:
         yaml.safe_dump({'/**': {'ros__parameters': paper_params(**overrides)}}, fh)
     return path
+
+
+def shm_ports_mapped(pid: int) -> list[str]:
+    """The Fast DDS shared-memory ports process ``pid`` maps (read from /proc/pid/maps)."""
+    with open(f'/proc/{pid}/maps', encoding='utf-8', errors='replace') as fh:
+        return sorted({line.split()[-1] for line in fh if '/dev/shm/fastrtps_port' in line})
 
 
 def executable(pkg: str, name: str) -> str:

@@ -17,9 +17,9 @@ from k4_formation_agent.core.checks import parse
 from k4_formation_agent.core.geometry import shape_error
 from k4_formation_agent.core.linearization import linearize
 from k4_formation_agent.core.model import simulate
-from k4_testing import (PAPER_REALIZATION, Monitor, FAULT_PARAMS, Processes, fifo_permitted,
-                        make_system, paper_params, run_script, run_system, spinning,
-                        write_config)
+from k4_testing import (PAPER_REALIZATION, Monitor, FAULT_PARAMS, Processes, UDP_ONLY,
+                        fifo_permitted, make_system, paper_params, run_script, run_system,
+                        shm_ports_mapped, spinning, write_config)
 
 
 def run(cfg, tmp_path, timeout=90):
@@ -283,11 +283,14 @@ def test_agent_killed_and_restarted_rejoins(tmp_path, policy):
     # restarted agent is the formation's own (graphwatch: "A restarted node").
     cfg = write_config(tmp_path, lockstep=False, max_steps=100000, convergence_tolerance=1e-5,
                        foreign_publishers=policy, **FAULT_PARAMS)
-    procs = Processes(tmp_path)
+    procs = Processes(tmp_path, UDP_ONLY)           # a SIGKILL ahead
     summary = str(tmp_path / 'summary.json')
     try:
         _start_all(procs, cfg, summary)
-        procs.kill('agent_2')          # what a supervisor does (the others still map its files)
+        # no shared memory that a SIGKILL could leave wedged: no node maps a port
+        mapped = {n: shm_ports_mapped(p.pid) for n, p in procs.procs.items()}
+        assert not any(mapped.values()), mapped
+        procs.kill('agent_2')          # what a supervisor does
         # the simulator's watchdog holds agent 2 still; the others keep running
         _wait_log(procs, 'simulator', 'agent 2 silent')
         # ... and reach the shape around it, which does not end the run
@@ -317,7 +320,7 @@ def test_virtual_agent_restart_reinitialises_z_and_others_hold_still(tmp_path):
     # that has not heard the new z yet.  The test ends the run once the shape is reached.
     cfg = write_config(tmp_path, lockstep=False, max_steps=100000, input_timeout=0.3,
                        convergence_tolerance=0.0, **FAULT_PARAMS)
-    procs = Processes(tmp_path)
+    procs = Processes(tmp_path, UDP_ONLY)           # a SIGKILL ahead
     summary = str(tmp_path / 'summary.json')
     try:
         _start_all(procs, cfg, summary)
@@ -346,7 +349,7 @@ def test_simulator_restart_agents_idle_then_resume(ros_context, tmp_path):
     cfg = write_config(tmp_path, lockstep=False, max_steps=100000)
     endless = write_config(tmp_path, 'endless.yaml', lockstep=False, max_steps=100000,
                            convergence_tolerance=0.0)
-    procs = Processes(tmp_path)
+    procs = Processes(tmp_path, UDP_ONLY)           # a SIGKILL ahead
     mon = Monitor(ros_context)
     try:
         _start_all(procs, cfg, str(tmp_path / 'first.json'), sim_cfg=endless)

@@ -5,13 +5,14 @@ from setuptools import find_packages, setup
 
 package_name = 'k4_formation_sim'
 
-# The scenario files and the RViz view live at the repository's top level (config/, a fixed
-# layout); they are installed into this package's share/ so that
+# The scenario files, the RViz view and the Fast DDS profile live at the repository's top
+# level (config/, a fixed layout); they are installed into this package's share/ so that
 # get_package_share_directory('k4_formation_sim') + '/config/paper_example.yaml' finds them;
 # the sweep files (config/sweeps, their base ../paper_example.yaml) beside them.
 _here = os.path.dirname(os.path.abspath(__file__))
 _config = sorted(glob(os.path.join(_here, '..', '..', 'config', '*.yaml'))
-                 + glob(os.path.join(_here, '..', '..', 'config', '*.rviz')))
+                 + glob(os.path.join(_here, '..', '..', 'config', '*.rviz'))
+                 + glob(os.path.join(_here, '..', '..', 'config', '*.xml')))
 _sweeps = sorted(glob(os.path.join(_here, '..', '..', 'config', 'sweeps', '*.yaml')))
 
 setup(
