@@ -36,6 +36,8 @@ def _run_split(tmp_path, ns, cfg, discovery, start_timeout):
     lease = claim_domain_id()
     env = {'ROS_DOMAIN_ID': str(lease.domain_id), 'ROS_AUTOMATIC_DISCOVERY_RANGE': discovery,
            # shared memory would let the 'hosts' talk through /dev/shm: force the network
+           # (the LOCALHOST range makes rmw_fastrtps add shared memory back, measured; there
+           # the namespaces never discover each other, which is what that test asserts)
            'FASTDDS_BUILTIN_TRANSPORTS': 'UDPv4'}
     procs = Processes(tmp_path, env)
     summary = tmp_path / f'summary_{discovery}.json'
