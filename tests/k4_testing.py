@@ -252,12 +252,6 @@ def write_config(folder, name: str = 'cfg.yaml', **overrides: Any) -> str:
     return path
 
 
-def shm_ports_mapped(pid: int) -> list[str]:
-    """The Fast DDS shared-memory ports process ``pid`` maps (read from /proc/pid/maps)."""
-    with open(f'/proc/{pid}/maps', encoding='utf-8', errors='replace') as fh:
-        return sorted({line.split()[-1] for line in fh if '/dev/shm/fastrtps_port' in line})
-
-
 def executable(pkg: str, name: str) -> str:
     """The file `ros2 run pkg name` would run (the tests run inside the sourced workspace)."""
     for prefix in os.environ.get('AMENT_PREFIX_PATH', '').split(':'):

@@ -17,9 +17,10 @@ from k4_formation_agent.core.checks import parse
 from k4_formation_agent.core.geometry import shape_error
 from k4_formation_agent.core.linearization import linearize
 from k4_formation_agent.core.model import simulate
+from k4_formation_msgs_py.isolation import mapped_paths
 from k4_testing import (PAPER_REALIZATION, Monitor, FAULT_PARAMS, Processes, UDP_ONLY,
                         fifo_permitted, make_system, paper_params, run_script, run_system,
-                        shm_ports_mapped, spinning, write_config)
+                        spinning, write_config)
 
 
 def run(cfg, tmp_path, timeout=90):
@@ -288,8 +289,9 @@ def test_agent_killed_and_restarted_rejoins(tmp_path, policy):
     try:
         _start_all(procs, cfg, summary)
         # no shared memory that a SIGKILL could leave wedged: no node maps a port
-        mapped = {n: shm_ports_mapped(p.pid) for n, p in procs.procs.items()}
-        assert not any(mapped.values()), mapped
+        mapped = mapped_paths(q.pid for q in procs.procs.values())
+        ports = [p for p in mapped if '/fastrtps_port' in p]
+        assert not ports, ports
         procs.kill('agent_2')          # what a supervisor does
         # the simulator's watchdog holds agent 2 still; the others keep running
         _wait_log(procs, 'simulator', 'agent 2 silent')

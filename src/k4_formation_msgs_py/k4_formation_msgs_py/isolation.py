@@ -32,10 +32,10 @@ import re
 import sys
 import tempfile
 import time
-from typing import IO, Iterator
+from typing import IO, Iterable, Iterator
 
 __all__ = ['DomainLease', 'claim_domain_id', 'cleaners_held', 'clean_shm', 'domain_shm_files',
-           'LOCALHOST_ENV', 'port_in_use', 'SHARED_PORTS']
+           'LOCALHOST_ENV', 'mapped_paths', 'port_in_use', 'SHARED_PORTS']
 
 #: Where Fast DDS keeps its shared-memory segments, and their names.
 SHM_DIR = '/dev/shm'
@@ -153,10 +153,10 @@ def domain_shm_files(domain_id: int | None, folder: str = SHM_DIR) -> list[str]:
     return sorted(n for n in names if (m := _SHM_FILE.match(n)) and int(m.group(1)) in ports)
 
 
-def _mapped_paths() -> set[str]:
-    """Every /dev/shm path some live process maps (read from /proc/*/maps)."""
+def mapped_paths(pids: Iterable[int] | None = None) -> set[str]:
+    """Every /dev/shm path the live processes ``pids`` map (default: all; from /proc/*/maps)."""
     found: set[str] = set()
-    for pid in os.listdir('/proc'):
+    for pid in (os.listdir('/proc') if pids is None else map(str, pids)):
         if not pid.isdigit():
             continue
         try:
@@ -199,13 +199,13 @@ def clean_shm(domain_id: int, folder: str = SHM_DIR) -> list[str]:
     if folder != SHM_DIR:
         return _clean(domain_id, folder, set())
     with cleaners_held():
-        return _clean(domain_id, folder, _mapped_paths())
+        return _clean(domain_id, folder, mapped_paths())
 
 
 def port_in_use(name: str, folder: str = SHM_DIR) -> bool:
     """Tell whether a live process uses the port of the shared-memory file ``name``."""
     return _in_use(f'fastrtps_port{_SHM_FILE.match(name).group(1)}', folder,
-                   _mapped_paths() if folder == SHM_DIR else set())
+                   mapped_paths() if folder == SHM_DIR else set())
 
 
 def _in_use(base: str, folder: str, mapped: set[str]) -> bool:
